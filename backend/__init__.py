@@ -1,0 +1,1 @@
+"""REST API (FastAPI): a thin shell around the core and the store."""

@@ -1,0 +1,1 @@
+"""Dashboard (Dash): an API client."""

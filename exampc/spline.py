@@ -1,0 +1,290 @@
+"""Legendre splines: the low-order embedding of open-loop trajectories.
+
+A horizon [0, T_H] is split into sections; on each section every variable is a
+truncated Legendre series of order M in the section's own normalized time
+tau* in [-1, 1]. Coefficient arrays have the shape
+(batch, variables, sections, order + 1); coefficient j carries the j-th
+derivative trend (alpha_0 offset, alpha_1 rate, ...).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.polynomial import legendre as npleg
+
+
+class LayoutError(ValueError):
+    """A spline layout, a time grid or a coefficient array that does not fit."""
+
+
+def _breaks(spec: int | tuple[float, ...] | list[float], what: str) -> tuple[float, ...]:
+    """Breakpoints in [-1, 1] from a count (equal parts) or from explicit points."""
+    if isinstance(spec, (int, np.integer)):
+        if spec < 1:
+            raise LayoutError(f"{what} must be at least 1, got {spec}")
+        return tuple(float(v) for v in np.linspace(-1.0, 1.0, int(spec) + 1))
+    pts = tuple(float(v) for v in spec)
+    if len(pts) < 2 or pts[0] != -1.0 or pts[-1] != 1.0:
+        raise LayoutError(f"{what} breakpoints must start at -1 and end at 1, got {pts}")
+    if any(b <= a for a, b in itertools.pairwise(pts)):
+        raise LayoutError(f"{what} breakpoints must be strictly increasing, got {pts}")
+    return pts
+
+
+@dataclass(frozen=True)
+class SplineLayout:
+    """How an open-loop trajectory is embedded.
+
+    horizon: T_H in s. sections: N_S equal sections, or breakpoints of the
+    normalized horizon [-1, 1]. order: M, the Legendre order on each section.
+    regions: K equal hull regions per section, or breakpoints of the section's
+    normalized time [-1, 1].
+    """
+
+    horizon: float
+    sections: int | tuple[float, ...] = 3
+    order: int = 4
+    regions: int | tuple[float, ...] = 2
+    section_breaks: tuple[float, ...] = field(init=False, repr=False)
+    region_breaks: tuple[float, ...] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.horizon) or self.horizon <= 0:
+            raise LayoutError(f"horizon must be a positive number of seconds, got {self.horizon}")
+        if int(self.order) != self.order or self.order < 0:
+            raise LayoutError(f"order must be a whole number >= 0, got {self.order}")
+        object.__setattr__(self, "order", int(self.order))
+        object.__setattr__(self, "section_breaks", _breaks(self.sections, "sections"))
+        object.__setattr__(self, "region_breaks", _breaks(self.regions, "regions"))
+        for name in ("sections", "regions"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)):
+                object.__setattr__(self, name, tuple(float(v) for v in value))
+
+    # -- sizes ---------------------------------------------------------------
+    @property
+    def n_sections(self) -> int:
+        return len(self.section_breaks) - 1
+
+    @property
+    def n_regions(self) -> int:
+        return len(self.region_breaks) - 1
+
+    @property
+    def n_coef(self) -> int:
+        """Coefficients per variable: N_S * (M + 1)."""
+        return self.n_sections * (self.order + 1)
+
+    @property
+    def section_times(self) -> np.ndarray:
+        """Section boundaries in s, shape (N_S + 1,)."""
+        return (np.asarray(self.section_breaks) + 1.0) * 0.5 * self.horizon
+
+    # -- metadata ------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        def plain(v):
+            return v if isinstance(v, int) else list(v)
+
+        return {
+            "horizon": float(self.horizon),
+            "sections": plain(self.sections),
+            "order": self.order,
+            "regions": plain(self.regions),
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SplineLayout:
+        def spec(v):
+            return int(v) if isinstance(v, (int, float)) and float(v).is_integer() else tuple(v)
+
+        try:
+            return cls(
+                horizon=float(data["horizon"]),
+                sections=spec(data.get("sections", 3)),
+                order=int(data.get("order", 4)),
+                regions=spec(data.get("regions", 2)),
+            )
+        except KeyError as exc:
+            raise LayoutError(f"layout needs the key {exc.args[0]!r}") from exc
+
+    # -- time grids ----------------------------------------------------------
+    def locate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Section index and local normalized time tau* in [-1, 1] for times t (s)."""
+        t = np.asarray(t, dtype=float)
+        if t.ndim != 1:
+            raise LayoutError(f"times must be a 1-d array, got shape {t.shape}")
+        tol = 1e-9 * self.horizon
+        if t.size and (t.min() < -tol or t.max() > self.horizon + tol):
+            raise LayoutError(
+                f"times must lie in [0, {self.horizon}] s, got [{t.min():g}, {t.max():g}]"
+            )
+        edges = self.section_times
+        sec = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, self.n_sections - 1)
+        h = edges[sec + 1] - edges[sec]
+        tau = np.clip(2.0 * (t - edges[sec]) / h - 1.0, -1.0, 1.0)
+        return sec, tau
+
+    def grid(self, step: float) -> np.ndarray:
+        """The sampled horizon 0, step, ..., T_H - step (s), as an NMPC logs it."""
+        return np.arange(self.n_samples(step)) * step
+
+    def n_samples(self, step: float) -> int:
+        if step <= 0:
+            raise LayoutError(f"step must be positive, got {step}")
+        return round(self.horizon / step)
+
+
+# -- bases -------------------------------------------------------------------
+def legendre_basis(tau: np.ndarray, order: int, derivative: int = 0) -> np.ndarray:
+    """d^k/dtau^k of L_0..L_M at tau, shape (len(tau), M + 1)."""
+    vander = npleg.legvander(np.asarray(tau, dtype=float), order)
+    if derivative == 0:
+        return vander
+    # Derivative of each basis polynomial, re-expanded in the Legendre basis.
+    d = npleg.legder(np.eye(order + 1), m=derivative, axis=0)
+    d = np.vstack([d, np.zeros((derivative, order + 1))])[: order + 1]
+    return vander @ d
+
+
+def basis_matrix(layout: SplineLayout, t: np.ndarray, derivative: int = 0) -> np.ndarray:
+    """Block basis A with x(t) = A @ alpha, alpha flattened as (sections, order+1).
+
+    Shape (len(t), N_S * (M + 1)); derivatives are with respect to time (1/s^k).
+    """
+    sec, tau = layout.locate(t)
+    m1 = layout.order + 1
+    h = np.diff(layout.section_times)[sec]
+    local = legendre_basis(tau, layout.order, derivative) * ((2.0 / h) ** derivative)[:, None]
+    out = np.zeros((len(sec), layout.n_coef))
+    cols = sec[:, None] * m1 + np.arange(m1)[None, :]
+    np.put_along_axis(out, cols, local, axis=1)
+    return out
+
+
+def check_coefs(layout: SplineLayout, coefs: np.ndarray) -> np.ndarray:
+    coefs = np.asarray(coefs, dtype=float)
+    want = (layout.n_sections, layout.order + 1)
+    if coefs.ndim < 2 or coefs.shape[-2:] != want:
+        raise LayoutError(
+            f"coefficients must end in shape (sections, order+1) = {want}, got {coefs.shape}"
+        )
+    return coefs
+
+
+# -- decode / encode ---------------------------------------------------------
+def decode(layout: SplineLayout, coefs: np.ndarray, t: np.ndarray, derivative: int = 0):
+    """Evaluate coefficient arrays (..., sections, order+1) at times t (s).
+
+    Returns shape (..., len(t)): the trajectory, or its derivative-th time derivative.
+    """
+    coefs = check_coefs(layout, coefs)
+    lead = coefs.shape[:-2]
+    flat = coefs.reshape(-1, layout.n_coef)
+    return (flat @ basis_matrix(layout, t, derivative).T).reshape(*lead, len(np.asarray(t)))
+
+
+def continuity_matrix(layout: SplineLayout, continuity: int) -> np.ndarray:
+    """Rows E with E @ alpha = 0 iff the sections join in value (and rate, for C1)."""
+    m1 = layout.order + 1
+    h = np.diff(layout.section_times)
+    rows = []
+    for i in range(layout.n_sections - 1):
+        for k in range(continuity + 1):
+            row = np.zeros(layout.n_coef)
+            row[i * m1 : (i + 1) * m1] = legendre_basis([1.0], layout.order, k)[0] * (2 / h[i]) ** k
+            row[(i + 1) * m1 : (i + 2) * m1] = (
+                -legendre_basis([-1.0], layout.order, k)[0] * (2 / h[i + 1]) ** k
+            )
+            rows.append(row)
+    return np.array(rows).reshape(-1, layout.n_coef)
+
+
+@dataclass(frozen=True)
+class Fit:
+    """Result of fitting samples: coefficients and the RMS residual per trajectory."""
+
+    coefs: np.ndarray  # (..., sections, order+1)
+    residual: np.ndarray  # (...,) RMS of samples - fit, in the samples' units
+
+
+def fit_operator(layout: SplineLayout, t: np.ndarray, continuity: int | None = 0) -> np.ndarray:
+    """Linear map G (n_coef x len(t)) from samples on grid t to least-squares coefficients.
+
+    continuity: None (sections free), 0 (joined in value) or 1 (value and rate),
+    imposed exactly through a null-space parametrization.
+    """
+    if continuity not in (None, 0, 1):
+        raise LayoutError(f"continuity must be None, 0 or 1, got {continuity}")
+    a = basis_matrix(layout, t)
+    sec, _ = layout.locate(t)
+    counts = np.bincount(sec, minlength=layout.n_sections)
+    m1 = layout.order + 1
+    if counts.min() < m1:
+        worst = int(np.argmin(counts))
+        raise LayoutError(
+            f"section {worst} holds {counts[worst]} samples; order {layout.order} needs at "
+            f"least {m1} per section"
+        )
+    if continuity is None or layout.n_sections == 1:
+        return np.linalg.pinv(a)
+    e = continuity_matrix(layout, continuity)
+    _, s, vt = np.linalg.svd(e)
+    rank = int((s > 1e-12 * s.max()).sum())
+    null = vt[rank:].T  # alpha = null @ z satisfies E alpha = 0
+    return null @ np.linalg.pinv(a @ null)
+
+
+def fit(
+    layout: SplineLayout, t: np.ndarray, samples: np.ndarray, continuity: int | None = 0
+) -> Fit:
+    """Least-squares Legendre spline through samples (..., len(t)) taken at times t (s)."""
+    t = np.asarray(t, dtype=float)
+    samples = np.asarray(samples, dtype=float)
+    if samples.shape[-1:] != t.shape:
+        raise LayoutError(f"samples end in {samples.shape[-1:]} points but the grid has {t.size}")
+    g = fit_operator(layout, t, continuity)
+    lead = samples.shape[:-1]
+    flat = samples.reshape(-1, t.size)
+    coefs = flat @ g.T
+    err = flat - coefs @ basis_matrix(layout, t).T
+    residual = np.sqrt(np.mean(err**2, axis=1))
+    shape = (*lead, layout.n_sections, layout.order + 1)
+    return Fit(coefs=coefs.reshape(shape), residual=residual.reshape(lead))
+
+
+# -- naming and the dimensionality report ------------------------------------
+def coef_names(layout: SplineLayout, variables: list[str] | tuple[str, ...]) -> list[str]:
+    """Column names coef_<var>_<section>_<order>, in the order of a flattened array."""
+    return [
+        f"coef_{v}_{i}_{j}"
+        for v in variables
+        for i in range(layout.n_sections)
+        for j in range(layout.order + 1)
+    ]
+
+
+@dataclass(frozen=True)
+class Dimensionality:
+    coefficients: int  # per variable
+    samples: int  # per variable on the sampled grid
+    step: float  # s
+
+    @property
+    def reduction(self) -> float:
+        """Fraction of numbers saved by the embedding."""
+        return 1.0 - self.coefficients / self.samples
+
+    def __str__(self) -> str:
+        return (
+            f"{self.coefficients} coefficients instead of {self.samples} samples per variable "
+            f"({100 * self.reduction:.2f} % fewer) at a {self.step * 1000:g} ms step"
+        )
+
+
+def dimensionality(layout: SplineLayout, step: float) -> Dimensionality:
+    """How many numbers the embedding saves against sampling the horizon every step s."""
+    return Dimensionality(layout.n_coef, layout.n_samples(step), float(step))

@@ -1,0 +1,1 @@
+"""Worker processes: durable jobs from the store, fanned out on Dask."""
