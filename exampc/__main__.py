@@ -1,0 +1,5 @@
+"""`python -m exampc` runs the command line."""
+
+from exampc.cli import main
+
+main()
