@@ -1,0 +1,160 @@
+"""Learning datasets from closed-loop logs: features, OL coefficients, KPIs, split by run.
+
+A dataset row is one instance (one control step). Features X are the `input_*`
+columns the NMPC saw; trajectory outputs Y are the flattened open-loop
+coefficients (variables, sections, order + 1) in `coef_names` order; KPI
+outputs are the `kpi_*` columns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from exampc.logformat import ClosedLoopLog
+from exampc.spline import SplineLayout, coef_names
+
+
+class DatasetError(ValueError):
+    """A log or an array that cannot be turned into a learning dataset."""
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """Instances of one or more runs, ready for an estimator.
+
+    X: (n, F) features. Y: (n, O) outputs in physical units. run: (n,) run ids.
+    t: (n,) time in s. target: "trajectory" (Y = coefficients) or "kpi".
+    layout, variables, bounds: the spline embedding of Y for trajectory targets.
+    """
+
+    X: np.ndarray
+    Y: np.ndarray
+    run: np.ndarray
+    t: np.ndarray
+    feature_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    target: str
+    layout: SplineLayout | None = None
+    variables: tuple[str, ...] = ()
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.X)
+
+    def subset(self, mask: np.ndarray) -> Dataset:
+        """The instances selected by a boolean mask or index array, metadata kept."""
+        return Dataset(
+            X=self.X[mask],
+            Y=self.Y[mask],
+            run=self.run[mask],
+            t=self.t[mask],
+            feature_names=self.feature_names,
+            output_names=self.output_names,
+            target=self.target,
+            layout=self.layout,
+            variables=self.variables,
+            bounds=self.bounds,
+        )
+
+    def coefs(self, Y: np.ndarray | None = None) -> np.ndarray:
+        """Outputs (n, O) reshaped to coefficient arrays (n, V, S, M + 1)."""
+        if self.target != "trajectory" or self.layout is None:
+            raise DatasetError("coefficient arrays exist only for trajectory targets")
+        Y = self.Y if Y is None else np.asarray(Y)
+        shape = (len(self.variables), self.layout.n_sections, self.layout.order + 1)
+        return Y.reshape(len(Y), *shape)
+
+    def bound_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bound per variable (+-inf where a variable has none)."""
+        lo = np.array([self.bounds.get(v, (-np.inf, np.inf))[0] for v in self.variables])
+        hi = np.array([self.bounds.get(v, (-np.inf, np.inf))[1] for v in self.variables])
+        return lo.astype(float), hi.astype(float)
+
+
+def from_log(log: ClosedLoopLog, target: str = "trajectory", kpis=None) -> Dataset:
+    """Dataset of a log: target "trajectory" (all OL coefficients) or "kpi".
+
+    kpis: names (without kpi_) of the KPI outputs; default cost, solve_time and
+    sqp_iter where the log has them. Rows whose solve did not succeed are kept:
+    the monitor must learn the slow and failed solves too.
+    """
+    if target == "trajectory":
+        if log.coefs is None:
+            raise DatasetError("the log holds no OL coefficients (coef_* columns)")
+        Y = log.coefs.reshape(len(log), -1)
+        names = tuple(coef_names(log.layout, log.variables))
+    elif target == "kpi":
+        wanted = kpis or [k for k in ("cost", "solve_time", "sqp_iter") if k in log.kpis]
+        missing = [k for k in wanted if k not in log.kpis]
+        if missing:
+            have = list(log.kpis)
+            raise DatasetError(f"the log has no KPI column kpi_{missing[0]}; it has {have}")
+        Y = np.column_stack([np.asarray(log.kpis[k], dtype=float) for k in wanted])
+        names = tuple(f"kpi_{k}" for k in wanted)
+    else:
+        raise DatasetError(f"target must be 'trajectory' or 'kpi', got {target!r}")
+    if not np.all(np.isfinite(log.features)):
+        raise DatasetError("features hold NaN or inf values; clean the log first")
+    return Dataset(
+        X=np.asarray(log.features, dtype=float),
+        Y=np.asarray(Y, dtype=float),
+        run=np.asarray(log.run),
+        t=np.asarray(log.t, dtype=float),
+        feature_names=tuple(log.feature_names),
+        output_names=names,
+        target=target,
+        layout=log.layout,
+        variables=tuple(log.variables),
+        bounds=dict(log.bounds),
+    )
+
+
+@dataclass(frozen=True)
+class Split:
+    """Train / validation / test datasets with disjoint runs."""
+
+    train: Dataset
+    validation: Dataset
+    test: Dataset
+
+
+def split_by_run(data: Dataset, fractions=(0.64, 0.16, 0.20), seed: int = 0) -> Split:
+    """Split 64/16/20 by run, never by instance (instances of one run are near copies).
+
+    Needs at least three runs; each part gets at least one run.
+    """
+    runs = np.unique(data.run)
+    if len(runs) < 3:
+        raise DatasetError(f"a split by run needs at least 3 runs, the dataset has {len(runs)}")
+    order = np.random.default_rng(seed).permutation(runs)
+    n_train = max(1, round(fractions[0] * len(runs)))
+    n_val = max(1, round(fractions[1] * len(runs)))
+    n_train = min(n_train, len(runs) - 1 - n_val)
+    parts = np.split(order, [n_train, n_train + n_val])
+    return Split(*(data.subset(np.isin(data.run, p)) for p in parts))
+
+
+class Normalizer:
+    """Per-column affine map to [-1, 1] fitted on training data (scikit-learn transformer).
+
+    A constant column maps to 0 (its scale is taken as 1).
+    """
+
+    def fit(self, A, y=None) -> Normalizer:
+        A = np.asarray(A, dtype=float)
+        lo, hi = A.min(axis=0), A.max(axis=0)
+        self.center_ = 0.5 * (hi + lo)
+        half = 0.5 * (hi - lo)
+        self.scale_ = np.where(half > 1e-12 * np.maximum(1.0, np.abs(self.center_)), half, 1.0)
+        return self
+
+    def transform(self, A) -> np.ndarray:
+        return (np.asarray(A, dtype=float) - self.center_) / self.scale_
+
+    def inverse_transform(self, A) -> np.ndarray:
+        return np.asarray(A, dtype=float) * self.scale_ + self.center_
+
+    def fit_transform(self, A, y=None) -> np.ndarray:
+        return self.fit(A).transform(A)

@@ -1,0 +1,67 @@
+"""Multi-output random forest on normalized features and outputs (approximate NMPC, KPI monitor)."""
+
+from __future__ import annotations
+
+import numpy as np
+from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.ensemble import RandomForestRegressor
+
+from exampc.learning.dataset import Normalizer
+
+
+class Forest(RegressorMixin, BaseEstimator):
+    """Random forest mapping features (n, F) to outputs (n, O), both in physical units.
+
+    Features and outputs are normalized per column to [-1, 1] inside, so every
+    output weighs the same in the split criterion. Size is bounded by max_depth
+    and min_samples_leaf: a tree holds at most min(2^max_depth, n/min_samples_leaf)
+    leaves, each storing O outputs.
+    """
+
+    def __init__(
+        self,
+        n_estimators: int = 20,
+        max_depth: int | None = 14,
+        min_samples_leaf: int = 3,
+        max_features: float | str | None = 1.0,
+        random_state: int = 0,
+        n_jobs: int = 1,
+    ):
+        self.n_estimators = n_estimators
+        self.max_depth = max_depth
+        self.min_samples_leaf = min_samples_leaf
+        self.max_features = max_features
+        self.random_state = random_state
+        self.n_jobs = n_jobs
+
+    def fit(self, X, Y) -> Forest:
+        Y = np.asarray(Y, dtype=float)
+        self.single_output_ = Y.ndim == 1
+        Y2 = Y.reshape(len(Y), -1)
+        self.x_norm_ = Normalizer().fit(X)
+        self.y_norm_ = Normalizer().fit(Y2)
+        self.forest_ = RandomForestRegressor(
+            n_estimators=self.n_estimators,
+            max_depth=self.max_depth,
+            min_samples_leaf=self.min_samples_leaf,
+            max_features=self.max_features,
+            random_state=self.random_state,
+            n_jobs=self.n_jobs,
+        ).fit(self.x_norm_.transform(X), self.y_norm_.transform(Y2))
+        self.n_features_in_ = self.forest_.n_features_in_
+        self.n_outputs_ = Y2.shape[1]
+        return self
+
+    def predict_normalized(self, X) -> np.ndarray:
+        """Outputs in the normalized [-1, 1] space of the training data, (n, O)."""
+        out = self.forest_.predict(self.x_norm_.transform(X))
+        return out.reshape(len(out), -1)
+
+    def predict(self, X) -> np.ndarray:
+        out = self.y_norm_.inverse_transform(self.predict_normalized(X))
+        return out[:, 0] if self.single_output_ else out
+
+    @property
+    def n_nodes_(self) -> int:
+        """Nodes over all trees: what the model's size grows with."""
+        return int(sum(t.tree_.node_count for t in self.forest_.estimators_))

@@ -1,0 +1,193 @@
+"""Neural approximate NMPC (PyTorch, CPU): dense 256 -> dense 128 -> reshape -> LSTM 64 -> output.
+
+Trained with loss="mse" on normalized coefficients, or loss="resafe": MSE +
+gamma * L_RESAFE, the regional-hull penalty of `exampc.hull.resafe_penalty`
+evaluated on the de-normalized predicted coefficients (physical units).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+from sklearn.base import BaseEstimator, RegressorMixin
+from torch import nn
+
+from exampc.hull import hull_matrices
+from exampc.learning.dataset import Normalizer
+from exampc.spline import SplineLayout
+
+
+class _SequenceNet(nn.Module):
+    """Dense layers, then the 128-vector fed at every step of a sequence of length `steps`
+    (one step per variable and section), an LSTM over it and a linear read-out per step."""
+
+    def __init__(self, n_in: int, hidden: tuple[int, int], lstm: int, steps: int, per_step: int):
+        super().__init__()
+        self.steps = steps
+        self.dense = nn.Sequential(
+            nn.Linear(n_in, hidden[0]), nn.ReLU(), nn.Linear(hidden[0], hidden[1]), nn.ReLU()
+        )
+        self.lstm = nn.LSTM(hidden[1], lstm, batch_first=True)
+        self.out = nn.Linear(lstm, per_step)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.dense(x).unsqueeze(1).expand(-1, self.steps, -1)
+        seq, _ = self.lstm(h)
+        return self.out(seq).reshape(len(x), -1)
+
+
+def resafe_penalty_torch(
+    coefs: torch.Tensor, hull: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor, eps_tol=0.0
+) -> torch.Tensor:
+    """L_RESAFE per instance of coefs (B, V, S, M + 1), as `exampc.hull.resafe_penalty`.
+
+    hull: (K, M + 1, M + 1) matrices C^k; lower, upper: (V,), +-inf where unbounded.
+    """
+    points = torch.einsum("kij,bvsj->bvski", hull, coefs)
+    lo_env, hi_env = points.min(dim=-1).values, points.max(dim=-1).values
+    has_hi, has_lo = torch.isfinite(upper), torch.isfinite(lower)
+    hi = torch.where(has_hi, upper, 0.0)[None, :, None, None]
+    lo = torch.where(has_lo, lower, 0.0)[None, :, None, None]
+    over = torch.relu(hi_env - hi - eps_tol) * has_hi[None, :, None, None]
+    under = torch.relu(lo - lo_env - eps_tol) * has_lo[None, :, None, None]
+    return (over + under).sum(dim=(1, 2, 3))
+
+
+class SequenceNet(RegressorMixin, BaseEstimator):
+    """Approximate NMPC net: features (n, F) -> flattened OL coefficients (n, V*S*(M+1)).
+
+    loss: "mse" or "resafe". gamma: weight of L_RESAFE (paper: 1). eps_tol:
+    violation tolerance in the variables' units. layout, lower, upper: the
+    spline layout and per-variable bounds; required for "resafe", and they set
+    the sequence length (one LSTM step per variable and section). Training is
+    seeded and deterministic on CPU; the epoch with the lowest validation loss is kept.
+    """
+
+    def __init__(
+        self,
+        loss: str = "mse",
+        gamma: float = 1.0,
+        eps_tol: float = 0.0,
+        layout: SplineLayout | None = None,
+        lower=None,
+        upper=None,
+        hidden: tuple[int, int] = (256, 128),
+        lstm_units: int = 64,
+        epochs: int = 200,
+        batch_size: int = 256,
+        learning_rate: float = 1e-3,
+        random_state: int = 0,
+    ):
+        self.loss = loss
+        self.gamma = gamma
+        self.eps_tol = eps_tol
+        self.layout = layout
+        self.lower = lower
+        self.upper = upper
+        self.hidden = hidden
+        self.lstm_units = lstm_units
+        self.epochs = epochs
+        self.batch_size = batch_size
+        self.learning_rate = learning_rate
+        self.random_state = random_state
+
+    # -- structure ------------------------------------------------------------
+    def _steps(self, n_out: int) -> int:
+        if self.layout is None:
+            return 1
+        m1 = self.layout.order + 1
+        if n_out % m1:
+            raise ValueError(f"{n_out} outputs do not split into series of order+1 = {m1}")
+        return n_out // m1
+
+    def _build(self, n_in: int, n_out: int) -> _SequenceNet:
+        steps = self._steps(n_out)
+        return _SequenceNet(n_in, tuple(self.hidden), self.lstm_units, steps, n_out // steps)
+
+    def _penalty_terms(self, n_out: int):
+        if self.loss == "mse":
+            return None
+        if self.loss != "resafe":
+            raise ValueError(f"loss must be 'mse' or 'resafe', got {self.loss!r}")
+        if self.layout is None or self.lower is None or self.upper is None:
+            raise ValueError("loss='resafe' needs layout, lower and upper (bounds per variable)")
+        lower = torch.as_tensor(np.asarray(self.lower, dtype=float), dtype=torch.float32)
+        upper = torch.as_tensor(np.asarray(self.upper, dtype=float), dtype=torch.float32)
+        shape = (len(lower), self.layout.n_sections, self.layout.order + 1)
+        if int(np.prod(shape)) != n_out:
+            raise ValueError(f"{n_out} outputs do not match {len(lower)} bounded variables")
+        hull = torch.as_tensor(np.array(hull_matrices(self.layout)), dtype=torch.float32)
+        scale = torch.as_tensor(self.y_norm_.scale_, dtype=torch.float32)
+        center = torch.as_tensor(self.y_norm_.center_, dtype=torch.float32)
+        return hull, lower, upper, scale, center, shape
+
+    def _loss(self, pred: torch.Tensor, target: torch.Tensor, terms) -> tuple[torch.Tensor, ...]:
+        mse = ((pred - target) ** 2).mean()
+        if terms is None:
+            return mse, mse, torch.zeros(())
+        hull, lower, upper, scale, center, shape = terms
+        coefs = (pred * scale + center).reshape(len(pred), *shape)
+        pen = resafe_penalty_torch(coefs, hull, lower, upper, self.eps_tol).mean()
+        return mse + self.gamma * pen, mse, pen
+
+    # -- estimator contract -----------------------------------------------------
+    def fit(
+        self,
+        X,
+        Y,
+        X_val=None,
+        Y_val=None,
+        progress: Callable[[int, int, float], None] | None = None,
+    ) -> SequenceNet:
+        """Train for `epochs`; progress(epoch, epochs, validation or training loss) if given."""
+        Y = np.asarray(Y, dtype=float)
+        self.x_norm_ = Normalizer().fit(X)
+        self.y_norm_ = Normalizer().fit(Y)
+        xt = torch.as_tensor(self.x_norm_.transform(X), dtype=torch.float32)
+        yt = torch.as_tensor(self.y_norm_.transform(Y), dtype=torch.float32)
+        has_val = X_val is not None and len(X_val) > 0
+        if has_val:
+            xv = torch.as_tensor(self.x_norm_.transform(X_val), dtype=torch.float32)
+            yv = torch.as_tensor(self.y_norm_.transform(Y_val), dtype=torch.float32)
+        terms = self._penalty_terms(Y.shape[1])
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.random_state)
+            net = self._build(xt.shape[1], yt.shape[1])
+            gen = torch.Generator().manual_seed(self.random_state)
+            opt = torch.optim.Adam(net.parameters(), lr=self.learning_rate)
+            best, best_state, history = np.inf, None, []
+            for epoch in range(self.epochs):
+                net.train()
+                for idx in torch.randperm(len(xt), generator=gen).split(self.batch_size):
+                    opt.zero_grad()
+                    total, _, _ = self._loss(net(xt[idx]), yt[idx], terms)
+                    total.backward()
+                    opt.step()
+                net.eval()
+                with torch.no_grad():
+                    xs, ys = (xv, yv) if has_val else (xt, yt)
+                    total, mse, pen = (float(v) for v in self._loss(net(xs), ys, terms))
+                history.append((total, mse, pen))
+                if total < best:
+                    best = total
+                    best_state = {k: v.clone() for k, v in net.state_dict().items()}
+                if progress is not None:
+                    progress(epoch + 1, self.epochs, total)
+        net.load_state_dict(best_state)
+        net.eval()
+        self.net_ = net
+        self.history_ = np.array(history)  # per epoch: total loss, MSE, L_RESAFE
+        self.n_features_in_ = xt.shape[1]
+        self.n_outputs_ = yt.shape[1]
+        return self
+
+    def predict_normalized(self, X) -> np.ndarray:
+        """Outputs in the normalized [-1, 1] space of the training data, (n, O)."""
+        xt = torch.as_tensor(self.x_norm_.transform(X), dtype=torch.float32)
+        with torch.no_grad():
+            return self.net_(xt).double().numpy()
+
+    def predict(self, X) -> np.ndarray:
+        return self.y_norm_.inverse_transform(self.predict_normalized(X))
