@@ -1,0 +1,304 @@
+"""Race tracks: a closed centerline path with left and right widths.
+
+Track files use the layout of the public race-track databases (for example
+TUM's racetrack-database): one centerline point per row,
+`x_m, y_m, w_tr_right_m, w_tr_left_m`, distances in m, optionally a header line
+starting with `#`. The track is implicitly closed: the last point lies near
+the first and the centerline runs on from the last point back to the first.
+Closed means the gap between last and first point is at most
+CLOSURE_SPACINGS times the median spacing of the points (a public file's gap
+is one ordinary spacing), or an explicit tolerance in m.
+
+A built-in track comes from a seed: straights and constant-radius corners joined
+by linear curvature ramps, one straight of about a kilometre, a few kilometres
+around, closed exactly and checked for self-intersection.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass
+from pathlib import Path as FilePath
+from typing import Any
+
+import numpy as np
+from scipy.optimize import linprog
+
+from exampc.path import Path, PathError
+
+COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m")
+MIN_POINTS = 10
+CLOSURE_SPACINGS = 3.0
+
+
+class TrackError(ValueError):
+    """A track file or track description that cannot be used; the message names the place."""
+
+
+@dataclass(frozen=True)
+class Track:
+    """A closed track.
+
+    name: where it came from (file name or `builtin-<seed>`). centerline: the
+    closed arc-length path (m). width_s: arc lengths (m) at which width_left and
+    width_right (m, distance from the centerline to each edge) are given;
+    between them the widths are linear in s and periodic.
+    """
+
+    name: str
+    centerline: Path
+    width_s: np.ndarray
+    width_left: np.ndarray
+    width_right: np.ndarray
+
+    @property
+    def length(self) -> float:
+        """Lap length along the centerline (m)."""
+        return self.centerline.length
+
+    def left(self, s) -> np.ndarray:
+        """Distance from the centerline to the left edge at arc length s (m)."""
+        return np.interp(s, self.width_s, self.width_left, period=self.length)
+
+    def right(self, s) -> np.ndarray:
+        """Distance from the centerline to the right edge at arc length s (m)."""
+        return np.interp(s, self.width_s, self.width_right, period=self.length)
+
+    def min_widths(self, s0, s1, samples: int = 8) -> tuple[np.ndarray, np.ndarray]:
+        """Smallest left and right widths (m) over each arc-length interval [s0, s1] (m)."""
+        frac = np.linspace(0.0, 1.0, samples + 1)
+        s0, s1 = np.asarray(s0, dtype=float), np.asarray(s1, dtype=float)
+        ss = s0[..., None] + (s1 - s0)[..., None] * frac
+        return self.left(ss).min(axis=-1), self.right(ss).min(axis=-1)
+
+    def edges(self, step: float = 5.0) -> dict[str, np.ndarray]:
+        """Centerline and edges sampled every `step` m: s, x, y, left_x/y, right_x/y."""
+        s = np.linspace(0.0, self.length, max(int(self.length / step), 10) + 1)
+        x, y = self.centerline.position(s)
+        lx, ly = self.centerline.from_frenet(s, self.left(s))
+        rx, ry = self.centerline.from_frenet(s, -self.right(s))
+        return {"s": s, "x": x, "y": y, "left_x": lx, "left_y": ly, "right_x": rx, "right_y": ry}
+
+    def to_meta(self, step: float = 10.0) -> dict[str, Any]:
+        """JSON-able drawing of the track for log metadata (m, rounded to cm)."""
+        edges = self.edges(step)
+        return {
+            "name": self.name,
+            "length": round(self.length, 3),
+            **{k: np.round(v, 2).tolist() for k, v in edges.items()},
+        }
+
+    def to_csv(self, step: float = 5.0) -> str:
+        """The track in the public file layout, one row every `step` m."""
+        e = self.edges(step)
+        n = len(e["s"]) - 1  # the last sample repeats the first
+        rows = np.column_stack([e["x"], e["y"], self.right(e["s"]), self.left(e["s"])])[:n]
+        out = io.StringIO()
+        out.write("# " + ",".join(COLUMNS) + "\n")
+        np.savetxt(out, rows, delimiter=",", fmt="%.4f")
+        return out.getvalue()
+
+
+def from_points(
+    name: str,
+    x: np.ndarray,
+    y: np.ndarray,
+    width_right: np.ndarray,
+    width_left: np.ndarray,
+    smoothing: float = 0.1,
+) -> Track:
+    """A track through centerline points (m) with widths (m) at each point.
+
+    smoothing: allowed RMS distance of the smoothed centerline from the points (m).
+    """
+    try:
+        centerline = Path.from_points(x, y, closed=True, smoothing=smoothing)
+    except PathError as err:
+        raise TrackError(f"{name}: {err}") from err
+    # Arc length of each given point: project it, starting from its chord-length guess.
+    chord = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
+    guess = chord / (chord[-1] + np.hypot(x[0] - x[-1], y[0] - y[-1])) * centerline.length
+    s, _, _ = centerline.to_frenet(x, y, 0.0, s_guess=guess)
+    order = np.argsort(s)
+    return Track(
+        name=name,
+        centerline=centerline,
+        width_s=s[order],
+        width_left=np.asarray(width_left, dtype=float)[order],
+        width_right=np.asarray(width_right, dtype=float)[order],
+    )
+
+
+def _parse_rows(name: str, text: str) -> tuple[np.ndarray, np.ndarray]:
+    """Numeric table and file line numbers (1-based) of the data rows."""
+    rows, lines = [], []
+    for lineno, cells in enumerate(csv.reader(io.StringIO(text)), start=1):
+        if not cells or all(not c.strip() for c in cells) or cells[0].lstrip().startswith("#"):
+            continue
+        if len(cells) != len(COLUMNS):
+            raise TrackError(
+                f"{name}, row {lineno}: {len(cells)} columns, expected {len(COLUMNS)} "
+                f"({', '.join(COLUMNS)})"
+            )
+        values = []
+        for col, cell in zip(COLUMNS, cells, strict=True):
+            try:
+                value = float(cell)
+            except ValueError:
+                value = np.nan
+            if not np.isfinite(value):
+                raise TrackError(
+                    f"{name}, row {lineno}, column {col}: {cell.strip()!r} is not a finite number"
+                )
+            values.append(value)
+        rows.append(values)
+        lines.append(lineno)
+    return np.array(rows, dtype=float).reshape(-1, len(COLUMNS)), np.array(lines)
+
+
+def parse_track(
+    name: str,
+    text: str,
+    smoothing: float = 0.1,
+    closure_tolerance: float | None = None,
+) -> Track:
+    """A track from the text of a file in the public layout (see the module docstring).
+
+    closure_tolerance: largest allowed gap between last and first point (m); by
+    default CLOSURE_SPACINGS times the median point spacing.
+    """
+    table, lines = _parse_rows(name, text)
+    if len(table) < MIN_POINTS:
+        raise TrackError(
+            f"{name}: {len(table)} centerline points, a track needs at least {MIN_POINTS}"
+        )
+    for j in (2, 3):
+        bad = np.flatnonzero(table[:, j] < 0.0)
+        if bad.size:
+            i = bad[0]
+            raise TrackError(
+                f"{name}, row {lines[i]}, column {COLUMNS[j]}: width {table[i, j]} m is negative"
+            )
+    x, y = table[:, 0], table[:, 1]
+    steps = np.hypot(np.diff(x), np.diff(y))
+    repeated = np.flatnonzero(steps < 1e-6)
+    if repeated.size:
+        i = repeated[0]
+        raise TrackError(f"{name}, rows {lines[i]} and {lines[i + 1]}: the same point twice")
+    gap = float(np.hypot(x[-1] - x[0], y[-1] - y[0]))
+    tolerance = (
+        CLOSURE_SPACINGS * np.median(steps) if closure_tolerance is None else closure_tolerance
+    )
+    if gap > tolerance:
+        raise TrackError(
+            f"{name}: not closed, the last point (row {lines[-1]}) is {gap:.1f} m from the first "
+            f"(row {lines[0]}); allowed {tolerance:.1f} m"
+        )
+    if gap < 1e-6:  # the first point repeated at the end
+        table = table[:-1]
+    return from_points(name, *table.T, smoothing=smoothing)
+
+
+def load_track(file, smoothing: float = 0.1, closure_tolerance: float | None = None) -> Track:
+    """A track from a CSV file in the public layout (see the module docstring)."""
+    file = FilePath(file)
+    try:
+        text = file.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise TrackError(f"{file}: cannot read the track file ({err})") from err
+    return parse_track(str(file), text, smoothing=smoothing, closure_tolerance=closure_tolerance)
+
+
+# -- built-in track --------------------------------------------------------------
+LONG_STRAIGHT = 1100.0  # m, enough to pass 300 km/h out of a fast corner
+BUILTIN_WIDTH = 6.0  # m each side of the centerline
+_STEP = 1.0  # m between samples of the generated centerline
+
+
+def _corner(radius: float, angle: float) -> list[tuple[float, float, float]]:
+    """Curvature segments (length m, kappa start, kappa end 1/m) of one corner."""
+    kappa = np.sign(angle) / radius
+    ramp = min(0.3 * radius * abs(angle), 60.0)  # a clothoid entry and exit
+    arc = radius * abs(angle) - ramp  # the two half-ramps turn by ramp * kappa together
+    return [(ramp, 0.0, kappa), (arc, kappa, kappa), (ramp, kappa, 0.0)]
+
+
+def _integrate(segments: list[tuple[float, float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Centerline points (m) about _STEP apart along curvature segments, from (0, 0) heading +x."""
+    ds, kappa = [], []
+    for length, k0, k1 in segments:
+        n = max(int(np.ceil(length / _STEP)), 1)
+        ds.append(np.full(n, length / n))
+        kappa.append(np.linspace(k0, k1, n + 1))
+    # Trapezoids integrate the piecewise-linear curvature exactly: the turns add up to 2 pi.
+    turn = np.concatenate([0.5 * (k[:-1] + k[1:]) * d for k, d in zip(kappa, ds, strict=True)])
+    heading = np.concatenate([[0.0], np.cumsum(turn)])
+    ds = np.concatenate(ds)
+    mid = heading[:-1] + 0.5 * np.diff(heading)
+    x = np.concatenate([[0.0], np.cumsum(np.cos(mid) * ds)])
+    y = np.concatenate([[0.0], np.cumsum(np.sin(mid) * ds)])
+    return x, y
+
+
+def _self_clearance(x: np.ndarray, y: np.ndarray, skip: float) -> float:
+    """Closest approach (m) of centerline points more than `skip` m apart along it."""
+    sub = slice(None, None, 5)
+    px, py = x[sub], y[sub]
+    s = np.arange(len(x))[sub] * _STEP
+    lap = len(x) * _STEP
+    along = np.abs(s[:, None] - s[None, :])
+    along = np.minimum(along, lap - along)
+    dist = np.hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
+    return float(np.min(np.where(along > skip, dist, np.inf)))
+
+
+def builtin_track(seed: int = 0, corners: int = 10, attempts: int = 200) -> Track:
+    """A closed circuit of about 3.5 to 5 km generated from `seed` (widths BUILTIN_WIDTH m).
+
+    Corners of radius 25 to 250 m and mostly left-handed, so the sum of turns
+    is one full turn; straights of 60 to 400 m between them, the first one
+    LONG_STRAIGHT m. The straights are lengthened as little as possible to close the loop.
+    """
+    rng = np.random.default_rng(seed)
+    for _ in range(attempts):
+        angles = rng.uniform(np.radians(30.0), np.radians(150.0), corners)
+        angles[rng.random(corners) < 0.25] *= -1.0
+        left = angles > 0
+        angles[left] *= (2 * np.pi - angles[~left].sum()) / angles[left].sum()
+        if not left.any() or np.max(np.abs(angles)) > np.radians(175.0):
+            continue
+        radii = np.exp(rng.uniform(np.log(25.0), np.log(200.0), corners))
+        straights = rng.uniform(50.0, 300.0, corners)
+        straights[0] = LONG_STRAIGHT
+        # Direction of each straight: straight i follows corners 0..i-1.
+        headings = np.concatenate([[0.0], np.cumsum(angles)[:-1]])
+        segments = []
+        for length, radius, angle in zip(straights, radii, angles, strict=True):
+            segments += [(length, 0.0, 0.0), *_corner(radius, angle)]
+        x, y = _integrate(segments)
+        gap = np.array([x[-1] - x[0], y[-1] - y[0]])
+        # Close the loop with the least added straight length (straights only grow).
+        directions = np.vstack([np.cos(headings), np.sin(headings)])
+        closure = linprog(np.ones(corners), A_eq=directions, b_eq=-gap, bounds=(0.0, None))
+        if closure.status != 0:
+            continue
+        straights += closure.x
+        segments = []
+        for length, radius, angle in zip(straights, radii, angles, strict=True):
+            segments += [(length, 0.0, 0.0), *_corner(radius, angle)]
+        x, y = _integrate(segments)
+        length = float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+        if not 3500.0 <= length <= 5000.0 or straights[0] > 1.5 * LONG_STRAIGHT:
+            continue
+        if _self_clearance(x[:-1], y[:-1], skip=150.0) < 4.0 * BUILTIN_WIDTH:
+            continue
+        keep = slice(0, len(x) - 1, 5)  # every 5 m, like a public track file
+        width = np.full(len(x[keep]), BUILTIN_WIDTH)
+        return from_points(f"builtin-{seed}", x[keep], y[keep], width, width, smoothing=0.0)
+    raise TrackError(f"no valid built-in track for seed {seed} in {attempts} attempts")
+
+
+def track_from_arg(arg: str, seed: int = 0) -> Track:
+    """`builtin` (generated from `seed`) or the path of a track file."""
+    return builtin_track(seed) if arg == "builtin" else load_track(arg)

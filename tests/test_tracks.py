@@ -1,0 +1,135 @@
+"""Track files in the public layout, their errors, and the built-in track."""
+
+import numpy as np
+import pytest
+
+from exampc.tracks import (
+    BUILTIN_WIDTH,
+    LONG_STRAIGHT,
+    TrackError,
+    builtin_track,
+    load_track,
+    track_from_arg,
+)
+
+
+def oval_rows(n: int = 60, radius: float = 80.0, straight: float = 200.0) -> np.ndarray:
+    """A stadium oval as public-format rows x, y, w_right, w_left (m), counter-clockwise."""
+    perimeter = 2 * straight + 2 * np.pi * radius
+    s = np.linspace(0.0, perimeter, n, endpoint=False)
+    x, y = np.empty(n), np.empty(n)
+    for i, si in enumerate(s):
+        if si < straight:
+            x[i], y[i] = si, -radius
+        elif si < straight + np.pi * radius:
+            a = (si - straight) / radius - np.pi / 2
+            x[i], y[i] = straight + radius * np.cos(a), radius * np.sin(a)
+        elif si < 2 * straight + np.pi * radius:
+            x[i], y[i] = straight - (si - straight - np.pi * radius), radius
+        else:
+            a = (si - 2 * straight - np.pi * radius) / radius + np.pi / 2
+            x[i], y[i] = radius * np.cos(a), radius * np.sin(a)
+    w_right = 5.0 + np.sin(s / perimeter * 2 * np.pi)
+    return np.column_stack([x, y, w_right, np.full(n, 4.0)])
+
+
+def write(tmp_path, rows, header="# x_m,y_m,w_tr_right_m,w_tr_left_m", name="track.csv"):
+    lines = ([header] if header else []) + [",".join(str(v) for v in r) for r in rows]
+    f = tmp_path / name
+    f.write_text("\n".join(lines) + "\n")
+    return f
+
+
+def test_public_file_loads(tmp_path):
+    rows = oval_rows()
+    track = load_track(write(tmp_path, rows))
+    assert track.centerline.closed
+    assert track.length == pytest.approx(2 * 200.0 + 2 * np.pi * 80.0, rel=2e-3)
+    s, w, _ = track.centerline.to_frenet(rows[:, 0], rows[:, 1])
+    assert np.max(np.abs(w)) < 0.5  # the smoothed centerline stays near the points
+    np.testing.assert_allclose(track.right(s), rows[:, 2], atol=1e-6)
+    np.testing.assert_allclose(track.left(s), 4.0)
+    # Curvature is continuous and near 1/80 on the bends, near 0 on the straights.
+    kappa = track.centerline.curvature(np.linspace(0.0, track.length, 5000))
+    assert np.max(np.abs(np.diff(kappa))) < 2e-3
+    # (The spline overshoots a little where the stadium's curvature jumps.)
+    assert np.median(kappa[kappa > 0.006]) == pytest.approx(1 / 80.0, rel=0.05)
+    assert np.median(np.abs(kappa[kappa < 0.006])) < 1e-3
+
+
+def test_header_optional_and_repeated_first_point(tmp_path):
+    rows = oval_rows()
+    plain = load_track(write(tmp_path, rows, header=None))
+    repeated = load_track(write(tmp_path, np.vstack([rows, rows[:1]]), name="again.csv"))
+    assert repeated.length == pytest.approx(plain.length, rel=1e-6)
+
+
+def bad(rows, row: int, col: int, value):
+    cells = [[str(v) for v in r] for r in rows]
+    cells[row][col] = value
+    return cells
+
+
+@pytest.mark.parametrize(
+    "mutate, match",
+    [
+        (lambda r: r[:6], r"track.csv: 6 centerline points, a track needs at least 10"),
+        (
+            lambda r: r[:40],
+            r"track.csv: not closed, the last point \(row 41\) is .* m from the first",
+        ),
+        (lambda r: bad(r, 9, 3, "-1.5"), r"track.csv, row 11, column w_tr_left_m: width -1.5 m"),
+        (lambda r: bad(r, 4, 1, "abc"), r"track.csv, row 6, column y_m: 'abc' is not a finite"),
+        (lambda r: bad(r, 4, 0, "nan"), r"track.csv, row 6, column x_m: 'nan' is not a finite"),
+        (lambda r: [*r[:3], r[3][:3], *r[4:]], r"track.csv, row 5: 3 columns, expected 4"),
+        (lambda r: [*r[:5], r[4], *r[5:]], r"track.csv, rows 6 and 7: the same point twice"),
+    ],
+)
+def test_malformed_files(tmp_path, mutate, match):
+    with pytest.raises(TrackError, match=match):
+        load_track(write(tmp_path, mutate(oval_rows())))
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(TrackError, match="cannot read the track file"):
+        load_track(tmp_path / "nope.csv")
+
+
+def test_explicit_closure_tolerance(tmp_path):
+    rows = oval_rows()[:-3]  # a gap of four spacings
+    f = write(tmp_path, rows)
+    with pytest.raises(TrackError, match="not closed"):
+        load_track(f)
+    assert load_track(f, closure_tolerance=60.0).centerline.closed
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_builtin_track(seed):
+    track = builtin_track(seed)
+    assert track.name == f"builtin-{seed}"
+    assert 3500.0 <= track.length <= 5000.0
+    s = np.arange(0.0, track.length, 1.0)
+    kappa = track.centerline.curvature(s)
+    # The first LONG_STRAIGHT m are straight; corners of varied radius follow.
+    assert np.max(np.abs(kappa[s < LONG_STRAIGHT - 10.0])) < 1e-3
+    radii = 1.0 / np.abs(kappa[np.abs(kappa) > 1e-3])
+    assert radii.min() < 60.0 and np.percentile(radii, 90) > 100.0
+    # Not self-intersecting: edges of parts far apart along the track stay apart.
+    e = track.edges(step=5.0)
+    pts = np.column_stack([e["x"], e["y"]])[:-1]
+    along = np.abs(e["s"][:-1, None] - e["s"][None, :-1])
+    along = np.minimum(along, track.length - along)
+    dist = np.linalg.norm(pts[:, None] - pts[None, :], axis=-1)
+    assert np.min(dist[along > 150.0]) > 2 * BUILTIN_WIDTH
+    np.testing.assert_allclose(track.left(s), BUILTIN_WIDTH)
+
+
+def test_builtin_is_deterministic_and_round_trips(tmp_path):
+    a, b = builtin_track(5), builtin_track(5)
+    np.testing.assert_array_equal(a.edges()["x"], b.edges()["x"])
+    assert builtin_track(6).length != a.length
+    f = tmp_path / "builtin.csv"
+    f.write_text(a.to_csv())
+    again = track_from_arg(str(f))
+    assert again.length == pytest.approx(a.length, rel=1e-3)
+    assert track_from_arg("builtin", seed=5).length == a.length
