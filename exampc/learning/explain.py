@@ -1,0 +1,106 @@
+"""SHAP explanations of forests (approximate NMPC per coefficient, KPI monitor per KPI).
+
+Values are in the outputs' physical units: TreeExplainer runs on the forest's
+normalized space and the affine output map is applied to values and base
+values, so base value + sum of SHAP values = prediction still holds.
+One TreeExplainer is cached per model; a per-instance request is one fast call.
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+import shap
+
+from exampc.learning.forest import Forest
+
+_EXPLAINERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+class ExplainError(ValueError):
+    """A model or output that cannot be explained."""
+
+
+def tree_explainer(model: Forest) -> shap.TreeExplainer:
+    """The cached TreeExplainer of a fitted Forest."""
+    if not isinstance(model, Forest) or not hasattr(model, "forest_"):
+        raise ExplainError(f"SHAP TreeExplainer needs a fitted Forest, got {type(model).__name__}")
+    explainer = _EXPLAINERS.get(model)
+    if explainer is None:
+        explainer = shap.TreeExplainer(model.forest_)
+        _EXPLAINERS[model] = explainer
+    return explainer
+
+
+@dataclass(frozen=True)
+class Explanation:
+    """SHAP values of instances (n, F, O), base values (O,), features (n, F), predictions (n, O)."""
+
+    values: np.ndarray
+    base_values: np.ndarray
+    data: np.ndarray
+    prediction: np.ndarray
+    feature_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+
+    def output_index(self, output: str | int) -> int:
+        if isinstance(output, int):
+            return output
+        try:
+            return self.output_names.index(output)
+        except ValueError:
+            raise ExplainError(f"no output {output!r}; outputs are {self.output_names}") from None
+
+    def mean_abs(self) -> np.ndarray:
+        """Global importance: mean |SHAP| per feature and output, (F, O)."""
+        return np.abs(self.values).mean(axis=0)
+
+    def importance(self, output: str | int) -> list[tuple[str, float]]:
+        """Features ranked by mean |SHAP| for one output, most important first."""
+        col = self.mean_abs()[:, self.output_index(output)]
+        order = np.argsort(-col)
+        return [(self.feature_names[i], float(col[i])) for i in order]
+
+    def share(self, output: str | int) -> dict[str, float]:
+        """Each feature's fraction of the total mean |SHAP| of one output (sums to 1)."""
+        col = self.mean_abs()[:, self.output_index(output)]
+        frac = col / col.sum() if col.sum() > 0 else np.zeros_like(col)
+        return {f: float(v) for f, v in zip(self.feature_names, frac, strict=True)}
+
+    def beeswarm(self, output: str | int) -> dict[str, np.ndarray]:
+        """The values behind a beeswarm of one output: SHAP (n, F) and feature values (n, F)."""
+        return {"shap": self.values[:, :, self.output_index(output)], "feature": self.data}
+
+    def additivity_error(self) -> float:
+        """Largest |base value + sum of SHAP - prediction| over instances and outputs."""
+        total = self.base_values[None, :] + self.values.sum(axis=1)
+        return float(np.max(np.abs(total - self.prediction)))
+
+
+def explain(
+    model: Forest, X, feature_names=None, output_names=None, max_instances: int | None = None
+) -> Explanation:
+    """SHAP values of a fitted Forest on instances X (n, F) for every output.
+
+    max_instances: explain an evenly spaced subset of at most this many rows
+    (enough for a global ranking and a beeswarm).
+    """
+    X = np.asarray(X, dtype=float).reshape(-1, model.n_features_in_)
+    if max_instances is not None and len(X) > max_instances:
+        X = X[np.linspace(0, len(X) - 1, max_instances).astype(int)]
+    explainer = tree_explainer(model)
+    raw = np.asarray(explainer.shap_values(model.x_norm_.transform(X), check_additivity=False))
+    raw = raw.reshape(len(X), model.n_features_in_, model.n_outputs_)
+    scale, center = model.y_norm_.scale_, model.y_norm_.center_
+    base = np.asarray(explainer.expected_value, dtype=float).reshape(model.n_outputs_)
+    n_out = model.n_outputs_
+    return Explanation(
+        values=raw * scale[None, None, :],
+        base_values=base * scale + center,
+        data=X,
+        prediction=model.predict(X).reshape(len(X), n_out),
+        feature_names=tuple(feature_names or (f"x{i}" for i in range(X.shape[1]))),
+        output_names=tuple(output_names or (f"y{j}" for j in range(n_out))),
+    )
