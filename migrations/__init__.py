@@ -1,0 +1,1 @@
+"""Alembic revisions of the store; run them with `store.migrate.upgrade(url)`."""

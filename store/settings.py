@@ -1,0 +1,38 @@
+"""Settings of the service, from EXAMPC_* environment variables (or a .env file).
+
+One class for the whole service: the API and dashboard add their fields here.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """data_dir: where the embedded SQLite file lives. database_url: SQLAlchemy URL
+    (default `sqlite:///<data_dir>/exampc.db`). dask_address: scheduler of an
+    existing Dask cluster (default: a local cluster sized to the machine).
+    heartbeat_s / stale_after_s: a worker's heartbeat period and the silence (s)
+    after which another worker takes its job over. poll_s: idle worker's wait (s).
+    """
+
+    model_config = SettingsConfigDict(env_prefix="EXAMPC_", env_file=".env", extra="ignore")
+
+    data_dir: Path = Path("data")
+    database_url: str | None = None
+    dask_address: str | None = None
+    heartbeat_s: float = 2.0
+    stale_after_s: float = 15.0
+    poll_s: float = 1.0
+
+    @property
+    def url(self) -> str:
+        """The database URL in force."""
+        return self.database_url or f"sqlite:///{self.data_dir / 'exampc.db'}"
+
+
+def get_settings() -> Settings:
+    """Settings read afresh from the environment."""
+    return Settings()
