@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from pydantic import SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -16,6 +17,12 @@ class Settings(BaseSettings):
     existing Dask cluster (default: a local cluster sized to the machine).
     heartbeat_s / stale_after_s: a worker's heartbeat period and the silence (s)
     after which another worker takes its job over. poll_s: idle worker's wait (s).
+
+    REST API: api_host / api_port: where `exampc api` binds (loopback by default).
+    api_token: the bearer token that writes (uploads, simulations, training,
+    cancel) need; with none set, writes are refused. api_private_reads: reads
+    need the token too. upload_max_bytes: largest log file an upload may carry.
+    model_cache_size: trained models kept loaded in the API process.
     """
 
     model_config = SettingsConfigDict(env_prefix="EXAMPC_", env_file=".env", extra="ignore")
@@ -26,6 +33,12 @@ class Settings(BaseSettings):
     heartbeat_s: float = 2.0
     stale_after_s: float = 15.0
     poll_s: float = 1.0
+    api_host: str = "127.0.0.1"
+    api_port: int = 8000
+    api_token: SecretStr | None = None
+    api_private_reads: bool = False
+    upload_max_bytes: int = 64 * 1024 * 1024
+    model_cache_size: int = 32
 
     @property
     def url(self) -> str:
