@@ -87,10 +87,10 @@ def explain(
     max_instances: explain an evenly spaced subset of at most this many rows
     (enough for a global ranking and a beeswarm).
     """
+    explainer = tree_explainer(model)
     X = np.asarray(X, dtype=float).reshape(-1, model.n_features_in_)
     if max_instances is not None and len(X) > max_instances:
         X = X[np.linspace(0, len(X) - 1, max_instances).astype(int)]
-    explainer = tree_explainer(model)
     raw = np.asarray(explainer.shap_values(model.x_norm_.transform(X), check_additivity=False))
     raw = raw.reshape(len(X), model.n_features_in_, model.n_outputs_)
     scale, center = model.y_norm_.scale_, model.y_norm_.center_

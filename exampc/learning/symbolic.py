@@ -114,11 +114,22 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         limit = max(self.tolerance, 1.5 * best)
         self.formula_ = next(f for f in self.pareto_ if f.loss / var <= limit)
         self.feature_names_ = names
-        self.function_ = sympy.lambdify(
-            [sympy.Symbol(n) for n in names], self.formula_.expression, "numpy"
-        )
+        self.function_ = self._lambdify()
         self.n_features_in_ = X.shape[1]
         return self
+
+    def _lambdify(self):
+        symbols = [sympy.Symbol(n) for n in self.feature_names_]
+        return sympy.lambdify(symbols, self.formula_.expression, "numpy")
+
+    def __getstate__(self):
+        # the compiled formula is rebuilt from the sympy expression on unpickling
+        return {k: v for k, v in self.__dict__.items() if k != "function_"}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        if "formula_" in state:
+            self.function_ = self._lambdify()
 
     def _front_operon(self, X, y, names) -> list[Formula]:
         from pyoperon.sklearn import SymbolicRegressor as Operon

@@ -1,0 +1,154 @@
+"""Learning on SYNTHETIC logs (tests/fixtures_learning.py): known functions, checked recovery."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from fixtures_learning import LAYOUT, synthetic_log, synthetic_plans
+
+from exampc.hull import hull_matrices, resafe_penalty
+from exampc.learning.dataset import DatasetError, Normalizer, from_log, split_by_run
+from exampc.learning.forest import Forest
+from exampc.learning.metrics import kpi_metrics, trajectory_metrics
+from exampc.learning.monitor import DomainIndicator, lookahead_features
+from exampc.learning.net import SequenceNet, resafe_penalty_torch
+
+
+@pytest.fixture(scope="module")
+def log():
+    return synthetic_log()
+
+
+@pytest.fixture(scope="module")
+def split(log):
+    return split_by_run(from_log(log), seed=0)
+
+
+@pytest.fixture(scope="module")
+def y_norm(split):
+    return Normalizer().fit(split.train.Y)
+
+
+def test_split_is_by_run_and_near_64_16_20(log, split):
+    parts = [set(np.unique(p.run)) for p in (split.train, split.validation, split.test)]
+    assert not (parts[0] & parts[1]) and not (parts[0] & parts[2]) and not (parts[1] & parts[2])
+    assert sum(len(p) for p in parts) == len(np.unique(log.run))
+    n = len(log)
+    assert [len(split.train), len(split.validation), len(split.test)] == pytest.approx(
+        [0.64 * n, 0.16 * n, 0.20 * n], abs=0.04 * n
+    )
+
+
+def test_split_needs_three_runs(log):
+    data = from_log(log)
+    with pytest.raises(DatasetError, match="at least 3 runs"):
+        split_by_run(data.subset(data.run < 2))
+
+
+def test_normalizer_maps_training_columns_onto_minus_one_one(split):
+    z = Normalizer().fit_transform(split.train.X)
+    assert np.allclose(z.min(axis=0), -1) and np.allclose(z.max(axis=0), 1)
+    norm = Normalizer().fit(split.train.Y)
+    assert np.allclose(norm.inverse_transform(norm.transform(split.test.Y)), split.test.Y)
+
+
+def test_kpi_dataset_names_its_outputs(log):
+    data = from_log(log, target="kpi")
+    assert data.output_names == ("kpi_cost", "kpi_solve_time", "kpi_sqp_iter")
+    with pytest.raises(DatasetError, match="kpi_energy"):
+        from_log(log, target="kpi", kpis=["energy"])
+
+
+def test_forest_beats_the_mean_by_a_wide_margin_on_test_runs(split, y_norm):
+    forest = Forest().fit(split.train.X, split.train.Y)
+    mean = np.tile(split.train.Y.mean(axis=0), (len(split.test), 1))
+    ours = trajectory_metrics(split.test, forest.predict(split.test.X), y_norm)
+    base = trajectory_metrics(split.test, mean, y_norm)
+    assert ours.coef_mse < 0.25 * base.coef_mse
+    assert all(ours.rmse[v] < 0.5 * base.rmse[v] for v in ours.rmse)
+    assert ours.nmpc_violating == 0  # the synthetic controller's own plans keep the bounds
+
+
+def test_forest_size_is_bounded(split):
+    small = Forest(max_depth=4).fit(split.train.X, split.train.Y)
+    assert small.n_nodes_ <= 20 * (2**5 - 1)
+
+
+def test_forest_kpi_monitor_is_accurate_on_test_runs(log):
+    s = split_by_run(from_log(log, target="kpi"), seed=0)
+    monitor = Forest().fit(s.train.X, s.train.Y)
+    result = kpi_metrics(s.test, monitor.predict(s.test.X), Normalizer().fit(s.train.Y))
+    assert max(result.normalized_mse.values()) < 0.02
+
+
+def test_torch_resafe_penalty_equals_the_hull_definition():
+    rng = np.random.default_rng(3)
+    coefs = rng.normal(0, 1, (7, 2, LAYOUT.n_sections, LAYOUT.order + 1))
+    lower, upper = np.array([-0.5, -np.inf]), np.array([0.5, 1.0])
+    want = resafe_penalty(LAYOUT, coefs, lower, upper, eps_tol=0.01)
+    got = resafe_penalty_torch(
+        torch.as_tensor(coefs),
+        torch.as_tensor(np.array(hull_matrices(LAYOUT))),
+        torch.as_tensor(lower),
+        torch.as_tensor(upper),
+        0.01,
+    )
+    assert np.allclose(got.numpy(), want)
+
+
+@pytest.fixture(scope="module")
+def nets(split):
+    lo, hi = split.train.bound_arrays()
+    out = {}
+    for loss in ("mse", "resafe"):
+        net = SequenceNet(loss=loss, layout=LAYOUT, lower=lo, upper=hi, epochs=60)
+        out[loss] = net.fit(split.train.X, split.train.Y, split.validation.X, split.validation.Y)
+    return out
+
+
+def test_resafe_net_violates_on_fewer_test_instances_than_mse_net(split, y_norm, nets):
+    mse = trajectory_metrics(split.test, nets["mse"].predict(split.test.X), y_norm)
+    resafe = trajectory_metrics(split.test, nets["resafe"].predict(split.test.X), y_norm)
+    assert mse.violating > 0
+    assert resafe.violating < 0.5 * mse.violating
+    assert resafe.violation_max < mse.violation_max
+    mean = np.tile(split.train.Y.mean(axis=0), (len(split.test), 1))
+    assert resafe.coef_mse < 0.25 * trajectory_metrics(split.test, mean, y_norm).coef_mse
+
+
+def test_net_training_is_seeded_and_deterministic(split):
+    kw = dict(layout=LAYOUT, epochs=3, random_state=7)
+    a = SequenceNet(**kw).fit(split.train.X, split.train.Y).predict(split.test.X)
+    b = SequenceNet(**kw).fit(split.train.X, split.train.Y).predict(split.test.X)
+    c = SequenceNet(**{**kw, "random_state": 8}).fit(split.train.X, split.train.Y)
+    assert np.array_equal(a, b)
+    assert not np.allclose(a, c.predict(split.test.X))
+
+
+def test_resafe_loss_needs_bounds(split):
+    with pytest.raises(ValueError, match="needs layout, lower and upper"):
+        SequenceNet(loss="resafe", layout=LAYOUT, epochs=1).fit(split.train.X, split.train.Y)
+
+
+def test_domain_indicator_flags_far_instances_and_keeps_test_runs(split):
+    ind = DomainIndicator().fit(split.train.X, groups=split.train.run)
+    assert ind.predict(split.test.X).mean() > 0.8
+    far = split.test.X[:5] + 10 * (split.train.X.max(axis=0) - split.train.X.min(axis=0))
+    check = ind.check(far)
+    assert not check.in_domain.any() and check.out_of_range.all() and (check.ratio > 1).all()
+
+
+def test_lookahead_features_follow_the_plan_and_hold_the_rest(split):
+    X = split.test.X[:4]
+    plans = synthetic_plans(X)
+    times = np.array([0.5, 2.0])
+    feature_map = {"input_vx": ("vx", 1.0), "input_refv_error": ("vx", -1.0)}
+    ahead = lookahead_features(
+        X, plans, LAYOUT, ("vx", "delta"), split.test.feature_names, feature_map, times
+    )
+    vref = np.clip(X[:, 0] + X[:, 1], 0, 6)
+    vx_at = X[:, 0, None] + (vref - X[:, 0])[:, None] * times[None, :] / LAYOUT.horizon
+    assert np.allclose(ahead[:, :, 0], vx_at)
+    assert np.allclose(ahead[:, :, 0] + ahead[:, :, 1], (X[:, 0] + X[:, 1])[:, None])
+    assert np.array_equal(ahead[:, :, 2:], np.repeat(X[:, None, 2:], 2, axis=1))
