@@ -1,0 +1,584 @@
+"""Pure figure functions: plain data in, a `plotly.graph_objects.Figure` out.
+
+No I/O and no Dash here, so every figure is unit-tested without a browser.
+Times are in s, solve times in s (shown in ms where said), positions in m.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+import plotly.graph_objects as go
+from plotly.subplots import make_subplots
+
+MEASURED = "#1f4e79"
+FORECAST = "#e07b00"
+BUDGET = "#c0392b"
+OUT_OF_DOMAIN = "#7f7f7f"
+PLAN_COLORS = ("#1f4e79", "#e07b00", "#2e8b57", "#8e44ad")
+TEMPLATE = "plotly_white"
+
+
+def _base(title: str, height: int = 360) -> go.Figure:
+    fig = go.Figure()
+    fig.update_layout(
+        template=TEMPLATE,
+        title={"text": title, "x": 0.01},
+        height=height,
+        margin={"l": 60, "r": 20, "t": 50, "b": 45},
+        legend={"orientation": "h", "y": -0.18},
+    )
+    return fig
+
+
+def message_figure(text: str, title: str = "") -> go.Figure:
+    """A figure that says why there is nothing to draw (instead of a blank graph)."""
+    fig = _base(title, height=260)
+    fig.add_annotation(
+        text=text, x=0.5, y=0.5, xref="paper", yref="paper", showarrow=False, font={"size": 15}
+    )
+    fig.update_xaxes(visible=False)
+    fig.update_yaxes(visible=False)
+    return fig
+
+
+# -- live monitor ------------------------------------------------------------
+def predicted_peaks(values, budget: float | None) -> np.ndarray:
+    """Where forecasts exceed the budget (bool mask); nothing is a peak without a budget."""
+    values = np.asarray(values, dtype=float)
+    if budget is None:
+        return np.zeros(values.shape, dtype=bool)
+    return values > budget
+
+
+def kpi_timeseries(
+    t,
+    measured,
+    forecast=None,
+    *,
+    kpi: str,
+    unit: str = "",
+    scale: float = 1.0,
+    budget: float | None = None,
+    in_domain=None,
+    lookahead_t=None,
+    lookahead=None,
+    instance_ids=None,
+) -> go.Figure:
+    """A KPI of one run against its monitor's forecasts.
+
+    t: (n,) s; measured, forecast: (n,) KPI values, each forecast made from the
+    features before that solve. scale: display factor (1000 shows s as ms).
+    budget: a budget line in the KPI's units; forecasts and lookahead points above
+    it are flagged as predicted peaks. in_domain: (n,) bool, False marks a
+    forecast outside the training domain. lookahead_t, lookahead: forecasts of
+    the coming seconds (absolute times, s). instance_ids: (n,) ids carried as
+    customdata so a click names the instance.
+    """
+    t = np.asarray(t, dtype=float)
+    measured = np.asarray(measured, dtype=float) * scale
+    ids = None if instance_ids is None else np.asarray(instance_ids)
+    label = f"{kpi} ({unit})" if unit else kpi
+    fig = _base(label)
+    fig.add_scatter(
+        x=t,
+        y=measured,
+        mode="lines+markers",
+        marker={"size": 4},
+        line={"color": MEASURED, "width": 1.5},
+        name="measured",
+        customdata=ids,
+        hovertemplate="t=%{x:.2f} s<br>measured %{y:.4g}<extra></extra>",
+    )
+    budget_shown = None if budget is None else budget * scale
+    if forecast is not None:
+        forecast = np.asarray(forecast, dtype=float)
+        fig.add_scatter(
+            x=t,
+            y=forecast * scale,
+            mode="lines",
+            line={"color": FORECAST, "width": 1.5, "dash": "dash"},
+            name="forecast (before the solve)",
+            customdata=ids,
+            hovertemplate="t=%{x:.2f} s<br>forecast %{y:.4g}<extra></extra>",
+        )
+        peaks = predicted_peaks(forecast, budget)
+        if peaks.any():
+            fig.add_scatter(
+                x=t[peaks],
+                y=forecast[peaks] * scale,
+                mode="markers",
+                marker={"symbol": "triangle-up", "size": 10, "color": BUDGET},
+                name="predicted peak",
+                customdata=None if ids is None else ids[peaks],
+            )
+        if in_domain is not None:
+            outside = ~np.asarray(in_domain, dtype=bool)
+            if outside.any():
+                fig.add_scatter(
+                    x=t[outside],
+                    y=forecast[outside] * scale,
+                    mode="markers",
+                    marker={"symbol": "x", "size": 8, "color": OUT_OF_DOMAIN},
+                    name="outside training domain",
+                    customdata=None if ids is None else ids[outside],
+                )
+    if lookahead is not None and lookahead_t is not None and len(lookahead):
+        ahead_t = np.asarray(lookahead_t, dtype=float)
+        ahead = np.asarray(lookahead, dtype=float)
+        fig.add_scatter(
+            x=ahead_t,
+            y=ahead * scale,
+            mode="lines+markers",
+            marker={"size": 5},
+            line={"color": FORECAST, "dash": "dot"},
+            name="lookahead forecast",
+        )
+        peaks = predicted_peaks(ahead, budget)
+        if peaks.any():
+            fig.add_scatter(
+                x=ahead_t[peaks],
+                y=ahead[peaks] * scale,
+                mode="markers",
+                marker={"symbol": "triangle-up", "size": 12, "color": BUDGET},
+                name="peak ahead",
+            )
+    if budget_shown is not None:
+        fig.add_hline(
+            y=budget_shown,
+            line={"color": BUDGET, "dash": "dash", "width": 1},
+            annotation_text=f"budget {budget_shown:.4g} {unit}",
+            annotation_position="top left",
+        )
+    fig.update_xaxes(title_text="t (s)")
+    fig.update_yaxes(title_text=label)
+    fig.update_layout(clickmode="event", hovermode="closest")
+    return fig
+
+
+# -- approximate NMPC --------------------------------------------------------
+def _hull_band(region_t: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[list, list]:
+    """Closed rectangles, one per hull region, separated by None (for fill='toself')."""
+    xs: list = []
+    ys: list = []
+    for (t0, t1), a, b in zip(region_t.reshape(-1, 2), lo.ravel(), hi.ravel(), strict=True):
+        xs += [t0, t1, t1, t0, t0, None]
+        ys += [a, a, b, b, a, None]
+    return xs, ys
+
+
+def ol_trajectories(
+    t,
+    variables: Sequence[str],
+    plans: Mapping[str, np.ndarray],
+    *,
+    region_t=None,
+    envelopes: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    bounds: Mapping[str, tuple[float, float]] | None = None,
+    columns: int = 2,
+) -> go.Figure:
+    """Decoded open-loop plans of several sources (NMPC, approximations), a panel per variable.
+
+    t: (L,) horizon times (s). plans: source -> (V, L) decoded trajectories.
+    region_t: (S, K, 2) start and end (s) of each hull region. envelopes:
+    source -> (lower, upper), each (V, S, K), shaded per region. bounds:
+    variable -> (lower, upper), drawn where finite.
+    """
+    t = np.asarray(t, dtype=float)
+    rows = -(-len(variables) // columns)
+    fig = make_subplots(
+        rows=rows, cols=columns, subplot_titles=list(variables), vertical_spacing=0.12 / rows
+    )
+    envelopes = envelopes or {}
+    bounds = bounds or {}
+    for k, (source, values) in enumerate(plans.items()):
+        color = PLAN_COLORS[k % len(PLAN_COLORS)]
+        values = np.asarray(values, dtype=float)
+        env = envelopes.get(source)
+        for v in range(len(variables)):
+            row, col = v // columns + 1, v % columns + 1
+            if env is not None and region_t is not None:
+                xs, ys = _hull_band(np.asarray(region_t), env[0][v], env[1][v])
+                fig.add_scatter(
+                    x=xs,
+                    y=ys,
+                    fill="toself",
+                    mode="lines",
+                    line={"width": 0},
+                    fillcolor=color,
+                    opacity=0.18,
+                    name=f"{source} hull",
+                    legendgroup=f"{source} hull",
+                    showlegend=v == 0,
+                    hoverinfo="skip",
+                    row=row,
+                    col=col,
+                )
+            fig.add_scatter(
+                x=t,
+                y=values[v],
+                mode="lines",
+                line={"color": color, "width": 2, "dash": "solid" if k == 0 else "dash"},
+                name=source,
+                legendgroup=source,
+                showlegend=v == 0,
+                row=row,
+                col=col,
+            )
+    for v, name in enumerate(variables):
+        row, col = v // columns + 1, v % columns + 1
+        for edge in bounds.get(name, ()):
+            if edge is not None and np.isfinite(edge):
+                fig.add_hline(
+                    y=float(edge),
+                    line={"color": BUDGET, "dash": "dot", "width": 1},
+                    row=row,
+                    col=col,
+                )
+    fig.update_layout(
+        template=TEMPLATE,
+        height=max(300, 230 * rows),
+        margin={"l": 50, "r": 20, "t": 40, "b": 40},
+        legend={"orientation": "h", "y": -0.08},
+    )
+    fig.update_xaxes(title_text="t (s)", row=rows)
+    return fig
+
+
+def approximation_comparison(metrics: Mapping[str, Mapping[str, float]]) -> go.Figure:
+    """MSE vs RESAFE (or any approximations): violating instances and coefficient error.
+
+    metrics: model label -> {"violating": count, "instances": count, "coef_mse": float}.
+    """
+    names = list(metrics)
+    fig = make_subplots(
+        rows=1,
+        cols=2,
+        subplot_titles=("instances leaving a bound (continuous time)", "coefficient MSE"),
+    )
+    violating = [float(metrics[n].get("violating", np.nan)) for n in names]
+    total = [metrics[n].get("instances") for n in names]
+    text = [
+        f"{int(v)} of {int(n)}" if n and np.isfinite(v) else f"{v:g}"
+        for v, n in zip(violating, total, strict=True)
+    ]
+    colors = [PLAN_COLORS[(i + 1) % len(PLAN_COLORS)] for i in range(len(names))]
+    fig.add_bar(
+        x=names, y=violating, text=text, marker_color=colors, showlegend=False, row=1, col=1
+    )
+    mse = [float(metrics[n].get("coef_mse", np.nan)) for n in names]
+    fig.add_bar(
+        x=names,
+        y=mse,
+        text=[f"{m:.3g}" for m in mse],
+        marker_color=colors,
+        showlegend=False,
+        row=1,
+        col=2,
+    )
+    fig.update_layout(template=TEMPLATE, height=330, margin={"l": 50, "r": 20, "t": 50, "b": 40})
+    return fig
+
+
+# -- SHAP --------------------------------------------------------------------
+def _short(name: str) -> str:
+    return name.removeprefix("input_")
+
+
+def shap_waterfall(
+    feature_names: Sequence[str],
+    shap_values,
+    base_value: float,
+    feature_values,
+    *,
+    output: str,
+    max_display: int = 10,
+) -> go.Figure:
+    """How each feature moved one instance's prediction from the base value (SHAP waterfall).
+
+    shap_values, feature_values: (F,). The largest |SHAP| are shown, the rest
+    summed as one bar; the last bar is the prediction = base + sum of SHAP.
+    """
+    shap_values = np.asarray(shap_values, dtype=float)
+    feature_values = np.asarray(feature_values, dtype=float)
+    order = np.argsort(-np.abs(shap_values))
+    shown, rest = order[:max_display], order[max_display:]
+    labels = [f"{_short(feature_names[i])} = {feature_values[i]:.3g}" for i in shown]
+    deltas = list(shap_values[shown])
+    if len(rest):
+        labels.append(f"{len(rest)} other features")
+        deltas.append(float(shap_values[rest].sum()))
+    prediction = base_value + float(shap_values.sum())
+    # Plotly draws the first category at the bottom; the largest effect goes on top.
+    fig = _base(f"{output}: why this forecast", height=max(300, 34 * (len(labels) + 2)))
+    fig.add_trace(
+        go.Waterfall(
+            orientation="h",
+            y=["base value", *labels, "prediction"][::-1],
+            x=[base_value, *deltas, prediction][::-1],
+            measure=["absolute", *["relative"] * len(deltas), "total"][::-1],
+            base=0,
+            text=[f"{base_value:.4g}", *[f"{d:+.3g}" for d in deltas], f"{prediction:.4g}"][::-1],
+            textposition="outside",
+            increasing={"marker": {"color": BUDGET}},
+            decreasing={"marker": {"color": "#2471a3"}},
+            totals={"marker": {"color": MEASURED}},
+            connector={"line": {"color": "#bbbbbb"}},
+        )
+    )
+    fig.update_layout(showlegend=False, margin={"l": 170, "r": 40, "t": 50, "b": 40})
+    fig.update_xaxes(title_text=output)
+    return fig
+
+
+def _jitter(values: np.ndarray, width: float = 0.35, bins: int = 40) -> np.ndarray:
+    """Vertical offsets that spread points where they are dense (a beeswarm's swarm)."""
+    if len(values) < 2 or np.ptp(values) == 0:
+        return np.zeros(len(values))
+    edges = np.linspace(values.min(), values.max(), bins + 1)
+    cell = np.clip(np.searchsorted(edges, values, side="right") - 1, 0, bins - 1)
+    offsets = np.zeros(len(values))
+    for c in np.unique(cell):
+        idx = np.flatnonzero(cell == c)
+        # alternate above and below the axis, growing outwards: 0, +1, -1, +2, -2, ...
+        rank = np.arange(len(idx))
+        side = np.where(rank % 2 == 0, 1.0, -1.0) * ((rank + 1) // 2)
+        offsets[idx] = side / max(1, len(idx)) * width
+    return offsets
+
+
+def shap_beeswarm(
+    feature_names: Sequence[str],
+    shap_values,
+    feature_values,
+    *,
+    output: str,
+    max_display: int = 12,
+) -> go.Figure:
+    """SHAP summary of one output: a row per feature (most important on top), colored by value.
+
+    shap_values, feature_values: (n, F). Colors run from low (blue) to high (red)
+    feature value, scaled per feature.
+    """
+    shap_values = np.asarray(shap_values, dtype=float)
+    feature_values = np.asarray(feature_values, dtype=float)
+    importance = np.abs(shap_values).mean(axis=0)
+    order = np.argsort(-importance)[:max_display]
+    fig = _base(f"{output}: SHAP summary", height=max(300, 34 * len(order) + 110))
+    xs, ys, colors, texts = [], [], [], []
+    for rank, j in enumerate(order[::-1]):
+        col = feature_values[:, j]
+        span = np.ptp(col)
+        scaled = (col - col.min()) / span if span > 0 else np.full(len(col), 0.5)
+        xs.append(shap_values[:, j])
+        ys.append(rank + _jitter(shap_values[:, j]))
+        colors.append(scaled)
+        texts.append([f"{_short(feature_names[j])} = {v:.3g}" for v in col])
+    fig.add_scatter(
+        x=np.concatenate(xs) if xs else [],
+        y=np.concatenate(ys) if ys else [],
+        mode="markers",
+        marker={
+            "size": 5,
+            "color": np.concatenate(colors) if colors else [],
+            "colorscale": "RdBu_r",
+            "cmin": 0,
+            "cmax": 1,
+            "colorbar": {
+                "title": {"text": "feature value"},
+                "tickvals": [0, 1],
+                "ticktext": ["low", "high"],
+                "len": 0.6,
+            },
+        },
+        text=np.concatenate(texts) if texts else [],
+        hovertemplate="%{text}<br>SHAP %{x:.3g}<extra></extra>",
+        showlegend=False,
+    )
+    fig.add_vline(x=0, line={"color": "#999999", "width": 1})
+    fig.update_yaxes(
+        tickvals=list(range(len(order))),
+        ticktext=[_short(feature_names[j]) for j in order[::-1]],
+        zeroline=False,
+    )
+    fig.update_xaxes(title_text=f"SHAP value (effect on {output})")
+    fig.update_layout(margin={"l": 140, "r": 20, "t": 50, "b": 45})
+    return fig
+
+
+def shap_dependence(
+    feature: str, feature_values, shap_values, *, output: str, color=None, color_name: str = ""
+) -> go.Figure:
+    """SHAP value of one feature against its value (n,), optionally colored by another feature."""
+    marker: dict = {"size": 5, "color": MEASURED}
+    if color is not None:
+        marker = {
+            "size": 5,
+            "color": np.asarray(color, dtype=float),
+            "colorscale": "RdBu_r",
+            "colorbar": {"title": {"text": _short(color_name)}, "len": 0.6},
+        }
+    fig = _base(f"{output}: dependence on {_short(feature)}")
+    fig.add_scatter(
+        x=np.asarray(feature_values, dtype=float),
+        y=np.asarray(shap_values, dtype=float),
+        mode="markers",
+        marker=marker,
+        showlegend=False,
+    )
+    fig.add_hline(y=0, line={"color": "#999999", "width": 1})
+    fig.update_xaxes(title_text=_short(feature))
+    fig.update_yaxes(title_text=f"SHAP value for {output}")
+    return fig
+
+
+# -- formulas ----------------------------------------------------------------
+def pareto_front(complexity, loss, *, kpi: str, chosen: int | None = None) -> go.Figure:
+    """Loss against complexity of a KPI's formulas; chosen: index of the formula in use."""
+    complexity = np.asarray(complexity, dtype=float)
+    loss = np.asarray(loss, dtype=float)
+    order = np.argsort(complexity)
+    fig = _base(f"{kpi}: Pareto front of formulas")
+    fig.add_scatter(
+        x=complexity[order],
+        y=loss[order],
+        mode="lines+markers",
+        line={"shape": "hv", "color": MEASURED},
+        name="formulas",
+        hovertemplate="complexity %{x}<br>loss %{y:.3g}<extra></extra>",
+    )
+    if chosen is not None:
+        fig.add_scatter(
+            x=[complexity[chosen]],
+            y=[loss[chosen]],
+            mode="markers",
+            marker={"size": 14, "color": FORECAST, "symbol": "star"},
+            name="chosen",
+        )
+    positive = loss[np.isfinite(loss)]
+    fig.update_yaxes(
+        title_text="loss (MSE)", type="log" if positive.size and positive.min() > 0 else "linear"
+    )
+    fig.update_xaxes(title_text="complexity (tree nodes)")
+    return fig
+
+
+def operating_region(
+    axes: Mapping[str, Sequence[float]], kpi_values, within, *, kpi: str, budget: float
+) -> go.Figure:
+    """Where a KPI formula stays within budget over one or two features (others held).
+
+    axes: feature -> grid (1-d); kpi_values, within: (len(a0),) or (len(a0), len(a1)),
+    the first feature along axis 0.
+    """
+    names = list(axes)
+    kpi_values = np.asarray(kpi_values, dtype=float)
+    within = np.asarray(within, dtype=bool)
+    fig = _base(f"{kpi} within budget {budget:.4g}", height=420)
+    if len(names) == 1:
+        x = np.asarray(axes[names[0]], dtype=float)
+        fig.add_scatter(x=x, y=kpi_values, mode="lines", line={"color": MEASURED}, name=kpi)
+        fig.add_scatter(
+            x=x[within],
+            y=kpi_values[within],
+            mode="markers",
+            marker={"color": "#2e8b57", "size": 5},
+            name="within budget",
+        )
+        fig.add_hline(y=budget, line={"color": BUDGET, "dash": "dash"})
+        fig.update_xaxes(title_text=_short(names[0]))
+        fig.update_yaxes(title_text=kpi)
+        return fig
+    x = np.asarray(axes[names[0]], dtype=float)
+    y = np.asarray(axes[names[1]], dtype=float)
+    # heatmap z is (rows = y, columns = x): transpose the (x, y) grid
+    fig.add_heatmap(
+        x=x,
+        y=y,
+        z=kpi_values.T,
+        colorscale="Viridis",
+        colorbar={"title": {"text": kpi}},
+        name=kpi,
+    )
+    fig.add_contour(
+        x=x,
+        y=y,
+        z=within.T.astype(float),
+        contours={"start": 0.5, "end": 0.5, "size": 1, "coloring": "none"},
+        line={"color": "white", "width": 3},
+        showscale=False,
+        name="budget boundary",
+    )
+    fig.update_xaxes(title_text=_short(names[0]))
+    fig.update_yaxes(title_text=_short(names[1]))
+    return fig
+
+
+# -- vehicle -----------------------------------------------------------------
+def _car_outline(x: float, y: float, psi: float, length: float, width: float):
+    corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1], [1, 1]]) * [length / 2, width / 2]
+    c, s = np.cos(psi), np.sin(psi)
+    rotated = corners @ np.array([[c, s], [-s, c]])
+    return rotated[:, 0] + x, rotated[:, 1] + y
+
+
+def vehicle_on_path(
+    path: Mapping[str, Sequence[float]] | None,
+    pose: tuple[float, float, float],
+    *,
+    trace_x=None,
+    trace_y=None,
+    obstacles: Sequence[Mapping[str, float]] = (),
+    length: float = 4.5,
+    width: float = 1.9,
+    title: str = "vehicle at this instant",
+) -> go.Figure:
+    """The vehicle (x, y in m, heading psi in rad) on its reference path or race track.
+
+    path: {"x", "y"} centerline, plus "left_x/left_y/right_x/right_y" edges for a
+    track. trace_x/trace_y: the path driven so far. obstacles: {"x", "y", "r"} (m).
+    """
+    fig = _base(title, height=420)
+    if path:
+        for edge in ("left", "right"):
+            if f"{edge}_x" in path:
+                fig.add_scatter(
+                    x=path[f"{edge}_x"],
+                    y=path[f"{edge}_y"],
+                    mode="lines",
+                    line={"color": "#555555", "width": 1},
+                    name="track edge",
+                    legendgroup="edge",
+                    showlegend=edge == "left",
+                )
+        fig.add_scatter(
+            x=path["x"],
+            y=path["y"],
+            mode="lines",
+            line={"color": "#999999", "dash": "dash", "width": 1},
+            name="reference path",
+        )
+    if trace_x is not None and len(trace_x):
+        fig.add_scatter(
+            x=trace_x, y=trace_y, mode="lines", line={"color": FORECAST, "width": 2}, name="driven"
+        )
+    for ob in obstacles:
+        r = float(ob.get("r", 0.5))
+        fig.add_shape(
+            type="circle",
+            x0=ob["x"] - r,
+            x1=ob["x"] + r,
+            y0=ob["y"] - r,
+            y1=ob["y"] + r,
+            line={"color": BUDGET},
+            fillcolor="rgba(192,57,43,0.25)",
+        )
+    x, y, psi = (float(v) for v in pose)
+    cx, cy = _car_outline(x, y, psi, length, width)
+    fig.add_scatter(
+        x=cx, y=cy, fill="toself", mode="lines", line={"color": MEASURED}, name="vehicle"
+    )
+    fig.update_yaxes(scaleanchor="x", scaleratio=1, title_text="y (m)")
+    fig.update_xaxes(title_text="x (m)")
+    return fig

@@ -1,0 +1,196 @@
+"""The dashboard's pure figure functions, without a browser.
+
+Inputs are small arrays made here (the spline and hull ones come from the real
+core functions), and the assertions read back what a person would see.
+"""
+
+import numpy as np
+import pytest
+
+from dashboard import figures
+from exampc.hull import envelope, region_times
+from exampc.spline import SplineLayout, decode
+
+
+def _trace(fig, name):
+    found = [tr for tr in fig.data if tr.name == name]
+    assert found, f"no trace {name!r}; traces are {[tr.name for tr in fig.data]}"
+    return found[0]
+
+
+def test_kpi_timeseries_flags_peaks_out_of_domain_and_budget():
+    t = np.arange(10) * 0.1
+    measured = np.linspace(0.01, 0.02, 10)
+    forecast = np.array([0.01, 0.012, 0.031, 0.011, 0.013, 0.04, 0.012, 0.01, 0.01, 0.011])
+    in_domain = np.ones(10, dtype=bool)
+    in_domain[[3, 7]] = False
+    fig = figures.kpi_timeseries(
+        t,
+        measured,
+        forecast,
+        kpi="solve time",
+        unit="ms",
+        scale=1000.0,
+        budget=0.03,
+        in_domain=in_domain,
+        lookahead_t=[1.1, 1.5, 2.0],
+        lookahead=[0.02, 0.035, 0.01],
+        instance_ids=np.arange(100, 110),
+    )
+    np.testing.assert_allclose(_trace(fig, "measured").y, measured * 1000)
+    np.testing.assert_allclose(_trace(fig, "forecast (before the solve)").y, forecast * 1000)
+    peaks = _trace(fig, "predicted peak")
+    np.testing.assert_allclose(peaks.x, [0.2, 0.5])
+    assert list(peaks.customdata) == [102, 105]
+    np.testing.assert_allclose(_trace(fig, "outside training domain").x, [0.3, 0.7])
+    np.testing.assert_allclose(_trace(fig, "peak ahead").x, [1.5])
+    assert list(_trace(fig, "measured").customdata) == list(range(100, 110))
+    lines = [s for s in fig.layout.shapes if s.type == "line"]
+    assert [s.y0 for s in lines] == [pytest.approx(30.0)]
+
+
+def test_kpi_timeseries_without_forecasts_draws_only_the_measurement():
+    fig = figures.kpi_timeseries([0.0, 0.1], [1.0, 2.0], kpi="cost")
+    assert [tr.name for tr in fig.data] == ["measured"]
+    assert not fig.layout.shapes
+
+
+def test_predicted_peaks_need_a_budget():
+    assert not figures.predicted_peaks([1.0, 5.0], None).any()
+    assert list(figures.predicted_peaks([1.0, 5.0], 2.0)) == [False, True]
+
+
+def test_ol_trajectories_shade_each_hull_region_around_the_decoded_plan():
+    layout = SplineLayout(horizon=3.0, sections=3, order=4, regions=2)
+    rng = np.random.default_rng(0)
+    coefs = rng.normal(size=(2, 3, 5))  # two variables
+    t = np.linspace(0, 3.0, 61)
+    plan = decode(layout, coefs, t)
+    lo, hi = envelope(layout, coefs)
+    fig = figures.ol_trajectories(
+        t,
+        ["vx", "delta"],
+        {"NMPC": plan, "forest": plan + 0.1},
+        region_t=region_times(layout),
+        envelopes={"NMPC": (lo, hi)},
+        bounds={"delta": (-0.5, 0.5), "vx": (0.0, np.inf)},
+    )
+    hulls = [tr for tr in fig.data if tr.name == "NMPC hull"]
+    assert len(hulls) == 2  # one band per variable, only the NMPC's given
+    # each variable's band: 3 sections x 2 regions rectangles, each 5 points + a gap
+    band_y = np.array([v for v in hulls[1].y if v is not None], dtype=float).reshape(6, 5)
+    np.testing.assert_allclose(band_y.min(axis=1), lo[1].ravel())
+    np.testing.assert_allclose(band_y.max(axis=1), hi[1].ravel())
+    # the hull encloses the decoded plan on every region (the property the shading shows)
+    times = region_times(layout).reshape(-1, 2)
+    for (t0, t1), a, b in zip(times, lo[1].ravel(), hi[1].ravel(), strict=True):
+        inside = (t >= t0) & (t <= t1)
+        assert np.all(plan[1, inside] >= a - 1e-9) and np.all(plan[1, inside] <= b + 1e-9)
+    bound_lines = sorted(s.y0 for s in fig.layout.shapes if s.type == "line")
+    assert bound_lines == [-0.5, 0.0, 0.5]  # infinite bounds are not drawn
+    plans = [tr for tr in fig.data if tr.name in ("NMPC", "forest")]
+    assert len(plans) == 4
+
+
+def test_waterfall_adds_up_to_the_prediction():
+    shap_values = np.array([0.5, -0.2, 0.05, 0.01, -0.3])
+    names = [f"input_f{i}" for i in range(5)]
+    fig = figures.shap_waterfall(
+        names, shap_values, 1.0, np.arange(5.0), output="cost", max_display=3
+    )
+    wf = fig.data[0]
+    labels = list(wf.y)[::-1]  # drawn bottom-up
+    assert labels[0] == "base value" and labels[-1] == "prediction"
+    assert labels[1].startswith("f0 =") and labels[2].startswith("f4 =")
+    assert labels[4] == "2 other features"
+    deltas = list(wf.x)[::-1]
+    assert deltas[4] == pytest.approx(0.06)
+    assert deltas[-1] == pytest.approx(1.0 + shap_values.sum())
+    assert deltas[0] + sum(deltas[1:-1]) == pytest.approx(deltas[-1])
+
+
+def test_beeswarm_orders_features_by_mean_absolute_shap():
+    rng = np.random.default_rng(1)
+    X = rng.uniform(-1, 1, size=(200, 3))
+    S = X * np.array([0.1, 2.0, 0.5])
+    fig = figures.shap_beeswarm(["input_a", "input_b", "input_c"], S, X, output="cost")
+    assert list(fig.layout.yaxis.ticktext) == ["a", "c", "b"]  # bottom to top
+    pts = fig.data[0]
+    assert len(pts.x) == 600
+    # points of a feature stay on its row (jitter below half a row)
+    row_of_b = np.asarray(pts.y)[400:]
+    assert np.all(np.abs(row_of_b - 2) < 0.5)
+    # color follows the feature value within each row
+    colors = np.asarray(pts.marker.color)[400:]
+    assert np.corrcoef(colors, X[:, 1])[0, 1] > 0.99
+
+
+def test_dependence_plots_shap_against_value_with_color():
+    fig = figures.shap_dependence(
+        "input_vx", [1, 2, 3], [0.1, 0.2, 0.3], output="cost", color=[3, 2, 1], color_name="w"
+    )
+    assert list(fig.data[0].x) == [1, 2, 3]
+    assert list(fig.data[0].marker.color) == [3, 2, 1]
+
+
+def test_pareto_front_marks_the_chosen_formula_and_uses_log_loss():
+    fig = figures.pareto_front([5, 1, 3], [0.01, 1.0, 0.1], kpi="solve_time", chosen=2)
+    np.testing.assert_allclose(fig.data[0].x, [1, 3, 5])
+    assert list(_trace(fig, "chosen").x) == [3]
+    assert fig.layout.yaxis.type == "log"
+
+
+def test_operating_region_in_two_features_transposes_the_grid_for_the_heatmap():
+    a = np.linspace(0, 1, 4)
+    b = np.linspace(0, 2, 3)
+    kpi = a[:, None] + b[None, :]
+    fig = figures.operating_region(
+        {"input_vx": a, "input_w": b}, kpi, kpi <= 1.5, kpi="solve_time", budget=1.5
+    )
+    heat = fig.data[0]
+    assert np.asarray(heat.z).shape == (3, 4)
+    assert np.asarray(heat.z)[2, 3] == pytest.approx(a[3] + b[2])
+    assert fig.layout.xaxis.title.text == "vx"
+
+
+def test_operating_region_in_one_feature_marks_points_within_budget():
+    x = np.linspace(0, 1, 11)
+    fig = figures.operating_region({"input_vx": x}, x**2, x**2 <= 0.25, kpi="cost", budget=0.25)
+    np.testing.assert_allclose(_trace(fig, "within budget").x, x[:6])
+
+
+def test_vehicle_outline_is_rotated_to_its_heading_on_the_track():
+    track = {
+        "x": [0, 10, 10, 0],
+        "y": [0, 0, 10, 10],
+        "left_x": [1, 9],
+        "left_y": [1, 1],
+        "right_x": [-1, 11],
+        "right_y": [-1, -1],
+    }
+    fig = figures.vehicle_on_path(
+        track, (5.0, 2.0, np.pi / 2), trace_x=[0, 5], trace_y=[0, 2], obstacles=[{"x": 3, "y": 3}]
+    )
+    car = _trace(fig, "vehicle")
+    # heading north: the car's long side (4.5 m) lies along y
+    assert np.ptp(car.x) == pytest.approx(1.9) and np.ptp(car.y) == pytest.approx(4.5)
+    assert np.mean(car.x[:4]) == pytest.approx(5.0)
+    assert [tr.name for tr in fig.data].count("track edge") == 2
+    assert len(fig.layout.shapes) == 1
+
+
+def test_approximation_comparison_shows_counts_of_total():
+    fig = figures.approximation_comparison(
+        {
+            "net-mse": {"violating": 80, "instances": 400, "coef_mse": 0.01},
+            "net-resafe": {"violating": 6, "instances": 400, "coef_mse": 0.011},
+        }
+    )
+    assert list(fig.data[0].text) == ["80 of 400", "6 of 400"]
+    assert list(fig.data[1].x) == ["net-mse", "net-resafe"]
+
+
+def test_message_figure_says_why_it_is_empty():
+    fig = figures.message_figure("the API at http://x is down")
+    assert fig.layout.annotations[0].text == "the API at http://x is down"
+    assert not fig.data
