@@ -3,6 +3,7 @@
 import click
 
 from exampc.cli.embedding import embedding
+from exampc.cli.train import train_command
 
 
 @click.group()
@@ -12,3 +13,4 @@ def main() -> None:
 
 
 main.add_command(embedding)
+main.add_command(train_command)

@@ -1,0 +1,63 @@
+"""`exampc train`: fit an approximate NMPC or a KPI monitor on a log file, print test metrics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from exampc.ingest import LogError, read_log
+from exampc.learning.dataset import DatasetError
+from exampc.learning.serialize import dump_model
+from exampc.learning.train import ALGOS, TARGETS, TrainingError, train
+
+
+def _echo_metrics(title: str, metrics: dict) -> None:
+    click.echo(title)
+    for key, value in metrics.items():
+        if isinstance(value, dict):
+            inner = ", ".join(f"{k} {v:.4g}" for k, v in value.items())
+            click.echo(f"  {key}: {inner}")
+        elif isinstance(value, float):
+            click.echo(f"  {key}: {value:.4g}")
+        else:
+            click.echo(f"  {key}: {value}")
+
+
+@click.command("train")
+@click.argument("dataset", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--target", type=click.Choice(TARGETS), default="trajectory", show_default=True)
+@click.option("--algo", type=click.Choice(ALGOS), default="forest", show_default=True)
+@click.option("--kpi", "kpis", multiple=True, help="KPI (without kpi_) to learn; repeatable.")
+@click.option("--seed", default=0, show_default=True, help="Seed of the split and the model.")
+@click.option("--epochs", default=200, show_default=True, help="Training epochs of the nets.")
+@click.option("--trees", default=20, show_default=True, help="Trees of the forest.")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), help="Write the model.")
+def train_command(dataset, target, algo, kpis, seed, epochs, trees, out) -> None:
+    """Train on DATASET (a log file: Parquet, CSV or JSON lines) split 64/16/20 by run."""
+    try:
+        log = read_log(dataset)
+    except LogError as exc:
+        raise click.ClickException(str(exc)) from exc
+    click.echo(f"{dataset.name}: {len(log)} instances of {len(log.runs)} runs")
+    if algo == "symbolic" and not kpis:
+        kpis = ("cost",)
+    bar = click.progressbar(length=epochs, label=f"training {algo}") if "net" in algo else None
+
+    def progress(epoch, total, loss):
+        bar.update(1)
+
+    try:
+        if bar is None:
+            click.echo(f"training {algo} on the {target} ...")
+            result = train(log, target, algo, list(kpis) or None, seed, epochs, trees)
+        else:
+            with bar:
+                result = train(log, target, algo, list(kpis) or None, seed, epochs, trees, progress)
+    except (DatasetError, TrainingError) as exc:
+        raise click.ClickException(str(exc)) from exc
+    _echo_metrics(f"test runs ({algo}):", result.metrics)
+    _echo_metrics("test runs (predicting the training mean, for scale):", result.baseline)
+    if out is not None:
+        out.write_bytes(dump_model(result.model, result.metadata))
+        click.echo(f"model written to {out} ({out.stat().st_size} bytes)")
