@@ -141,7 +141,9 @@ def _read_table(data: bytes, filename: str, kind: str):
         # Every column read as text, so that a bad cell can be named rather than retyping it.
         header = next(csv.reader(io.StringIO(text)))
         types = dict.fromkeys(header, pa.string())
-        options = pacsv.ConvertOptions(column_types=types, strings_can_be_null=True)
+        options = pacsv.ConvertOptions(
+            column_types=types, strings_can_be_null=True, null_values=[""]
+        )
         return pacsv.read_csv(body, convert_options=options), {}
     except pa.ArrowInvalid as exc:
         if kind == "csv":
@@ -227,7 +229,7 @@ def _numeric(table, name: str, filename: str) -> np.ndarray:
     bad = ~np.isfinite(values)
     if bad.any():
         row = int(np.argmax(bad))
-        what = "is empty" if col[row].as_py() is None else f"holds {values[row]!r}"
+        what = "is empty" if col[row].as_py() is None else f"holds {float(values[row])!r}"
         raise LogError(filename, f"{what}; a finite number is needed", row + 1, name)
     return values
 

@@ -1,0 +1,109 @@
+"""Reading operational logs: formats, metadata sources, fitting of samples, refusals."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from fixtures_store import (
+    BAD_UPLOADS,
+    LAYOUT,
+    OL_STEP,
+    UPLOAD_LIMIT,
+    assert_same_log,
+    make_log,
+    sampled_frame,
+)
+
+from exampc.ingest import LogError, Overrides, read_log, read_log_bytes
+from exampc.spline import SplineLayout, decode
+
+META = {"layout": LAYOUT.to_dict(), "bounds": {"w": [-1.5, 1.5]}, "kind": "synthetic"}
+
+
+def test_parquet_round_trip_keeps_every_array_and_the_metadata(tmp_path):
+    log = make_log(n_runs=3, steps=25)
+    log.write_parquet(tmp_path / "log.parquet")
+    back = read_log(tmp_path / "log.parquet")
+    assert_same_log(log, back)
+    assert back.meta == {"kind": "synthetic"}
+
+
+def test_csv_with_sidecar_metadata_reads_the_same_log(tmp_path):
+    log = make_log(n_runs=2, steps=15)
+    log.to_frame().to_csv(tmp_path / "log.csv", index=False)
+    (tmp_path / "log.csv.json").write_text(json.dumps(META))
+    back = read_log(tmp_path / "log.csv")
+    np.testing.assert_allclose(back.coefs, log.coefs, rtol=1e-15, atol=1e-15)
+    np.testing.assert_array_equal(back.run, log.run)
+    assert back.bounds == log.bounds and back.layout == LAYOUT
+
+
+def test_options_override_the_sidecar_and_the_parquet_metadata(tmp_path):
+    log = make_log(n_runs=1, steps=10)
+    log.write_parquet(tmp_path / "log.parquet")
+    (tmp_path / "log.parquet.json").write_text(json.dumps({"bounds": {"w": [-3, 3]}}))
+    back = read_log(tmp_path / "log.parquet", Overrides(regions=4, bounds={"vx": (0.0, 6.0)}))
+    assert back.layout == SplineLayout(horizon=2.0, sections=2, order=3, regions=4)
+    assert back.bounds == {"vx": (0.0, 6.0)}
+
+
+def test_sampled_trajectories_are_fitted_into_the_stated_layout(tmp_path):
+    log = make_log(n_runs=2, steps=12)
+    sampled_frame(log).to_csv(tmp_path / "log.csv", index=False)
+    opts = Overrides(ol_step=OL_STEP, sections=2, order=3)
+    back = read_log(tmp_path / "log.csv", opts)
+    assert back.layout == LAYOUT  # horizon = 40 samples x 0.05 s
+    # The synthetic plans are cubic, so the fit recovers them to rounding.
+    np.testing.assert_allclose(back.coefs, log.coefs, atol=1e-9)
+    assert max(back.meta["fit_rms_max"].values()) < 1e-9
+    assert back.meta["ol_step"] == OL_STEP
+
+
+def test_sampled_trajectories_are_joined_continuously_with_default_layout(tmp_path):
+    log = make_log(n_runs=1, steps=5)
+    sampled_frame(log).to_csv(tmp_path / "log.csv", index=False)
+    back = read_log(tmp_path / "log.csv", Overrides(ol_step=OL_STEP))
+    assert (back.layout.n_sections, back.layout.order) == (3, 4)  # the stated defaults
+    joints = back.layout.section_times[1:-1]
+    left = decode(back.layout, back.coefs, joints - 1e-12)
+    right = decode(back.layout, back.coefs, joints + 1e-12)
+    np.testing.assert_allclose(left, right, atol=1e-9)
+
+
+def test_json_lines_and_a_log_without_run_column(tmp_path):
+    log = make_log(n_runs=1, steps=8)
+    log.to_frame().drop(columns=["run"]).to_json(
+        tmp_path / "log.jsonl", orient="records", lines=True, double_precision=15
+    )
+    back = read_log(tmp_path / "log.jsonl", Overrides(horizon=2.0, sections=2, order=3))
+    np.testing.assert_array_equal(back.run, np.zeros(8, dtype=int))
+    np.testing.assert_allclose(back.coefs, log.coefs, atol=1e-13)
+
+
+def test_text_run_ids_are_kept_and_time_restarts_per_run(tmp_path):
+    frame = make_log(n_runs=2, steps=6).to_frame()
+    frame["run"] = np.where(frame["run"] == 0, "morning", "evening")
+    frame.to_csv(tmp_path / "log.csv", index=False)
+    back = read_log(tmp_path / "log.csv", Overrides(horizon=2.0))
+    assert list(back.runs) == ["morning", "evening"]
+
+
+def test_bounds_must_name_a_variable_of_the_log(tmp_path):
+    make_log(n_runs=1, steps=5).write_parquet(tmp_path / "log.parquet")
+    with pytest.raises(LogError, match="bounds name 'speed', which is not one of"):
+        read_log(tmp_path / "log.parquet", Overrides(bounds={"speed": (0.0, 1.0)}))
+
+
+def test_bytes_upload_needs_a_known_suffix():
+    with pytest.raises(LogError, match=r"log.xlsx: unknown format"):
+        read_log_bytes(b"t,kpi_cost\n0,1\n", "log.xlsx")
+
+
+@pytest.mark.parametrize(("case", "write", "message"), BAD_UPLOADS, ids=[c[0] for c in BAD_UPLOADS])
+def test_bad_upload_is_refused_naming_file_row_and_column(tmp_path, case, write, message):
+    path = write(tmp_path)
+    with pytest.raises(LogError) as refused:
+        read_log(path, max_bytes=UPLOAD_LIMIT)
+    assert message in str(refused.value)
