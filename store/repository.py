@@ -8,14 +8,18 @@ same ClosedLoopLog (arrays are stored as float64, so exactly).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
+from exampc.ingest import Overrides, read_log
 from exampc.logformat import ClosedLoopLog
 from exampc.spline import SplineLayout
+from store.db import Store
 from store.models import Dataset, Instance, Run
+from store.settings import get_settings
 
 INSERT_CHUNK = 5000  # instances per INSERT batch
 
@@ -69,6 +73,23 @@ def _unblob(rows: list[bytes | None], width: int) -> np.ndarray:
 
 
 # -- writing -----------------------------------------------------------------
+def ingest_file(
+    store: Store,
+    path: str | Path,
+    overrides: Overrides | None = None,
+    name: str | None = None,
+    max_bytes: int | None = None,
+) -> int:
+    """Validate the log file at path whole, then store it as a dataset; returns its id.
+
+    A refused file raises exampc.ingest.LogError and leaves the store unchanged.
+    """
+    path = Path(path)
+    log = read_log(path, overrides, max_bytes or get_settings().max_upload_bytes)
+    with store.write() as session:
+        return add_dataset(session, log, name or path.stem, path.name)
+
+
 def create_dataset(session: Session, log: ClosedLoopLog, name: str, source: str) -> Dataset:
     """A new empty dataset shaped like log (its layout, variables, features, KPIs, bounds)."""
     schema = DatasetSchema.of(log)

@@ -3,6 +3,7 @@
 import click
 
 from exampc.cli.embedding import embedding
+from exampc.cli.store import campaign, ingest, worker
 from exampc.cli.train import train_command
 
 
@@ -14,3 +15,6 @@ def main() -> None:
 
 main.add_command(embedding)
 main.add_command(train_command)
+main.add_command(ingest)
+main.add_command(worker)
+main.add_command(campaign)

@@ -1,0 +1,114 @@
+"""`exampc worker`, `exampc ingest` and `exampc campaign`: the store-backed commands."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import click
+
+
+def _bound(text: str) -> tuple[str, tuple[float, float]]:
+    try:
+        var, span = text.split("=", 1)
+        lo, hi = span.split(":", 1)
+        return var.strip(), (float(lo), float(hi))
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not VAR=LO:HI (e.g. w=-1.5:1.5)") from None
+
+
+@click.command()
+@click.argument("file", type=click.Path(exists=True, dir_okay=False))
+@click.option("--ol-step", type=float, help="s between OL samples (default 0.02)")
+@click.option("--horizon", type=float, help="OL horizon T_H in s")
+@click.option("--sections", type=int, help="spline sections N_S (default 3)")
+@click.option("--order", type=int, help="Legendre order M (default 4)")
+@click.option("--regions", type=int, help="hull regions per section (default 2)")
+@click.option("--bound", "bounds", multiple=True, help="VAR=LO:HI, repeatable")
+@click.option("--name", help="dataset name (default: the file's stem)")
+def ingest(file, ol_step, horizon, sections, order, regions, bounds, name) -> None:
+    """Validate the operational log FILE and store it as a dataset; prints the dataset id."""
+    from exampc.ingest import LogError, Overrides
+    from store import open_store
+    from store.repository import ingest_file
+
+    overrides = Overrides(
+        ol_step=ol_step,
+        horizon=horizon,
+        sections=sections,
+        order=order,
+        regions=regions,
+        bounds=dict(_bound(b) for b in bounds) or None,
+    )
+    store = open_store()
+    try:
+        dataset_id = ingest_file(store, file, overrides, name)
+    except LogError as exc:
+        click.echo(f"refused: {exc}", err=True)
+        sys.exit(2)
+    finally:
+        store.close()
+    click.echo(dataset_id)
+
+
+@click.command()
+@click.option("--once", is_flag=True, help="exit when no job is waiting")
+@click.option("--dask-workers", type=int, help="local Dask worker processes (default: per core)")
+def worker(once: bool, dask_workers: int | None) -> None:
+    """Run durable jobs from the store (EXAMPC_DATABASE_URL), scenarios fanned out on Dask."""
+    import logging
+
+    from store import get_settings, open_store
+    from workers.worker import Worker
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    settings = get_settings()
+    Worker(open_store(settings.url), settings, dask_workers=dask_workers).run(once=once)
+
+
+def follow_job(job_id: int, poll_s: float = 0.5) -> str:
+    """Print a job's progress until it ends; returns its final status."""
+    from tqdm import tqdm
+
+    from store import open_store
+    from workers.jobs import Status, get_job
+
+    store = open_store()
+    with tqdm(desc=f"job {job_id}", unit="part") as bar:
+        while True:
+            job = get_job(store, job_id)
+            bar.total = job.total
+            bar.n = job.done
+            bar.refresh()
+            if job.status in (Status.DONE, Status.FAILED):
+                break
+            time.sleep(poll_s)
+    store.close()
+    if job.status == Status.FAILED:
+        click.echo(f"job {job_id} failed: {job.error}", err=True)
+    else:
+        click.echo(f"job {job_id} done: {job.result}")
+    return job.status
+
+
+@click.command()
+@click.option("--scenario", "kind", default="avp", show_default=True, help="avp or racing")
+@click.option("-n", "--scenarios", "n", default=8, show_default=True, help="number of scenarios")
+@click.option("--seed", default=0, show_default=True, help="seed of the scenario sampler")
+@click.option("--tuning", default=None, help="cost tuning name (default: the scenario's)")
+@click.option("--duration", type=float, default=None, help="s of closed loop per scenario")
+@click.option("--name", default=None, help="dataset name (default: campaign-<job id>)")
+@click.option("--follow/--no-follow", default=True, help="print progress until the job ends")
+def campaign(kind, n, seed, tuning, duration, name, follow) -> None:
+    """Submit a simulation campaign as a job; `exampc worker` runs it. Prints the job id."""
+    from store import open_store
+    from workers.jobs import submit
+
+    params = {"scenario": kind, "n": n, "seed": seed, "tuning": tuning, "duration": duration}
+    params["name"] = name
+    store = open_store()
+    job_id = submit(store, "campaign", {k: v for k, v in params.items() if v is not None})
+    store.close()
+    click.echo(job_id)
+    if follow and follow_job(job_id) != "done":
+        sys.exit(1)

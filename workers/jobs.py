@@ -1,0 +1,182 @@
+"""Durable jobs: submit, claim (atomically), heartbeat, record finished parts, finish.
+
+A job's holder is its `worker_id`; its lease lasts while `heartbeat_at` is newer
+than the stale limit. Every write a holder makes is guarded by the lease, so a
+worker that lost its job (it stalled and another took over) cannot write twice.
+A finished part (a scenario of a campaign) is stored in the same transaction as
+its `job_parts` row, so a resumed job skips exactly the parts already stored.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import timedelta
+from enum import StrEnum
+from typing import Any
+
+from sqlalchemy import and_, or_, select, update
+from sqlalchemy.orm import Session
+
+from store.db import Store
+from store.models import Job, JobPart, utcnow
+
+
+class Status(StrEnum):
+    QUEUED = "queued"
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+
+
+class JobLost(RuntimeError):
+    """This worker no longer holds the job (its lease went stale and another took it)."""
+
+
+class JobError(ValueError):
+    """A job that cannot run as submitted (unknown kind, bad parameters)."""
+
+
+@dataclass
+class JobContext:
+    """What a job kind's function gets: its job, and guarded ways to report and write."""
+
+    store: Store
+    job_id: int
+    kind: str
+    params: dict[str, Any]
+    worker_id: str
+    resources: dict[str, Any] = field(default_factory=dict)  # e.g. the worker's Dask client
+
+    def set_total(self, total: int) -> None:
+        """Declare how many parts the job has."""
+        with self.store.write() as session:
+            self._guard(session, total=total)
+
+    def progress(self, done: int) -> None:
+        """Report progress of a job without parts (done of total)."""
+        with self.store.write() as session:
+            self._guard(session, done=done)
+
+    def done_parts(self) -> dict[int, dict[str, Any]]:
+        """Parts already finished (by any worker): part -> its result."""
+        with self.store.read() as session:
+            rows = session.execute(
+                select(JobPart.part, JobPart.result).where(JobPart.job_id == self.job_id)
+            )
+            return {part: result for part, result in rows}
+
+    def result(self) -> dict[str, Any]:
+        with self.store.read() as session:
+            return dict(session.get(Job, self.job_id).result)
+
+    def record_part(
+        self, part: int, write: Callable[[Session, dict[str, Any]], dict[str, Any]]
+    ) -> dict[str, Any]:
+        """Store one finished part in one transaction; returns its result.
+
+        write(session, job_result) does the part's writes and returns the part's
+        result; it may update job_result (a dict kept on the job, e.g. the dataset id).
+        """
+        with self.store.write() as session:
+            job = self._locked(session)
+            job_result = dict(job.result)
+            part_result = write(session, job_result)
+            session.add(
+                JobPart(job_id=self.job_id, part=part, result=part_result, worker_id=self.worker_id)
+            )
+            job.result = job_result
+            job.done += 1
+            job.heartbeat_at = utcnow()
+        return part_result
+
+    def _locked(self, session: Session) -> Job:
+        job = session.scalars(
+            select(Job).where(Job.id == self.job_id).with_for_update()
+        ).one_or_none()
+        if job is None or job.worker_id != self.worker_id or job.status != Status.RUNNING:
+            raise JobLost(f"job {self.job_id} is no longer held by {self.worker_id}")
+        return job
+
+    def _guard(self, session: Session, **values: Any) -> None:
+        done = session.execute(
+            update(Job)
+            .where(
+                Job.id == self.job_id,
+                Job.worker_id == self.worker_id,
+                Job.status == Status.RUNNING,
+            )
+            .values(heartbeat_at=utcnow(), **values)
+        )
+        if done.rowcount != 1:
+            raise JobLost(f"job {self.job_id} is no longer held by {self.worker_id}")
+
+
+JobFunction = Callable[[JobContext], dict[str, Any] | None]
+KINDS: dict[str, JobFunction] = {}
+
+
+def job_kind(name: str) -> Callable[[JobFunction], JobFunction]:
+    """Register fn(ctx) -> result dict as the function that runs jobs of kind `name`."""
+
+    def register(fn: JobFunction) -> JobFunction:
+        KINDS[name] = fn
+        return fn
+
+    return register
+
+
+def submit(store: Store, kind: str, params: dict[str, Any]) -> int:
+    """Queue a job; returns its id."""
+    with store.write() as session:
+        job = Job(kind=kind, params=params, status=Status.QUEUED, result={}, done=0, attempts=0)
+        session.add(job)
+        session.flush()
+        return job.id
+
+
+def get_job(store: Store, job_id: int) -> Job:
+    with store.read() as session:
+        job = session.get(Job, job_id)
+        if job is None:
+            raise JobError(f"job {job_id} does not exist")
+        return job
+
+
+def claim(store: Store, worker_id: str, stale_after_s: float) -> JobContext | None:
+    """Take the oldest queued job, or a running one whose holder stopped heartbeating."""
+    stale = utcnow() - timedelta(seconds=stale_after_s)
+    claimable = or_(
+        Job.status == Status.QUEUED,
+        and_(Job.status == Status.RUNNING, Job.heartbeat_at < stale),
+    )
+    with store.write() as session:
+        # PostgreSQL: SKIP LOCKED lets workers claim side by side; SQLite's write
+        # transaction (BEGIN IMMEDIATE) already admits one claimer at a time.
+        job = session.scalars(
+            select(Job).where(claimable).order_by(Job.id).limit(1).with_for_update(skip_locked=True)
+        ).first()
+        if job is None:
+            return None
+        now = utcnow()
+        job.status, job.worker_id, job.heartbeat_at = Status.RUNNING, worker_id, now
+        job.started_at = job.started_at or now
+        job.attempts += 1
+        return JobContext(store, job.id, job.kind, dict(job.params), worker_id)
+
+
+def heartbeat(ctx: JobContext) -> None:
+    """Renew the lease; raises JobLost when another worker has taken the job."""
+    with ctx.store.write() as session:
+        ctx._guard(session)
+
+
+def finish(ctx: JobContext, status: Status, result: dict[str, Any] | None, error: str | None):
+    """Close the job as done or failed (only while this worker holds it)."""
+    with ctx.store.write() as session:
+        job = ctx._locked(session)
+        job.status, job.error, job.finished_at = status, error, utcnow()
+        if result:
+            job.result = {**job.result, **result}
+        if status == Status.DONE and job.total is not None:
+            job.done = max(job.done, job.total)

@@ -1,0 +1,3 @@
+"""Importing this module registers every job kind (one module each)."""
+
+from workers import ingest_job  # noqa: F401
