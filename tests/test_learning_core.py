@@ -71,8 +71,8 @@ def test_forest_beats_the_mean_by_a_wide_margin_on_test_runs(split, y_norm):
 
 
 def test_forest_size_is_bounded(split):
-    small = Forest(max_depth=4).fit(split.train.X, split.train.Y)
-    assert small.n_nodes_ <= 20 * (2**5 - 1)
+    small = Forest(max_leaf_nodes=16).fit(split.train.X, split.train.Y)
+    assert small.n_nodes_ <= 20 * (2 * 16 - 1)
 
 
 def test_forest_kpi_monitor_is_accurate_on_test_runs(log):

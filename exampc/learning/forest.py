@@ -13,21 +13,24 @@ class Forest(RegressorMixin, BaseEstimator):
     """Random forest mapping features (n, F) to outputs (n, O), both in physical units.
 
     Features and outputs are normalized per column to [-1, 1] inside, so every
-    output weighs the same in the split criterion. Size is bounded by max_depth
-    and min_samples_leaf: a tree holds at most min(2^max_depth, n/min_samples_leaf)
-    leaves, each storing O outputs.
+    output weighs the same in the split criterion. Size is bounded by
+    max_leaf_nodes (and min_samples_leaf): a tree holds at most 2 max_leaf_nodes - 1
+    nodes, each storing O float64 outputs, so 20 trees of 1000 leaves and 120
+    outputs are at most 38 MB whatever the dataset size.
     """
 
     def __init__(
         self,
         n_estimators: int = 20,
-        max_depth: int | None = 14,
+        max_leaf_nodes: int | None = 1000,
+        max_depth: int | None = None,
         min_samples_leaf: int = 3,
         max_features: float | str | None = 1.0,
         random_state: int = 0,
         n_jobs: int = 1,
     ):
         self.n_estimators = n_estimators
+        self.max_leaf_nodes = max_leaf_nodes
         self.max_depth = max_depth
         self.min_samples_leaf = min_samples_leaf
         self.max_features = max_features
@@ -42,6 +45,7 @@ class Forest(RegressorMixin, BaseEstimator):
         self.y_norm_ = Normalizer().fit(Y2)
         self.forest_ = RandomForestRegressor(
             n_estimators=self.n_estimators,
+            max_leaf_nodes=self.max_leaf_nodes,
             max_depth=self.max_depth,
             min_samples_leaf=self.min_samples_leaf,
             max_features=self.max_features,
