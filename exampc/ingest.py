@@ -196,13 +196,14 @@ def _sidecar(sidecar: bytes | None, filename: str) -> dict[str, Any]:
 
 
 def _merge(*sources: dict[str, Any]) -> dict[str, Any]:
-    """Metadata with later sources winning; the layout is merged key by key."""
-    out: dict[str, Any] = {}
-    layout: dict[str, Any] = {}
+    """Metadata with later sources winning; layout and bounds are merged key by key."""
+    out: dict[str, Any] = {"layout": {}, "bounds": {}}
     for source in sources:
-        layout.update(source.get("layout") or {})
-        out.update({k: v for k, v in source.items() if k != "layout"})
-    out["layout"] = layout
+        for key, value in source.items():
+            if key in ("layout", "bounds"):
+                out[key].update(value or {})
+            else:
+                out[key] = value
     return out
 
 

@@ -1,4 +1,4 @@
-"""Fixtures of the store tests: a real temporary database (SQLite file, PostgreSQL) and
+"""Fixtures of the store tests (import `empty_url_fixture`, `store_fixture`): a real temporary database (SQLite file, PostgreSQL) and
 SYNTHETIC closed-loop logs (smooth polynomial OL plans, not an NMPC's).
 
 PostgreSQL tests run on a uniquely named database created through the server's
@@ -54,8 +54,8 @@ def temporary_postgres():
 BACKENDS = ["sqlite", pytest.param("postgresql", marks=pytest.mark.postgres)]
 
 
-@pytest.fixture(params=BACKENDS)
-def empty_url(request, tmp_path):
+@pytest.fixture(name="empty_url", params=BACKENDS)
+def empty_url_fixture(request, tmp_path):
     """URL of an empty database of each backend."""
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path / 'exampc.db'}"
@@ -66,8 +66,8 @@ def empty_url(request, tmp_path):
         yield url
 
 
-@pytest.fixture
-def store(empty_url):
+@pytest.fixture(name="store")
+def store_fixture(empty_url):
     """An open store (schema upgraded by Alembic) on each backend."""
     opened = open_store(empty_url)
     yield opened

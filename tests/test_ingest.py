@@ -46,7 +46,7 @@ def test_options_override_the_sidecar_and_the_parquet_metadata(tmp_path):
     (tmp_path / "log.parquet.json").write_text(json.dumps({"bounds": {"w": [-3, 3]}}))
     back = read_log(tmp_path / "log.parquet", Overrides(regions=4, bounds={"vx": (0.0, 6.0)}))
     assert back.layout == SplineLayout(horizon=2.0, sections=2, order=3, regions=4)
-    assert back.bounds == {"vx": (0.0, 6.0)}
+    assert back.bounds == {"w": (-3.0, 3.0), "vx": (0.0, 6.0)}
 
 
 def test_sampled_trajectories_are_fitted_into_the_stated_layout(tmp_path):
