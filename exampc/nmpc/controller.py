@@ -1,0 +1,143 @@
+"""The NMPC: one OCP definition, one solver, warm starts, and a plan that never fails to come."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from exampc.logformat import SolveStatus
+from exampc.nmpc.problem import OcpDefinition
+from exampc.nmpc.solvers import make_solver
+from exampc.nmpc.transcription import Transcription
+from exampc.spline import decode
+
+ACCEPTED = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
+WARM_STARTS = ("shift", "cold")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """One NMPC solve: the open-loop plan and its KPIs.
+
+    coefs: (variables, sections, order + 1) Legendre-spline coefficients (unscaled).
+    status: the solver's outcome; when it is not accepted, coefs is the previous
+    plan shifted by one control period (fallback = True).
+    cost: objective of the solver's final iterate. solve_time: wall time (s).
+    """
+
+    coefs: np.ndarray
+    status: SolveStatus
+    cost: float
+    solve_time: float
+    sqp_iter: int
+    qp_iter: int
+    fallback: bool
+
+    def kpis(self) -> dict[str, float]:
+        """KPI columns (without the kpi_ prefix)."""
+        return {
+            "cost": self.cost,
+            "solve_time": self.solve_time,
+            "sqp_iter": self.sqp_iter,
+            "qp_iter": self.qp_iter,
+            "status": int(self.status),
+        }
+
+
+class Nmpc:
+    """NMPC on Legendre-spline collocation.
+
+    ocp: the problem. solver: a name of `exampc.nmpc.solvers.SOLVERS`.
+    control_period: s between solves (the shift of the warm start).
+    warm_start: "shift" (previous plan moved on by one period) or "cold"
+    (states held at the estimate, controls zero) when no guess is handed in.
+    """
+
+    def __init__(
+        self,
+        ocp: OcpDefinition,
+        solver: str = "sqp-osqp",
+        control_period: float = 0.05,
+        warm_start: str = "shift",
+    ):
+        if warm_start not in WARM_STARTS:
+            raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {warm_start!r}")
+        if not 0 < control_period < ocp.layout.horizon:
+            raise ValueError(f"control period must be in (0, horizon) s, got {control_period}")
+        self.ocp = ocp
+        self.solver_name = solver
+        self.control_period = float(control_period)
+        self.warm_start = warm_start
+        self.transcription = Transcription(ocp)
+        self.solver = make_solver(solver)
+        self.solver.prepare(self.transcription)
+        self._shift = self.transcription.shift_operator(self.control_period)
+        self._relative = [ocp.states.index(n) for n in ocp.relative]
+        self.reset()
+
+    @property
+    def layout(self):
+        return self.ocp.layout
+
+    @property
+    def variables(self) -> tuple[str, ...]:
+        return self.ocp.variables
+
+    def reset(self) -> None:
+        """Forget the previous plan and multipliers (a new run)."""
+        self._last: np.ndarray | None = None
+        self._lam = np.zeros(self.transcription.ng)
+
+    def shifted(self, coefs: np.ndarray) -> np.ndarray:
+        """A plan moved on by one control period, relative states re-zeroed."""
+        tr = self.transcription
+        moved = (coefs.reshape(tr.nv, -1) @ self._shift.T).reshape(coefs.shape)
+        return tr.rezero(moved)
+
+    def solve(self, x0, params, guess: np.ndarray | None = None) -> Plan:
+        """Solve from the state estimate x0 with parameters params.
+
+        guess: coefficients (variables, sections, order + 1) to start from, e.g. an
+        approximate NMPC's prediction; otherwise the warm_start rule applies.
+        Relative states' entries of x0 are ignored (they start at 0).
+        """
+        tr = self.transcription
+        x0 = np.array(x0, dtype=float)
+        x0[self._relative] = 0.0
+        params = np.asarray(params, dtype=float)
+        if params.shape != (tr.np,):
+            raise ValueError(
+                f"expected {tr.np} parameters {self.ocp.parameters}, got {params.shape}"
+            )
+        if guess is not None:
+            start = guess
+        elif self.warm_start == "shift" and self._last is not None:
+            start = self.shifted(self._last)
+        else:
+            start = tr.hold(x0)
+            self._lam = np.zeros(tr.ng)
+        lbg, ubg = tr.constraint_bounds(x0)
+        par = np.concatenate([x0, params])
+        tic = time.perf_counter()
+        try:
+            res = self.solver.solve(tr.from_coefs(start), self._lam, par, lbg, ubg)
+        except (RuntimeError, FloatingPointError, np.linalg.LinAlgError):
+            res = None  # a numerical breakdown inside the solver is a FAILED solve
+        solve_time = time.perf_counter() - tic
+        if res is not None and res.status in ACCEPTED:
+            coefs, fallback = tr.to_coefs(res.z), False
+            self._lam = res.lam
+        else:
+            prior = self._last if self._last is not None else tr.hold(x0)
+            coefs, fallback = self.shifted(prior) if self._last is not None else prior, True
+            self._lam = np.zeros(tr.ng)
+        self._last = coefs
+        if res is None:
+            return Plan(coefs, SolveStatus.FAILED, np.nan, solve_time, 0, 0, True)
+        return Plan(coefs, res.status, res.cost, solve_time, res.sqp_iter, res.qp_iter, fallback)
+
+    def trajectory(self, plan: Plan, name: str, t) -> np.ndarray:
+        """Samples of one planned variable at prediction times t (s)."""
+        return decode(self.layout, plan.coefs[self.variables.index(name)], np.asarray(t))

@@ -1,0 +1,286 @@
+"""NLP solvers behind one interface: `solve(z, lam, P, lbg, ubg) -> SolverResult`.
+
+- `Sqp`: a hand-written reduced-space SQP with a QP backend. Each iteration
+  linearizes the constraints, eliminates the equalities (initial state,
+  continuity, collocation) through a null-space basis of their Jacobian, and
+  solves the small dense QP left in the remaining degrees of freedom (26 for
+  the AVP layout instead of 150). The exact Lagrangian Hessian is projected
+  onto that null space and its eigenvalues are clipped at `hessian_floor`: the
+  full-space Hessian is strongly indefinite even at a solution (eigenvalues
+  near -200 on the valet-parking problem), so clipping it there destroys the
+  curvature and the SQP converges only linearly; the reduced Hessian is
+  positive definite near a solution and full steps converge quadratically.
+  QP backends: `OsqpQp` (ADMM, the paper's QP solver, through the `osqp`
+  package: set up once, then updated and warm-started) and `ConicQp` (an
+  active-set QP shipped in CasADi's wheel: qpOASES, hot-started, or DAQP).
+- `Ipopt`: CasADi's IPOPT interior-point solver, warm-started.
+
+All work on the scaled decision vector of a `Transcription`; z and lam are the
+starting primal and constraint-multiplier guesses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from exampc.logformat import SolveStatus
+from exampc.nmpc.transcription import Transcription
+
+
+@dataclass(frozen=True)
+class SolverResult:
+    """Outcome of one NLP solve. z, lam: final iterates; cost: objective at z;
+    violation: largest constraint violation at z (scaled units)."""
+
+    z: np.ndarray
+    lam: np.ndarray
+    status: SolveStatus
+    sqp_iter: int
+    qp_iter: int
+    cost: float
+    violation: float
+
+
+def violation(g: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> float:
+    """Largest bound violation of g (0 when feasible, inf when g is not finite)."""
+    if not np.all(np.isfinite(g)):
+        return np.inf
+    return float(max(np.max(lbg - g, initial=0.0), np.max(g - ubg, initial=0.0)))
+
+
+class NlpFunctions:
+    """The CasADi functions an SQP needs, evaluated numerically, from one transcription."""
+
+    def __init__(self, tr: Transcription):
+        z, par = tr.z, tr.parameters
+        lam = ca.SX.sym("lam", tr.ng)
+        jac = ca.jacobian(tr.g, z)
+        hess = ca.hessian(tr.f + ca.dot(lam, tr.g), z)[0]
+        self.step = ca.Function("sqp_step", [z, par, lam], [ca.gradient(tr.f, z), tr.g, jac, hess])
+        self.objective = ca.Function("objective", [z, par], [tr.f, tr.g])
+        colind, row = jac.sparsity().get_ccs()
+        cols = np.repeat(np.arange(tr.nz), np.diff(colind))
+        self._jac_index = np.asarray(row) * tr.nz + cols  # flat index of each nonzero
+        self.nz, self.ng = tr.nz, tr.ng
+        self.n_eq = tr.rows.dynamics.stop  # initial, continuity and collocation rows
+
+    def evaluate(self, z, par, lam):
+        """Gradient, constraints, dense Jacobian and dense Hessian of the Lagrangian."""
+        grad, g, jac, hess = self.step(z, par, lam)
+        dense = np.zeros(self.ng * self.nz)
+        dense[self._jac_index] = jac.nonzeros()
+        return grad.full().ravel(), g.full().ravel(), dense.reshape(self.ng, self.nz), hess.full()
+
+
+@dataclass(frozen=True)
+class QpResult:
+    """Solution of a reduced QP: step y, inequality multipliers, outcome, iterations."""
+
+    y: np.ndarray
+    lam: np.ndarray
+    ok: bool
+    infeasible: bool
+    iterations: int
+
+
+@dataclass
+class OsqpQp:
+    """OSQP (ADMM) on the dense reduced QP. eps_abs, eps_rel: OSQP's tolerances."""
+
+    eps_abs: float = 1e-6
+    eps_rel: float = 1e-6
+    max_iter: int = 10_000
+    polishing: bool = True
+    name: str = "osqp"
+
+    def prepare(self, n: int, m: int) -> None:
+        self._triu = np.triu_indices(n)
+        order = np.lexsort((self._triu[0], self._triu[1]))  # CSC order: by column, then row
+        self._p_index = (self._triu[0][order], self._triu[1][order])
+        self._solver = None
+
+    def solve(self, h, g, a, lo, hi, lam0) -> QpResult:
+        px = h[self._p_index]
+        ax = a.ravel(order="F")
+        if self._solver is None:
+            n = h.shape[0]
+            p = sp.csc_matrix((px, (self._p_index[0], self._p_index[1])), shape=(n, n))
+            amat = sp.csc_matrix(np.ones_like(a))
+            amat.data = ax
+            self._solver = osqp.OSQP()
+            self._solver.setup(
+                p, g, amat, lo, hi, verbose=False, eps_abs=self.eps_abs, eps_rel=self.eps_rel,
+                max_iter=self.max_iter, polishing=self.polishing, warm_starting=True,
+            )  # fmt: skip
+        else:
+            self._solver.update(q=g, l=lo, u=hi, Px=px, Ax=ax)
+        self._solver.warm_start(x=np.zeros(len(g)), y=lam0)
+        res = self._solver.solve()
+        st = osqp.SolverStatus
+        status = res.info.status_val
+        ok = status in (st.OSQP_SOLVED, st.OSQP_SOLVED_INACCURATE)
+        infeasible = status in (st.OSQP_PRIMAL_INFEASIBLE, st.OSQP_PRIMAL_INFEASIBLE_INACCURATE)
+        return QpResult(res.x, res.y, ok, infeasible, int(res.info.iter))
+
+
+@dataclass
+class ConicQp:
+    """An active-set QP from CasADi's wheel on the dense reduced QP: 'qpoases' or 'daqp'."""
+
+    plugin: str = "qpoases"
+
+    @property
+    def name(self) -> str:
+        return self.plugin
+
+    def prepare(self, n: int, m: int) -> None:
+        opts = {"error_on_fail": False}
+        if self.plugin == "qpoases":
+            opts |= {"printLevel": "none"}
+        shape = {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(m, n)}
+        self._solver = ca.conic("qp", self.plugin, shape, opts)
+        self._x0 = np.zeros(n)
+
+    def solve(self, h, g, a, lo, hi, lam0) -> QpResult:
+        res = self._solver(h=h, g=g, a=a, lba=lo, uba=hi, x0=self._x0, lam_a0=lam0)
+        stats = self._solver.stats()
+        unified = str(stats.get("unified_return_status", ""))
+        infeasible = "INFEASIBLE" in unified or "infeasib" in str(stats.get("return_status"))
+        return QpResult(
+            res["x"].full().ravel(),
+            res["lam_a"].full().ravel(),
+            bool(stats["success"]),
+            infeasible,
+            max(int(stats.get("iter_count", 0)), 0),  # DAQP does not count (-1)
+        )
+
+
+@dataclass
+class Sqp:
+    """Reduced-space SQP with full steps (see the module docstring).
+
+    Converged when the step's largest entry is under tol_step (scaled units)
+    and the constraints then hold to tol_feas; max_iter caps the iterations.
+    """
+
+    qp: OsqpQp | ConicQp
+    max_iter: int = 15
+    tol_step: float = 1e-5
+    tol_feas: float = 1e-4
+    hessian_floor: float = 1e-6
+
+    @property
+    def name(self) -> str:
+        return f"sqp-{self.qp.name}"
+
+    def prepare(self, tr: Transcription) -> None:
+        self._fun = NlpFunctions(tr)
+        self.qp.prepare(tr.nz - self._fun.n_eq, tr.ng - self._fun.n_eq)
+
+    def solve(self, z, lam, par, lbg, ubg) -> SolverResult:
+        fun, ne = self._fun, self._fun.n_eq
+        qp_iter, it = 0, 0
+        status = SolveStatus.ITERATION_LIMIT
+        for it in range(1, self.max_iter + 1):  # noqa: B007 (the count is a KPI)
+            grad, g, jac, hess = fun.evaluate(z, par, lam)
+            if not (np.all(np.isfinite(g)) and np.all(np.isfinite(hess))):
+                status = SolveStatus.FAILED
+                break
+            # Null space of the equality Jacobian: dz = dz_p + Z y satisfies them exactly.
+            q, r = np.linalg.qr(jac[:ne].T, mode="complete")
+            q1, null, r1 = q[:, :ne], q[:, ne:], r[:ne]
+            dz_p = q1 @ np.linalg.solve(r1.T, lbg[:ne] - g[:ne])
+            h = null.T @ hess @ null
+            w, v = np.linalg.eigh(0.5 * (h + h.T))
+            h = (v * np.maximum(w, self.hessian_floor)) @ v.T
+            a_in = jac[ne:]
+            a_red = a_in @ null
+            shift = g[ne:] + a_in @ dz_p
+            res = self.qp.solve(
+                h, null.T @ (grad + hess @ dz_p), a_red, lbg[ne:] - shift, ubg[ne:] - shift,
+                lam[ne:],
+            )  # fmt: skip
+            qp_iter += res.iterations
+            if not res.ok:
+                status = SolveStatus.INFEASIBLE if res.infeasible else SolveStatus.FAILED
+                break
+            dz = dz_p + null @ res.y
+            # Equality multipliers from stationarity, in the least-squares sense.
+            lam_eq = np.linalg.solve(r1, q1.T @ -(grad + hess @ dz + a_in.T @ res.lam))
+            z, lam = z + dz, np.concatenate([lam_eq, res.lam])
+            if not np.all(np.isfinite(z)):
+                status = SolveStatus.FAILED
+                break
+            if np.max(np.abs(dz)) <= self.tol_step:
+                status = SolveStatus.SOLVED
+                break
+        return _finish(fun.objective, z, lam, par, lbg, ubg, status, it, qp_iter, self.tol_feas)
+
+
+def _finish(objective, z, lam, par, lbg, ubg, status, sqp_iter, qp_iter, tol_feas) -> SolverResult:
+    """Evaluate the final iterate; one that breaks the constraints is a FAILED solve."""
+    f, g = objective(z, par)
+    viol = violation(g.full().ravel(), lbg, ubg)
+    if status in (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT) and viol > tol_feas:
+        status = SolveStatus.FAILED
+    return SolverResult(z, lam, status, sqp_iter, qp_iter, float(f), viol)
+
+
+@dataclass
+class Ipopt:
+    """CasADi's IPOPT, warm-started from the guess and multipliers handed in."""
+
+    tol: float = 1e-6
+    max_iter: int = 100
+    tol_feas: float = 1e-4
+    name: str = "ipopt"
+
+    def prepare(self, tr: Transcription) -> None:
+        nlp = {"x": tr.z, "p": tr.parameters, "f": tr.f, "g": tr.g}
+        opts = {
+            "print_time": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.tol": self.tol,
+            "ipopt.max_iter": self.max_iter,
+            "ipopt.warm_start_init_point": "yes",
+            "ipopt.mu_init": 1e-3,
+        }
+        self._solver = ca.nlpsol("ipopt", "ipopt", nlp, opts)
+        self._objective = ca.Function("objective", [tr.z, tr.parameters], [tr.f, tr.g])
+
+    def solve(self, z, lam, par, lbg, ubg) -> SolverResult:
+        res = self._solver(x0=z, lam_g0=lam, p=par, lbg=lbg, ubg=ubg)
+        stats = self._solver.stats()
+        status = {
+            "Solve_Succeeded": SolveStatus.SOLVED,
+            "Solved_To_Acceptable_Level": SolveStatus.SOLVED,
+            "Maximum_Iterations_Exceeded": SolveStatus.ITERATION_LIMIT,
+            "Infeasible_Problem_Detected": SolveStatus.INFEASIBLE,
+        }.get(stats.get("return_status", ""), SolveStatus.FAILED)
+        n_iter = int(stats.get("iter_count", 0))
+        z, lam = res["x"].full().ravel(), res["lam_g"].full().ravel()
+        # One linear KKT solve per interior-point iteration: reported as its QP iterations.
+        return _finish(self._objective, z, lam, par, lbg, ubg, status, n_iter, n_iter,
+                       self.tol_feas)  # fmt: skip
+
+
+SOLVERS = {
+    "sqp-osqp": lambda: Sqp(OsqpQp()),
+    "sqp-qpoases": lambda: Sqp(ConicQp("qpoases")),
+    "sqp-daqp": lambda: Sqp(ConicQp("daqp")),
+    "ipopt": Ipopt,
+}
+
+
+def make_solver(name: str):
+    """A fresh solver by name: one of SOLVERS."""
+    try:
+        return SOLVERS[name]()
+    except KeyError:
+        raise ValueError(f"unknown solver {name!r}; choose one of {sorted(SOLVERS)}") from None

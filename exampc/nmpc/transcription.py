@@ -1,0 +1,224 @@
+"""Legendre-spline collocation: an `OcpDefinition` as a nonlinear program (NLP).
+
+Decision variables z are the Legendre-spline coefficients of every state and
+control, divided by the variable's scale, flattened as (variables, sections,
+order + 1): the coefficient array of `exampc.logformat.ClosedLoopLog`.
+Constraints g, with lbg <= g <= ubg, in this order:
+
+1. initial state: x(0) = x0;
+2. continuity: every variable joins in value (C0) between sections;
+3. dynamics at the M Gauss-Legendre collocation points of every section;
+4. hull rows: lower <= P^k <= upper for the hull points of every bounded
+   variable, section and region (continuous-time bounds, linear in z),
+   without the copies that continuity makes redundant;
+5. path constraints >= 0 at the collocation points and the end of every section.
+
+The running cost is integrated by (M + 1)-point Gauss-Legendre quadrature per
+section. The NLP parameters are P = [x0, p]. The Lagrangian Hessian is
+block-diagonal by section, which the SQP exploits (`section_blocks`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from numpy.polynomial import legendre as npleg
+
+from exampc.hull import hull_matrices
+from exampc.nmpc.problem import OcpDefinition
+from exampc.spline import basis_matrix, fit_operator, legendre_basis
+
+
+@dataclass(frozen=True)
+class Rows:
+    """Where each constraint group sits in g (slices)."""
+
+    initial: slice
+    continuity: slice
+    dynamics: slice
+    hull: slice
+    path: slice
+
+
+class Transcription:
+    """The NLP of one OCP definition: CasADi expressions, bounds and index maps."""
+
+    def __init__(self, ocp: OcpDefinition):
+        self.ocp = ocp
+        lay = ocp.layout
+        self.layout = lay
+        self.nx, self.nu = len(ocp.states), len(ocp.controls)
+        self.nv = self.nx + self.nu
+        self.ns, self.m1 = lay.n_sections, lay.order + 1
+        self.nz = self.nv * self.ns * self.m1
+        self.np = len(ocp.parameters)
+        self.scale = np.array([ocp.scale_of(v) for v in ocp.variables])
+        self.z = ca.SX.sym("z", self.nz)
+        self.x0 = ca.SX.sym("x0", self.nx)
+        self.p = ca.SX.sym("p", self.np)
+        self._build()
+
+    # -- helpers ---------------------------------------------------------------
+    def _coefs(self, z) -> list[list[ca.SX]]:
+        """Unscaled coefficient rows alpha[v][i] (M + 1 each) as CasADi column vectors."""
+        out = []
+        for v in range(self.nv):
+            row = []
+            for i in range(self.ns):
+                k0 = (v * self.ns + i) * self.m1
+                row.append(z[k0 : k0 + self.m1] * self.scale[v])
+            out.append(row)
+        return out
+
+    def _eval(self, alpha, i: int, basis: np.ndarray) -> ca.SX:
+        """Values of all variables on section i at one basis row (M + 1,)."""
+        return ca.vertcat(*[ca.dot(ca.DM(basis), alpha[v][i]) for v in range(self.nv)])
+
+    def _build(self) -> None:
+        ocp, lay = self.ocp, self.layout
+        alpha = self._coefs(self.z)
+        edges = lay.section_times
+        h = np.diff(edges)
+        start, end = legendre_basis([-1.0], lay.order)[0], legendre_basis([1.0], lay.order)[0]
+        tau_c, _ = npleg.leggauss(lay.order)
+        b_c = legendre_basis(tau_c, lay.order)
+        d_c = legendre_basis(tau_c, lay.order, 1)
+        tau_q, w_q = npleg.leggauss(lay.order + 1)
+        b_q = legendre_basis(tau_q, lay.order)
+        tau_g = np.append(tau_c, 1.0)
+        b_g = legendre_basis(tau_g, lay.order)
+        p = self.p
+
+        initial = [ca.dot(ca.DM(start), alpha[v][0]) / self.scale[v] for v in range(self.nx)]
+        initial = ca.vertcat(*initial) - self.x0 / self.scale[: self.nx]
+        continuity = [
+            (ca.dot(ca.DM(end), alpha[v][i]) - ca.dot(ca.DM(start), alpha[v][i + 1]))
+            / self.scale[v]
+            for i in range(self.ns - 1)
+            for v in range(self.nv)
+        ]
+        dynamics, path, cost = [], [], 0.0
+        for i in range(self.ns):
+            for j in range(lay.order):
+                t = edges[i] + (tau_c[j] + 1.0) * 0.5 * h[i]
+                xu = self._eval(alpha, i, b_c[j])
+                x, u = xu[: self.nx], xu[self.nx :]
+                rate = ca.vertcat(
+                    *[ca.dot(ca.DM(d_c[j]), alpha[v][i]) * (2.0 / h[i]) for v in range(self.nx)]
+                )
+                f = ocp.dynamics(x, u, p, t)
+                dynamics.append((rate - f) / self.scale[: self.nx])
+            for q in range(lay.order + 1):
+                t = edges[i] + (tau_q[q] + 1.0) * 0.5 * h[i]
+                xu = self._eval(alpha, i, b_q[q])
+                cost += 0.5 * h[i] * w_q[q] * ocp.stage_cost(xu[: self.nx], xu[self.nx :], p, t)
+            if ocp.path_constraints is not None:
+                for j, tau in enumerate(tau_g):
+                    t = edges[i] + (tau + 1.0) * 0.5 * h[i]
+                    xu = self._eval(alpha, i, b_g[j])
+                    path.append(ocp.path_constraints(xu[: self.nx], xu[self.nx :], p, t))
+        if ocp.terminal_cost is not None:
+            xu_end = self._eval(alpha, self.ns - 1, end)
+            cost += ocp.terminal_cost(xu_end[: self.nx], p)
+
+        hull, hull_lo, hull_hi, hull_var = [], [], [], []
+        c = hull_matrices(lay)  # (K, M+1, M+1)
+        # The first hull point of a region is the last of the one before, and a section's
+        # first is the previous section's last (C0): leave these copies out, as they make
+        # the QP degenerate. A state's very first point is its fixed initial value.
+        first_region = c[0]
+        later_regions = c[1:, 1:].reshape(-1, self.m1)
+        for v, name in enumerate(ocp.variables):
+            if name not in ocp.bounds:
+                continue
+            lo, hi = ocp.bounds[name]
+            for i in range(self.ns):
+                k0 = (v * self.ns + i) * self.m1
+                keep_first = i == 0 and v >= self.nx
+                rows = np.vstack([first_region if keep_first else first_region[1:], later_regions])
+                hull.append(ca.mtimes(ca.DM(rows), self.z[k0 : k0 + self.m1]))
+                hull_lo.append(np.full(len(rows), lo / self.scale[v]))
+                hull_hi.append(np.full(len(rows), hi / self.scale[v]))
+                hull_var.append(np.full(len(rows), v))
+        groups = [initial, ca.vertcat(*continuity), ca.vertcat(*dynamics), ca.vertcat(*hull)]
+        groups.append(ca.vertcat(*path))
+        sizes = np.cumsum([0, *[g.numel() for g in groups]])
+        self.rows = Rows(*[slice(int(a), int(b)) for a, b in zip(sizes[:-1], sizes[1:])])
+        self.g = ca.vertcat(*groups)
+        self.f = cost
+        self.ng = int(sizes[-1])
+        self._lbg = np.zeros(self.ng)
+        self._ubg = np.zeros(self.ng)
+        if hull_lo:
+            self._lbg[self.rows.hull] = np.concatenate(hull_lo)
+            self._ubg[self.rows.hull] = np.concatenate(hull_hi)
+        self._lbg[self.rows.path] = 0.0
+        self._ubg[self.rows.path] = np.inf
+        self._hull_var = np.concatenate(hull_var or [np.zeros(0)]).astype(int)
+
+    # -- numeric pieces --------------------------------------------------------
+    @property
+    def parameters(self) -> ca.SX:
+        """The NLP parameter vector P = [x0, p]."""
+        return ca.vertcat(self.x0, self.p)
+
+    def constraint_bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """lbg, ubg for the solve from x0.
+
+        State bounds are widened to hold x0 itself: a measured state slightly
+        outside its bound (plant noise, mismatch) would make every plan infeasible.
+        """
+        lbg, ubg = self._lbg.copy(), self._ubg.copy()
+        hull = self.rows.hull
+        var = self._hull_var
+        is_state = var < self.nx
+        x0s = np.zeros(len(var))
+        x0s[is_state] = np.asarray(x0)[var[is_state]] / self.scale[var[is_state]]
+        lbg[hull] = np.where(is_state, np.minimum(lbg[hull], x0s), lbg[hull])
+        ubg[hull] = np.where(is_state, np.maximum(ubg[hull], x0s), ubg[hull])
+        return lbg, ubg
+
+    def section_blocks(self) -> list[np.ndarray]:
+        """Indices of z on each section: the diagonal blocks of the Lagrangian Hessian."""
+        v, j = np.meshgrid(np.arange(self.nv), np.arange(self.m1), indexing="ij")
+        return [((v * self.ns + i) * self.m1 + j).ravel() for i in range(self.ns)]
+
+    def to_coefs(self, z: np.ndarray) -> np.ndarray:
+        """Scaled decision vector -> coefficients (variables, sections, order + 1)."""
+        return (np.asarray(z).reshape(self.nv, self.ns, self.m1)) * self.scale[:, None, None]
+
+    def from_coefs(self, coefs: np.ndarray) -> np.ndarray:
+        """Coefficients (variables, sections, order + 1) -> scaled decision vector."""
+        coefs = np.asarray(coefs, dtype=float)
+        want = (self.nv, self.ns, self.m1)
+        if coefs.shape != want:
+            raise ValueError(f"coefficient guess must have shape {want}, got {coefs.shape}")
+        return (coefs / self.scale[:, None, None]).ravel()
+
+    def hold(self, x0: np.ndarray) -> np.ndarray:
+        """Cold-start coefficients: states held at x0 (relative ones at 0), controls zero."""
+        coefs = np.zeros((self.nv, self.ns, self.m1))
+        coefs[: self.nx, :, 0] = np.asarray(x0)[:, None]
+        return coefs
+
+    def shift_operator(self, dt: float) -> np.ndarray:
+        """Linear map of flattened per-variable coefficients: plan over [dt, T + dt].
+
+        Beyond T the plan holds its end value. Least-squares fit with C0 continuity
+        on a dense grid, so the shifted plan is again a valid spline.
+        """
+        lay = self.layout
+        t = np.linspace(0.0, lay.horizon, 40 * self.ns * self.m1)
+        moved = basis_matrix(lay, np.minimum(t + dt, lay.horizon))
+        return fit_operator(lay, t, continuity=0) @ moved
+
+    def rezero(self, coefs: np.ndarray) -> np.ndarray:
+        """Subtract each relative state's starting value, so the plan starts at 0 in it."""
+        out = coefs.copy()
+        b = basis_matrix(self.layout, np.array([0.0]))[0]
+        for name in self.ocp.relative:
+            v = self.ocp.states.index(name)
+            out[v, :, 0] -= b @ coefs[v].ravel()
+        return out

@@ -1,0 +1,112 @@
+"""The NMPC's prediction model: a fused kinematic/dynamic bicycle in the path frame.
+
+States x (8): s (progress along the path, m), w (lateral offset, left
+positive, m), theta (heading error, rad), vx, vy (body-frame velocity, m/s),
+r (yaw rate, rad/s), delta (steering angle, rad), t_r (normalized throttle,
+-1 full brake .. 1 full drive, -). Controls u (2): steering rate (rad/s) and
+throttle rate (1/s). The path enters through its curvature kappa (1/m) at s.
+
+Lateral tire forces are Pacejka (B, C, peak mu Fz, no E term, no load
+transfer; the plant has those). The yaw and lateral accelerations blend from
+the kinematic bicycle (well posed at standstill) to the dynamic one around
+`blend_speed`; slip angles use a regularized speed, and brakes and rolling
+resistance fade under `stop_speed`, so the model stays smooth and finite at
+vx = 0. Every function here takes and returns CasADi expressions (SX or MX).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from exampc.vehicle.params import GRAVITY, VehicleParams
+
+STATES = ("s", "w", "theta", "vx", "vy", "r", "delta", "t_r")
+CONTROLS = ("steer_rate", "throttle_rate")
+SLIP_SPEED = 0.5  # m/s: regularizes slip angles at standstill
+
+
+def smooth_pos(x, eps: float = 0.05):
+    """A smooth max(x, 0)."""
+    return 0.5 * (x + ca.sqrt(x * x + eps * eps))
+
+
+def drive_limit(p: VehicleParams, vx):
+    """Largest drive force at speed vx (N): peak force, capped by power, smoothly."""
+    return p.power / ca.sqrt(vx * vx + (p.power / p.drive_force) ** 2)
+
+
+def longitudinal_force(p: VehicleParams, vx, t_r):
+    """Net longitudinal force (N) for throttle t_r at speed vx, resistances included."""
+    drive = smooth_pos(t_r)
+    brake = t_r - drive  # <= 0
+    fade = ca.tanh(vx / p.stop_speed)  # brakes and rolling hold a stopped car, never push back
+    return (
+        drive_limit(p, vx) * drive
+        + p.brake_force * brake * fade
+        - p.drag * vx * vx
+        - p.rolling * p.mass * GRAVITY * fade
+    )
+
+
+def axle_loads(p: VehicleParams, vx):
+    """Static axle loads plus downforce (N), front and rear."""
+    aero = p.downforce * vx * vx
+    front = p.mass * GRAVITY * p.lr / p.wheelbase + p.downforce_front * aero
+    rear = p.mass * GRAVITY * p.lf / p.wheelbase + (1.0 - p.downforce_front) * aero
+    return front, rear
+
+
+def pacejka(b: float, c: float, peak, alpha):
+    """Pacejka lateral force (N) at slip angle alpha (rad), without curvature factor."""
+    return peak * ca.sin(c * ca.atan(b * alpha))
+
+
+def body_dynamics(p: VehicleParams, x, u):
+    """d/dt of (vx, vy, r, delta, t_r) for body states x[3:8] and controls u."""
+    vx, vy, r, delta, t_r = x[3], x[4], x[5], x[6], x[7]
+    steer_rate, throttle_rate = u[0], u[1]
+    fzf, fzr = axle_loads(p, vx)
+    speed = ca.sqrt(vx * vx + SLIP_SPEED**2)
+    alpha_f = delta - ca.atan((vy + p.lf * r) / speed)
+    alpha_r = -ca.atan((vy - p.lr * r) / speed)
+    fyf = pacejka(p.pacejka_b, p.pacejka_c, p.mu * fzf, alpha_f)
+    fyr = pacejka(p.pacejka_b, p.pacejka_c, p.mu * fzr, alpha_r)
+    fx = longitudinal_force(p, vx, t_r)
+
+    dynamic = 0.5 * (1.0 + ca.tanh((vx - p.blend_speed) / p.blend_width))
+    # Slip angles mean nothing at standstill: there the front tire force fades out of vx_dot.
+    vx_dot = (fx - dynamic * fyf * ca.sin(delta)) / p.mass + vy * r
+    vy_dyn = (fyr + fyf * ca.cos(delta)) / p.mass - vx * r
+    r_dyn = (p.lf * fyf * ca.cos(delta) - p.lr * fyr) / p.yaw_inertia
+    # Kinematic bicycle: r = vx tan(delta) / L, vy = lr r; differentiate in time.
+    r_kin = (vx_dot * ca.tan(delta) + vx * steer_rate / ca.cos(delta) ** 2) / p.wheelbase
+    vy_kin = p.lr * r_kin
+    vy_dot = dynamic * vy_dyn + (1.0 - dynamic) * vy_kin
+    r_dot = dynamic * r_dyn + (1.0 - dynamic) * r_kin
+    return ca.vertcat(vx_dot, vy_dot, r_dot, steer_rate, throttle_rate)
+
+
+def path_dynamics(p: VehicleParams, x, u, kappa):
+    """dx/dt of the 8 path-frame states for controls u at path curvature kappa (1/m)."""
+    w, theta, vx, vy, r = x[1], x[2], x[3], x[4], x[5]
+    s_dot = (vx * ca.cos(theta) - vy * ca.sin(theta)) / (1.0 - kappa * w)
+    w_dot = vx * ca.sin(theta) + vy * ca.cos(theta)
+    theta_dot = r - kappa * s_dot
+    return ca.vertcat(s_dot, w_dot, theta_dot, body_dynamics(p, x, u))
+
+
+def model_function(p: VehicleParams) -> ca.Function:
+    """The model as a numeric CasADi Function (x[8], u[2], kappa) -> dx/dt, for checks."""
+    x, u, kappa = ca.SX.sym("x", 8), ca.SX.sym("u", 2), ca.SX.sym("kappa")
+    return ca.Function("path_dynamics", [x, u, kappa], [path_dynamics(p, x, u, kappa)])
+
+
+def curvature_at(s, samples, spacing):
+    """kappa(s) (1/m) interpolated linearly in curvature samples taken every `spacing` m.
+
+    samples: CasADi vector of kappa at s = 0, spacing, 2 spacing, ... (relative
+    progress, the window the NMPC sees); s beyond the window holds the end value.
+    """
+    n = samples.numel()
+    u = ca.fmin(ca.fmax(s / spacing, 0.0), n - 1)
+    return sum(samples[i] * ca.fmax(0.0, 1.0 - ca.fabs(u - i)) for i in range(n))
