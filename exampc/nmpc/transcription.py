@@ -20,6 +20,7 @@ block-diagonal by section, which the SQP exploits (`section_blocks`).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import casadi as ca
@@ -145,7 +146,7 @@ class Transcription:
         groups = [initial, ca.vertcat(*continuity), ca.vertcat(*dynamics), ca.vertcat(*hull)]
         groups.append(ca.vertcat(*path))
         sizes = np.cumsum([0, *[g.numel() for g in groups]])
-        self.rows = Rows(*[slice(int(a), int(b)) for a, b in zip(sizes[:-1], sizes[1:])])
+        self.rows = Rows(*[slice(int(a), int(b)) for a, b in itertools.pairwise(sizes)])
         self.g = ca.vertcat(*groups)
         self.f = cost
         self.ng = int(sizes[-1])

@@ -26,6 +26,11 @@ from exampc.vehicle.params import GRAVITY, VehicleParams
 KINEMATIC_RELAX = 0.05  # s: how fast vy, r settle on the kinematic values at low speed
 
 
+def _axpy(s: list[float], k: list[float], h: float) -> list[float]:
+    """s + h k for lists of floats."""
+    return [a + h * b for a, b in zip(s, k, strict=True)]
+
+
 @dataclass(frozen=True)
 class PlantState:
     """World-frame plant state; see the module docstring for units."""
@@ -145,11 +150,13 @@ class Plant:
             sc = max(-p.max_steer, min(p.max_steer, float(sc)))
             tc = max(-1.0, min(1.0, float(tc)))
             k1 = self.derivative(s, sc, tc)
-            k2 = self.derivative([a + 0.5 * h * b for a, b in zip(s, k1)], sc, tc)
-            k3 = self.derivative([a + 0.5 * h * b for a, b in zip(s, k2)], sc, tc)
-            k4 = self.derivative([a + h * b for a, b in zip(s, k3)], sc, tc)
-            s = [a + h / 6.0 * (b1 + 2 * b2 + 2 * b3 + b4)
-                 for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]  # fmt: skip
+            k2 = self.derivative(_axpy(s, k1, 0.5 * h), sc, tc)
+            k3 = self.derivative(_axpy(s, k2, 0.5 * h), sc, tc)
+            k4 = self.derivative(_axpy(s, k3, h), sc, tc)
+            slope = [
+                b1 + 2.0 * b2 + 2.0 * b3 + b4 for b1, b2, b3, b4 in zip(k1, k2, k3, k4, strict=True)
+            ]
+            s = _axpy(s, slope, h / 6.0)
             s[6] = max(-p.max_steer, min(p.max_steer, s[6]))
             s[7] = max(-1.0, min(1.0, s[7]))
         if not all(math.isfinite(v) for v in s):
