@@ -1,5 +1,6 @@
-"""Fixtures of the store tests (import `empty_url_fixture`, `store_fixture`): a real temporary database (SQLite file, PostgreSQL) and
-SYNTHETIC closed-loop logs (smooth polynomial OL plans, not an NMPC's).
+"""Fixtures of the store tests: a real temporary database (SQLite file, PostgreSQL)
+and SYNTHETIC closed-loop logs (smooth polynomial OL plans, not an NMPC's). Import
+`empty_url_fixture` and `store_fixture` to use the `empty_url` and `store` fixtures.
 
 PostgreSQL tests run on a uniquely named database created through the server's
 `test` database and dropped afterwards, so that test runs side by side do not meet.
