@@ -1,0 +1,58 @@
+"""The FastAPI application: `create_app(settings)` opens (and upgrades) the store and
+mounts one router per resource under /api/v1. OpenAPI at /docs and /openapi.json."""
+
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+
+from fastapi import APIRouter, Depends, FastAPI
+
+from backend import errors
+from backend.deps import require_read
+from backend.routers import (
+    datasets,
+    explanations,
+    formulas,
+    health,
+    jobs,
+    models,
+    predictions,
+    simulations,
+    uploads,
+)
+from backend.served import ModelCache
+from store.db import open_store
+from store.settings import Settings, get_settings
+
+API_PREFIX = "/api/v1"
+RESOURCES = (datasets, uploads, simulations, jobs, models, predictions, explanations, formulas)
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The API on the store of settings (default: from EXAMPC_* environment variables)."""
+    settings = settings or get_settings()
+    store = open_store(settings.url)
+
+    @asynccontextmanager
+    async def lifespan(_: FastAPI):
+        yield
+        store.close()
+
+    app = FastAPI(
+        title="ExAMPC",
+        version="1",
+        summary="Explainable and approximate NMPC: predictions, forecasts, formulas, explanations",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.store = store
+    app.state.models = ModelCache(store, settings.model_cache_size)
+    errors.install(app)
+    api = APIRouter(
+        prefix=API_PREFIX, dependencies=[Depends(require_read)], responses=errors.ERROR_RESPONSES
+    )
+    for resource in RESOURCES:
+        api.include_router(resource.router)
+    app.include_router(health.router, prefix=API_PREFIX)
+    app.include_router(api)
+    return app

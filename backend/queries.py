@@ -1,0 +1,83 @@
+"""Reads the API needs beyond `store.repository`: counted pages, time windows, decoding rows."""
+
+from __future__ import annotations
+
+import numpy as np
+from sqlalchemy import Select, func, select
+from sqlalchemy.orm import Session
+
+from backend.deps import PageParams
+from backend.errors import NotFound
+from exampc.spline import SplineLayout
+from store.models import Dataset, Instance, Run
+
+
+def page(session: Session, query: Select, params: PageParams, convert=None) -> dict:
+    """One page of query (already ordered) with the total over all pages, as a `Page`.
+
+    convert: row -> item, where the schema cannot be read from the row itself.
+    """
+    total = session.scalar(select(func.count()).select_from(query.order_by(None).subquery()))
+    rows = list(session.scalars(query.limit(params.limit).offset(params.offset)))
+    items = rows if convert is None else [convert(row) for row in rows]
+    return {
+        "items": items,
+        "total": int(total or 0),
+        "limit": params.limit,
+        "offset": params.offset,
+    }
+
+
+def get_row(session: Session, model, row_id: int, what: str):
+    """The row of `model` with id row_id, or 404 naming `what`."""
+    row = session.get(model, row_id)
+    if row is None:
+        raise NotFound(f"{what} {row_id} does not exist")
+    return row
+
+
+def get_run(session: Session, dataset_id: int, run_id: int) -> Run:
+    run = session.get(Run, run_id)
+    if run is None or run.dataset_id != dataset_id:
+        raise NotFound(f"run {run_id} of dataset {dataset_id} does not exist")
+    return run
+
+
+def instances_query(
+    run_id: int, t_after: float | None = None, t_before: float | None = None
+) -> Select:
+    """Instances of a run in time order, with t_after < t < t_before (s) where given."""
+    query = select(Instance).where(Instance.run_id == run_id)
+    if t_after is not None:
+        query = query.where(Instance.t > t_after)
+    if t_before is not None:
+        query = query.where(Instance.t < t_before)
+    return query.order_by(Instance.step)
+
+
+def instance_values(dataset: Dataset, instance: Instance, with_coefs: bool) -> dict:
+    """An instance row's arrays as named values (coefficients per variable when asked)."""
+    features = np.frombuffer(instance.features, dtype="<f8")
+    kpis = np.frombuffer(instance.kpis, dtype="<f8")
+    out = {
+        "id": instance.id,
+        "dataset_id": instance.dataset_id,
+        "run_id": instance.run_id,
+        "step": instance.step,
+        "t": instance.t,
+        "features": dict(zip(dataset.feature_names, features.tolist(), strict=True)),
+        "kpis": dict(zip(dataset.kpi_names, kpis.tolist(), strict=True)),
+    }
+    if with_coefs and instance.coefs is not None:
+        n_var = len(dataset.variables)
+        coefs = np.frombuffer(instance.coefs, dtype="<f8").reshape(n_var, -1)
+        order = SplineLayout.from_dict(dataset.layout).order
+        out["coefs"] = {
+            var: coefs[v].reshape(-1, order + 1).tolist() for v, var in enumerate(dataset.variables)
+        }
+    return out
+
+
+def features_of(instance: Instance) -> np.ndarray:
+    """The feature vector (F,) of a stored instance."""
+    return np.frombuffer(instance.features, dtype="<f8")

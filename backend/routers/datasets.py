@@ -1,0 +1,64 @@
+"""Datasets, their runs, and the instances of a run (paged, by time window)."""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+from sqlalchemy import select
+
+from backend.deps import PageDep, SessionDep
+from backend.queries import get_row, get_run, instance_values, instances_query, page
+from backend.schemas.common import Page
+from backend.schemas.datasets import DatasetOut, InstanceOut, RunOut
+from store.models import Dataset, Instance, Run
+
+router = APIRouter(tags=["datasets"])
+WithCoefs = Annotated[bool, Query(description="include the OL coefficients")]
+
+
+@router.get("/datasets", response_model=Page[DatasetOut])
+def list_datasets(session: SessionDep, paging: PageDep):
+    """Every dataset, newest first."""
+    return page(session, select(Dataset).order_by(Dataset.id.desc()), paging)
+
+
+@router.get("/datasets/{dataset_id}", response_model=DatasetOut)
+def read_dataset(dataset_id: int, session: SessionDep):
+    return get_row(session, Dataset, dataset_id, "dataset")
+
+
+@router.get("/datasets/{dataset_id}/runs", response_model=Page[RunOut])
+def list_runs(dataset_id: int, session: SessionDep, paging: PageDep):
+    """The runs of a dataset in the order stored."""
+    get_row(session, Dataset, dataset_id, "dataset")
+    return page(session, select(Run).where(Run.dataset_id == dataset_id).order_by(Run.id), paging)
+
+
+@router.get("/datasets/{dataset_id}/runs/{run_id}", response_model=RunOut)
+def read_run(dataset_id: int, run_id: int, session: SessionDep):
+    return get_run(session, dataset_id, run_id)
+
+
+@router.get("/datasets/{dataset_id}/runs/{run_id}/instances", response_model=Page[InstanceOut])
+def list_instances(
+    dataset_id: int,
+    run_id: int,
+    session: SessionDep,
+    paging: PageDep,
+    t_after: Annotated[float | None, Query(description="only t > t_after (s)")] = None,
+    t_before: Annotated[float | None, Query(description="only t < t_before (s)")] = None,
+    coefs: WithCoefs = False,
+):
+    """Instances of a run in time order; poll with t_after = the last t seen for what is new."""
+    dataset = get_row(session, Dataset, dataset_id, "dataset")
+    get_run(session, dataset_id, run_id)
+    query = instances_query(run_id, t_after, t_before)
+    return page(session, query, paging, partial(instance_values, dataset, with_coefs=coefs))
+
+
+@router.get("/instances/{instance_id}", response_model=InstanceOut)
+def read_instance(instance_id: int, session: SessionDep, coefs: WithCoefs = True):
+    instance = get_row(session, Instance, instance_id, "instance")
+    return instance_values(session.get(Dataset, instance.dataset_id), instance, coefs)

@@ -1,0 +1,89 @@
+"""Formulas of the KPI monitors (the Pareto front of symbolic regression) and their
+operating region: where a KPI stays within a budget over one or two features."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import numpy as np
+import sympy
+from fastapi import APIRouter, Query
+from sqlalchemy import select
+
+from backend.deps import PageDep, SessionDep
+from backend.errors import Unprocessable
+from backend.queries import get_row, page
+from backend.schemas.common import Page
+from backend.schemas.models import FormulaOut, RegionOut, RegionRequest
+from exampc.learning.region import operating_region
+from store.models import Formula, Model
+
+router = APIRouter(tags=["formulas"])
+
+
+def formula_values(row: Formula) -> dict:
+    metrics = row.metrics or {}
+    return {
+        "id": row.id,
+        "model_id": row.model_id,
+        "kpi": row.kpi,
+        "expression": row.expression,
+        "latex": metrics.get("latex", ""),
+        "complexity": row.complexity,
+        "loss": metrics.get("loss"),
+        "chosen": bool(metrics.get("chosen", False)),
+        "test_rmse": metrics.get("test_rmse"),
+    }
+
+
+@router.get("/formulas", response_model=Page[FormulaOut])
+def list_formulas(
+    session: SessionDep,
+    paging: PageDep,
+    model_id: Annotated[int | None, Query(ge=1, le=2**62)] = None,
+    kpi: Annotated[str | None, Query(max_length=100)] = None,
+):
+    """Formulas by model and KPI, each front from the simplest formula to the most complex."""
+    query = select(Formula)
+    if model_id is not None:
+        query = query.where(Formula.model_id == model_id)
+    if kpi is not None:
+        query = query.where(Formula.kpi == kpi)
+    query = query.order_by(Formula.model_id, Formula.complexity, Formula.id)
+    return page(session, query, paging, formula_values)
+
+
+@router.get("/formulas/{formula_id}", response_model=FormulaOut)
+def read_formula(formula_id: int, session: SessionDep):
+    return formula_values(get_row(session, Formula, formula_id, "formula"))
+
+
+@router.post("/formulas/{formula_id}/region", response_model=RegionOut)
+def formula_region(formula_id: int, body: RegionRequest, session: SessionDep):
+    """Grid the chosen features over their ranges, others held: where is kpi <= budget?"""
+    formula = get_row(session, Formula, formula_id, "formula")
+    names = tuple(session.get(Model, formula.model_id).params["feature_names"])
+    for feature, (low, high) in body.ranges.items():
+        if not low < high:
+            raise Unprocessable(f"range of {feature!r} needs low < high, got [{low}, {high}]")
+    # The expression was written by the service's own training job, never by a user.
+    expression = sympy.sympify(formula.expression, locals={n: sympy.Symbol(n) for n in names})
+    function = sympy.lambdify([sympy.Symbol(n) for n in names], expression, "numpy")
+
+    def predict(X: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(np.asarray(function(*X.T), dtype=float), (len(X),))
+
+    try:
+        region = operating_region(predict, names, body.budget, body.ranges, body.held, body.points)
+    except ValueError as exc:
+        raise Unprocessable(str(exc)) from None
+    return {
+        "formula_id": formula_id,
+        "kpi": formula.kpi,
+        "budget": region.budget,
+        "axes": {f: axis.tolist() for f, axis in region.axes.items()},
+        "kpi_values": np.where(np.isfinite(region.kpi), region.kpi, None).tolist(),  # JSON: no NaN
+        "within": region.within.tolist(),
+        "fraction_within": region.fraction_within,
+        "held": region.held,
+    }

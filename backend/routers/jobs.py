@@ -1,0 +1,56 @@
+"""Jobs: list, read status and progress, cancel."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Query
+from sqlalchemy import select, update
+
+from backend.deps import PageDep, SessionDep, StoreDep, require_write
+from backend.errors import Conflict
+from backend.queries import get_row, page
+from backend.schemas.common import Page
+from backend.schemas.jobs import JobOut
+from store.models import Job, utcnow
+from workers.jobs import Status
+
+router = APIRouter(tags=["jobs"])
+CANCELLED = "cancelled"  # a job a user stopped; the worker holding it loses its lease
+
+
+@router.get("/jobs", response_model=Page[JobOut])
+def list_jobs(
+    session: SessionDep,
+    paging: PageDep,
+    status: Annotated[str | None, Query(max_length=20)] = None,
+    kind: Annotated[str | None, Query(max_length=100)] = None,
+):
+    """Jobs, newest first; filter by status and kind."""
+    query = select(Job).order_by(Job.id.desc())
+    if status is not None:
+        query = query.where(Job.status == status)
+    if kind is not None:
+        query = query.where(Job.kind == kind)
+    return page(session, query, paging)
+
+
+@router.get("/jobs/{job_id}", response_model=JobOut)
+def read_job(job_id: int, session: SessionDep):
+    return get_row(session, Job, job_id, "job")
+
+
+@router.post("/jobs/{job_id}/cancel", response_model=JobOut, dependencies=[Depends(require_write)])
+def cancel_job(job_id: int, store: StoreDep):
+    """Stop a queued or running job; a finished one is 409."""
+    with store.write() as session:
+        job = get_row(session, Job, job_id, "job")
+        stopped = session.execute(
+            update(Job)
+            .where(Job.id == job_id, Job.status.in_([Status.QUEUED, Status.RUNNING]))
+            .values(status=CANCELLED, finished_at=utcnow(), error="cancelled by a user")
+        )
+        if stopped.rowcount != 1:
+            raise Conflict(f"job {job_id} is {job.status}; only queued or running jobs can stop")
+        session.refresh(job)
+        return JobOut.model_validate(job)

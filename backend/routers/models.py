@@ -1,0 +1,70 @@
+"""Trained models: submit a training (a job), list and read models with their test metrics."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, Query
+from sqlalchemy import select
+
+from backend.deps import PageDep, SessionDep, StoreDep, require_write
+from backend.errors import Unprocessable
+from backend.queries import get_row, page
+from backend.schemas.common import Page
+from backend.schemas.jobs import JobOut, TrainRequest
+from backend.schemas.models import ModelOut
+from store.models import Dataset, Job, Model
+from workers.jobs import submit
+
+router = APIRouter(tags=["models"])
+
+
+@router.get("/models", response_model=Page[ModelOut])
+def list_models(
+    session: SessionDep,
+    paging: PageDep,
+    dataset_id: Annotated[int | None, Query(ge=1, le=2**62)] = None,
+    kind: Annotated[str | None, Query(max_length=100)] = None,
+):
+    """Models, newest first; filter by dataset and kind."""
+    query = select(Model).order_by(Model.id.desc())
+    if dataset_id is not None:
+        query = query.where(Model.dataset_id == dataset_id)
+    if kind is not None:
+        query = query.where(Model.kind == kind)
+    return page(session, query, paging)
+
+
+@router.get("/models/{model_id}", response_model=ModelOut)
+def read_model(model_id: int, session: SessionDep):
+    return get_row(session, Model, model_id, "model")
+
+
+def check_training(dataset: Dataset, body: TrainRequest) -> None:
+    """Refuse, before queueing, a training that cannot run on this dataset."""
+    if body.target == "trajectory":
+        if body.algo == "symbolic":
+            raise Unprocessable("symbolic regression learns KPIs: use target 'kpi'")
+        if not dataset.has_coefs:
+            raise Unprocessable(f"dataset {dataset.id} holds no OL coefficients to learn")
+    elif body.algo.startswith("net"):
+        raise Unprocessable("the nets learn OL plans: use target 'trajectory' or algo 'forest'")
+    missing = [k for k in body.kpis or () if k not in dataset.kpi_names]
+    if missing:
+        raise Unprocessable(
+            f"dataset {dataset.id} has no KPI {missing}; it has {dataset.kpi_names}"
+        )
+
+
+@router.post(
+    "/models",
+    status_code=202,
+    response_model=JobOut,
+    dependencies=[Depends(require_write)],
+)
+def train_model(body: TrainRequest, session: SessionDep, store: StoreDep):
+    """Queue a training job; the models it stores are listed in its result as `model_ids`."""
+    check_training(get_row(session, Dataset, body.dataset_id, "dataset"), body)
+    job_id = submit(store, "train", body.model_dump())
+    with store.read() as fresh:
+        return JobOut.model_validate(fresh.get(Job, job_id))

@@ -1,0 +1,127 @@
+"""Upload of an operational log (multipart) -> a new dataset, validated like `exampc ingest`.
+
+The body is counted while it streams in: past the limit the upload stops with
+413 before the rest is read. Form fields override the file's own metadata.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+from fastapi import APIRouter, Depends, Request
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import UploadFile
+from starlette.formparsers import MultiPartException, MultiPartParser
+
+from backend.deps import SettingsDep, StoreDep, require_write
+from backend.errors import PayloadTooLarge, Unprocessable
+from backend.schemas.datasets import DatasetOut
+from exampc.ingest import Overrides, read_log_bytes
+from store.models import Dataset
+from store.repository import add_dataset
+
+router = APIRouter(tags=["uploads"])
+FORM_OVERHEAD = 64 * 1024  # bytes of multipart framing and form fields allowed beyond the file
+
+
+class UploadOptions(BaseModel):
+    """Form fields beside the file. bounds: JSON object, variable -> [lower, upper]."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str | None = Field(None, max_length=200, description="dataset name (default: file stem)")
+    ol_step: float | None = Field(None, gt=0, description="s between OL samples")
+    horizon: float | None = Field(None, gt=0, description="OL horizon T_H in s")
+    sections: int | None = Field(None, ge=1, le=100)
+    order: int | None = Field(None, ge=0, le=30)
+    regions: int | None = Field(None, ge=1, le=100)
+    bounds: str | None = Field(None, max_length=10_000, description='e.g. {"vx": [0, 6]}')
+
+    def overrides(self) -> Overrides:
+        return Overrides(
+            ol_step=self.ol_step,
+            horizon=self.horizon,
+            sections=self.sections,
+            order=self.order,
+            regions=self.regions,
+            bounds=_bounds(self.bounds),
+        )
+
+
+def _bounds(text: str | None) -> dict[str, tuple[float, float]] | None:
+    if not text:
+        return None
+    try:
+        value = json.loads(text)
+        return {str(k): (float(lo), float(hi)) for k, (lo, hi) in value.items()}
+    except (ValueError, TypeError, AttributeError):
+        raise Unprocessable(
+            f'bounds must be a JSON object such as {{"vx": [0, 6]}}, got {text[:80]!r}'
+        ) from None
+
+
+def _request_body() -> dict:
+    schema = UploadOptions.model_json_schema()
+    properties = {"file": {"type": "string", "format": "binary"}, **schema["properties"]}
+    form = {"type": "object", "required": ["file"], "properties": properties}
+    return {"required": True, "content": {"multipart/form-data": {"schema": form}}}
+
+
+async def _limited(stream: AsyncIterator[bytes], limit: int) -> AsyncIterator[bytes]:
+    seen = 0
+    async for chunk in stream:
+        seen += len(chunk)
+        if seen > limit:
+            raise PayloadTooLarge(f"the upload exceeds the limit of {limit} bytes")
+        yield chunk
+
+
+@router.post(
+    "/uploads",
+    status_code=201,
+    response_model=DatasetOut,
+    dependencies=[Depends(require_write)],
+    openapi_extra={"requestBody": _request_body()},
+    responses={413: {"description": "the file is over the upload limit"}},
+)
+async def upload_log(request: Request, store: StoreDep, settings: SettingsDep):
+    """Store a CSV, Parquet or JSON-lines log as a new dataset; 422 names the row and column."""
+    limit = settings.upload_max_bytes
+    declared = request.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > limit + FORM_OVERHEAD:
+        raise PayloadTooLarge(f"the upload has {declared} bytes; the limit is {limit}")
+    if not request.headers.get("content-type", "").startswith("multipart/form-data"):
+        raise Unprocessable("send the log as multipart/form-data with the file in field 'file'")
+    stream = _limited(request.stream(), limit + FORM_OVERHEAD)
+    try:
+        form = await MultiPartParser(request.headers, stream, max_files=1, max_fields=20).parse()
+    except MultiPartException as exc:
+        raise Unprocessable(f"the multipart body cannot be read: {exc.message}") from None
+    try:
+        upload = form.get("file")
+        if not isinstance(upload, UploadFile):
+            raise Unprocessable("the form needs the log file in field 'file'")
+        fields = {k: v for k, v in form.multi_items() if k != "file"}
+        try:
+            options = UploadOptions.model_validate(fields)
+        except ValidationError as exc:
+            message = "; ".join(f"{e['loc'][0]}: {e['msg']}" for e in exc.errors())
+            raise Unprocessable(message) from None
+        data = await upload.read()
+        if len(data) > limit:
+            raise PayloadTooLarge(f"the file has {len(data)} bytes; the limit is {limit}")
+        filename = Path(upload.filename or "upload").name
+        return await run_in_threadpool(_store_log, store, data, filename, options, limit)
+    finally:
+        await form.close()
+
+
+def _store_log(store, data: bytes, filename: str, options: UploadOptions, limit: int):
+    log = read_log_bytes(data, filename, None, options.overrides(), max_bytes=limit)
+    with store.write() as session:
+        dataset_id = add_dataset(session, log, options.name or Path(filename).stem, filename)
+    with store.read() as session:
+        return DatasetOut.model_validate(session.get(Dataset, dataset_id))

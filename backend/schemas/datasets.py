@@ -1,0 +1,60 @@
+"""Datasets, runs and instances as the API shows them."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict
+
+
+class DatasetOut(BaseModel):
+    """A set of closed-loop runs: what every run shares, and how much there is."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    name: str
+    source: str
+    created_at: datetime
+    layout: dict[str, Any]
+    variables: list[str]
+    feature_names: list[str]
+    kpi_names: list[str]
+    extra_names: list[str]
+    has_coefs: bool
+    bounds: dict[str, list[float]]
+    meta: dict[str, Any]
+    n_runs: int
+    n_instances: int
+
+
+class RunOut(BaseModel):
+    """One closed-loop run; `live` while a job still appends to it; t_end in s."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    dataset_id: int
+    label: str
+    scenario: dict[str, Any] | None
+    live: bool
+    n_instances: int
+    t_end: float | None
+    created_at: datetime
+
+
+class InstanceOut(BaseModel):
+    """One control step: time t (s), features, KPIs; the OL plan when asked for.
+
+    coefs: variable -> sections x (order + 1) Legendre coefficients.
+    """
+
+    id: int
+    dataset_id: int
+    run_id: int
+    step: int
+    t: float
+    features: dict[str, float]
+    kpis: dict[str, float]
+    coefs: dict[str, list[list[float]]] | None = None

@@ -1,0 +1,71 @@
+"""Jobs, and the requests that create them: simulation campaigns and trainings."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class JobOut(BaseModel):
+    """A durable unit of work: status queued | running | done | failed | cancelled.
+
+    done / total: parts finished (scenarios of a campaign, epochs of a training);
+    total is None until the worker knows it. result: what the job produced (ids).
+    """
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    kind: str
+    params: dict[str, Any]
+    status: str
+    done: int
+    total: int | None
+    error: str | None
+    result: dict[str, Any]
+    attempts: int
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    heartbeat_at: datetime | None
+
+
+class SimulationRequest(BaseModel):
+    """A closed-loop simulation campaign: `count` scenarios of `duration` s each.
+
+    scenario: avp (valet parking) or racing. seed: scenarios are drawn from it.
+    tuning: the NMPC's cost tuning (avp: baseline, speed, lateral). track: the
+    racing circuit (default: the built-in one).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    scenario: Literal["avp", "racing"]
+    count: int = Field(1, ge=1, le=10_000)
+    duration: float = Field(60.0, gt=0, le=3600, description="s per scenario")
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    tuning: str = Field("baseline", min_length=1, max_length=100)
+    track: str | None = Field(None, max_length=200)
+    name: str | None = Field(None, max_length=200, description="name of the new dataset")
+
+
+class TrainRequest(BaseModel):
+    """Train on a dataset: target trajectory (approximate NMPC) or kpi (monitor).
+
+    algo: forest | net-mse | net-resafe (trajectory only) | symbolic (kpi only,
+    one formula model per KPI). kpis: KPI names without kpi_ (default cost,
+    solve_time and sqp_iter where present). seed: the split by run and the model.
+    epochs: for the nets. trees: for the forests.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    dataset_id: int = Field(ge=1, le=2**62)
+    target: Literal["trajectory", "kpi"]
+    algo: Literal["forest", "net-mse", "net-resafe", "symbolic"]
+    kpis: list[str] | None = Field(None, max_length=50)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    trees: int = Field(20, ge=1, le=500)
+    epochs: int = Field(200, ge=1, le=5000)

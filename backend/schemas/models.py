@@ -1,0 +1,179 @@
+"""Trained models and what they answer: predictions, forecasts, explanations, formulas."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, FiniteFloat
+
+from backend.served import MAX_BATCH
+
+Features = dict[str, FiniteFloat]
+
+
+class ModelOut(BaseModel):
+    """A trained estimator. kind: approx_forest | approx_net_mse | approx_net_resafe
+    (approximate NMPC), monitor_forest | monitor_symbolic (KPI monitor), domain
+    (the in-domain indicator of a training). metrics: on the test runs."""
+
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    dataset_id: int | None
+    job_id: int | None
+    kind: str
+    name: str
+    params: dict[str, Any]
+    metrics: dict[str, Any]
+    created_at: datetime
+
+
+class PredictionRequest(BaseModel):
+    """Feature vectors by name (one or a batch). The plans are decoded at `times` (s,
+    within the horizon) or, when not given, at `points` equally spaced times from 0 to T_H."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    instances: list[Features] = Field(min_length=1, max_length=MAX_BATCH)
+    times: list[FiniteFloat] | None = Field(None, min_length=1, max_length=2000)
+    points: int = Field(51, ge=2, le=2000)
+
+
+class Envelope(BaseModel):
+    """Hull envelope of one variable: lower and upper bound per section and region."""
+
+    lower: list[list[float]]
+    upper: list[list[float]]
+
+
+class Prediction(BaseModel):
+    """One approximate OL plan.
+
+    coefs: variable -> sections x (order + 1). trajectories: variable -> values at
+    `times`. envelope: per variable, per section and hull region. certified:
+    variable -> True where the hulls prove lower <= x(t) <= upper on the whole
+    horizon; not_certified lists the bounded variables they do not (a possible
+    violation in continuous time). in_domain / domain_ratio: nearest-neighbour
+    distance to the training features over its threshold (<= 1 is in domain).
+    """
+
+    coefs: dict[str, list[list[float]]]
+    trajectories: dict[str, list[float]]
+    envelope: dict[str, Envelope]
+    certified: dict[str, bool]
+    not_certified: list[str]
+    in_domain: bool
+    domain_ratio: float | None
+
+
+class PredictionOut(BaseModel):
+    """region_times: start and end (s) of every hull region, sections x regions x 2."""
+
+    model_id: int
+    kind: str
+    times: list[float]
+    region_times: list[list[list[float]]]
+    bounds: dict[str, list[float | None]]
+    predictions: list[Prediction]
+
+
+class ForecastRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    instances: list[Features] = Field(min_length=1, max_length=MAX_BATCH)
+
+
+class Forecast(BaseModel):
+    """KPIs forecast before the solve (kpi_cost, kpi_solve_time in s, ...) and the domain check."""
+
+    kpis: dict[str, float]
+    in_domain: bool
+    domain_ratio: float | None
+
+
+class ForecastOut(BaseModel):
+    model_id: int
+    kind: str
+    forecasts: list[Forecast]
+
+
+class ExplainRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    features: Features
+
+
+class OutputExplanation(BaseModel):
+    """SHAP values of one output: base value + sum of shap = prediction (output's units)."""
+
+    output: str
+    base_value: float
+    prediction: float
+    shap: dict[str, float]
+
+
+class InstanceExplanationOut(BaseModel):
+    model_id: int
+    instance_id: int | None
+    features: Features
+    outputs: list[OutputExplanation]
+
+
+class Importance(BaseModel):
+    feature: str
+    mean_abs_shap: float
+    share: float
+
+
+class GlobalExplanationOut(BaseModel):
+    """Global SHAP summary of one output over test instances, most important feature first.
+
+    beeswarm (when asked for): shap and feature values, instances x features, in
+    the order of `feature_names`.
+    """
+
+    output: str
+    base_value: float
+    instances: int
+    importance: list[Importance]
+    feature_names: list[str]
+    beeswarm: dict[str, list[list[float]]] | None = None
+
+
+class FormulaOut(BaseModel):
+    """One formula of a KPI's Pareto front: complexity (tree nodes), training MSE loss."""
+
+    id: int
+    model_id: int
+    kpi: str
+    expression: str
+    latex: str
+    complexity: int | None
+    loss: float | None
+    chosen: bool
+    test_rmse: float | None = None
+
+
+class RegionRequest(BaseModel):
+    """One or two features gridded over [low, high]; every other feature held at a value."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    budget: FiniteFloat
+    ranges: dict[str, tuple[FiniteFloat, FiniteFloat]] = Field(min_length=1, max_length=2)
+    held: Features = Field(default_factory=dict)
+    points: int = Field(101, ge=2, le=401)
+
+
+class RegionOut(BaseModel):
+    """KPI on the grid (first feature along the first axis) and where it is within budget."""
+
+    formula_id: int
+    kpi: str
+    budget: float
+    axes: dict[str, list[float]]
+    kpi_values: list[Any]
+    within: list[Any]
+    fraction_within: float
+    held: Features

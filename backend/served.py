@@ -1,0 +1,132 @@
+"""Trained models as the API serves them: loaded once from the store, kept in an LRU per id.
+
+A model row's artifact is read with `exampc.learning.serialize.load_model`; its
+in-domain indicator is the artifact of the row named by `params["domain_id"]`.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from backend.errors import NotFound, Unprocessable
+from exampc.learning.monitor import DomainIndicator
+from exampc.learning.serialize import load_model
+from exampc.spline import SplineLayout
+from store.db import Store
+from store.models import Model
+
+MAX_BATCH = 1000  # instances per prediction request
+
+
+@dataclass
+class Served:
+    """A loaded model: the estimator, its metadata (names, layout, bounds) and its domain."""
+
+    model_id: int
+    kind: str
+    estimator: Any
+    meta: dict[str, Any]
+    domain: DomainIndicator | None
+
+    @property
+    def target(self) -> str:
+        return self.meta["target"]
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        return tuple(self.meta["feature_names"])
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return tuple(self.meta["output_names"])
+
+    @property
+    def layout(self) -> SplineLayout:
+        return SplineLayout.from_dict(self.meta["layout"])
+
+    @property
+    def variables(self) -> tuple[str, ...]:
+        return tuple(self.meta["variables"])
+
+    def bound_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper bound per variable, +-inf where a variable has none."""
+        bounds = self.meta.get("bounds") or {}
+
+        def side(v: str, i: int, default: float) -> float:
+            value = (bounds.get(v) or [None, None])[i]
+            return default if value is None else float(value)
+
+        lo = np.array([side(v, 0, -np.inf) for v in self.variables])
+        hi = np.array([side(v, 1, np.inf) for v in self.variables])
+        return lo, hi
+
+    def matrix(self, instances: list[dict[str, float]]) -> np.ndarray:
+        """Named feature values as the (n, F) matrix the estimator takes."""
+        names = self.feature_names
+        X = np.empty((len(instances), len(names)))
+        for i, row in enumerate(instances):
+            unknown = sorted(set(row) - set(names))
+            missing = [n for n in names if n not in row]
+            if unknown or missing:
+                raise Unprocessable(
+                    f"instance {i}: "
+                    + (f"missing features {missing}; " if missing else "")
+                    + (f"unknown features {unknown}; " if unknown else "")
+                    + f"model {self.model_id} takes {list(names)}"
+                )
+            X[i] = [row[n] for n in names]
+        return X
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Outputs (n, O) in physical units."""
+        return np.asarray(self.estimator.predict(X), dtype=float).reshape(len(X), -1)
+
+    def in_domain(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per instance: in the training domain, and distance / threshold (NaN: no indicator)."""
+        if self.domain is None:
+            return np.zeros(len(X), dtype=bool), np.full(len(X), np.nan)
+        check = self.domain.check(X)
+        return check.in_domain, check.ratio
+
+
+class ModelCache:
+    """Up to `size` loaded models, least recently used dropped first; safe across threads."""
+
+    def __init__(self, store: Store, size: int):
+        self.store, self.size = store, size
+        self._loaded: OrderedDict[int, Served] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, model_id: int) -> Served:
+        with self._lock:
+            served = self._loaded.get(model_id)
+            if served is not None:
+                self._loaded.move_to_end(model_id)
+                return served
+        served = self._load(model_id)  # outside the lock: a slow load does not stall hits
+        with self._lock:
+            self._loaded[model_id] = served
+            while len(self._loaded) > self.size:
+                self._loaded.popitem(last=False)
+        return served
+
+    def _load(self, model_id: int) -> Served:
+        with self.store.read() as session:
+            row = session.get(Model, model_id)
+            if row is None:
+                raise NotFound(f"model {model_id} does not exist")
+            if row.artifact is None:
+                raise Unprocessable(f"model {model_id} has no trained artifact")
+            estimator, meta = load_model(row.artifact)
+            domain = None
+            domain_id = (row.params or {}).get("domain_id")
+            if domain_id is not None:
+                domain_row = session.get(Model, domain_id)
+                if domain_row is not None and domain_row.artifact is not None:
+                    domain = load_model(domain_row.artifact)[0]
+            return Served(model_id, row.kind, estimator, meta, domain)

@@ -1,0 +1,106 @@
+"""Fixtures of the API tests: a real store in a temporary directory, a log file, trained models.
+
+The log is the learning tests' synthetic closed-loop log (a known controller,
+labelled synthetic there), written as Parquet in the upload format; the models
+are trained from it by the real `train` job kind run by a real worker.
+"""
+
+from __future__ import annotations
+
+import socket
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+
+from backend.app import create_app
+from store.settings import Settings
+
+sys.path.insert(0, str(Path(__file__).parent))
+from fixtures_learning import synthetic_log  # noqa: E402
+
+TOKEN = "test-token-5d1c"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+
+
+def api_settings(data_dir: Path, **extra) -> Settings:
+    return Settings(data_dir=data_dir, api_token=TOKEN, poll_s=0.05, **extra)
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def log_file(tmp_path_factory) -> Path:
+    """A 12-run closed-loop log in the upload format (Parquet with its metadata)."""
+    path = tmp_path_factory.mktemp("logs") / "synthetic.parquet"
+    synthetic_log(n_runs=12, steps=40).write_parquet(path)
+    return path
+
+
+@pytest.fixture
+def client(tmp_path) -> TestClient:
+    """The API on an empty store in tmp_path, token TOKEN."""
+    with TestClient(create_app(api_settings(tmp_path))) as test_client:
+        yield test_client
+
+
+def upload(client: TestClient, path: Path, **fields) -> dict:
+    with path.open("rb") as fh:
+        response = client.post(
+            "/api/v1/uploads", files={"file": (path.name, fh)}, data=fields, headers=AUTH
+        )
+    assert response.status_code == 201, response.text
+    return response.json()
+
+
+@dataclass
+class Trained:
+    """A store holding one uploaded dataset and the models trained from it."""
+
+    client: TestClient
+    settings: Settings
+    dataset_id: int
+    approx_id: int
+    monitor_id: int
+    symbolic_id: int
+
+
+def run_jobs(settings: Settings) -> None:
+    """Run every queued job with a real worker, until none is waiting."""
+    from store.db import open_store
+    from workers.worker import Worker
+
+    Worker(open_store(settings.url), settings).run(once=True)
+
+
+def train_via_api(client: TestClient, settings: Settings, **body) -> list[int]:
+    """POST a training, run it, return the ids of the models it stored."""
+    response = client.post("/api/v1/models", json=body, headers=AUTH)
+    assert response.status_code == 202, response.text
+    job_id = response.json()["id"]
+    run_jobs(settings)
+    job = client.get(f"/api/v1/jobs/{job_id}").json()
+    assert job["status"] == "done", job
+    return job["result"]["model_ids"]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, log_file) -> Trained:
+    settings = api_settings(tmp_path_factory.mktemp("store"))
+    with TestClient(create_app(settings)) as test_client:
+        dataset_id = upload(test_client, log_file)["id"]
+        common = {"dataset_id": dataset_id, "epochs": 5}
+        (approx_id,) = train_via_api(
+            test_client, settings, target="trajectory", algo="forest", **common
+        )
+        (monitor_id,) = train_via_api(test_client, settings, target="kpi", algo="forest", **common)
+        (symbolic_id,) = train_via_api(
+            test_client, settings, target="kpi", algo="symbolic", kpis=["solve_time"], **common
+        )
+        yield Trained(test_client, settings, dataset_id, approx_id, monitor_id, symbolic_id)

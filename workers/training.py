@@ -1,0 +1,165 @@
+"""Job kind `train`: a stored dataset, a target and an algorithm -> stored models.
+
+params (as `POST /api/v1/models` sends them): dataset_id, target (trajectory |
+kpi), algo (forest | net-mse | net-resafe | symbolic), kpis, seed, trees,
+epochs. Each trained model is one part of the job (symbolic: one per KPI),
+stored in one transaction with what explains it: the global SHAP summary of a
+forest per output, the Pareto front of a formula. The in-domain indicator of
+the training runs is a model row of kind `domain`, named by `params["domain_id"]`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from exampc.learning.explain import explain
+from exampc.learning.forest import Forest
+from exampc.learning.monitor import DomainIndicator
+from exampc.learning.serialize import dump_model
+from exampc.learning.symbolic import SymbolicRegressor
+from exampc.learning.train import TrainResult, train
+from store.models import Explanation, Formula, Model
+from store.repository import read_dataset
+from workers.jobs import JobContext, job_kind
+
+EXPLAINED_INSTANCES = 200  # test instances behind a global SHAP summary and its beeswarm
+
+
+def model_kind(target: str, algo: str) -> str:
+    """approx_forest, approx_net_mse, approx_net_resafe, monitor_forest, monitor_symbolic."""
+    role = "approx" if target == "trajectory" else "monitor"
+    return f"{role}_{algo.replace('-', '_')}"
+
+
+@job_kind("train")
+def train_job(ctx: JobContext) -> dict:
+    p = ctx.params
+    with ctx.store.read() as session:
+        log = read_dataset(session, p["dataset_id"])
+    kpis = p.get("kpis") or None
+    if p["algo"] == "symbolic":
+        kpis = kpis or [k for k in ("cost", "solve_time") if k in log.kpis]
+        groups = [[k] for k in kpis]  # a formula per KPI
+    else:
+        groups = [kpis]
+    ctx.set_total(len(groups))
+    done = ctx.done_parts()
+    for part, group in enumerate(groups):
+        if part in done:
+            continue
+        result = train(log, p["target"], p["algo"], group, p["seed"], p["epochs"], p["trees"])
+        ctx.record_part(
+            part, lambda session, job_result, r=result: _store(session, ctx, r, job_result)
+        )
+    return ctx.result()
+
+
+def _store(session: Session, ctx: JobContext, result: TrainResult, job_result: dict) -> dict:
+    """Write one trained model (and the domain indicator, once per job); returns the part."""
+    p, meta = ctx.params, result.metadata
+    if "domain_id" not in job_result:
+        train_part = result.split.train
+        domain = DomainIndicator().fit(train_part.X, groups=train_part.run)
+        job_result["domain_id"] = _add_model(
+            session,
+            ctx,
+            "domain",
+            f"domain of job {ctx.job_id}",
+            {"feature_names": meta["feature_names"]},
+            {"threshold": domain.threshold_},
+            dump_model(domain, {"target": "domain", "feature_names": meta["feature_names"]}),
+        )
+    kind = model_kind(p["target"], p["algo"])
+    outputs = "+".join(meta["output_names"]) if p["target"] == "kpi" else p["target"]
+    params = {**p, **{k: meta[k] for k in ("feature_names", "output_names", "runs")}}
+    params["domain_id"] = job_result["domain_id"]
+    model_id = _add_model(
+        session,
+        ctx,
+        kind,
+        f"{p['algo']} {outputs} of dataset {p['dataset_id']}",
+        params,
+        {"test": result.metrics, "baseline": result.baseline},
+        dump_model(result.model, meta),
+    )
+    if isinstance(result.model, Forest):
+        _add_global_explanations(session, model_id, result)
+    if isinstance(result.model, SymbolicRegressor):
+        _add_formulas(session, model_id, result)
+    job_result["model_ids"] = [*job_result.get("model_ids", []), model_id]
+    return {"model_id": model_id}
+
+
+def _add_model(session, ctx, kind, name, params, metrics, artifact) -> int:
+    row = Model(
+        dataset_id=ctx.params["dataset_id"],
+        job_id=ctx.job_id,
+        kind=kind,
+        name=name,
+        params=_json_safe(params),
+        metrics=_json_safe(metrics),
+        artifact=artifact,
+    )
+    session.add(row)
+    session.flush()
+    return row.id
+
+
+def _add_global_explanations(session: Session, model_id: int, result: TrainResult) -> None:
+    """Mean |SHAP| per feature of every output on the test runs, with the beeswarm values."""
+    test, meta = result.split.test, result.metadata
+    shap = explain(
+        result.model,
+        test.X,
+        meta["feature_names"],
+        meta["output_names"],
+        max_instances=EXPLAINED_INSTANCES,
+    )
+    for output in shap.output_names:
+        j = shap.output_index(output)
+        share = shap.share(output)
+        payload = {
+            "base_value": float(shap.base_values[j]),
+            "instances": len(shap.data),
+            "importance": [
+                {"feature": f, "mean_abs_shap": value, "share": share[f]}
+                for f, value in shap.importance(output)
+            ],
+            "feature_names": list(shap.feature_names),
+            "beeswarm": {k: v.tolist() for k, v in shap.beeswarm(output).items()},
+        }
+        session.add(
+            Explanation(model_id=model_id, instance_id=None, target=output, payload=payload)
+        )
+
+
+def _add_formulas(session: Session, model_id: int, result: TrainResult) -> None:
+    """The Pareto front, simplest first; the chosen formula carries its test RMSE."""
+    model, kpi = result.model, result.metadata["output_names"][0]
+    test_rmse = result.metrics["rmse"].get(kpi)
+    for formula in model.pareto_:
+        chosen = formula is model.formula_
+        metrics = {"loss": formula.loss, "latex": formula.latex, "chosen": chosen}
+        if chosen:
+            metrics["test_rmse"] = test_rmse
+        session.add(
+            Formula(
+                model_id=model_id,
+                kpi=kpi,
+                expression=str(formula.expression),
+                complexity=formula.complexity,
+                metrics=_json_safe(metrics),
+            )
+        )
+
+
+def _json_safe(value):
+    """JSON without NaN or inf (they become null), at any depth."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
