@@ -248,8 +248,13 @@ def _first_text(col) -> tuple[int, str]:
 
 def _run_ids(table, filename: str) -> np.ndarray:
     """Run ids: integers where every id is a whole number, else text; 0 when omitted."""
+    import pyarrow as pa
+
     if "run" not in table.column_names:
         return np.zeros(table.num_rows, dtype=np.int64)
+    column = table.column("run")
+    if pa.types.is_integer(column.type) and column.null_count == 0:
+        return column.to_numpy().astype(np.int64)
     text = np.array(["" if c is None else str(c).strip() for c in table.column("run").to_pylist()])
     if (text == "").any():
         row = int(np.argmax(text == "")) + 1
