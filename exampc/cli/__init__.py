@@ -2,6 +2,7 @@
 
 import click
 
+from exampc.cli.dashboard import dashboard
 from exampc.cli.embedding import embedding
 from exampc.cli.store import campaign, ingest, worker
 from exampc.cli.train import train_command
@@ -18,3 +19,4 @@ main.add_command(train_command)
 main.add_command(ingest)
 main.add_command(worker)
 main.add_command(campaign)
+main.add_command(dashboard)

@@ -1,0 +1,40 @@
+"""Pieces every page uses: messages instead of blank graphs, graphs, choosers fed by the API."""
+
+from __future__ import annotations
+
+from dash import dcc, html
+
+from dashboard.client import ApiError
+
+
+def message(text: str, kind: str = "error") -> html.Div:
+    """A message on the page: kind error, info or ok."""
+    return html.Div(text, className=f"message message-{kind}", role="status")
+
+
+def failure(exc: ApiError, doing: str) -> html.Div:
+    """What went wrong, in the API's words, while doing something (e.g. 'reading the runs')."""
+    return message(f"Could not {doing}: {exc.message}")
+
+
+def graph(graph_id: str, height: int | None = None) -> dcc.Loading:
+    """A graph under a loading spinner (long work shows progress)."""
+    style = {"height": f"{height}px"} if height else {}
+    return dcc.Loading(
+        dcc.Graph(id=graph_id, config={"displaylogo": False}, style=style), type="dot"
+    )
+
+
+def field(label: str, control) -> html.Label:
+    return html.Label([html.Span(label, className="field-label"), control], className="field")
+
+
+def dataset_options(datasets: list[dict]) -> list[dict]:
+    return [
+        {"label": f"{d['name']} (#{d['id']}, {d['n_runs']} runs)", "value": d["id"]}
+        for d in datasets
+    ]
+
+
+def model_label(model: dict) -> str:
+    return f"{model['name']} (#{model['id']}, {model['kind']})"

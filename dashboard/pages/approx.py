@@ -1,0 +1,209 @@
+"""Approximate NMPC: for one instance, the NMPC's own OL plan against the approximations'.
+
+The NMPC's plan is the instance's stored coefficients, decoded here with the
+core's spline and hull functions; each approximation's plan, hulls and
+certificate come from the API's predictions. Below, the approximations' test
+metrics side by side (MSE vs RESAFE: violating instances and error).
+"""
+
+from __future__ import annotations
+
+import dash
+import numpy as np
+from dash import Input, Output, callback, dcc, html
+
+from dashboard import figures
+from dashboard.app import api
+from dashboard.client import ApiError
+from dashboard.components import dataset_options, failure, field, graph, message, model_label
+from exampc.hull import envelope, region_times
+from exampc.spline import SplineLayout, decode
+
+dash.register_page(__name__, path="/approx", name="Approximate NMPC", order=2)
+
+POINTS = 101  # decoded samples over the horizon
+
+
+def layout(dataset=None, **_):
+    try:
+        datasets = api().datasets()
+        models = [m for m in api().models() if m["kind"].startswith("approx_")]
+    except ApiError as exc:
+        return html.Div([html.H2("Approximate NMPC"), failure(exc, "read datasets and models")])
+    with_plans = [d for d in datasets if d["has_coefs"]]
+    chosen = int(dataset) if dataset else (with_plans[0]["id"] if with_plans else None)
+    return html.Div(
+        [
+            html.H2("Approximate NMPC"),
+            html.Div(
+                [
+                    field(
+                        "dataset",
+                        dcc.Dropdown(
+                            id="ap-dataset",
+                            options=dataset_options(with_plans),
+                            value=chosen,
+                            clearable=False,
+                        ),
+                    ),
+                    field("run", dcc.Dropdown(id="ap-run", clearable=False)),
+                    field(
+                        "approximations",
+                        dcc.Dropdown(
+                            id="ap-models",
+                            options=[{"label": model_label(m), "value": m["id"]} for m in models],
+                            value=[m["id"] for m in models][:3],
+                            multi=True,
+                        ),
+                    ),
+                ],
+                className="row card",
+            ),
+            html.Div(
+                [
+                    field(
+                        "instance (step of the run)",
+                        dcc.Slider(id="ap-step", min=0, max=0, step=1, value=0),
+                    )
+                ],
+                className="card",
+            ),
+            html.Div(id="ap-status"),
+            html.Div([graph("ap-plans")], className="card"),
+            html.Div(
+                [
+                    html.H3("MSE vs RESAFE on the test runs"),
+                    html.Div(id="ap-compare-note"),
+                    graph("ap-compare"),
+                ],
+                className="card",
+            ),
+        ]
+    )
+
+
+@callback(
+    Output("ap-run", "options"),
+    Output("ap-run", "value"),
+    Input("ap-dataset", "value"),
+)
+def choose_dataset(dataset_id):
+    if dataset_id is None:
+        return [], None
+    try:
+        runs = api().runs(dataset_id)
+    except ApiError:
+        return [], None
+    options = [
+        {"label": f"run {r['label']} ({r['n_instances']} steps)", "value": r["id"]} for r in runs
+    ]
+    return options, runs[0]["id"] if runs else None
+
+
+@callback(
+    Output("ap-step", "max"),
+    Output("ap-step", "marks"),
+    Output("ap-step", "value"),
+    Input("ap-run", "value"),
+    Input("ap-dataset", "value"),
+)
+def choose_run(run_id, dataset_id):
+    if run_id is None:
+        return 0, {}, 0
+    try:
+        n = api().run(dataset_id, run_id)["n_instances"]
+    except ApiError:
+        return 0, {}, 0
+    last = max(n - 1, 0)
+    marks = {int(k): str(int(k)) for k in np.linspace(0, last, min(6, n or 1))}
+    return last, marks, last // 2
+
+
+@callback(
+    Output("ap-plans", "figure"),
+    Output("ap-status", "children"),
+    Input("ap-step", "value"),
+    Input("ap-models", "value"),
+    Input("ap-run", "value"),
+    Input("ap-dataset", "value"),
+)
+def show_plans(step, model_ids, run_id, dataset_id):
+    if run_id is None:
+        return figures.message_figure("Choose a dataset with OL plans and a run."), None
+    client = api()
+    try:
+        dataset = client.dataset(dataset_id)
+        instance = client.instance_at(dataset_id, run_id, step or 0)
+    except ApiError as exc:
+        return figures.message_figure(f"No plan: {exc.message}"), failure(exc, "read the instance")
+    if instance is None or not instance.get("coefs"):
+        return figures.message_figure("This instance has no stored OL plan."), None
+    layout = SplineLayout.from_dict(dataset["layout"])
+    variables = dataset["variables"]
+    t = np.linspace(0.0, layout.horizon, POINTS)
+    own = np.array([instance["coefs"][v] for v in variables])  # (V, S, M + 1)
+    plans = {"NMPC": decode(layout, own, t)}
+    envelopes = {"NMPC": envelope(layout, own)}
+    notes = []
+    for model_id in model_ids or []:
+        try:
+            answer = client.predict(model_id, [instance["features"]], times=t.tolist())
+        except ApiError as exc:
+            notes.append(failure(exc, f"predict with model {model_id}"))
+            continue
+        pred = answer["predictions"][0]
+        label = f"{answer['kind'].removeprefix('approx_')} #{model_id}"
+        plans[label] = np.array([pred["trajectories"][v] for v in variables])
+        envelopes[label] = (
+            np.array([pred["envelope"][v]["lower"] for v in variables]),
+            np.array([pred["envelope"][v]["upper"] for v in variables]),
+        )
+        if pred["not_certified"]:
+            notes.append(
+                message(
+                    f"{label}: bounds not proven in continuous time for "
+                    f"{', '.join(pred['not_certified'])}.",
+                    "info",
+                )
+            )
+        if not pred["in_domain"]:
+            notes.append(
+                message(f"{label}: this instance is outside the model's training domain.", "info")
+            )
+    bounds = {
+        v: tuple(np.inf if b is None else b for b in lohi) for v, lohi in dataset["bounds"].items()
+    }
+    fig = figures.ol_trajectories(
+        t, variables, plans, region_t=region_times(layout), envelopes=envelopes, bounds=bounds
+    )
+    head = message(
+        f"Instance #{instance['id']} at t = {instance['t']:.2f} s, horizon {layout.horizon:g} s.",
+        "info",
+    )
+    return fig, html.Div([head, *notes])
+
+
+@callback(
+    Output("ap-compare", "figure"),
+    Output("ap-compare-note", "children"),
+    Input("ap-dataset", "value"),
+)
+def compare(dataset_id):
+    try:
+        models = [m for m in api().models(dataset_id=dataset_id) if m["kind"].startswith("approx_")]
+    except ApiError as exc:
+        return figures.message_figure(f"No metrics: {exc.message}"), failure(exc, "read the models")
+    metrics = {
+        f"{m['kind'].removeprefix('approx_')} #{m['id']}": m["metrics"]["test"]
+        for m in reversed(models)
+        if "violating" in m["metrics"].get("test", {})
+    }
+    if not metrics:
+        return figures.message_figure("No approximate NMPC trained on this dataset yet."), None
+    kinds = {m["kind"] for m in models}
+    note = (
+        None
+        if {"approx_net_mse", "approx_net_resafe"} <= kinds
+        else message("Train both net-mse and net-resafe on this dataset to compare them.", "info")
+    )
+    return figures.approximation_comparison(metrics), note

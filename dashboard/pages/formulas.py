@@ -1,0 +1,213 @@
+"""Formulas: the Pareto front of a KPI's formulas, the chosen one in LaTeX, its operating region.
+
+The region is where the formula keeps the KPI within a budget the user sets
+with a slider, over one or two features; the other features are held at their
+median over the model's dataset.
+"""
+
+from __future__ import annotations
+
+import re
+
+import dash
+import numpy as np
+from dash import Input, Output, State, callback, dcc, html
+
+from dashboard import figures
+from dashboard.app import api
+from dashboard.client import ApiError
+from dashboard.components import failure, field, graph, message, model_label
+
+dash.register_page(__name__, path="/formulas", name="Formulas", order=4)
+
+SAMPLE_INSTANCES = 2000  # instances read to find the features' ranges and the KPI's spread
+REGION_POINTS = 61
+
+
+def layout(**_):
+    try:
+        models = api().models(kind="monitor_symbolic")
+    except ApiError as exc:
+        return html.Div([html.H2("Formulas"), failure(exc, "read the models")])
+    if not models:
+        return html.Div(
+            [
+                html.H2("Formulas"),
+                message("No formulas yet: train 'symbolic' on a dataset's KPIs.", "info"),
+            ]
+        )
+    return html.Div(
+        [
+            html.H2("Formulas"),
+            html.Div(
+                [
+                    field(
+                        "formula model",
+                        dcc.Dropdown(
+                            id="fo-model",
+                            options=[{"label": model_label(m), "value": m["id"]} for m in models],
+                            value=models[0]["id"],
+                            clearable=False,
+                        ),
+                    )
+                ],
+                className="row card",
+            ),
+            dcc.Store(id="fo-context"),
+            html.Div(
+                [
+                    html.Div([graph("fo-pareto")], className="card"),
+                    html.Div(
+                        [html.H3("Chosen formula"), html.Div(id="fo-latex", className="formula")],
+                        className="card",
+                    ),
+                ],
+                className="cols",
+            ),
+            html.Div(
+                [
+                    html.H3("Operating region"),
+                    html.Div(
+                        [
+                            field(
+                                "features (one or two)", dcc.Dropdown(id="fo-features", multi=True)
+                            ),
+                            html.Div(
+                                field(
+                                    "budget",
+                                    dcc.Slider(
+                                        id="fo-budget",
+                                        min=0,
+                                        max=1,
+                                        value=0.5,
+                                        tooltip={"always_visible": False},
+                                    ),
+                                ),
+                                style={"flex": "1"},
+                            ),
+                        ],
+                        className="row",
+                    ),
+                    html.Div(id="fo-region-note"),
+                    graph("fo-region"),
+                ],
+                className="card",
+            ),
+        ]
+    )
+
+
+def _spread(model: dict) -> dict:
+    """Feature ranges and medians, and KPI percentiles, over instances of the model's dataset."""
+    client = api()
+    kpi = model["params"]["output_names"][0].removeprefix("kpi_")
+    rows = []
+    for run in client.runs(model["dataset_id"]):
+        rows += client.instances(model["dataset_id"], run["id"], limit=SAMPLE_INSTANCES - len(rows))
+        if len(rows) >= SAMPLE_INSTANCES:
+            break
+    names = model["params"]["feature_names"]
+    X = np.array([[r["features"][n] for n in names] for r in rows])
+    y = np.array([r["kpis"][kpi] for r in rows])
+    return {
+        "kpi": kpi,
+        "names": names,
+        "low": dict(zip(names, X.min(axis=0).tolist(), strict=True)),
+        "high": dict(zip(names, X.max(axis=0).tolist(), strict=True)),
+        "median": dict(zip(names, np.median(X, axis=0).tolist(), strict=True)),
+        "kpi_percentiles": np.percentile(y, [1, 50, 99]).tolist(),
+    }
+
+
+@callback(
+    Output("fo-pareto", "figure"),
+    Output("fo-latex", "children"),
+    Output("fo-context", "data"),
+    Output("fo-features", "options"),
+    Output("fo-features", "value"),
+    Output("fo-budget", "min"),
+    Output("fo-budget", "max"),
+    Output("fo-budget", "value"),
+    Output("fo-budget", "step"),
+    Input("fo-model", "value"),
+)
+def choose_model(model_id):
+    try:
+        model = api().model(model_id)
+        front = api().formulas(model_id=model_id)
+        spread = _spread(model)
+    except ApiError as exc:
+        shown = figures.message_figure(f"No formulas: {exc.message}")
+        return shown, failure(exc, "read the formulas"), None, [], [], 0, 1, 0.5, None
+    if not front:
+        shown = figures.message_figure("This model has no formulas stored.")
+        return shown, None, None, [], [], 0, 1, 0.5, None
+    chosen = next((k for k, f in enumerate(front) if f["chosen"]), len(front) - 1)
+    formula = front[chosen]
+    pareto = figures.pareto_front(
+        [f["complexity"] or 0 for f in front],
+        [np.nan if f["loss"] is None else f["loss"] for f in front],
+        kpi=spread["kpi"],
+        chosen=chosen,
+    )
+    rmse = f"; test RMSE {formula['test_rmse']:.3g}" if formula.get("test_rmse") is not None else ""
+    name = spread["kpi"].replace("_", r"\_")
+    latex = dcc.Markdown(
+        f"$$\\mathrm{{{name}}} = {formula['latex']}$$\n\n"
+        f"complexity {formula['complexity']}, training loss {formula['loss']:.3g}{rmse}",
+        mathjax=True,
+    )
+    used = [n for n in spread["names"] if re.search(rf"\b{re.escape(n)}\b", formula["expression"])]
+    low, mid, high = spread["kpi_percentiles"]
+    context = {**spread, "formula_id": formula["id"]}
+    return (
+        pareto,
+        latex,
+        context,
+        spread["names"],
+        (used or spread["names"])[:2],
+        low,
+        high,
+        mid,
+        (high - low) / 100 or None,
+    )
+
+
+@callback(
+    Output("fo-region", "figure"),
+    Output("fo-region-note", "children"),
+    Input("fo-features", "value"),
+    Input("fo-budget", "value"),
+    State("fo-context", "data"),
+)
+def show_region(features, budget, context):
+    if not context:
+        return figures.message_figure("Choose a formula model."), None
+    if not features or len(features) > 2:
+        return figures.message_figure("Choose one or two features."), None
+    ranges = {}
+    for f in features:
+        lo, hi = context["low"][f], context["high"][f]
+        ranges[f] = [lo, hi] if hi > lo else [lo - 1.0, hi + 1.0]
+    held = {f: v for f, v in context["median"].items() if f not in ranges}
+    request = {"budget": budget, "ranges": ranges, "held": held, "points": REGION_POINTS}
+    try:
+        region = api().operating_region(context["formula_id"], request)
+    except ApiError as exc:
+        return figures.message_figure(f"No region: {exc.message}"), failure(
+            exc, "compute the operating region"
+        )
+    kpi_values = np.array(
+        [np.nan if v is None else v for v in np.ravel(region["kpi_values"])], dtype=float
+    )
+    kpi_values = kpi_values.reshape(np.shape(region["within"]))
+    fig = figures.operating_region(
+        region["axes"], kpi_values, region["within"], kpi=region["kpi"], budget=region["budget"]
+    )
+    note = message(
+        f"{100 * region['fraction_within']:.0f} % of this grid keeps {region['kpi']} "
+        f"within {budget:.4g}; "
+        "other features held at their dataset median.",
+        "info",
+    )
+    return fig, note

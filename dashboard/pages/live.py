@@ -1,0 +1,397 @@
+"""Live monitor: a run's cost and solve time against the monitor's forecasts, as they arrive.
+
+Every second the page asks the API for the run's instances after the last t
+seen (a live run) or up to the replay clock (a stored run replayed), forecasts
+each new instance from its features (what was known before that solve), and
+forecasts the coming seconds along the approximate NMPC's plan. Clicking an
+instance opens its explanation.
+"""
+
+from __future__ import annotations
+
+import dash
+import numpy as np
+from dash import Input, Output, State, callback, ctx, dcc, html, no_update
+
+from dashboard import figures
+from dashboard.app import api
+from dashboard.client import ApiError
+from dashboard.components import dataset_options, failure, field, graph, message, model_label
+from dashboard.lookahead import AHEAD_S, lookahead_instances
+
+dash.register_page(__name__, path="/live", name="Live monitor", order=1)
+
+TICK_MS = 1000
+MODES = {
+    "live": "follow as it arrives",
+    "replay-1": "replay x1",
+    "replay-5": "replay x5",
+    "all": "whole run",
+}
+KPIS = (("cost", "cost", "", 1.0), ("solve_time", "solve time", "ms", 1000.0))
+POSE = ("plant_x", "plant_y", "plant_psi")
+
+
+def _kpi(name: str) -> str:
+    return name.removeprefix("kpi_")
+
+
+def layout(dataset=None, **_):
+    try:
+        datasets = api().datasets()
+        models = api().models()
+    except ApiError as exc:
+        return html.Div([html.H2("Live monitor"), failure(exc, "read the datasets and models")])
+    chosen = int(dataset) if dataset else (datasets[0]["id"] if datasets else None)
+    monitors = [m for m in models if m["kind"].startswith("monitor_forest")]
+    approximations = [m for m in models if m["kind"].startswith("approx_")]
+    controls = html.Div(
+        [
+            field(
+                "dataset",
+                dcc.Dropdown(
+                    id="lm-dataset",
+                    options=dataset_options(datasets),
+                    value=chosen,
+                    clearable=False,
+                ),
+            ),
+            field("run", dcc.Dropdown(id="lm-run", clearable=False)),
+            field(
+                "KPI monitor",
+                dcc.Dropdown(
+                    id="lm-monitor",
+                    options=[{"label": model_label(m), "value": m["id"]} for m in monitors],
+                    value=monitors[0]["id"] if monitors else None,
+                ),
+            ),
+            field(
+                "approximate NMPC (lookahead)",
+                dcc.Dropdown(
+                    id="lm-approx",
+                    options=[{"label": model_label(m), "value": m["id"]} for m in approximations],
+                    value=next(
+                        (m["id"] for m in approximations if m["kind"] == "approx_forest"), None
+                    ),
+                ),
+            ),
+            field(
+                "mode",
+                dcc.Dropdown(
+                    id="lm-mode",
+                    options=[{"label": v, "value": k} for k, v in MODES.items()],
+                    value="replay-5",
+                    clearable=False,
+                ),
+            ),
+            field(
+                "solve-time budget (ms)",
+                dcc.Input(id="lm-budget", type="number", value=None, min=0, debounce=True),
+            ),
+        ],
+        className="row card",
+    )
+    notes = (
+        []
+        if monitors
+        else [message("No KPI monitor trained yet: only the measured KPIs are shown.", "info")]
+    )
+    return html.Div(
+        [
+            html.H2("Live monitor"),
+            controls,
+            *notes,
+            dcc.Interval(id="lm-tick", interval=TICK_MS, disabled=True),
+            dcc.Store(id="lm-state"),
+            html.Div(id="lm-status"),
+            html.Div([graph("lm-cost"), graph("lm-solve-time")], className="card"),
+            html.Div(
+                [
+                    html.H3("Explanation of the instance"),
+                    html.Div(
+                        message(
+                            "Click an instance in a graph above to see why it was forecast so.",
+                            "info",
+                        ),
+                        id="lm-explanation",
+                    ),
+                ],
+                className="card",
+            ),
+        ]
+    )
+
+
+@callback(
+    Output("lm-run", "options"),
+    Output("lm-run", "value"),
+    Output("lm-budget", "value"),
+    Input("lm-dataset", "value"),
+)
+def choose_dataset(dataset_id):
+    if dataset_id is None:
+        return [], None, None
+    try:
+        runs = api().runs(dataset_id)
+        dataset = api().dataset(dataset_id)
+    except ApiError:
+        return [], None, None  # the status line of the tick says what failed
+    options = [
+        {
+            "label": f"run {r['label']} (#{r['id']}{', live' if r['live'] else ''}, "
+            f"{r['n_instances']} steps)",
+            "value": r["id"],
+        }
+        for r in runs
+    ]
+    live = [r["id"] for r in runs if r["live"]]
+    period = dataset.get("meta", {}).get("control_period")
+    budget = round(1000 * float(period), 3) if period else None
+    return options, (live[0] if live else (runs[0]["id"] if runs else None)), budget
+
+
+def _empty_state(dataset_id, run_id) -> dict:
+    state = {
+        "dataset": dataset_id,
+        "run": run_id,
+        "clock": 0.0,
+        "t0": None,
+        "last_t": None,
+        "done": False,
+        "id": [],
+        "t": [],
+        "in_domain": [],
+        "features": None,
+        "pose": {k: [] for k in POSE},
+    }
+    for name, *_ in KPIS:
+        state[name] = []
+        state["f_" + name] = []
+    return state
+
+
+def _fetch(state: dict, mode: str, run: dict) -> list[dict]:
+    """New instances: after the last t seen, up to the replay clock when replaying."""
+    client = api()
+    before = None
+    if mode.startswith("replay-"):
+        if state["t0"] is None:
+            first = client.instances(state["dataset"], state["run"], limit=1)
+            state["t0"] = first[0]["t"] if first else 0.0
+        state["clock"] += float(mode.split("-")[1]) * TICK_MS / 1000.0
+        before = state["t0"] + state["clock"]
+    new = client.instances(state["dataset"], state["run"], t_after=state["last_t"], t_before=before)
+    if new:
+        state["last_t"] = new[-1]["t"]
+    complete = not run["live"] and (run["t_end"] is None or (state["last_t"] or 0) >= run["t_end"])
+    state["done"] = complete and (mode == "all" or not new)
+    return new
+
+
+def _append(state: dict, new: list[dict], monitor_id) -> None:
+    forecasts = (
+        api().forecast(monitor_id, [i["features"] for i in new]) if monitor_id and new else []
+    )
+    for k, inst in enumerate(new):
+        state["id"].append(inst["id"])
+        state["t"].append(inst["t"])
+        extra = inst.get("extra") or {}
+        for key in POSE:
+            state["pose"][key].append(extra.get(key))
+        fc = {_kpi(n): v for n, v in forecasts[k]["kpis"].items()} if forecasts else {}
+        for name, *_ in KPIS:
+            state[name].append(inst["kpis"].get(name))
+            state["f_" + name].append(fc.get(name))
+        state["in_domain"].append(forecasts[k]["in_domain"] if forecasts else True)
+    if new:
+        state["features"] = new[-1]["features"]
+
+
+def _lookahead(state: dict, monitor_id, approx_id) -> dict:
+    """KPI forecasts of the coming seconds from the last instance, by KPI (absolute t, values)."""
+    if not (monitor_id and approx_id and state["features"]):
+        return {}
+    times = [0.0, *AHEAD_S]
+    plan = api().predict(approx_id, [state["features"]], times=times)["predictions"][0]
+    ahead = api().forecast(
+        monitor_id, lookahead_instances(state["features"], plan["trajectories"], times)
+    )
+    t_now = state["t"][-1]
+    return {
+        name: (
+            [t_now + s for s in AHEAD_S],
+            [{_kpi(n): v for n, v in f["kpis"].items()}.get(name) for f in ahead],
+        )
+        for name, *_ in KPIS
+    }
+
+
+@callback(
+    Output("lm-state", "data"),
+    Output("lm-cost", "figure"),
+    Output("lm-solve-time", "figure"),
+    Output("lm-status", "children"),
+    Output("lm-tick", "disabled"),
+    Input("lm-tick", "n_intervals"),
+    Input("lm-run", "value"),
+    Input("lm-monitor", "value"),
+    Input("lm-approx", "value"),
+    Input("lm-mode", "value"),
+    Input("lm-budget", "value"),
+    State("lm-dataset", "value"),
+    State("lm-state", "data"),
+)
+def tick(_, run_id, monitor_id, approx_id, mode, budget_ms, dataset_id, state):
+    if run_id is None:
+        empty = figures.message_figure("Choose a run to monitor.")
+        return (
+            None,
+            empty,
+            empty,
+            message("No run chosen: the dataset has no runs yet.", "info"),
+            True,
+        )
+    trigger = ctx.triggered_id
+    if not state or state.get("run") != run_id or trigger in ("lm-run", "lm-monitor", "lm-mode"):
+        state = _empty_state(dataset_id, run_id)
+        trigger = "lm-tick"
+    if trigger == "lm-tick":
+        try:
+            new = _fetch(state, mode, api().run(dataset_id, run_id))
+            _append(state, new, monitor_id)
+        except ApiError as exc:
+            shown = figures.message_figure(f"No data: {exc.message}")
+            return state, shown, shown, failure(exc, "read the run's instances"), False
+    try:
+        ahead = _lookahead(state, monitor_id, approx_id)
+        note = None
+    except ApiError as exc:
+        ahead, note = {}, failure(exc, "forecast the coming seconds")
+    budget = None if budget_ms in (None, "") else float(budget_ms) / 1000.0
+    figs = [
+        _kpi_figure(
+            state,
+            name,
+            title,
+            unit,
+            scale,
+            budget if name == "solve_time" else None,
+            ahead.get(name),
+        )
+        for name, title, unit, scale in KPIS
+    ]
+    status = _status(state, mode)
+    return state, *figs, html.Div([status, note]), bool(state["done"])
+
+
+def _kpi_figure(state, name, title, unit, scale, budget, ahead):
+    if not state["t"]:
+        return figures.message_figure("No instances yet: waiting for the run's first solve.", title)
+    forecast = state["f_" + name]
+    has_forecast = any(v is not None for v in forecast)
+    return figures.kpi_timeseries(
+        state["t"],
+        np.array(state[name], dtype=float),
+        np.array(forecast, dtype=float) if has_forecast else None,
+        kpi=title,
+        unit=unit,
+        scale=scale,
+        budget=budget,
+        in_domain=state["in_domain"] if has_forecast else None,
+        lookahead_t=ahead[0] if ahead else None,
+        lookahead=ahead[1] if ahead else None,
+        instance_ids=state["id"],
+    )
+
+
+def _status(state, mode) -> html.Div:
+    n, outside = len(state["t"]), state["in_domain"].count(False)
+    span = f"t = {state['t'][0]:.2f} … {state['t'][-1]:.2f} s" if n else "no instances yet"
+    done = "run complete" if state["done"] else ("following" if mode == "live" else "replaying")
+    domain = f"; {outside} forecasts outside the training domain" if outside else ""
+    return message(f"{n} instances, {span} ({done}){domain}.", "info")
+
+
+@callback(
+    Output("lm-explanation", "children"),
+    Input("lm-cost", "clickData"),
+    Input("lm-solve-time", "clickData"),
+    State("lm-monitor", "value"),
+    State("lm-state", "data"),
+    prevent_initial_call=True,
+)
+def explain(click_cost, click_solve, monitor_id, state):
+    click = click_cost if ctx.triggered_id == "lm-cost" else click_solve
+    points = (click or {}).get("points") or []
+    instance_id = points[0].get("customdata") if points else None
+    if instance_id is None:
+        return no_update
+    try:
+        instance = api().instance(instance_id, coefs=False)
+        run = api().run(instance["dataset_id"], instance["run_id"])
+        explanation = api().explain_instance(monitor_id, instance_id) if monitor_id else None
+    except ApiError as exc:
+        return failure(exc, f"explain instance {instance_id}")
+    waterfalls = (
+        [
+            dcc.Graph(
+                figure=figures.shap_waterfall(
+                    list(out["shap"]),
+                    list(out["shap"].values()),
+                    out["base_value"],
+                    [explanation["features"][f] for f in out["shap"]],
+                    output=_kpi(out["output"]),
+                ),
+                config={"displaylogo": False},
+            )
+            for out in explanation["outputs"]
+        ]
+        if explanation
+        else [message("Choose a KPI monitor to explain its forecasts.", "info")]
+    )
+    rows = [html.Tr([html.Td(k), html.Td(f"{v:.4g}")]) for k, v in instance["features"].items()]
+    kpis = ", ".join(f"{k} {v:.4g}" for k, v in instance["kpis"].items())
+    return html.Div(
+        [
+            html.P(
+                f"Instance #{instance_id}, step {instance['step']} at t = {instance['t']:.2f} s; "
+                f"measured {kpis}."
+            ),
+            html.Div(waterfalls, className="cols"),
+            html.Div(
+                [
+                    html.Div(
+                        [html.H3("Feature values"), html.Table(html.Tbody(rows), className="grid")]
+                    ),
+                    html.Div(_vehicle(instance, run, state)),
+                ],
+                className="cols",
+            ),
+        ],
+        id="lm-explained",
+    )
+
+
+def _vehicle(instance: dict, run: dict, state: dict | None):
+    extra = instance.get("extra") or {}
+    if not all(k in extra for k in POSE):
+        return message(
+            "The vehicle's position is not available: "
+            "the API's instance has no plant_x, plant_y, plant_psi.",
+            "info",
+        )
+    scenario = run.get("scenario") or {}
+    path = scenario.get("track") or scenario.get("path")
+    trace_x = trace_y = None
+    if state and state["t"]:
+        upto = [i for i, t in enumerate(state["t"]) if t <= instance["t"]]
+        trace_x = [state["pose"]["plant_x"][i] for i in upto]
+        trace_y = [state["pose"]["plant_y"][i] for i in upto]
+    fig = figures.vehicle_on_path(
+        path,
+        tuple(extra[k] for k in POSE),
+        trace_x=trace_x,
+        trace_y=trace_y,
+        obstacles=scenario.get("obstacles") or (),
+    )
+    return dcc.Graph(figure=fig, config={"displaylogo": False})

@@ -1,0 +1,244 @@
+"""Overview: datasets, models and metrics, jobs with live progress; start a campaign or training."""
+
+from __future__ import annotations
+
+import dash
+from dash import Input, Output, State, callback, dcc, html
+
+from dashboard.app import api
+from dashboard.client import ApiError
+from dashboard.components import dataset_options, failure, field, message
+
+dash.register_page(__name__, path="/", name="Overview", order=0)
+
+REFRESH_MS = 2000
+
+
+def layout(**_):
+    return html.Div(
+        [
+            html.H2("Overview"),
+            dcc.Interval(id="ov-tick", interval=REFRESH_MS),
+            html.Div(id="ov-health"),
+            html.Div([html.H3("Jobs"), html.Div(id="ov-jobs")], className="card"),
+            html.Div([html.H3("Datasets"), html.Div(id="ov-datasets")], className="card"),
+            html.Div([html.H3("Models"), html.Div(id="ov-models")], className="card"),
+            html.Div(
+                [
+                    html.Div([html.H3("Start a simulation campaign"), _campaign_form()]),
+                    html.Div([html.H3("Start a training"), _training_form()]),
+                ],
+                className="card cols",
+            ),
+        ]
+    )
+
+
+def _campaign_form():
+    return html.Div(
+        [
+            html.Div(
+                [
+                    field(
+                        "scenario",
+                        dcc.Dropdown(
+                            id="ov-sim-scenario",
+                            options=[
+                                {"label": "valet parking (AVP)", "value": "avp"},
+                                {"label": "racing", "value": "racing"},
+                            ],
+                            value="avp",
+                            clearable=False,
+                        ),
+                    ),
+                    field("scenarios", dcc.Input(id="ov-sim-count", type="number", value=4, min=1)),
+                    field(
+                        "duration (s)",
+                        dcc.Input(id="ov-sim-duration", type="number", value=20, min=1),
+                    ),
+                    field("seed", dcc.Input(id="ov-sim-seed", type="number", value=0, min=0)),
+                    field("tuning", dcc.Input(id="ov-sim-tuning", type="text", value="baseline")),
+                ],
+                className="row",
+            ),
+            html.Button("Start campaign", id="ov-sim-start", n_clicks=0),
+            html.Div(id="ov-sim-result"),
+        ]
+    )
+
+
+def _training_form():
+    return html.Div(
+        [
+            html.Div(
+                [
+                    field("dataset", dcc.Dropdown(id="ov-train-dataset")),
+                    field(
+                        "target",
+                        dcc.Dropdown(
+                            id="ov-train-target",
+                            options=[
+                                {
+                                    "label": "OL trajectory (approximate NMPC)",
+                                    "value": "trajectory",
+                                },
+                                {"label": "KPIs (monitor)", "value": "kpi"},
+                            ],
+                            value="kpi",
+                            clearable=False,
+                        ),
+                    ),
+                    field(
+                        "algorithm",
+                        dcc.Dropdown(
+                            id="ov-train-algo",
+                            options=["forest", "net-mse", "net-resafe", "symbolic"],
+                            value="forest",
+                            clearable=False,
+                        ),
+                    ),
+                ],
+                className="row",
+            ),
+            html.Button("Start training", id="ov-train-start", n_clicks=0),
+            html.Div(id="ov-train-result"),
+        ]
+    )
+
+
+def _table(header: list[str], rows: list[list]) -> html.Table:
+    return html.Table(
+        [
+            html.Thead(html.Tr([html.Th(h) for h in header])),
+            html.Tbody([html.Tr([html.Td(c) for c in r]) for r in rows]),
+        ],
+        className="grid",
+    )
+
+
+def metric_summary(metrics: dict, limit: int = 4) -> str:
+    """A model's key metrics in a line: scalars as they are, per-output ones as name=value."""
+    parts = []
+    for key, value in metrics.items():
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            parts.append(f"{key} {value:.3g}")
+        elif (
+            isinstance(value, dict)
+            and value
+            and all(isinstance(v, (int, float)) for v in value.values())
+        ):
+            inner = ", ".join(f"{k} {v:.3g}" for k, v in list(value.items())[:3])
+            parts.append(f"{key}: {inner}")
+        if len(parts) == limit:
+            break
+    return "; ".join(parts) or "no metrics"
+
+
+def _job_row(job: dict) -> list:
+    total, done = job.get("total"), job.get("done", 0)
+    bar = html.Progress(value=str(done), max=str(total)) if total else html.Progress()
+    status = job["status"] + (f": {job['error']}" if job.get("error") else "")
+    return [f"#{job['id']}", job["kind"], bar, f"{done} / {total or '?'}", status]
+
+
+@callback(
+    Output("ov-health", "children"),
+    Output("ov-jobs", "children"),
+    Output("ov-datasets", "children"),
+    Output("ov-models", "children"),
+    Output("ov-train-dataset", "options"),
+    Input("ov-tick", "n_intervals"),
+)
+def refresh(_):
+    client = api()
+    try:
+        client.health()
+        datasets = client.datasets()
+        jobs = client.jobs()
+        models = client.models()
+    except ApiError as exc:
+        shown = failure(exc, "reach the API")
+        return shown, shown, shown, shown, []
+    health = message(f"API up at {client.base_url}", "ok")
+    job_view = (
+        _table(["job", "kind", "progress", "parts", "status"], [_job_row(j) for j in jobs])
+        if jobs
+        else message("No jobs yet: start a campaign or a training below.", "info")
+    )
+    dataset_view = (
+        _table(
+            ["dataset", "source", "runs", "instances", ""],
+            [
+                [
+                    f"{d['name']} (#{d['id']})",
+                    d["source"],
+                    d["n_runs"],
+                    d["n_instances"],
+                    dcc.Link("monitor", href=f"/live?dataset={d['id']}"),
+                ]
+                for d in datasets
+            ],
+        )
+        if datasets
+        else message("No datasets yet: upload a log or run a campaign.", "info")
+    )
+    model_view = (
+        _table(
+            ["model", "kind", "dataset", "key metrics"],
+            [
+                [
+                    f"{m['name']} (#{m['id']})",
+                    m["kind"],
+                    m.get("dataset_id"),
+                    metric_summary(m["metrics"].get("test", m["metrics"])),
+                ]
+                for m in models
+            ],
+        )
+        if models
+        else message("No models yet: start a training below.", "info")
+    )
+    return health, job_view, dataset_view, model_view, dataset_options(datasets)
+
+
+@callback(
+    Output("ov-sim-result", "children"),
+    Input("ov-sim-start", "n_clicks"),
+    State("ov-sim-scenario", "value"),
+    State("ov-sim-count", "value"),
+    State("ov-sim-duration", "value"),
+    State("ov-sim-seed", "value"),
+    State("ov-sim-tuning", "value"),
+    prevent_initial_call=True,
+)
+def start_campaign(_, scenario, count, duration, seed, tuning):
+    request = {
+        "scenario": scenario,
+        "count": count,
+        "duration": duration,
+        "seed": seed,
+        "tuning": tuning,
+    }
+    try:
+        job = api().start_simulation(request)
+    except ApiError as exc:
+        return failure(exc, "start the campaign")
+    return message(f"Campaign started as job #{job['id']}; its progress is in Jobs above.", "ok")
+
+
+@callback(
+    Output("ov-train-result", "children"),
+    Input("ov-train-start", "n_clicks"),
+    State("ov-train-dataset", "value"),
+    State("ov-train-target", "value"),
+    State("ov-train-algo", "value"),
+    prevent_initial_call=True,
+)
+def start_training(_, dataset_id, target, algo):
+    if dataset_id is None:
+        return message("Choose a dataset to train on.", "info")
+    try:
+        job = api().start_training({"dataset_id": dataset_id, "target": target, "algo": algo})
+    except ApiError as exc:
+        return failure(exc, "start the training")
+    return message(f"Training started as job #{job['id']}; its progress is in Jobs above.", "ok")

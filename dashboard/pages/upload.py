@@ -1,0 +1,106 @@
+"""Upload: drop an operational log; see it accepted (and open the new dataset) or why not.
+
+The file goes to the API's upload endpoint as it is; the API validates the
+whole file before storing anything and names the row and column at fault.
+"""
+
+from __future__ import annotations
+
+import base64
+import binascii
+
+import dash
+from dash import Input, Output, State, callback, dcc, html
+
+from dashboard.app import api
+from dashboard.client import ApiError
+from dashboard.components import field, message
+
+dash.register_page(__name__, path="/upload", name="Upload", order=5)
+
+
+def layout(**_):
+    return html.Div(
+        [
+            html.H2("Upload an operational log"),
+            html.Div(
+                [
+                    html.P(
+                        "CSV, Parquet or JSON lines: one row per control step with run, t (s), "
+                        "input_* features, kpi_cost and kpi_solve_time (s), and the OL plan as "
+                        "coef_<var>_<section>_<order> or sampled ol_<var>_<k> columns."
+                    ),
+                    dcc.Upload(
+                        id="up-file",
+                        children=html.Div(
+                            ["Drag and drop a log file here, or ", html.A("choose one")]
+                        ),
+                        className="upload-zone",
+                        multiple=False,
+                    ),
+                    html.Div(
+                        [
+                            field("dataset name (optional)", dcc.Input(id="up-name", type="text")),
+                            field(
+                                "OL sample step (s, sampled plans)",
+                                dcc.Input(id="up-ol-step", type="number", min=0),
+                            ),
+                            field("horizon (s)", dcc.Input(id="up-horizon", type="number", min=0)),
+                        ],
+                        className="row",
+                    ),
+                ],
+                className="card",
+            ),
+            dcc.Loading(html.Div(id="up-result"), type="dot"),
+        ]
+    )
+
+
+@callback(
+    Output("up-result", "children"),
+    Input("up-file", "contents"),
+    State("up-file", "filename"),
+    State("up-name", "value"),
+    State("up-ol-step", "value"),
+    State("up-horizon", "value"),
+    prevent_initial_call=True,
+)
+def upload(contents, filename, name, ol_step, horizon):
+    if not contents:
+        return message("The file is empty.")
+    try:
+        data = base64.b64decode(contents.split(",", 1)[1], validate=True)
+    except (IndexError, binascii.Error):
+        return message(f"{filename} could not be read by the browser.")
+    fields = {
+        k: str(v)
+        for k, v in (("name", name), ("ol_step", ol_step), ("horizon", horizon))
+        if v not in (None, "")
+    }
+    try:
+        dataset = api().upload(filename, data, fields)
+    except ApiError as exc:
+        return html.Div(
+            [
+                message(f"{filename} was refused: {exc.message}"),
+                html.P("Nothing was stored; fix the file and drop it again."),
+            ],
+            id="up-refused",
+        )
+    return html.Div(
+        [
+            message(
+                f"{filename} is valid: stored as dataset #{dataset['id']} '{dataset['name']}' with "
+                f"{dataset['n_runs']} runs and {dataset['n_instances']} instances, "
+                f"{len(dataset['feature_names'])} features, "
+                f"KPIs {', '.join(dataset['kpi_names'])}.",
+                "ok",
+            ),
+            dcc.Link(
+                f"Open dataset #{dataset['id']} in the live monitor",
+                href=f"/live?dataset={dataset['id']}",
+            ),
+        ],
+        id="up-accepted",
+    )
