@@ -8,18 +8,15 @@ are trained from it by the real `train` job kind run by a real worker.
 from __future__ import annotations
 
 import socket
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
+from fixtures_learning import synthetic_log
 
 from backend.app import create_app
 from store.settings import Settings
-
-sys.path.insert(0, str(Path(__file__).parent))
-from fixtures_learning import synthetic_log  # noqa: E402
 
 TOKEN = "test-token-5d1c"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -35,16 +32,16 @@ def free_port() -> int:
         return sock.getsockname()[1]
 
 
-@pytest.fixture(scope="session")
-def log_file(tmp_path_factory) -> Path:
+@pytest.fixture(scope="session", name="log_file")
+def log_file_fixture(tmp_path_factory) -> Path:
     """A 12-run closed-loop log in the upload format (Parquet with its metadata)."""
     path = tmp_path_factory.mktemp("logs") / "synthetic.parquet"
     synthetic_log(n_runs=12, steps=40).write_parquet(path)
     return path
 
 
-@pytest.fixture
-def client(tmp_path) -> TestClient:
+@pytest.fixture(name="client")
+def client_fixture(tmp_path) -> TestClient:
     """The API on an empty store in tmp_path, token TOKEN."""
     with TestClient(create_app(api_settings(tmp_path))) as test_client:
         yield test_client
@@ -90,8 +87,8 @@ def train_via_api(client: TestClient, settings: Settings, **body) -> list[int]:
     return job["result"]["model_ids"]
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory, log_file) -> Trained:
+@pytest.fixture(scope="module", name="trained")
+def trained_fixture(tmp_path_factory, log_file) -> Trained:
     settings = api_settings(tmp_path_factory.mktemp("store"))
     with TestClient(create_app(settings)) as test_client:
         dataset_id = upload(test_client, log_file)["id"]

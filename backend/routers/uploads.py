@@ -71,10 +71,11 @@ def _request_body() -> dict:
 
 
 async def _limited(stream: AsyncIterator[bytes], limit: int) -> AsyncIterator[bytes]:
+    """The body's chunks; 413 once it is past the file limit plus the form's framing."""
     seen = 0
     async for chunk in stream:
         seen += len(chunk)
-        if seen > limit:
+        if seen > limit + FORM_OVERHEAD:
             raise PayloadTooLarge(f"the upload exceeds the limit of {limit} bytes")
         yield chunk
 
@@ -95,7 +96,7 @@ async def upload_log(request: Request, store: StoreDep, settings: SettingsDep):
         raise PayloadTooLarge(f"the upload has {declared} bytes; the limit is {limit}")
     if not request.headers.get("content-type", "").startswith("multipart/form-data"):
         raise Unprocessable("send the log as multipart/form-data with the file in field 'file'")
-    stream = _limited(request.stream(), limit + FORM_OVERHEAD)
+    stream = _limited(request.stream(), limit)
     try:
         form = await MultiPartParser(request.headers, stream, max_files=1, max_fields=20).parse()
     except MultiPartException as exc:

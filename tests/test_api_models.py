@@ -1,0 +1,254 @@
+"""API: training jobs, models with metrics, predictions, forecasts, explanations, formulas."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from fixtures_api import (
+    AUTH,
+    log_file_fixture,  # noqa: F401
+    trained_fixture,  # noqa: F401
+)
+from test_api_datasets import assert_error
+
+from exampc.hull import certify
+from exampc.ingest import read_log
+from exampc.learning.serialize import load_model
+from exampc.spline import decode
+from store.db import open_store
+from store.models import Model
+
+
+def estimator(trained, model_id: int):
+    with open_store(trained.settings.url).read() as session:
+        return load_model(session.get(Model, model_id).artifact)[0]
+
+
+@pytest.fixture(scope="module", name="log")
+def log_fixture(log_file):
+    return read_log(log_file)
+
+
+def named(log, row: int) -> dict[str, float]:
+    return dict(zip(log.feature_names, log.features[row].tolist(), strict=True))
+
+
+def test_training_stores_models_with_test_metrics(trained):
+    c = trained.client
+    models = c.get("/api/v1/models", params={"dataset_id": trained.dataset_id}).json()
+    kinds = sorted(m["kind"] for m in models["items"])
+    assert kinds == ["approx_forest", *["domain"] * 3, "monitor_forest", "monitor_symbolic"]
+    assert models["total"] == 6
+    approx = c.get(f"/api/v1/models/{trained.approx_id}").json()
+    test, baseline = approx["metrics"]["test"], approx["metrics"]["baseline"]
+    # what the learning core measured on the test runs, next to predicting the mean
+    assert set(test["rmse"]) == set(baseline["rmse"]) == {"vx", "delta"}
+    assert 0 < test["instances"] == baseline["instances"] < 480
+    assert approx["params"]["domain_id"] in {m["id"] for m in models["items"]}
+    assert "artifact" not in approx
+    page = c.get("/api/v1/models", params={"kind": "domain", "limit": 2}).json()
+    assert page["total"] == 3 and len(page["items"]) == 2
+
+
+def test_prediction_decodes_the_plan_and_certifies_its_bounds(trained, log):
+    c = trained.client
+    rows = [0, 100, 300]
+    body = {"instances": [named(log, r) for r in rows], "times": [0.0, 1.5, 4.0]}
+    out = c.post(f"/api/v1/models/{trained.approx_id}/predictions", json=body).json()
+    forest = estimator(trained, trained.approx_id)
+    coefs = forest.predict(log.features[rows]).reshape(3, 2, 2, 4)
+    assert out["times"] == [0.0, 1.5, 4.0] and out["bounds"] == {
+        "vx": [0.0, 6.0],
+        "delta": [-0.5, 0.5],
+    }
+    lower, upper = np.array([0.0, -0.5]), np.array([6.0, 0.5])
+    proven = certify(log.layout, coefs, lower, upper)
+    for i, p in enumerate(out["predictions"]):
+        assert np.allclose(p["coefs"]["vx"], coefs[i, 0])
+        plan = decode(log.layout, coefs[i], np.array([0.0, 1.5, 4.0]))
+        assert np.allclose(p["trajectories"]["delta"], plan[1])
+        lo = np.array(p["envelope"]["delta"]["lower"])
+        assert lo.shape == (2, 2) and np.all(lo <= np.array(p["envelope"]["delta"]["upper"]))
+        assert p["certified"] == {"vx": bool(proven[i, 0]), "delta": bool(proven[i, 1])}
+        assert p["not_certified"] == [v for v, ok in p["certified"].items() if not ok]
+        assert p["in_domain"] is True and p["domain_ratio"] <= 1.0
+    assert np.array(out["region_times"]).shape == (2, 2, 2)
+
+
+def test_prediction_flags_features_far_from_the_training_data(trained, log):
+    far = {name: 50.0 for name in log.feature_names}
+    body = {"instances": [far], "points": 3}
+    p = trained.client.post(f"/api/v1/models/{trained.approx_id}/predictions", json=body).json()
+    assert p["predictions"][0]["in_domain"] is False
+    assert p["predictions"][0]["domain_ratio"] > 1.0
+    assert p["times"] == [0.0, 2.0, 4.0]
+
+
+def test_forecast_is_the_monitors_prediction(trained, log):
+    rows = [5, 250]
+    body = {"instances": [named(log, r) for r in rows]}
+    out = trained.client.post(f"/api/v1/models/{trained.monitor_id}/forecasts", json=body).json()
+    expected = estimator(trained, trained.monitor_id).predict(log.features[rows])
+    got = [
+        [f["kpis"][k] for k in ("kpi_cost", "kpi_solve_time", "kpi_sqp_iter")]
+        for f in out["forecasts"]
+    ]
+    assert np.allclose(got, expected)
+    symbolic = trained.client.post(
+        f"/api/v1/models/{trained.symbolic_id}/forecasts", json=body
+    ).json()
+    formula = estimator(trained, trained.symbolic_id)
+    assert np.allclose(
+        [f["kpis"]["kpi_solve_time"] for f in symbolic["forecasts"]],
+        formula.predict(log.features[rows]),
+    )
+
+
+def test_prediction_errors(trained, log):
+    c = trained.client
+    x = named(log, 0)
+    url = f"/api/v1/models/{trained.approx_id}/predictions"
+    assert_error(c.post("/api/v1/models/999/predictions", json={"instances": [x]}), 404, "999")
+    missing = {k: v for k, v in x.items() if k != "input_w"}
+    assert_error(c.post(url, json={"instances": [missing]}), 422, "input_w")
+    assert_error(c.post(url, json={"instances": [{**x, "input_zzz": 1.0}]}), 422, "input_zzz")
+    assert_error(c.post(url, json={"instances": [x], "times": [5.0]}), 422, "times")
+    assert_error(c.post(url, json={"instances": []}), 422, "instances")
+    assert_error(c.post(url, json={"instances": [{**x, "input_w": "wide"}]}), 422, "input_w")
+    forecast = f"/api/v1/models/{trained.approx_id}/forecasts"
+    assert_error(c.post(forecast, json={"instances": [x]}), 422, "predictions")
+    plans = f"/api/v1/models/{trained.monitor_id}/predictions"
+    assert_error(c.post(plans, json={"instances": [x]}), 422, "forecasts")
+
+
+def test_instance_explanation_adds_up_to_the_prediction(trained, log):
+    c = trained.client
+    run = c.get(f"/api/v1/datasets/{trained.dataset_id}/runs").json()["items"][0]
+    instance = c.get(
+        f"/api/v1/datasets/{trained.dataset_id}/runs/{run['id']}/instances", params={"limit": 1}
+    ).json()["items"][0]
+    by_id = c.get(
+        f"/api/v1/models/{trained.monitor_id}/explanations/instances/{instance['id']}"
+    ).json()
+    by_vector = c.post(
+        f"/api/v1/models/{trained.monitor_id}/explanations",
+        json={"features": instance["features"]},
+    ).json()
+    assert by_id["outputs"] == by_vector["outputs"] and by_id["instance_id"] == instance["id"]
+    forecast = estimator(trained, trained.monitor_id).predict(
+        np.array([list(instance["features"].values())])
+    )[0]
+    for j, out in enumerate(by_id["outputs"]):
+        assert out["base_value"] + sum(out["shap"].values()) == pytest.approx(out["prediction"])
+        assert out["prediction"] == pytest.approx(forecast[j])
+    one = c.get(
+        f"/api/v1/models/{trained.approx_id}/explanations/instances/{instance['id']}",
+        params={"output": "coef_delta_0_0"},
+    ).json()
+    assert [o["output"] for o in one["outputs"]] == ["coef_delta_0_0"]
+
+
+def test_global_explanations_rank_features_per_output(trained):
+    c = trained.client
+    url = f"/api/v1/models/{trained.monitor_id}/explanations/global"
+    summary = c.get(url).json()
+    assert summary["total"] == 3 and [s["output"] for s in summary["items"]] == [
+        "kpi_cost",
+        "kpi_solve_time",
+        "kpi_sqp_iter",
+    ]
+    cost = summary["items"][0]
+    shares = [i["share"] for i in cost["importance"]]
+    means = [i["mean_abs_shap"] for i in cost["importance"]]
+    assert means == sorted(means, reverse=True) and sum(shares) == pytest.approx(1.0)
+    assert cost["beeswarm"] is None
+    # the synthetic cost is 3 refv_error^2 + 10 w^2 + theta^2: vx and steer do not enter it
+    assert {i["feature"] for i in cost["importance"][:2]} <= {
+        "input_refv_error",
+        "input_w",
+        "input_theta",
+    }
+    one = c.get(url, params={"output": "kpi_solve_time", "beeswarm": True}).json()["items"][0]
+    assert np.array(one["beeswarm"]["shap"]).shape == (one["instances"], 5)
+    assert_error(c.get(url, params={"output": "kpi_nothing"}), 404, "kpi_nothing")
+    assert_error(c.get("/api/v1/models/999/explanations/global"), 404, "999")
+
+
+def test_explanation_errors(trained, log):
+    c = trained.client
+    x = named(log, 0)
+    symbolic = f"/api/v1/models/{trained.symbolic_id}/explanations"
+    assert_error(c.post(symbolic, json={"features": x}), 422, "forests")
+    url = f"/api/v1/models/{trained.monitor_id}/explanations"
+    assert_error(c.post(url, json={"features": x}, params={"output": "nope"}), 422, "nope")
+    assert_error(c.get(f"{url}/instances/99999999"), 404, "instance 99999999")
+
+
+def test_formulas_are_the_pareto_front_of_the_symbolic_model(trained):
+    c = trained.client
+    front = c.get("/api/v1/formulas", params={"model_id": trained.symbolic_id}).json()
+    assert front["total"] >= 1
+    complexities = [f["complexity"] for f in front["items"]]
+    assert complexities == sorted(complexities)
+    chosen = [f for f in front["items"] if f["chosen"]]
+    assert len(chosen) == 1 and chosen[0]["kpi"] == "kpi_solve_time"
+    assert chosen[0]["latex"] and chosen[0]["test_rmse"] is not None
+    formula = estimator(trained, trained.symbolic_id).formula_
+    assert chosen[0]["expression"] == str(formula.expression)
+    assert c.get(f"/api/v1/formulas/{chosen[0]['id']}").json() == chosen[0]
+    assert_error(c.get("/api/v1/formulas/999999"), 404, "formula 999999")
+
+
+def test_operating_region_of_a_formula(trained, log):
+    c = trained.client
+    chosen = next(
+        f
+        for f in c.get("/api/v1/formulas", params={"model_id": trained.symbolic_id}).json()["items"]
+        if f["chosen"]
+    )
+    held = {k: v for k, v in named(log, 0).items() if k != "input_refv_error"}
+    model = estimator(trained, trained.symbolic_id)
+    budget = float(np.median(model.predict(log.features)))
+    body = {"budget": budget, "ranges": {"input_refv_error": [-3, 3]}, "held": held, "points": 7}
+    region = c.post(f"/api/v1/formulas/{chosen['id']}/region", json=body).json()
+    axis = np.linspace(-3, 3, 7)
+    X = np.tile(log.features[0], (7, 1))
+    X[:, log.feature_names.index("input_refv_error")] = axis
+    kpi = model.predict(X)
+    assert region["axes"]["input_refv_error"] == pytest.approx(axis.tolist())
+    assert region["kpi_values"] == pytest.approx(kpi.tolist())
+    assert region["within"] == (kpi <= budget).tolist()
+    url = f"/api/v1/formulas/{chosen['id']}/region"
+    assert_error(c.post(url, json={**body, "held": {}}), 422, "held")
+    assert_error(c.post(url, json={**body, "ranges": {"input_refv_error": [3, -3]}}), 422, "low")
+
+
+def test_training_requests_are_checked_before_queueing(trained):
+    c = trained.client
+    jobs_before = c.get("/api/v1/jobs").json()["total"]
+    base = {"dataset_id": trained.dataset_id}
+    assert_error(
+        c.post("/api/v1/models", json={**base, "target": "kpi", "algo": "net-mse"}, headers=AUTH),
+        422,
+        "trajectory",
+    )
+    assert_error(
+        c.post(
+            "/api/v1/models",
+            json={**base, "target": "kpi", "algo": "forest", "kpis": ["lap_time"]},
+            headers=AUTH,
+        ),
+        422,
+        "lap_time",
+    )
+    assert_error(
+        c.post(
+            "/api/v1/models",
+            json={"dataset_id": 999, "target": "kpi", "algo": "forest"},
+            headers=AUTH,
+        ),
+        404,
+        "dataset 999",
+    )
+    assert_error(c.post("/api/v1/models", json={**base, "target": "kpi"}, headers=AUTH), 422)
+    assert c.get("/api/v1/jobs").json()["total"] == jobs_before
