@@ -2,6 +2,7 @@
 
 import click
 
+from exampc.cli.api import api
 from exampc.cli.dashboard import dashboard
 from exampc.cli.embedding import embedding
 from exampc.cli.store import campaign, ingest, worker
@@ -20,3 +21,4 @@ main.add_command(ingest)
 main.add_command(worker)
 main.add_command(campaign)
 main.add_command(dashboard)
+main.add_command(api)

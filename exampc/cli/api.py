@@ -1,0 +1,27 @@
+"""`exampc api`: serve the REST API (uvicorn) on the configured store."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.command("api")
+@click.option("--host", help="address to bind (default: EXAMPC_API_HOST, 127.0.0.1)")
+@click.option("--port", type=int, help="port (default: EXAMPC_API_PORT, 8000)")
+@click.option("--workers", type=int, default=1, show_default=True, help="server processes")
+def api(host: str | None, port: int | None, workers: int) -> None:
+    """Serve the REST API under /api/v1 (OpenAPI at /docs); the store upgrades itself first."""
+    import uvicorn
+
+    from store import get_settings, open_store
+
+    settings = get_settings()
+    open_store(settings.url).close()  # upgrade once, before any server process starts
+    uvicorn.run(
+        "backend.app:create_app",
+        factory=True,
+        host=host or settings.api_host,
+        port=port or settings.api_port,
+        workers=workers,
+        log_level="info",
+    )
