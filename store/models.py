@@ -66,7 +66,8 @@ class Run(Base):
     id: Mapped[int] = mapped_column(primary_key=True)
     dataset_id: Mapped[int] = mapped_column(ForeignKey("datasets.id", ondelete="CASCADE"))
     label: Mapped[str] = mapped_column(String(200))  # the log's run id, as text
-    scenario: Mapped[dict[str, Any] | None]
+    scenario: Mapped[dict[str, Any] | None]  # the scenario simulated, for built-in runs
+    end_reason: Mapped[str | None] = mapped_column(String(200))  # why the closed loop stopped
     live: Mapped[bool] = mapped_column(default=False)
     n_instances: Mapped[int] = mapped_column(default=0)
     t_end: Mapped[float | None] = mapped_column(Float)

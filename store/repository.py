@@ -129,8 +129,20 @@ def add_run(
     scenario: dict | None = None,
     live: bool = False,
 ) -> int:
-    """Add one run (all rows of log) to a dataset; returns the run id."""
-    run = Run(dataset_id=dataset_id, label=label, scenario=scenario, live=live, n_instances=0)
+    """Add one run (all rows of log) to a dataset; returns the run id.
+
+    scenario: what was simulated; the run's end reason is taken from
+    log.meta["end_reasons"] where the closed loop wrote one.
+    """
+    end_reason = log.meta.get("end_reasons", {}).get(label)
+    run = Run(
+        dataset_id=dataset_id,
+        label=label,
+        scenario=scenario,
+        end_reason=end_reason,
+        live=live,
+        n_instances=0,
+    )
     session.add(run)
     session.flush()
     append_instances(session, run.id, log)

@@ -1,16 +1,16 @@
 """Job kind `campaign`: N scenarios simulated on Dask, each run stored as it finishes.
 
 A scenario module (`exampc.scenarios.<kind>`) provides `sample_scenarios(n, seed)`
-(scenarios with `to_dict`/`from_dict`) and a pure `simulate(scenario, tuning=...,
-duration=...) -> ClosedLoopLog`. The Dask task gets plain dicts and returns the
-log; only this job's worker writes, one transaction per scenario together with
-its `job_parts` row, so a resumed campaign runs only the scenarios not stored.
+(picklable scenarios with `to_dict`) and a pure `simulate(scenario, tuning=...,
+duration=...) -> ClosedLoopLog`, which is the Dask task. Only this job's worker
+writes: one transaction per scenario together with its `job_parts` row, so a
+resumed campaign runs only the scenarios not yet stored.
 """
 
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import ModuleType
 from typing import Any
 
@@ -56,20 +56,19 @@ def scenario_module(kind: str) -> ModuleType:
     return module
 
 
-def simulate_scenario(kind: str, scenario: dict, options: dict) -> ClosedLoopLog:
-    """The Dask task: one scenario's closed loop. Pure; touches no store."""
-    module = scenario_module(kind)
-    scenario_type = type(module.sample_scenarios(1, 0)[0])
-    return module.simulate(scenario_type.from_dict(scenario), **options)
+PER_RUN_META = ("scenarios", "end_reasons")  # kept on each run row, not on the dataset
 
 
-def store_scenario(index: int, scenario: dict, log: ClosedLoopLog, name: str):
+def store_scenario(scenario: dict, log: ClosedLoopLog, name: str, job_id: int):
     """The write of one finished scenario, for JobContext.record_part."""
+    label = str(log.runs[0])
 
     def write(session, job_result: dict) -> dict:
         if "dataset_id" not in job_result:
-            job_result["dataset_id"] = create_dataset(session, log, name, "campaign").id
-        run_id = add_run(session, job_result["dataset_id"], str(index), log, scenario=scenario)
+            shared = {k: v for k, v in log.meta.items() if k not in PER_RUN_META}
+            template = replace(log, meta=shared)
+            job_result["dataset_id"] = create_dataset(session, template, name, f"job {job_id}").id
+        run_id = add_run(session, job_result["dataset_id"], label, log, scenario=scenario)
         return {"run_id": run_id, "instances": len(log)}
 
     return write
@@ -80,30 +79,24 @@ def campaign(ctx: JobContext) -> dict:
     from distributed import as_completed
 
     params = CampaignParams.from_dict(ctx.params)
-    scenarios = [
-        s.to_dict()
-        for s in scenario_module(params.scenario).sample_scenarios(params.n, params.seed)
-    ]
+    module = scenario_module(params.scenario)
+    scenarios = module.sample_scenarios(params.n, params.seed)
     ctx.set_total(len(scenarios))
     done = ctx.done_parts()
     name = params.name or f"campaign {ctx.job_id}"
     client = ctx.resources["dask"]()
     options = params.simulate_options()
+    # Dask tasks are the module's pure simulate(); scenarios travel pickled.
     futures = {
-        client.submit(
-            simulate_scenario,
-            params.scenario,
-            scenario,
-            options,
-            key=f"campaign-{ctx.job_id}-scenario-{index}",
-        ): index
+        client.submit(module.simulate, scenario, **options, key=f"job-{ctx.job_id}-{index}"): index
         for index, scenario in enumerate(scenarios)
         if index not in done
     }
     try:
         for future in as_completed(futures):
             index = futures.pop(future)
-            ctx.record_part(index, store_scenario(index, scenarios[index], future.result(), name))
+            write = store_scenario(scenarios[index].to_dict(), future.result(), name, ctx.job_id)
+            ctx.record_part(index, write)
     finally:
         client.cancel(list(futures))  # when the job was lost or failed half-way
     return {"dataset_id": ctx.result().get("dataset_id"), "runs": len(scenarios)}

@@ -83,6 +83,7 @@ def upgrade() -> None:
     sa.Column('dataset_id', sa.Integer(), nullable=False),
     sa.Column('label', sa.String(length=200), nullable=False),
     sa.Column('scenario', sa.JSON(), nullable=True),
+    sa.Column('end_reason', sa.String(length=200), nullable=True),
     sa.Column('live', sa.Boolean(), nullable=False),
     sa.Column('n_instances', sa.Integer(), nullable=False),
     sa.Column('t_end', sa.Float(), nullable=True),
