@@ -53,6 +53,9 @@ class Nmpc:
     control_period: s between solves (the shift of the warm start).
     warm_start: "shift" (previous plan moved on by one period) or "cold"
     (states held at the estimate, controls zero) when no guess is handed in.
+    bootstrap: solve cold starts (no previous plan and no guess, e.g. the first
+    step of a run) with IPOPT: full-step SQP from a car held at rest diverges,
+    IPOPT's globalization does not (measured on the AVP problem).
     """
 
     def __init__(
@@ -61,6 +64,7 @@ class Nmpc:
         solver: str = "sqp-osqp",
         control_period: float = 0.05,
         warm_start: str = "shift",
+        bootstrap: bool = False,
     ):
         if warm_start not in WARM_STARTS:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {warm_start!r}")
@@ -73,6 +77,9 @@ class Nmpc:
         self.transcription = Transcription(ocp)
         self.solver = make_solver(solver)
         self.solver.prepare(self.transcription)
+        self._bootstrap = make_solver("ipopt") if bootstrap else None
+        if self._bootstrap is not None:
+            self._bootstrap.prepare(self.transcription)
         self._shift = self.transcription.shift_operator(self.control_period)
         self._relative = [ocp.states.index(n) for n in ocp.relative]
         self.reset()
@@ -111,6 +118,7 @@ class Nmpc:
             raise ValueError(
                 f"expected {tr.np} parameters {self.ocp.parameters}, got {params.shape}"
             )
+        solver = self.solver
         if guess is not None:
             start = guess
         elif self.warm_start == "shift" and self._last is not None:
@@ -118,11 +126,12 @@ class Nmpc:
         else:
             start = tr.hold(x0)
             self._lam = np.zeros(tr.ng)
+            solver = self._bootstrap or solver
         lbg, ubg = tr.constraint_bounds(x0)
         par = np.concatenate([x0, params])
         tic = time.perf_counter()
         try:
-            res = self.solver.solve(tr.from_coefs(start), self._lam, par, lbg, ubg)
+            res = solver.solve(tr.from_coefs(start), self._lam, par, lbg, ubg)
         except (RuntimeError, FloatingPointError, np.linalg.LinAlgError):
             res = None  # a numerical breakdown inside the solver is a FAILED solve
         solve_time = time.perf_counter() - tic

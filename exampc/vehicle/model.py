@@ -107,6 +107,6 @@ def curvature_at(s, samples, spacing):
     samples: CasADi vector of kappa at s = 0, spacing, 2 spacing, ... (relative
     progress, the window the NMPC sees); s beyond the window holds the end value.
     """
-    n = samples.numel()
+    n = int(samples.shape[0])
     u = ca.fmin(ca.fmax(s / spacing, 0.0), n - 1)
     return sum(samples[i] * ca.fmax(0.0, 1.0 - ca.fabs(u - i)) for i in range(n))
