@@ -271,7 +271,7 @@ def avp_ocp(car: VehicleParams = AVP_PROTOTYPE) -> OcpDefinition:
             "t_r": 1.0,
             "steer_rate": 0.5,
             "throttle_rate": 1.0,
-        },  # fmt: skip
+        },
         path_constraints=barriers,
         relative=("s",),
     )
