@@ -37,18 +37,23 @@ class SimulationRequest(BaseModel):
 
     scenario: avp (valet parking) or racing. seed: scenarios are drawn from it.
     tuning: the NMPC's cost tuning (avp: baseline, speed, lateral). track: the
-    racing circuit (default: the built-in one).
+    racing circuit. Left out, tuning, duration and track are the scenario's defaults.
     """
 
     model_config = ConfigDict(extra="forbid")
 
     scenario: Literal["avp", "racing"]
     count: int = Field(1, ge=1, le=10_000)
-    duration: float = Field(60.0, gt=0, le=3600, description="s per scenario")
+    duration: float | None = Field(None, gt=0, le=3600, description="s per scenario")
     seed: int = Field(0, ge=0, le=2**31 - 1)
-    tuning: str = Field("baseline", min_length=1, max_length=100)
-    track: str | None = Field(None, max_length=200)
+    tuning: str | None = Field(None, min_length=1, max_length=100)
+    track: str | None = Field(None, min_length=1, max_length=200)
     name: str | None = Field(None, max_length=200, description="name of the new dataset")
+
+    def campaign_params(self) -> dict[str, Any]:
+        """The parameters of a `campaign` job (workers.campaign.CampaignParams)."""
+        params = {**self.model_dump(exclude={"count"}), "n": self.count}
+        return {k: v for k, v in params.items() if v is not None}
 
 
 class TrainRequest(BaseModel):
