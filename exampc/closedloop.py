@@ -17,6 +17,7 @@ import numpy as np
 
 from exampc.logformat import ClosedLoopLog
 from exampc.nmpc import ACCEPTED, Nmpc
+from exampc.nmpc.transcription import RegionBounds
 from exampc.spline import basis_matrix
 from exampc.vehicle.plant import Plant, PlantState
 
@@ -29,13 +30,15 @@ class Observation:
 
     x0: state estimate in the OCP's state order. params: the OCP's parameter
     vector. features: values of the task's feature_names. extra: further
-    per-step numbers for the log (plant_* columns, ...).
+    per-step numbers for the log (plant_* columns, ...). bounds: region-by-region
+    bounds for this solve (`exampc.nmpc.Transcription.constraint_bounds`), or None.
     """
 
     x0: np.ndarray
     params: np.ndarray
     features: np.ndarray
     extra: dict[str, float] = field(default_factory=dict)
+    bounds: RegionBounds | None = None
 
 
 class Task(Protocol):
@@ -92,7 +95,7 @@ class ClosedLoop:
             t = k * period
             obs = task.observe(t, self.plant.measure(state), command)
             guess = None if self.predictor is None else self.predictor(obs.features)
-            plan = nmpc.solve(obs.x0, obs.params, guess=guess)
+            plan = nmpc.solve(obs.x0, obs.params, guess=guess, bounds=obs.bounds)
             extra = {f"plant_{f}": v for f, v in zip(PLANT_FIELDS, state.as_array(), strict=True)}
             rows["t"].append(t)
             rows["features"].append(obs.features)

@@ -10,7 +10,7 @@ import numpy as np
 from exampc.logformat import SolveStatus
 from exampc.nmpc.problem import OcpDefinition
 from exampc.nmpc.solvers import make_solver
-from exampc.nmpc.transcription import Transcription
+from exampc.nmpc.transcription import RegionBounds, Transcription
 from exampc.spline import decode
 
 ACCEPTED = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
@@ -103,11 +103,19 @@ class Nmpc:
         moved = (coefs.reshape(tr.nv, -1) @ self._shift.T).reshape(coefs.shape)
         return tr.rezero(moved)
 
-    def solve(self, x0, params, guess: np.ndarray | None = None) -> Plan:
+    @property
+    def previous(self) -> np.ndarray | None:
+        """The last plan's coefficients (variables, sections, order + 1), None after reset."""
+        return self._last
+
+    def solve(
+        self, x0, params, guess: np.ndarray | None = None, bounds: RegionBounds | None = None
+    ) -> Plan:
         """Solve from the state estimate x0 with parameters params.
 
         guess: coefficients (variables, sections, order + 1) to start from, e.g. an
         approximate NMPC's prediction; otherwise the warm_start rule applies.
+        bounds: region-by-region bounds for this solve (`Transcription.constraint_bounds`).
         Relative states' entries of x0 are ignored (they start at 0).
         """
         tr = self.transcription
@@ -127,7 +135,7 @@ class Nmpc:
             start = tr.hold(x0)
             self._lam = np.zeros(tr.ng)
             solver = self._bootstrap or solver
-        lbg, ubg = tr.constraint_bounds(x0)
+        lbg, ubg = tr.constraint_bounds(x0, bounds)
         par = np.concatenate([x0, params])
         tic = time.perf_counter()
         try:

@@ -21,6 +21,7 @@ block-diagonal by section, which the SQP exploits (`section_blocks`).
 from __future__ import annotations
 
 import itertools
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import casadi as ca
@@ -30,6 +31,9 @@ from numpy.polynomial import legendre as npleg
 from exampc.hull import hull_matrices
 from exampc.nmpc.problem import OcpDefinition
 from exampc.spline import basis_matrix, fit_operator, legendre_basis
+
+# variable -> (lower, upper), each of shape (sections, regions), in the variable's units
+RegionBounds = Mapping[str, tuple[np.ndarray, np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -124,7 +128,7 @@ class Transcription:
             xu_end = self._eval(alpha, self.ns - 1, end)
             cost += ocp.terminal_cost(xu_end[: self.nx], p)
 
-        hull, hull_lo, hull_hi, hull_var = [], [], [], []
+        hull, hull_lo, hull_hi, hull_var, hull_region = [], [], [], [], []
         c = hull_matrices(lay)  # (K, M+1, M+1)
         # The first hull point of a region is the last of the one before, and a section's
         # first is the previous section's last (C0): leave these copies out, as they make
@@ -143,6 +147,10 @@ class Transcription:
                 hull_lo.append(np.full(len(rows), lo / self.scale[v]))
                 hull_hi.append(np.full(len(rows), hi / self.scale[v]))
                 hull_var.append(np.full(len(rows), v))
+                n_regions = len(c)  # region (section-major) of every kept hull point
+                first = np.zeros(len(first_region) - (0 if keep_first else 1), int)
+                later = np.repeat(np.arange(1, n_regions), self.m1 - 1)
+                hull_region.append(i * n_regions + np.concatenate([first, later]))
         groups = [initial, ca.vertcat(*continuity), ca.vertcat(*dynamics), ca.vertcat(*hull)]
         groups.append(ca.vertcat(*path))
         sizes = np.cumsum([0, *[g.numel() for g in groups]])
@@ -158,6 +166,7 @@ class Transcription:
         self._lbg[self.rows.path] = 0.0
         self._ubg[self.rows.path] = np.inf
         self._hull_var = np.concatenate(hull_var or [np.zeros(0)]).astype(int)
+        self._hull_region = np.concatenate(hull_region or [np.zeros(0)]).astype(int)
 
     # -- numeric pieces --------------------------------------------------------
     @property
@@ -165,15 +174,29 @@ class Transcription:
         """The NLP parameter vector P = [x0, p]."""
         return ca.vertcat(self.x0, self.p)
 
-    def constraint_bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def constraint_bounds(
+        self, x0: np.ndarray, region_bounds: RegionBounds | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """lbg, ubg for the solve from x0.
 
+        region_bounds: variable -> (lower, upper) arrays of shape (sections,
+        regions) replacing that variable's bounds for this solve, region by region
+        (for example a track width that changes along the horizon). A region's
+        first hull point is its predecessor's last, bounded by the predecessor's bounds.
         State bounds are widened to hold x0 itself: a measured state slightly
         outside its bound (plant noise, mismatch) would make every plan infeasible.
         """
         lbg, ubg = self._lbg.copy(), self._ubg.copy()
         hull = self.rows.hull
         var = self._hull_var
+        for name, (lo, hi) in (region_bounds or {}).items():
+            v = self.ocp.variables.index(name)
+            rows = np.flatnonzero(var == v)
+            if rows.size == 0:
+                raise ValueError(f"region bounds for {name!r}, which has no bounds in the OCP")
+            region = self._hull_region[rows]
+            lbg[hull.start + rows] = np.asarray(lo, dtype=float).ravel()[region] / self.scale[v]
+            ubg[hull.start + rows] = np.asarray(hi, dtype=float).ravel()[region] / self.scale[v]
         is_state = var < self.nx
         x0s = np.zeros(len(var))
         x0s[is_state] = np.asarray(x0)[var[is_state]] / self.scale[var[is_state]]
