@@ -105,7 +105,8 @@ AVP_PROTOTYPE = VehicleParams(
     stop_speed=0.3,
 )
 
-# A single-seat race car: ~750 kg with driver, ~520 kW, downforce ~2.5 g at top speed.
+# A single-seat race car: ~750 kg with driver, ~700 kW (330 km/h flat out), downforce
+# ~2.5 g at top speed, aero balance 40 % front so that it understeers at speed.
 RACE_CAR = VehicleParams(
     name="race-car",
     mass=750.0,
@@ -120,12 +121,12 @@ RACE_CAR = VehicleParams(
     pacejka_c=1.4,
     pacejka_e=0.2,
     drive_force=9000.0,
-    power=520_000.0,
+    power=700_000.0,
     brake_force=30_000.0,
     brake_front=0.6,
     drag=0.62,
     downforce=1.9,
-    downforce_front=0.45,
+    downforce_front=0.40,
     rolling=0.012,
     max_steer=0.3,
     max_steer_rate=1.0,
