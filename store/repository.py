@@ -237,7 +237,14 @@ def read_dataset(
     columns = (
         dict(zip([*BLOB_COLUMNS, "label"], zip(*rows, strict=True), strict=True)) if rows else {}
     )
-    return _assemble(dataset, columns)
+    log = _assemble(dataset, columns)
+    runs = [r for r in list_runs(session, dataset_id) if run_ids is None or r.id in run_ids]
+    # Per-run metadata lives on the run rows; a log carries it as label -> value.
+    for key, attribute in (("scenarios", "scenario"), ("end_reasons", "end_reason")):
+        values = {r.label: getattr(r, attribute) for r in runs if getattr(r, attribute) is not None}
+        if values:
+            log.meta[key] = values
+    return log
 
 
 def instances_to_log(dataset: Dataset, instances: list[Instance], labels: list[str]):

@@ -1,0 +1,121 @@
+"""Campaign jobs on Dask with real AVP closed loops: exactly the expected runs, and a
+worker killed with SIGKILL mid-job whose job another worker completes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from fixtures_store import (
+    empty_url_fixture,  # noqa: F401
+    store_fixture,  # noqa: F401
+)
+from sqlalchemy import func, select
+
+from store.models import JobPart, Run
+from store.repository import list_runs, read_dataset
+from store.settings import Settings
+from workers.jobs import Status, get_job, submit
+from workers.worker import Worker
+
+avp = pytest.importorskip("exampc.scenarios.avp", reason="the AVP scenarios are not in the tree")
+
+pytestmark = pytest.mark.slow
+CAMPAIGN = {"scenario": "avp", "n": 3, "seed": 7, "duration": 1.0}  # 20 control steps each
+STEPS = round(CAMPAIGN["duration"] / avp.CONTROL_PERIOD)
+
+
+def stored_runs(store, dataset_id):
+    with store.read() as session:
+        return {r.label: r.n_instances for r in list_runs(session, dataset_id)}
+
+
+def campaign_log(store, job_id):
+    with store.read() as session:
+        return read_dataset(session, get_job(store, job_id).result["dataset_id"])
+
+
+def test_a_campaign_on_two_dask_workers_stores_exactly_the_expected_runs(store):
+    job_id = submit(store, "campaign", CAMPAIGN)
+    worker = Worker(store, Settings(heartbeat_s=0.5), dask_workers=2)
+    try:
+        assert worker.run_one() == job_id
+        assert len(worker.dask().scheduler_info()["workers"]) == 2
+    finally:
+        worker.close()
+    job = get_job(store, job_id)
+    assert (job.status, job.error, job.done, job.total) == (Status.DONE, None, 3, 3)
+    scenarios = avp.sample_scenarios(CAMPAIGN["n"], CAMPAIGN["seed"])
+    labels = {str(s.id) for s in scenarios}
+    assert stored_runs(store, job.result["dataset_id"]) == dict.fromkeys(labels, STEPS)
+    log = campaign_log(store, job_id)
+    stored = {int(k): avp.AvpScenario.from_dict(v) for k, v in log.meta["scenarios"].items()}
+    assert stored == {s.id: s for s in scenarios}
+    assert set(log.meta["end_reasons"].values()) == {"duration"}
+    # What the store holds is what the pure simulation gives, array for array.
+    direct = avp.simulate(scenarios[0], duration=CAMPAIGN["duration"])
+    rows = log.run == scenarios[0].id
+    np.testing.assert_array_equal(log.t[rows], direct.t)
+    np.testing.assert_array_equal(log.features[rows], direct.features)
+    np.testing.assert_allclose(log.coefs[rows], direct.coefs, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(log.kpis["cost"][rows], direct.kpis["cost"], rtol=1e-9)
+
+
+def start_worker(url: str, dask_workers: int, once: bool = False) -> subprocess.Popen:
+    env = {
+        **os.environ,
+        "EXAMPC_DATABASE_URL": url,
+        "EXAMPC_HEARTBEAT_S": "0.5",
+        "EXAMPC_STALE_AFTER_S": "3",
+        "EXAMPC_POLL_S": "0.2",
+        "OMP_NUM_THREADS": "1",
+    }
+    command = [sys.executable, "-m", "exampc", "worker", "--dask-workers", str(dask_workers)]
+    return subprocess.Popen(
+        [*command, *(["--once"] if once else [])],
+        env=env,
+        start_new_session=True,  # its own process group: the Dask processes die with it
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+
+
+def wait_for(predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if value := predicate():
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def test_a_worker_killed_mid_job_is_taken_over_without_duplicates_or_losses(store):
+    job_id = submit(store, "campaign", CAMPAIGN)
+    first = start_worker(store.url, dask_workers=1)
+    try:
+        wait_for(lambda: get_job(store, job_id).done >= 1, 240, "the first scenario")
+        os.killpg(first.pid, signal.SIGKILL)
+        first.wait(10)
+    finally:
+        if first.poll() is None:
+            os.killpg(first.pid, signal.SIGKILL)
+    held = get_job(store, job_id)
+    assert held.status == Status.RUNNING and 1 <= held.done < held.total, "not killed mid-job"
+    time.sleep(3.5)  # the dead worker's lease goes stale
+    second = start_worker(store.url, dask_workers=2, once=True)
+    _, stderr = second.communicate(timeout=240)
+    assert second.returncode == 0, stderr.decode()[-2000:]
+    job = get_job(store, job_id)
+    assert (job.status, job.done, job.total, job.attempts) == (Status.DONE, 3, 3, 2)
+    with store.read() as session:
+        parts = session.execute(select(JobPart.part, JobPart.worker_id)).all()
+        n_runs = session.scalar(select(func.count()).select_from(Run))
+    assert sorted(p for p, _ in parts) == [0, 1, 2] and n_runs == 3  # no duplicate, none lost
+    assert len({w for _, w in parts}) == 2  # the parts done before the kill were not redone
+    labels = {str(s.id) for s in avp.sample_scenarios(CAMPAIGN["n"], CAMPAIGN["seed"])}
+    assert stored_runs(store, job.result["dataset_id"]) == dict.fromkeys(labels, STEPS)
