@@ -7,10 +7,16 @@ are trained from it by the real `train` job kind run by a real worker.
 
 from __future__ import annotations
 
+import os
 import socket
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+import httpx
 import pytest
 from fastapi.testclient import TestClient
 from fixtures_learning import synthetic_log
@@ -101,3 +107,49 @@ def trained_fixture(tmp_path_factory, log_file) -> Trained:
             test_client, settings, target="kpi", algo="symbolic", kpis=["solve_time"], **common
         )
         yield Trained(test_client, settings, dataset_id, approx_id, monitor_id, symbolic_id)
+
+
+@contextmanager
+def served_api(data_dir: Path, **env: str):
+    """`exampc api` as a real uvicorn process on a free loopback port.
+
+    Yields (base URL, output): output() stops the server and returns what it printed.
+    """
+    port = free_port()
+    environ = {
+        **os.environ,
+        "EXAMPC_DATA_DIR": str(data_dir),
+        "EXAMPC_API_TOKEN": TOKEN,
+        "OMP_NUM_THREADS": "1",
+        **env,
+    }
+    process = subprocess.Popen(
+        [sys.executable, "-m", "exampc", "api", "--port", str(port)],
+        env=environ,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            if process.poll() is not None:
+                raise RuntimeError(f"exampc api exited: {process.stdout.read().decode()}")
+            try:
+                if httpx.get(f"{base}/api/v1/health/ready", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            if time.monotonic() > deadline:
+                raise RuntimeError("exampc api did not become ready within 60 s")
+            time.sleep(0.2)
+
+        def output() -> str:
+            process.terminate()
+            return process.communicate(timeout=20)[0].decode()
+
+        yield base, output
+    finally:
+        if process.poll() is None:
+            process.terminate()
+            process.wait(timeout=20)

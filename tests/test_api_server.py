@@ -1,0 +1,55 @@
+"""The API as a real uvicorn process (`exampc api`) on a free port, used over HTTP by httpx."""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+from fixtures_api import AUTH, TOKEN, log_file_fixture, run_jobs, served_api  # noqa: F401
+
+from exampc.ingest import read_log
+from store.settings import Settings
+
+
+@pytest.mark.slow  # starts a server process: imports torch, shap, sklearn (~10-30 s here)
+def test_exampc_api_serves_uploads_training_and_forecasts_over_http(tmp_path, log_file):
+    log = read_log(log_file)
+    with served_api(tmp_path) as (base, output), httpx.Client(base_url=base, timeout=30) as http:
+        assert base.startswith("http://127.0.0.1:")  # loopback by default
+        assert http.get("/openapi.json").json()["info"]["title"] == "ExAMPC"
+        assert http.get("/docs").status_code == 200
+        with log_file.open("rb") as fh:
+            refused = http.post(
+                "/api/v1/uploads",
+                files={"file": (log_file.name, fh)},
+                headers={"Authorization": "Bearer wrong"},
+            )
+        assert refused.status_code == 403 and refused.json()["error"]["status"] == 403
+        with log_file.open("rb") as fh:
+            created = http.post(
+                "/api/v1/uploads", files={"file": (log_file.name, fh)}, headers=AUTH
+            )
+        assert created.status_code == 201, created.text
+        dataset = created.json()
+        assert dataset["n_instances"] == len(log)
+
+        body = {"dataset_id": dataset["id"], "target": "kpi", "algo": "forest"}
+        job = http.post("/api/v1/models", json=body, headers=AUTH).json()
+        # a worker in this process writes the store while the server reads it
+        run_jobs(Settings(data_dir=tmp_path, poll_s=0.05))
+        job = http.get(f"/api/v1/jobs/{job['id']}").json()
+        assert job["status"] == "done" and job["done"] == job["total"] == 1
+        (model_id,) = job["result"]["model_ids"]
+
+        x = dict(zip(log.feature_names, log.features[0].tolist(), strict=True))
+        forecast = http.post(f"/api/v1/models/{model_id}/forecasts", json={"instances": [x]})
+        assert forecast.status_code == 200
+        assert set(forecast.json()["forecasts"][0]["kpis"]) == {
+            "kpi_cost",
+            "kpi_solve_time",
+            "kpi_sqp_iter",
+        }
+        missing = http.get("/api/v1/models/9999")
+        assert missing.status_code == 404 and "model 9999" in missing.json()["error"]["message"]
+        printed = output()
+    assert "POST /api/v1/uploads" in printed  # the access log is on ...
+    assert TOKEN not in printed  # ... and never shows the token
