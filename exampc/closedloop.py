@@ -84,8 +84,13 @@ class ClosedLoop:
     def run(
         self, task: Task, initial: PlantState, duration: float, run_id: int = 0,
         meta: dict[str, Any] | None = None,
+        on_step: Callable[[ClosedLoopLog], None] | None = None,
     ) -> ClosedLoopLog:  # fmt: skip
-        """Simulate for duration s (or until the task ends); one log row per control step."""
+        """Simulate for duration s (or until the task ends); one log row per control step.
+
+        on_step: called with each step's row (a one-row log) as soon as it is logged,
+        so that a live run can be followed while it runs.
+        """
         nmpc, period = self.nmpc, self.nmpc.control_period
         nmpc.reset()
         state, command = initial, np.array([initial.delta, initial.t_r])
@@ -102,6 +107,9 @@ class ClosedLoop:
             rows["coefs"].append(plan.coefs)
             rows["kpis"].append(plan.kpis())
             rows["extra"].append(extra | obs.extra)
+            if on_step is not None:
+                latest = {name: values[-1:] for name, values in rows.items()}
+                on_step(self._log(latest, task, run_id, "running", meta or {}))
             failures = 0 if plan.status in ACCEPTED else failures + 1
             if failures * period >= MAX_FALLBACKS:
                 reason = f"nmpc failed for {MAX_FALLBACKS:g} s ({plan.status.name})"

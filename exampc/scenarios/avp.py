@@ -359,8 +359,12 @@ def simulate(
     predictor: Callable[[np.ndarray], np.ndarray] | None = None,
     noise: bool = False,
     warm_start: str = "shift",
+    on_step: Callable[[ClosedLoopLog], None] | None = None,
 ) -> ClosedLoopLog:
-    """Run one scenario in closed loop for duration s: scenario in, log out (run = scenario id)."""
+    """Run one scenario in closed loop for duration s: scenario in, log out (run = scenario id).
+
+    on_step: gets each control step's row as it is logged (see ClosedLoop.run).
+    """
     tuning = TUNINGS[tuning] if isinstance(tuning, str) else tuning
     from exampc.vehicle.plant import Noise
 
@@ -372,7 +376,8 @@ def simulate(
         "scenarios": {str(scenario.id): scenario.to_dict()},
         "cbf_margin": CBF_MARGIN,
     }
-    return loop.run(AvpTask(scenario, tuning), start_state(scenario), duration, scenario.id, meta)
+    task, start = AvpTask(scenario, tuning), start_state(scenario)
+    return loop.run(task, start, duration, scenario.id, meta, on_step=on_step)
 
 
 def run_campaign(
