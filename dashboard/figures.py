@@ -188,7 +188,7 @@ def ol_trajectories(
     t = np.asarray(t, dtype=float)
     rows = -(-len(variables) // columns)
     fig = make_subplots(
-        rows=rows, cols=columns, subplot_titles=list(variables), vertical_spacing=0.12 / rows
+        rows=rows, cols=columns, subplot_titles=list(variables), vertical_spacing=0.35 / rows
     )
     envelopes = envelopes or {}
     bounds = bounds or {}
@@ -238,9 +238,9 @@ def ol_trajectories(
                 )
     fig.update_layout(
         template=TEMPLATE,
-        height=max(300, 230 * rows),
-        margin={"l": 50, "r": 20, "t": 40, "b": 40},
-        legend={"orientation": "h", "y": -0.08},
+        height=max(320, 250 * rows),
+        margin={"l": 50, "r": 20, "t": 60, "b": 40},
+        legend={"orientation": "h", "y": 0.995, "yanchor": "top", "yref": "container"},
     )
     fig.update_xaxes(title_text="t (s)", row=rows)
     return fig

@@ -31,7 +31,9 @@ def layout(dataset=None, **_):
     except ApiError as exc:
         return html.Div([html.H2("Approximate NMPC"), failure(exc, "read datasets and models")])
     with_plans = [d for d in datasets if d["has_coefs"]]
-    chosen = int(dataset) if dataset else (with_plans[0]["id"] if with_plans else None)
+    trained = [m["dataset_id"] for m in models]  # newest first: the latest approximation's data
+    fallback = trained[0] if trained else (with_plans[0]["id"] if with_plans else None)
+    chosen = int(dataset) if dataset else fallback
     return html.Div(
         [
             html.H2("Approximate NMPC"),

@@ -129,6 +129,7 @@ def _spread(model: dict) -> dict:
     Output("fo-budget", "max"),
     Output("fo-budget", "value"),
     Output("fo-budget", "step"),
+    Output("fo-budget", "marks"),
     Input("fo-model", "value"),
 )
 def choose_model(model_id):
@@ -138,10 +139,10 @@ def choose_model(model_id):
         spread = _spread(model)
     except ApiError as exc:
         shown = figures.message_figure(f"No formulas: {exc.message}")
-        return shown, failure(exc, "read the formulas"), None, [], [], 0, 1, 0.5, None
+        return shown, failure(exc, "read the formulas"), None, [], [], 0, 1, 0.5, None, None
     if not front:
         shown = figures.message_figure("This model has no formulas stored.")
-        return shown, None, None, [], [], 0, 1, 0.5, None
+        return shown, None, None, [], [], 0, 1, 0.5, None, None
     chosen = next((k for k, f in enumerate(front) if f["chosen"]), len(front) - 1)
     formula = front[chosen]
     pareto = figures.pareto_front(
@@ -170,6 +171,7 @@ def choose_model(model_id):
         high,
         mid,
         (high - low) / 100 or None,
+        {float(v): f"{v:.3g}" for v in np.linspace(low, high, 5)},
     )
 
 

@@ -18,6 +18,7 @@ from dashboard.app import api
 from dashboard.client import ApiError
 from dashboard.components import dataset_options, failure, field, graph, message, model_label
 from dashboard.lookahead import AHEAD_S, lookahead_instances
+from dashboard.scene import scenario_of, scene_at
 
 dash.register_page(__name__, path="/live", name="Live monitor", order=1)
 
@@ -44,7 +45,11 @@ def layout(dataset=None, **_):
         return html.Div([html.H2("Live monitor"), failure(exc, "read the datasets and models")])
     chosen = int(dataset) if dataset else (datasets[0]["id"] if datasets else None)
     monitors = [m for m in models if m["kind"].startswith("monitor_forest")]
-    approximations = [m for m in models if m["kind"].startswith("approx_")]
+    # the forest first: the most accurate plans for the lookahead
+    approximations = sorted(
+        (m for m in models if m["kind"].startswith("approx_")),
+        key=lambda m: m["kind"] != "approx_forest",
+    )
     controls = html.Div(
         [
             field(
@@ -62,7 +67,7 @@ def layout(dataset=None, **_):
                 dcc.Dropdown(
                     id="lm-monitor",
                     options=[{"label": model_label(m), "value": m["id"]} for m in monitors],
-                    value=monitors[0]["id"] if monitors else None,
+                    value=None,
                 ),
             ),
             field(
@@ -70,9 +75,7 @@ def layout(dataset=None, **_):
                 dcc.Dropdown(
                     id="lm-approx",
                     options=[{"label": model_label(m), "value": m["id"]} for m in approximations],
-                    value=next(
-                        (m["id"] for m in approximations if m["kind"] == "approx_forest"), None
-                    ),
+                    value=None,
                 ),
             ),
             field(
@@ -126,16 +129,21 @@ def layout(dataset=None, **_):
     Output("lm-run", "options"),
     Output("lm-run", "value"),
     Output("lm-budget", "value"),
+    Output("lm-monitor", "value"),
+    Output("lm-approx", "value"),
     Input("lm-dataset", "value"),
+    State("lm-monitor", "options"),
+    State("lm-approx", "options"),
 )
-def choose_dataset(dataset_id):
+def choose_dataset(dataset_id, monitors, approximations):
     if dataset_id is None:
-        return [], None, None
+        return [], None, None, no_update, no_update
     try:
         runs = api().runs(dataset_id)
         dataset = api().dataset(dataset_id)
+        own = {m["id"] for m in api().models(dataset_id=dataset_id)}
     except ApiError:
-        return [], None, None  # the status line of the tick says what failed
+        return [], None, None, no_update, no_update  # the tick's status line says what failed
     options = [
         {
             "label": f"run {r['label']} (#{r['id']}{', live' if r['live'] else ''}, "
@@ -147,7 +155,14 @@ def choose_dataset(dataset_id):
     live = [r["id"] for r in runs if r["live"]]
     period = dataset.get("meta", {}).get("control_period")
     budget = round(1000 * float(period), 3) if period else None
-    return options, (live[0] if live else (runs[0]["id"] if runs else None)), budget
+    run_id = live[0] if live else (runs[0]["id"] if runs else None)
+    return options, run_id, budget, _prefer(monitors, own), _prefer(approximations, own)
+
+
+def _prefer(options: list[dict], own: set[int]):
+    """The first model trained on the dataset, else the first of all (its features may differ)."""
+    values = [o["value"] for o in options]
+    return next((v for v in values if v in own), values[0] if values else None)
 
 
 def _empty_state(dataset_id, run_id) -> dict:
@@ -329,6 +344,7 @@ def explain(click_cost, click_solve, monitor_id, state):
     try:
         instance = api().instance(instance_id, coefs=False)
         run = api().run(instance["dataset_id"], instance["run_id"])
+        dataset = api().dataset(instance["dataset_id"])
         explanation = api().explain_instance(monitor_id, instance_id) if monitor_id else None
     except ApiError as exc:
         return failure(exc, f"explain instance {instance_id}")
@@ -363,7 +379,7 @@ def explain(click_cost, click_solve, monitor_id, state):
                     html.Div(
                         [html.H3("Feature values"), html.Table(html.Tbody(rows), className="grid")]
                     ),
-                    html.Div(_vehicle(instance, run, state)),
+                    html.Div(_vehicle(instance, scenario_of(run, dataset), state)),
                 ],
                 className="cols",
             ),
@@ -372,7 +388,7 @@ def explain(click_cost, click_solve, monitor_id, state):
     )
 
 
-def _vehicle(instance: dict, run: dict, state: dict | None):
+def _vehicle(instance: dict, scenario: dict, state: dict | None):
     extra = instance.get("extra") or {}
     if not all(k in extra for k in POSE):
         return message(
@@ -380,18 +396,17 @@ def _vehicle(instance: dict, run: dict, state: dict | None):
             "the API's instance has no plant_x, plant_y, plant_psi.",
             "info",
         )
-    scenario = run.get("scenario") or {}
-    path = scenario.get("track") or scenario.get("path")
+    scene = scene_at(scenario, instance["t"])
     trace_x = trace_y = None
     if state and state["t"]:
         upto = [i for i, t in enumerate(state["t"]) if t <= instance["t"]]
         trace_x = [state["pose"]["plant_x"][i] for i in upto]
         trace_y = [state["pose"]["plant_y"][i] for i in upto]
     fig = figures.vehicle_on_path(
-        path,
+        scene.path,
         tuple(extra[k] for k in POSE),
         trace_x=trace_x,
         trace_y=trace_y,
-        obstacles=scenario.get("obstacles") or (),
+        obstacles=scene.obstacles,
     )
     return dcc.Graph(figure=fig, config={"displaylogo": False})

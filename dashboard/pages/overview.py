@@ -155,7 +155,7 @@ def refresh(_):
         client.health()
         datasets = client.datasets()
         jobs = client.jobs()
-        models = client.models()
+        models = [m for m in client.models() if m["kind"] != "domain"]
     except ApiError as exc:
         shown = failure(exc, "reach the API")
         return shown, shown, shown, shown, []

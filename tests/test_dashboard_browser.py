@@ -1,0 +1,284 @@
+"""The dashboard end to end, as a person uses it: headless Chromium (Debian's package,
+driven by Selenium) on `exampc dashboard`, against the real API (uvicorn) on a store
+seeded with a real small AVP campaign and models trained from it (tests/fixtures_dashboard.py).
+
+Every page must render its graphs with data; the live monitor must grow and explain a
+clicked instance; a bad upload must show its error; the browser console must stay clean.
+Screenshots of every page go to tests/screenshots/ (git-ignored).
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+from fixtures_dashboard import (
+    CHROMEDRIVER,
+    CHROMIUM,
+    free_port,
+    seed,
+    start_api,
+    start_dashboard,
+    stop,
+)
+
+pytestmark = [
+    pytest.mark.browser,
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        not (Path(CHROMIUM).exists() and Path(CHROMEDRIVER).exists()),
+        reason="needs Debian's chromium and chromium-driver",
+    ),
+]
+
+SCREENSHOTS = Path(__file__).parent / "screenshots"
+WAIT_S = 30.0
+
+
+@pytest.fixture(scope="module")
+def services(tmp_path_factory):
+    """The API on a seeded store and the dashboard on that API: (seeded, dashboard url)."""
+    data_dir = tmp_path_factory.mktemp("dashboard-store")
+    api, api_url = start_api(data_dir)
+    try:
+        seeded = seed(api_url, data_dir)
+        dashboard, url = start_dashboard(data_dir, api_url)
+        try:
+            yield seeded, url
+        finally:
+            stop(dashboard)
+    finally:
+        stop(api)
+
+
+@pytest.fixture(scope="module")
+def browser(tmp_path_factory):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = CHROMIUM
+    for arg in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-dev-shm-usage",
+        "--window-size=1500,1100",
+        f"--user-data-dir={tmp_path_factory.mktemp('chromium-profile')}",
+    ):
+        options.add_argument(arg)
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+    driver.set_page_load_timeout(WAIT_S)
+    SCREENSHOTS.mkdir(exist_ok=True)
+    (SCREENSHOTS / ".gitignore").write_text("*\n")
+    print(f"\nscreenshots in {SCREENSHOTS}")
+    yield driver
+    driver.quit()
+
+
+@pytest.fixture
+def page(browser):
+    """The browser, with its console checked for errors after the test."""
+    browser.get_log("browser")  # drop what earlier tests left
+    yield browser
+    errors = [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+    assert not errors, f"browser console errors: {errors}"
+
+
+def wait_for(driver, condition, what: str, timeout: float = WAIT_S):
+    """Poll condition(driver) until it returns something truthy; fail naming what was awaited."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition(driver)
+        if value:
+            return value
+        time.sleep(0.2)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def trace_points(driver, graph_id: str) -> dict[str, int] | None:
+    """Points per trace name of a rendered Plotly graph (None until it has drawn)."""
+    return driver.execute_script(
+        """
+        const el = document.querySelector(`#${arguments[0]} .js-plotly-plot`);
+        if (!el || !el._fullData) return null;
+        const out = {};
+        // _fullData: the traces with numpy's base64 arrays decoded
+        el._fullData.forEach((t, i) => {
+            out[t.name || ('trace ' + i)] = (t.x || t.y || []).length || 0;
+        });
+        return out;
+        """,
+        graph_id,
+    )
+
+
+def graph_with(driver, graph_id: str, trace: str | None = None, points: int = 1) -> dict:
+    """Wait until the graph has a trace (any, or the named one) with at least `points` points."""
+
+    def ready(d):
+        counts = trace_points(d, graph_id) or {}
+        if trace is None:
+            return counts if any(n >= points for n in counts.values()) else None
+        return counts if counts.get(trace, 0) >= points else None
+
+    return wait_for(driver, ready, f"graph {graph_id} with {points} points in {trace or 'a trace'}")
+
+
+def text_of(driver, css: str) -> str:
+    from selenium.webdriver.common.by import By
+
+    return " ".join(e.text for e in driver.find_elements(By.CSS_SELECTOR, css))
+
+
+def shot(driver, name: str) -> None:
+    time.sleep(0.5)  # let transitions and MathJax settle
+    driver.save_screenshot(str(SCREENSHOTS / f"{name}.png"))
+
+
+def test_overview_lists_datasets_models_and_jobs(services, page):
+    seeded, url = services
+    page.get(url + "/")
+    wait_for(page, lambda d: "AVP baseline" in text_of(d, "#ov-datasets"), "the datasets table")
+    models = wait_for(page, lambda d: text_of(d, "#ov-models"), "the models table")
+    for kind in ("approx_forest", "approx_net_resafe", "monitor_forest", "monitor_symbolic"):
+        assert kind in models
+    assert "coef_mse" in models  # key metrics shown
+    jobs = text_of(page, "#ov-jobs")
+    assert "train" in jobs and "done" in jobs
+    bars = page.execute_script("return document.querySelectorAll('#ov-jobs progress').length")
+    assert bars >= len(seeded.models)
+    shot(page, "overview")
+
+
+def test_live_monitor_grows_and_explains_a_clicked_instance(services, page):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+
+    seeded, url = services
+    page.get(f"{url}/live?dataset={seeded.datasets['baseline']}")
+    first = graph_with(page, "lm-solve-time", "measured", 2)
+    # replayed at x5: a second later the run has grown
+    grown = graph_with(page, "lm-solve-time", "measured", first["measured"] + 20)
+    assert grown["forecast (before the solve)"] == grown["measured"]
+    assert "lookahead forecast" in grown
+    assert "budget" in text_of(page, "#lm-solve-time")
+    graph_with(page, "lm-cost", "forecast (before the solve)", 2)
+    shot(page, "live-monitor")
+    point = page.find_elements(
+        By.CSS_SELECTOR, "#lm-cost .scatterlayer .trace:first-child path.point"
+    )
+    assert point, "no points drawn on the cost graph"
+    ActionChains(page).move_to_element(point[len(point) // 2]).click().perform()
+    wait_for(
+        page,
+        lambda d: d.find_elements(By.CSS_SELECTOR, "#lm-explained .js-plotly-plot"),
+        "the instance's explanation",
+    )
+    explained = text_of(page, "#lm-explained")
+    assert "Instance #" in explained and "input_vx" in explained
+    waterfalls = page.execute_script(
+        "return [...document.querySelectorAll('#lm-explained .js-plotly-plot')]"
+        ".filter(g => g.data && g.data[0].type === 'waterfall').length"
+    )
+    assert waterfalls == 2  # one per KPI of the monitor: cost and solve time
+    page.execute_script("document.getElementById('lm-explanation').scrollIntoView()")
+    shot(page, "live-monitor-explanation")
+
+
+def test_approximate_nmpc_shows_plans_hulls_and_mse_vs_resafe(services, page):
+    seeded, url = services
+    page.get(f"{url}/approx?dataset={seeded.datasets['baseline']}")
+    counts = graph_with(page, "ap-plans", "NMPC", 50)
+    assert "NMPC hull" in counts
+    assert any(name.startswith("forest #") for name in counts)
+    assert any(name.startswith("net_resafe #") and "hull" in name for name in counts)
+    compare = graph_with(page, "ap-compare")
+    assert len(compare) == 2  # violating instances, coefficient MSE
+    shot(page, "approximate-nmpc")
+
+
+def test_explanations_show_two_models_side_by_side(services, page):
+    _, url = services
+    page.get(url + "/explanations")
+    for side in ("left", "right"):
+        graph_with(page, f"ex-{side}-beeswarm", points=50)
+        graph_with(page, f"ex-{side}-dependence", points=50)
+    notes = text_of(page, "#ex-left-note") + text_of(page, "#ex-right-note")
+    assert "most of it is explained by" in notes
+    shot(page, "explanations")
+
+
+def test_formulas_show_pareto_front_latex_and_operating_region(services, page):
+    from selenium.webdriver.common.by import By
+
+    _, url = services
+    page.get(url + "/formulas")
+    graph_with(page, "fo-pareto", "formulas", 2)
+    wait_for(
+        page,
+        lambda d: d.find_elements(By.CSS_SELECTOR, "#fo-latex mjx-container"),
+        "the formula typeset by MathJax",
+    )
+    region = graph_with(page, "fo-region")
+    assert region
+    assert "% of this grid keeps" in text_of(page, "#fo-region-note")
+    shot(page, "formulas")
+
+
+def test_upload_of_a_bad_file_shows_its_row_and_column(services, page, tmp_path):
+    from selenium.webdriver.common.by import By
+
+    _, url = services
+    bad = tmp_path / "bad-log.csv"
+    bad.write_text(
+        "run,t,input_vx,kpi_cost,kpi_solve_time\n0,0.0,1.0,2.0,0.01\n0,0.1,fast,2.1,0.01\n"
+    )
+    page.get(url + "/upload")
+    field = wait_for(
+        page,
+        lambda d: d.find_elements(By.CSS_SELECTOR, "#up-file input[type=file]"),
+        "the upload field",
+    )
+    field[0].send_keys(str(bad))
+    refused = wait_for(page, lambda d: text_of(d, "#up-refused"), "the refusal")
+    assert "bad-log.csv was refused" in refused
+    assert "input_vx" in refused and "row" in refused
+    shot(page, "upload-refused")
+
+
+def test_upload_of_a_good_file_links_the_new_dataset(services, page, tmp_path):
+    from selenium.webdriver.common.by import By
+
+    seeded, url = services
+    good = tmp_path / "avp-copy.parquet"
+    shutil.copy(seeded.files["baseline"], good)
+    page.get(url + "/upload")
+    field = wait_for(
+        page,
+        lambda d: d.find_elements(By.CSS_SELECTOR, "#up-file input[type=file]"),
+        "the upload field",
+    )
+    field[0].send_keys(str(good))
+    accepted = wait_for(page, lambda d: text_of(d, "#up-accepted"), "the accepted upload")
+    assert "avp-copy.parquet is valid" in accepted
+    link = page.find_element(By.CSS_SELECTOR, "#up-accepted a")
+    assert "/live?dataset=" in link.get_attribute("href")
+    shot(page, "upload-accepted")
+
+
+def test_pages_say_so_when_the_api_is_down(tmp_path, page):
+    dead = f"http://127.0.0.1:{free_port()}/api/v1"  # nothing listens there
+    dashboard, url = start_dashboard(tmp_path, dead)
+    try:
+        for path in ("/", "/live", "/approx", "/explanations", "/formulas"):
+            page.get(url + path)
+            shown = wait_for(page, lambda d: text_of(d, ".message-error"), f"the error on {path}")
+            assert "does not answer" in shown
+        shot(page, "api-down")
+    finally:
+        stop(dashboard)
