@@ -5,6 +5,7 @@ import click
 from exampc.cli.api import api
 from exampc.cli.dashboard import dashboard
 from exampc.cli.embedding import embedding
+from exampc.cli.simulate import simulate
 from exampc.cli.store import campaign, ingest, worker
 from exampc.cli.train import train_command
 
@@ -22,3 +23,4 @@ main.add_command(worker)
 main.add_command(campaign)
 main.add_command(dashboard)
 main.add_command(api)
+main.add_command(simulate)

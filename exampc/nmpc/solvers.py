@@ -166,13 +166,15 @@ class Sqp:
 
     Converged when the step's largest entry is under tol_step (scaled units)
     and the constraints then hold to tol_feas; max_iter caps the iterations.
+    A step that raises the l1 merit function is halved up to `backtracks` times.
     """
 
     qp: OsqpQp | ConicQp
     max_iter: int = 15
     tol_step: float = 1e-5
-    tol_feas: float = 1e-4
-    hessian_floor: float = 1e-6
+    tol_feas: float = 1e-3
+    hessian_floor: float = 1e-4
+    backtracks: int = 5
 
     @property
     def name(self) -> str:
@@ -212,7 +214,9 @@ class Sqp:
             dz = dz_p + null @ res.y
             # Equality multipliers from stationarity, in the least-squares sense.
             lam_eq = np.linalg.solve(r1, q1.T @ -(grad + hess @ dz + a_in.T @ res.lam))
-            z, lam = z + dz, np.concatenate([lam_eq, res.lam])
+            lam_qp = np.concatenate([lam_eq, res.lam])
+            step = self._step_length(z, dz, g, lam_qp, par, lbg, ubg)
+            z, lam = z + step * dz, lam + step * (lam_qp - lam)
             if not np.all(np.isfinite(z)):
                 status = SolveStatus.FAILED
                 break
@@ -220,6 +224,30 @@ class Sqp:
                 status = SolveStatus.SOLVED
                 break
         return _finish(fun.objective, z, lam, par, lbg, ubg, status, it, qp_iter, self.tol_feas)
+
+    def _step_length(self, z, dz, g, lam, par, lbg, ubg) -> float:
+        """1 (the full step) unless it raises the l1 merit f + mu |violation|_1; then halve.
+
+        A safeguard, not a line search: near a solution the full step stays, and a
+        step that lands feasible is always taken (no Maratos rejections).
+        """
+        mu = 1.1 * float(np.max(np.abs(lam), initial=1.0))
+        f0, _ = self._fun.objective(z, par)
+        merit0 = float(f0) + mu * _l1(g, lbg, ubg)
+        step = 1.0
+        for _ in range(self.backtracks):
+            f, g_new = self._fun.objective(z + step * dz, par)
+            g_new = g_new.full().ravel()
+            if violation(g_new, lbg, ubg) <= self.tol_feas or (
+                float(f) + mu * _l1(g_new, lbg, ubg) <= merit0
+            ):
+                return step
+            step *= 0.5
+        return step
+
+
+def _l1(g, lbg, ubg) -> float:
+    return float(np.sum(np.maximum(lbg - g, 0.0)) + np.sum(np.maximum(g - ubg, 0.0)))
 
 
 def _finish(objective, z, lam, par, lbg, ubg, status, sqp_iter, qp_iter, tol_feas) -> SolverResult:
@@ -237,7 +265,7 @@ class Ipopt:
 
     tol: float = 1e-6
     max_iter: int = 100
-    tol_feas: float = 1e-4
+    tol_feas: float = 1e-3
     name: str = "ipopt"
 
     def prepare(self, tr: Transcription) -> None:

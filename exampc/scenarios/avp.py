@@ -46,6 +46,7 @@ A_LAT = 2.0  # m/s^2, comfortable lateral acceleration in turns
 CBF_RATE = 1.0  # 1/s, gamma of the barrier condition
 CBF_MARGIN = 0.3  # m, clearance added to the obstacle and car half sizes
 PEDESTRIAN_RADIUS = 0.4  # m
+PEDESTRIAN_CLEARANCE = 15.0  # m, least distance along the path from a static obstacle
 WINDOW = (-15.0, 40.0)  # m, obstacles this far behind / ahead are handed to the NMPC
 PARKED_SPEED, PARKED_DISTANCE, PARKED_TIME = 0.05, 0.5, 1.0  # m/s, m, s
 DEFAULT_SOLVER = "sqp-daqp"
@@ -181,7 +182,10 @@ def make_scenario(scenario_id: int, seed: int) -> AvpScenario:
         obstacles.append(Obstacle("static", float(rng.uniform(15.0, spot - 15.0)),
                                   float(side * rng.uniform(2.4, 3.0)), 2.2, 0.9))  # fmt: skip
     if rng.random() < 0.6:
+        # Not beside a static obstacle: two barriers active at once leave the OCP degenerate.
         s_p = float(rng.uniform(15.0, spot - 10.0))
+        while any(abs(s_p - o.s) < PEDESTRIAN_CLEARANCE for o in obstacles):
+            s_p = float(rng.uniform(15.0, spot - 10.0))
         side, v = rng.choice([-1.0, 1.0]), rng.uniform(1.0, 1.5)
         t_cross = 2.0 + s_p / speed * rng.uniform(0.7, 1.3)  # when it is on the path
         obstacles.append(Obstacle("pedestrian", s_p, float(-side * v * t_cross), PEDESTRIAN_RADIUS,

@@ -14,20 +14,29 @@ warm start (the previous plan, shifted) reaches there.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
 
 import casadi as ca
 import numpy as np
 from numpy.polynomial import legendre as npleg
 
+from exampc.closedloop import ClosedLoop, Observation
+from exampc.hull import region_times
+from exampc.logformat import ClosedLoopLog
+from exampc.nmpc import Nmpc
 from exampc.nmpc.problem import OcpDefinition, ProblemError
-from exampc.spline import SplineLayout, decode
+from exampc.spline import SplineLayout, decode, fit
 from exampc.tracks import Track
-from exampc.vehicle import CONTROLS, RACE_CAR, STATES, VehicleParams
+from exampc.vehicle import CONTROLS, RACE_CAR, STATES, Plant, PlantState, VehicleParams
 from exampc.vehicle.model import SLIP_SPEED, axle_loads, path_dynamics
+from exampc.vehicle.params import GRAVITY
+from exampc.vehicle.plant import Noise
 
 LAYOUT = SplineLayout(horizon=7.0, sections=3, order=4, regions=2)
 CONTROL_PERIOD = 0.02  # s
+DEFAULT_SOLVER = "sqp-daqp"
+PAD_S = 5.0  # m of track either side of a hull region's guessed stretch for its width bound
 _NODES, _WEIGHTS = npleg.leggauss(LAYOUT.order)
 _START, _WIDTH = LAYOUT.section_times[:-1, None], np.diff(LAYOUT.section_times)[:, None]
 # The transcription enforces the dynamics at the Gauss-Legendre points of every section.
@@ -51,8 +60,8 @@ class RacingTuning:
 
     margin: float = 0.5
     progress: float = 1.0
-    steer_rate: float = 2e-3
-    throttle_rate: float = 1e-3
+    steer_rate: float = 0.05
+    throttle_rate: float = 0.01
     grip: float = 0.9
     max_slip: float = 0.12
     max_yaw_rate: float = 1.5
@@ -177,3 +186,161 @@ def curvature_parameters(track: Track, s: float, s_plan: np.ndarray) -> np.ndarr
     mean = np.trapezoid(kappa, frac, axis=1)
     slope = (kappa[:, -1] - kappa[:, 0]) / (hi - lo)
     return np.concatenate([s_mid, mean, slope])
+
+
+def width_bounds(
+    track: Track, s: float, s_plan: np.ndarray, keep: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds (m) on w for every section and hull region, shape (sections, regions).
+
+    Each region gets the narrowest track (minus `keep`, m) over the stretch the
+    guessed plan s_plan (relative progress coefficients, m) covers in it and in
+    the region before (their shared hull point), padded by PAD_S m each way.
+    """
+    span = region_times(LAYOUT)  # (sections, regions, 2), s
+    t = span[..., :1] + (span[..., 1:] - span[..., :1]) * np.linspace(0.0, 1.0, 5)
+    along = decode(LAYOUT, s_plan, t.ravel()).reshape(t.shape)
+    lo, hi = along.min(axis=-1).ravel(), along.max(axis=-1).ravel()
+    lo = np.minimum(lo, np.concatenate([[lo[0]], lo[:-1]])) - PAD_S
+    hi = hi + PAD_S
+    left, right = track.min_widths(s + lo, s + hi)
+    upper = np.maximum(left - keep, 0.0)
+    lower = np.minimum(-(right - keep), 0.0)
+    shape = span.shape[:2]
+    return lower.reshape(shape), upper.reshape(shape)
+
+
+def speed_reference(car: VehicleParams, kappa) -> np.ndarray:
+    """Steady cornering speed limit (m/s) of the model at curvature kappa (1/m).
+
+    v^2 |kappa| = mu (g + downforce v^2 / m), capped at the top speed: what
+    input_refv_error compares the speed with.
+    """
+    excess = np.abs(np.asarray(kappa, dtype=float)) - car.mu * car.downforce / car.mass
+    with np.errstate(divide="ignore"):
+        v = np.sqrt(car.mu * GRAVITY / np.maximum(excess, 0.0))
+    return np.minimum(v, car.max_speed)
+
+
+FEATURES = (
+    "input_vx",
+    "input_yawrate",
+    "input_w",
+    "input_theta",
+    "input_steer",
+    "input_throttle",
+    "input_refv_error",
+)
+
+
+@dataclass
+class RacingTask:
+    """The track side of a racing closed loop (an `exampc.closedloop.Task`).
+
+    Keeps the car's unwrapped progress (m) along the centerline, hands the NMPC
+    the path-frame state, the curvature parameters and the width bounds from
+    the shifted previous plan, and ends the run after `laps` laps.
+    progress(fraction): called every step with the share of the laps done.
+    """
+
+    track: Track
+    nmpc: Nmpc
+    car: VehicleParams
+    keep: float
+    laps: float
+    progress: Callable[[float], None] | None = None
+    feature_names: tuple[str, ...] = FEATURES
+
+    def __post_init__(self) -> None:
+        self.s = 0.0
+
+    def observe(self, t: float, measured: PlantState, command: np.ndarray) -> Observation:
+        centerline, length = self.track.centerline, self.track.length
+        s_wrapped, w, theta = centerline.to_frenet(
+            measured.x, measured.y, measured.psi, s_guess=self.s % length
+        )
+        self.s += (float(s_wrapped) - self.s % length + 0.5 * length) % length - 0.5 * length
+        w, theta = float(w), float(theta)
+        x0 = np.array([0.0, w, theta, measured.vx, measured.vy, measured.r, *command])
+        previous = self.nmpc.previous
+        if previous is None:  # cold start: the car keeps its speed
+            t_fit = np.linspace(0.0, LAYOUT.horizon, 50)
+            s_plan = fit(LAYOUT, t_fit, max(measured.vx, 1.0) * t_fit).coefs
+        else:
+            s_plan = self.nmpc.shifted(previous)[0]
+        params = curvature_parameters(self.track, self.s, s_plan)
+        lower, upper = width_bounds(self.track, self.s, s_plan, self.keep)
+        v_ref = float(speed_reference(self.car, centerline.curvature(self.s)))
+        features = np.array([measured.vx, measured.r, w, theta, *command, measured.vx - v_ref])
+        if self.progress is not None:
+            self.progress(min(self.s / (self.laps * length), 1.0))
+        return Observation(
+            x0=x0,
+            params=params,
+            features=features,
+            extra={"progress": self.s},
+            bounds={"w": (lower, upper)},
+        )
+
+    def finished(self, t: float, obs: Observation) -> str | None:
+        return "laps completed" if self.s >= self.laps * self.track.length else None
+
+
+def lap_times(log: ClosedLoopLog, length: float) -> np.ndarray:
+    """Times (s) of the completed laps of a racing log, from its progress column."""
+    s, t = log.extra["progress"], log.t
+    done = int(s[-1] // length) if len(s) else 0
+    crossings = np.interp(np.arange(1, done + 1) * length, s, t)
+    return np.diff(np.concatenate([[0.0], crossings]))
+
+
+def racing_nmpc(
+    track: Track,
+    car: VehicleParams = RACE_CAR,
+    tuning: RacingTuning = RacingTuning(),
+    solver: str = DEFAULT_SOLVER,
+    warm_start: str = "shift",
+) -> Nmpc:
+    """The racing NMPC for `track`: constant w bounds from its narrowest point."""
+    width = (float(track.width_right.min()), float(track.width_left.min()))
+    ocp = racing_ocp(car, tuning, width=width)
+    return Nmpc(
+        ocp, solver=solver, control_period=CONTROL_PERIOD, warm_start=warm_start, bootstrap=True
+    )
+
+
+def simulate(
+    track: Track,
+    laps: float = 1.0,
+    seed: int = 0,
+    car: VehicleParams = RACE_CAR,
+    tuning: RacingTuning = RacingTuning(),
+    solver: str = DEFAULT_SOLVER,
+    warm_start: str = "shift",
+    start_speed: float = 40.0,
+    progress: Callable[[float], None] | None = None,
+) -> ClosedLoopLog:
+    """Race `laps` laps of `track` from a rolling start at s = 0 (start_speed, m/s).
+
+    seed: of the plant's measurement noise. The log has the racing features,
+    plant_* pose columns, progress (m), and in its metadata kind "racing", the
+    track drawing, the lap times (s) and the end reason.
+    """
+    nmpc = racing_nmpc(track, car, tuning, solver, warm_start)
+    keep = 0.5 * car.width + tuning.margin
+    task = RacingTask(track, nmpc, car, keep, laps, progress)
+    plant = Plant(car, noise=Noise(), seed=seed)
+    x, y = track.centerline.position(0.0)
+    start = PlantState(float(x), float(y), float(track.centerline.heading(0.0)), start_speed)
+    # Generous: half the speed of the slowest corner all the way round.
+    duration = laps * track.length / 10.0
+    log = ClosedLoop(plant, nmpc).run(task, start, duration, run_id=seed)
+    log.meta.update(
+        kind="racing",
+        track=track.to_meta(),
+        laps=laps,
+        lap_times=lap_times(log, track.length).tolist(),
+        seed=seed,
+        tuning=asdict(tuning),
+    )
+    return log

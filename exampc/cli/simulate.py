@@ -1,0 +1,61 @@
+"""`exampc simulate`: closed-loop campaigns written in the upload format.
+
+`simulate` is a click group; each scenario kind adds its own command. To attach
+another kind (e.g. racing) from its own module::
+
+    from exampc.cli.simulate import simulate
+
+    @simulate.command("racing")
+    @click.option(...)
+    def racing(...): ...
+
+and import that module in `exampc/cli/__init__.py` before `main.add_command(simulate)`
+(importing it is what registers the command on the group).
+"""
+
+from __future__ import annotations
+
+import click
+from tqdm import tqdm
+
+
+@click.group()
+def simulate() -> None:
+    """Run closed-loop NMPC simulations and write their log (Parquet)."""
+
+
+@simulate.command("avp")
+@click.option("--scenarios", "n", default=10, show_default=True, help="Number of scenarios.")
+@click.option("--duration", default=60.0, show_default=True, help="Longest run, s.")
+@click.option("--seed", default=0, show_default=True, help="Seed of the scenario sample.")
+@click.option(
+    "--tuning",
+    type=click.Choice(["baseline", "speed", "lateral"]),
+    default="baseline",
+    show_default=True,
+    help="Cost tuning of the NMPC.",
+)
+@click.option("--solver", default=None, help="NLP solver (default: the AVP default).")
+@click.option(
+    "--out", type=click.Path(dir_okay=False, writable=True), required=True, help="Parquet file."
+)
+def avp(n, duration, seed, tuning, solver, out) -> None:
+    """Automated valet parking: randomized parking-lot scenarios in closed loop."""
+    from exampc.nmpc import SOLVERS
+    from exampc.scenarios import avp as scenarios
+
+    solver = solver or scenarios.DEFAULT_SOLVER
+    if solver not in SOLVERS:
+        raise click.BadParameter(f"choose one of {sorted(SOLVERS)}", param_hint="--solver")
+    if n < 1 or duration <= 0:
+        raise click.BadParameter("--scenarios must be >= 1 and --duration > 0")
+    with tqdm(total=n, unit="scenario", desc="avp") as bar:
+        log = scenarios.run_campaign(
+            n, duration, seed, tuning, progress=lambda done, total: bar.update(1), solver=solver
+        )
+    log.write_parquet(out)
+    reasons = list(log.meta["end_reasons"].values())
+    click.echo(
+        f"{len(log)} steps of {n} runs -> {out} "
+        f"(parked: {reasons.count('parked')}, solver {solver}, tuning {tuning})"
+    )
