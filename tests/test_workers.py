@@ -7,6 +7,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -16,9 +17,10 @@ from fixtures_store import (
     store_fixture,  # noqa: F401
 )
 from sqlalchemy import func, select
+from test_jobs import make_stale
 
 from store.models import JobPart, Run
-from store.repository import list_runs, read_dataset
+from store.repository import list_instances, list_runs, read_dataset
 from store.settings import Settings
 from workers.jobs import Status, get_job, submit
 from workers.worker import Worker
@@ -40,7 +42,24 @@ def campaign_log(store, job_id):
         return read_dataset(session, get_job(store, job_id).result["dataset_id"])
 
 
-def test_a_campaign_on_two_dask_workers_stores_exactly_the_expected_runs(store):
+@pytest.fixture(scope="module")
+def straight_run():
+    """Scenario 0 of the campaign simulated directly, in this process."""
+    scenario = avp.sample_scenarios(CAMPAIGN["n"], CAMPAIGN["seed"])[0]
+    return avp.simulate(scenario, duration=CAMPAIGN["duration"])
+
+
+def assert_same_rows(stored, direct):
+    """What the store holds is what the pure simulation gives, array for array."""
+    rows = stored.run == direct.run[0]
+    np.testing.assert_array_equal(stored.t[rows], direct.t)
+    np.testing.assert_array_equal(stored.features[rows], direct.features)
+    np.testing.assert_allclose(stored.coefs[rows], direct.coefs, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(stored.kpis["cost"][rows], direct.kpis["cost"], rtol=1e-9)
+
+
+@pytest.mark.parametrize("empty_url", ["sqlite"], indirect=True)  # PostgreSQL: the SIGKILL test
+def test_a_campaign_on_two_dask_workers_stores_exactly_the_expected_runs(store, straight_run):
     job_id = submit(store, "campaign", CAMPAIGN)
     worker = Worker(store, Settings(heartbeat_s=0.5), dask_workers=2)
     try:
@@ -57,13 +76,7 @@ def test_a_campaign_on_two_dask_workers_stores_exactly_the_expected_runs(store):
     stored = {int(k): avp.AvpScenario.from_dict(v) for k, v in log.meta["scenarios"].items()}
     assert stored == {s.id: s for s in scenarios}
     assert set(log.meta["end_reasons"].values()) == {"duration"}
-    # What the store holds is what the pure simulation gives, array for array.
-    direct = avp.simulate(scenarios[0], duration=CAMPAIGN["duration"])
-    rows = log.run == scenarios[0].id
-    np.testing.assert_array_equal(log.t[rows], direct.t)
-    np.testing.assert_array_equal(log.features[rows], direct.features)
-    np.testing.assert_allclose(log.coefs[rows], direct.coefs, rtol=1e-9, atol=1e-12)
-    np.testing.assert_allclose(log.kpis["cost"][rows], direct.kpis["cost"], rtol=1e-9)
+    assert_same_rows(log, straight_run)
 
 
 def start_worker(url: str, dask_workers: int, once: bool = False) -> subprocess.Popen:
@@ -119,3 +132,50 @@ def test_a_worker_killed_mid_job_is_taken_over_without_duplicates_or_losses(stor
     assert len({w for _, w in parts}) == 2  # the parts done before the kill were not redone
     labels = {str(s.id) for s in avp.sample_scenarios(CAMPAIGN["n"], CAMPAIGN["seed"])}
     assert stored_runs(store, job.result["dataset_id"]) == dict.fromkeys(labels, STEPS)
+
+
+LIVE = {"scenario": "avp", "index": 0, "seed": CAMPAIGN["seed"], "duration": CAMPAIGN["duration"]}
+
+
+def test_a_live_run_reaches_the_store_while_it_runs(store, straight_run):
+    job_id = submit(store, "live", {**LIVE, "realtime": True, "flush_s": 0.3})
+    worker = Worker(store, Settings(heartbeat_s=0.5))
+    thread = threading.Thread(target=worker.run_one)
+    start = time.monotonic()
+    thread.start()
+    counts = []  # instances seen by a follower while the job runs
+    while thread.is_alive():
+        result = get_job(store, job_id).result
+        if "run_id" in result:
+            with store.read() as session:
+                counts.append(len(list_instances(session, result["dataset_id"], limit=10_000)))
+        time.sleep(0.1)
+    thread.join()
+    elapsed = time.monotonic() - start
+    job = get_job(store, job_id)
+    assert job.status == Status.DONE, job.error
+    assert elapsed >= CAMPAIGN["duration"]  # paced: not faster than real time
+    partial = sorted({c for c in counts if 0 < c < STEPS})
+    assert len(partial) >= 2, f"the follower saw {counts}"  # it arrived in several flushes
+    with store.read() as session:
+        (run,) = list_runs(session, job.result["dataset_id"])
+        assert (run.live, run.end_reason, run.n_instances) == (False, "duration", STEPS)
+        assert_same_rows(read_dataset(session, job.result["dataset_id"]), straight_run)
+
+
+def test_a_live_run_taken_over_stores_each_step_once(store, straight_run):
+    job_id = submit(store, "live", {**LIVE, "realtime": False, "flush_s": 0.0})
+    first = Worker(store, Settings(heartbeat_s=60), worker_id="first")
+    thread = threading.Thread(target=first.run_one)
+    thread.start()
+    wait_for(lambda: get_job(store, job_id).done >= 3, 120, "the first steps")
+    make_stale(store, job_id)
+    second = Worker(store, Settings(heartbeat_s=0.5, stale_after_s=5), worker_id="second")
+    assert second.run_one() == job_id
+    thread.join()  # the first worker found its job taken at its next write and stopped
+    job = get_job(store, job_id)
+    assert (job.status, job.worker_id, job.attempts) == (Status.DONE, "second", 2)
+    with store.read() as session:
+        steps = [i.step for i in list_instances(session, job.result["dataset_id"], limit=10_000)]
+        assert sorted(steps) == list(range(STEPS))  # none twice, none lost
+        assert_same_rows(read_dataset(session, job.result["dataset_id"]), straight_run)

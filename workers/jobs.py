@@ -70,25 +70,37 @@ class JobContext:
         with self.store.read() as session:
             return dict(session.get(Job, self.job_id).result)
 
-    def record_part(
-        self, part: int, write: Callable[[Session, dict[str, Any]], dict[str, Any]]
-    ) -> dict[str, Any]:
-        """Store one finished part in one transaction; returns its result.
+    def write(self, fn: Callable[[Session, dict[str, Any]], Any], advance: int = 0) -> Any:
+        """Run fn(session, job_result) in one transaction while this worker holds the job.
 
-        write(session, job_result) does the part's writes and returns the part's
-        result; it may update job_result (a dict kept on the job, e.g. the dataset id).
+        fn may update job_result (a dict kept on the job, e.g. the dataset id); done
+        grows by advance. Raises JobLost, writing nothing, if the job was taken over.
         """
         with self.store.write() as session:
             job = self._locked(session)
             job_result = dict(job.result)
-            part_result = write(session, job_result)
-            session.add(
-                JobPart(job_id=self.job_id, part=part, result=part_result, worker_id=self.worker_id)
-            )
+            out = fn(session, job_result)
             job.result = job_result
-            job.done += 1
+            job.done += advance
             job.heartbeat_at = utcnow()
-        return part_result
+        return out
+
+    def record_part(
+        self, part: int, write: Callable[[Session, dict[str, Any]], dict[str, Any]]
+    ) -> dict[str, Any]:
+        """Store one finished part and its job_parts row in one transaction; returns its result.
+
+        write(session, job_result) does the part's writes and returns the part's result.
+        """
+
+        def with_part(session: Session, job_result: dict[str, Any]) -> dict[str, Any]:
+            result = write(session, job_result)
+            session.add(
+                JobPart(job_id=self.job_id, part=part, result=result, worker_id=self.worker_id)
+            )
+            return result
+
+        return self.write(with_part, advance=1)
 
     def _locked(self, session: Session) -> Job:
         job = session.scalars(
