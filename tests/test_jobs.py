@@ -105,3 +105,43 @@ def test_a_stale_job_is_taken_over_and_its_finished_parts_are_kept(store):
     assert (job.done, job.total, job.attempts, job.worker_id) == (3, 3, 2, "second")
     with store.read() as session:
         assert row_counts(session) == {"datasets": 1, "runs": 3, "instances": 24}
+
+
+def test_cli_campaign_queues_a_job_and_follow_reports_its_end(empty_url, tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    from exampc.cli import main
+    from exampc.cli.store import follow_job
+    from store import open_store
+
+    monkeypatch.setenv("EXAMPC_DATABASE_URL", empty_url)
+    queued = CliRunner().invoke(main, ["campaign", "-n", "2", "--seed", "3", "--no-follow"])
+    assert queued.exit_code == 0, queued.output
+    opened = open_store(empty_url)
+    job = get_job(opened, int(queued.output))
+    assert (job.kind, job.params, job.status) == (
+        "campaign",
+        {"scenario": "avp", "n": 2, "seed": 3},
+        "queued",
+    )
+    make_log(n_runs=1, steps=4).write_parquet(tmp_path / "log.parquet")
+    job_id = submit(opened, "ingest", {"path": str(tmp_path / "log.parquet")})
+    with opened.write() as session:  # the campaign waits; only the ingest job is run here
+        session.execute(update(Job).where(Job.kind == "campaign").values(status=Status.FAILED))
+    Worker(opened, FAST).run(once=True)
+    assert follow_job(job_id, poll_s=0.01) == Status.DONE
+    opened.close()
+
+
+def test_a_worker_uses_an_existing_dask_cluster_by_address():
+    from distributed import LocalCluster
+
+    from workers.cluster import dask_client
+
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
+        client = dask_client(Settings(dask_address=cluster.scheduler_address))
+        try:
+            assert client.submit(sum, [1, 2, 3]).result(timeout=30) == 6
+            assert client.scheduler_info()["address"] == cluster.scheduler_address
+        finally:
+            client.close()
