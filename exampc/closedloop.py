@@ -102,6 +102,7 @@ class ClosedLoop:
             guess = None if self.predictor is None else self.predictor(obs.features)
             plan = nmpc.solve(obs.x0, obs.params, guess=guess, bounds=obs.bounds)
             extra = {f"plant_{f}": v for f, v in zip(PLANT_FIELDS, state.as_array(), strict=True)}
+            extra["solver_rescued"] = float(plan.rescued)
             rows["t"].append(t)
             rows["features"].append(obs.features)
             rows["coefs"].append(plan.coefs)

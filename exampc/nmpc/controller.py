@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -25,6 +25,7 @@ class Plan:
     status: the solver's outcome; when it is not accepted, coefs is the previous
     plan shifted by one control period (fallback = True).
     cost: objective of the solver's final iterate. solve_time: wall time (s).
+    rescued: the first solver failed and the rescue solver's plan is used.
     """
 
     coefs: np.ndarray
@@ -34,6 +35,7 @@ class Plan:
     sqp_iter: int
     qp_iter: int
     fallback: bool
+    rescued: bool = False
 
     def kpis(self) -> dict[str, float]:
         """KPI columns (without the kpi_ prefix)."""
@@ -56,6 +58,9 @@ class Nmpc:
     bootstrap: solve cold starts (no previous plan and no guess, e.g. the first
     step of a run) with IPOPT: full-step SQP from a car held at rest diverges,
     IPOPT's globalization does not (measured on the AVP problem).
+    rescue: when the solver fails, solve again with IPOPT from the same start
+    before falling back to the shifted plan (`Plan.rescued` says it happened;
+    the KPIs then cover both attempts).
     """
 
     def __init__(
@@ -65,6 +70,7 @@ class Nmpc:
         control_period: float = 0.05,
         warm_start: str = "shift",
         bootstrap: bool = False,
+        rescue: bool = False,
     ):
         if warm_start not in WARM_STARTS:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {warm_start!r}")
@@ -77,9 +83,11 @@ class Nmpc:
         self.transcription = Transcription(ocp)
         self.solver = make_solver(solver)
         self.solver.prepare(self.transcription)
-        self._bootstrap = make_solver("ipopt") if bootstrap else None
-        if self._bootstrap is not None:
-            self._bootstrap.prepare(self.transcription)
+        self._ipopt = make_solver("ipopt") if (bootstrap or rescue) else None
+        if self._ipopt is not None:
+            self._ipopt.prepare(self.transcription)
+        self._bootstrap = self._ipopt if bootstrap else None
+        self._rescue = self._ipopt if rescue else None
         self._shift = self.transcription.shift_operator(self.control_period)
         self._relative = [ocp.states.index(n) for n in ocp.relative]
         self.reset()
@@ -96,6 +104,7 @@ class Nmpc:
         """Forget the previous plan and multipliers (a new run)."""
         self._last: np.ndarray | None = None
         self._lam = np.zeros(self.transcription.ng)
+        self.solver.reset()
 
     def shifted(self, coefs: np.ndarray) -> np.ndarray:
         """A plan moved on by one control period, relative states re-zeroed."""
@@ -138,10 +147,15 @@ class Nmpc:
         lbg, ubg = tr.constraint_bounds(x0, bounds)
         par = np.concatenate([x0, params])
         tic = time.perf_counter()
-        try:
-            res = solver.solve(tr.from_coefs(start), self._lam, par, lbg, ubg)
-        except (RuntimeError, FloatingPointError, np.linalg.LinAlgError):
-            res = None  # a numerical breakdown inside the solver is a FAILED solve
+        res = _attempt(solver, tr.from_coefs(start), self._lam, par, lbg, ubg)
+        rescued = False
+        if (res is None or res.status not in ACCEPTED) and self._rescue not in (None, solver):
+            first = res
+            res = _attempt(self._rescue, tr.from_coefs(start), self._lam, par, lbg, ubg)
+            rescued = res is not None and res.status in ACCEPTED
+            if res is not None and first is not None:
+                res = replace(res, sqp_iter=res.sqp_iter + first.sqp_iter,
+                              qp_iter=res.qp_iter + first.qp_iter)  # fmt: skip
         solve_time = time.perf_counter() - tic
         if res is not None and res.status in ACCEPTED:
             coefs, fallback = tr.to_coefs(res.z), False
@@ -153,8 +167,18 @@ class Nmpc:
         self._last = coefs
         if res is None:
             return Plan(coefs, SolveStatus.FAILED, np.nan, solve_time, 0, 0, True)
-        return Plan(coefs, res.status, res.cost, solve_time, res.sqp_iter, res.qp_iter, fallback)
+        return Plan(
+            coefs, res.status, res.cost, solve_time, res.sqp_iter, res.qp_iter, fallback, rescued
+        )
 
     def trajectory(self, plan: Plan, name: str, t) -> np.ndarray:
         """Samples of one planned variable at prediction times t (s)."""
         return decode(self.layout, plan.coefs[self.variables.index(name)], np.asarray(t))
+
+
+def _attempt(solver, z, lam, par, lbg, ubg):
+    """One solve; a numerical breakdown inside the solver counts as a failed solve (None)."""
+    try:
+        return solver.solve(z, lam, par, lbg, ubg)
+    except (RuntimeError, FloatingPointError, np.linalg.LinAlgError):
+        return None

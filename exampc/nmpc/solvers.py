@@ -98,6 +98,10 @@ class OsqpQp:
     polishing: bool = True
     name: str = "osqp"
 
+    def reset(self) -> None:
+        """Forget the solver's state, so that a new run does not depend on the last."""
+        self._solver = None
+
     def prepare(self, n: int, m: int) -> None:
         self._triu = np.triu_indices(n)
         order = np.lexsort((self._triu[0], self._triu[1]))  # CSC order: by column, then row
@@ -139,12 +143,18 @@ class ConicQp:
         return self.plugin
 
     def prepare(self, n: int, m: int) -> None:
+        self._shape = (n, m)
+        self._x0 = np.zeros(n)
+        self.reset()
+
+    def reset(self) -> None:
+        """A fresh QP instance: hot starts then never carry over from another run."""
+        n, m = self._shape
         opts = {"error_on_fail": False}
         if self.plugin == "qpoases":
             opts |= {"printLevel": "none"}
         shape = {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(m, n)}
         self._solver = ca.conic("qp", self.plugin, shape, opts)
-        self._x0 = np.zeros(n)
 
     def solve(self, h, g, a, lo, hi, lam0) -> QpResult:
         res = self._solver(h=h, g=g, a=a, lba=lo, uba=hi, x0=self._x0, lam_a0=lam0)
@@ -183,6 +193,9 @@ class Sqp:
     def prepare(self, tr: Transcription) -> None:
         self._fun = NlpFunctions(tr)
         self.qp.prepare(tr.nz - self._fun.n_eq, tr.ng - self._fun.n_eq)
+
+    def reset(self) -> None:
+        self.qp.reset()
 
     def solve(self, z, lam, par, lbg, ubg) -> SolverResult:
         fun, ne = self._fun, self._fun.n_eq
@@ -281,6 +294,9 @@ class Ipopt:
         }
         self._solver = ca.nlpsol("ipopt", "ipopt", nlp, opts)
         self._objective = ca.Function("objective", [tr.z, tr.parameters], [tr.f, tr.g])
+
+    def reset(self) -> None:
+        """IPOPT keeps nothing between solves but what is handed in."""
 
     def solve(self, z, lam, par, lbg, ubg) -> SolverResult:
         res = self._solver(x0=z, lam_g0=lam, p=par, lbg=lbg, ubg=ubg)

@@ -344,7 +344,7 @@ def start_state(scenario: AvpScenario) -> PlantState:
 
 
 @functools.lru_cache(maxsize=8)
-def _controller(solver: str, warm_start: str = "shift") -> Nmpc:
+def _controller(solver: str, warm_start: str = "shift", rescue: bool = True) -> Nmpc:
     """One NMPC per process and solver: building the CasADi functions takes a while."""
     return Nmpc(
         avp_ocp(),
@@ -352,6 +352,7 @@ def _controller(solver: str, warm_start: str = "shift") -> Nmpc:
         control_period=CONTROL_PERIOD,
         warm_start=warm_start,
         bootstrap=True,
+        rescue=rescue,
     )
 
 
@@ -364,21 +365,25 @@ def simulate(
     noise: bool = False,
     warm_start: str = "shift",
     on_step: Callable[[ClosedLoopLog], None] | None = None,
+    rescue: bool = True,
 ) -> ClosedLoopLog:
     """Run one scenario in closed loop for duration s: scenario in, log out (run = scenario id).
 
     on_step: gets each control step's row as it is logged (see ClosedLoop.run).
+    rescue: re-solve failed steps with IPOPT (see `Nmpc`); the log's
+    solver_rescued column marks those steps.
     """
     tuning = TUNINGS[tuning] if isinstance(tuning, str) else tuning
     from exampc.vehicle.plant import Noise
 
     plant = Plant(AVP_PROTOTYPE, noise=Noise() if noise else None, seed=scenario.seed)
-    loop = ClosedLoop(plant, _controller(solver, warm_start), predictor=predictor)
+    loop = ClosedLoop(plant, _controller(solver, warm_start, rescue), predictor=predictor)
     meta = {
         "kind": "avp",
         "tuning": tuning.name,
         "scenarios": {str(scenario.id): scenario.to_dict()},
         "cbf_margin": CBF_MARGIN,
+        "rescue_solver": "ipopt" if rescue else None,
     }
     task, start = AvpTask(scenario, tuning), start_state(scenario)
     return loop.run(task, start, duration, scenario.id, meta, on_step=on_step)
