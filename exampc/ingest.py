@@ -38,8 +38,14 @@ from exampc.spline import LayoutError, SplineLayout, fit
 DEFAULT_OL_STEP = 0.02  # s, the paper's control period
 DEFAULT_MAX_BYTES = 256 * 1024 * 1024
 FIT_CHUNK_ROWS = 8192  # rows fitted at once, to bound memory on long logs
-FORMATS = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet", ".jsonl": "jsonl"}
-FORMATS[".ndjson"] = "jsonl"
+FORMATS = {
+    ".csv": "csv",
+    ".parquet": "parquet",
+    ".pq": "parquet",
+    ".jsonl": "jsonl",
+    ".ndjson": "jsonl",
+}
+BOM = b"\xef\xbb\xbf"  # a UTF-8 byte-order mark, as spreadsheet programs write it
 
 _COEF = re.compile(rf"^{COEF_PREFIX}(.+)_(\d+)_(\d+)$")
 _SAMPLE = re.compile(rf"^{SAMPLE_PREFIX}(.+)_(\d+)$")
@@ -149,9 +155,6 @@ def _read_table(data: bytes, filename: str, kind: str):
         if kind == "csv":
             _raise_on_ragged_row(text, filename)
         raise LogError(filename, f"cannot be parsed as {kind.upper()}: {exc}") from exc
-
-
-BOM = b"\xef\xbb\xbf"
 
 
 def _utf8(data: bytes, filename: str) -> str:

@@ -107,3 +107,18 @@ def test_bad_upload_is_refused_naming_file_row_and_column(tmp_path, case, write,
     with pytest.raises(LogError) as refused:
         read_log(path, max_bytes=UPLOAD_LIMIT)
     assert message in str(refused.value)
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
+    log = make_log(n_runs=1, steps=4)
+    text = log.to_frame().to_csv(index=False)
+    (tmp_path / "log.csv").write_bytes(b"\xef\xbb\xbf" + text.encode())
+    back = read_log(tmp_path / "log.csv", Overrides(horizon=2.0, sections=2, order=3))
+    assert back.feature_names == log.feature_names and len(back) == 4
+
+
+def test_a_sidecar_that_is_not_json_is_refused(tmp_path):
+    make_log(n_runs=1, steps=4).write_parquet(tmp_path / "log.parquet")
+    (tmp_path / "log.parquet.json").write_text("{horizon: 4}")
+    with pytest.raises(LogError, match=r"log.parquet: sidecar log.parquet.json is not valid JSON"):
+        read_log(tmp_path / "log.parquet")
