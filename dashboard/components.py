@@ -17,12 +17,11 @@ def failure(exc: ApiError, doing: str) -> html.Div:
     return message(f"Could not {doing}: {exc.message}")
 
 
-def graph(graph_id: str, height: int | None = None) -> dcc.Loading:
-    """A graph under a loading spinner (long work shows progress)."""
-    style = {"height": f"{height}px"} if height else {}
-    return dcc.Loading(
-        dcc.Graph(id=graph_id, config={"displaylogo": False}, style=style), type="dot"
-    )
+def graph(graph_id: str, loading: bool = True):
+    """A graph, under a loading spinner (long work shows progress) unless it redraws every
+    second (a spinner over a live graph would flicker and catch the user's clicks)."""
+    shown = dcc.Graph(id=graph_id, config={"displaylogo": False})
+    return dcc.Loading(shown, type="dot") if loading else shown
 
 
 def field(label: str, control) -> html.Label:

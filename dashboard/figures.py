@@ -310,22 +310,30 @@ def shap_waterfall(
         labels.append(f"{len(rest)} other features")
         deltas.append(float(shap_values[rest].sum()))
     prediction = base_value + float(shap_values.sum())
-    # Plotly draws the first category at the bottom; the largest effect goes on top.
+    # Bars start at the base value, as in SHAP's own waterfall; they accumulate in the order
+    # given, largest effect first, drawn top-down on a reversed axis.
     fig = _base(f"{output}: why this forecast", height=max(300, 34 * (len(labels) + 2)))
     fig.add_trace(
         go.Waterfall(
             orientation="h",
-            y=["base value", *labels, "prediction"][::-1],
-            x=[base_value, *deltas, prediction][::-1],
-            measure=["absolute", *["relative"] * len(deltas), "total"][::-1],
-            base=0,
-            text=[f"{base_value:.4g}", *[f"{d:+.3g}" for d in deltas], f"{prediction:.4g}"][::-1],
-            textposition="outside",
+            y=[*labels, "prediction"],
+            x=[*deltas, prediction - base_value],
+            measure=[*["relative"] * len(deltas), "total"],
+            base=base_value,
+            text=[*[f"{d:+.3g}" for d in deltas], f"{prediction:.4g}"],
+            textposition="auto",
             increasing={"marker": {"color": BUDGET}},
             decreasing={"marker": {"color": "#2471a3"}},
             totals={"marker": {"color": MEASURED}},
             connector={"line": {"color": "#bbbbbb"}},
         )
+    )
+    fig.update_yaxes(autorange="reversed")
+    fig.add_vline(
+        x=base_value,
+        line={"color": "#999999", "dash": "dot", "width": 1},
+        annotation_text=f"base value {base_value:.4g}",
+        annotation_position="top right",
     )
     fig.update_layout(showlegend=False, margin={"l": 170, "r": 40, "t": 50, "b": 40})
     fig.update_xaxes(title_text=output)

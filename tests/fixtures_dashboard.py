@@ -22,7 +22,7 @@ import httpx
 TOKEN = "dashboard-test-token-8e2f"
 CHROMIUM = "/usr/bin/chromium"
 CHROMEDRIVER = "/usr/bin/chromedriver"
-SCENARIOS, DURATION, SEED = 6, 6.0, 3  # per tuning: 6 runs of 6 s at 50 ms
+SCENARIOS, DURATION, SEED = 5, 5.0, 3  # per tuning: 5 runs of 5 s at 50 ms
 TUNINGS = ("baseline", "speed")
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -103,6 +103,7 @@ class Seeded:
     models: dict[str, int]  # role -> model id
     instances: int
     files: dict[str, Path]  # tuning -> the uploaded log file
+    data_dir: Path
 
 
 def simulate_campaigns(out_dir: Path) -> dict[str, Path]:
@@ -131,6 +132,27 @@ def run_jobs(data_dir: Path) -> None:
         store.close()
 
 
+def start_live_run(data_dir: Path, duration: float) -> tuple[int, subprocess.Popen]:
+    """Queue a live run (scenario 0 of the campaign, paced to the wall clock) and start
+    an `exampc worker --once` process on it; returns the job id and the process."""
+    from store.db import open_store
+    from store.settings import Settings
+    from workers.jobs import submit
+
+    store = open_store(Settings(data_dir=data_dir).url)
+    try:
+        params = {"scenario": "avp", "index": 0, "seed": SEED, "duration": duration}
+        job_id = submit(store, "live", {**params, "name": "AVP live"})
+    finally:
+        store.close()
+    args = [sys.executable, "-m", "exampc", "worker", "--once", "--dask-workers", "1"]
+    env = service_env(data_dir)
+    worker = subprocess.Popen(
+        args, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    return job_id, worker
+
+
 def seed(api_url: str, data_dir: Path) -> Seeded:
     """Upload the campaigns through the API, train through the API, run the jobs."""
     auth = {"Authorization": f"Bearer {TOKEN}"}
@@ -146,8 +168,8 @@ def seed(api_url: str, data_dir: Path) -> Seeded:
         datasets[tuning] = answer.json()["id"]
     trainings = {
         "approx_forest": {"target": "trajectory", "algo": "forest"},
-        "approx_net_mse": {"target": "trajectory", "algo": "net-mse", "epochs": 30},
-        "approx_net_resafe": {"target": "trajectory", "algo": "net-resafe", "epochs": 30},
+        "approx_net_mse": {"target": "trajectory", "algo": "net-mse", "epochs": 15},
+        "approx_net_resafe": {"target": "trajectory", "algo": "net-resafe", "epochs": 15},
         "monitor": {"target": "kpi", "algo": "forest", "kpis": ["cost", "solve_time"]},
         "symbolic": {"target": "kpi", "algo": "symbolic", "kpis": ["solve_time"]},
         "monitor_speed": {"target": "kpi", "algo": "forest", "kpis": ["cost", "solve_time"]},
@@ -166,7 +188,7 @@ def seed(api_url: str, data_dir: Path) -> Seeded:
             raise RuntimeError(f"training {role} ended {job['status']}: {job['error']}")
         models[role] = job["result"]["model_ids"][0]
     total = sum(client.get(f"/datasets/{d}").json()["n_instances"] for d in datasets.values())
-    return Seeded(api_url, datasets, models, total, files)
+    return Seeded(api_url, datasets, models, total, files, data_dir)
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from fixtures_dashboard import (
     seed,
     start_api,
     start_dashboard,
+    start_live_run,
     stop,
 )
 
@@ -156,6 +157,7 @@ def test_overview_lists_datasets_models_and_jobs(services, page):
 
 
 def test_live_monitor_grows_and_explains_a_clicked_instance(services, page):
+    from selenium.common.exceptions import StaleElementReferenceException
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
 
@@ -169,16 +171,18 @@ def test_live_monitor_grows_and_explains_a_clicked_instance(services, page):
     assert "budget" in text_of(page, "#lm-solve-time")
     graph_with(page, "lm-cost", "forecast (before the solve)", 2)
     shot(page, "live-monitor")
-    point = page.find_elements(
-        By.CSS_SELECTOR, "#lm-cost .scatterlayer .trace:first-child path.point"
-    )
-    assert point, "no points drawn on the cost graph"
-    ActionChains(page).move_to_element(point[len(point) // 2]).click().perform()
-    wait_for(
-        page,
-        lambda d: d.find_elements(By.CSS_SELECTOR, "#lm-explained .js-plotly-plot"),
-        "the instance's explanation",
-    )
+
+    def click_an_instance(d):
+        # the graph redraws every second; a click that lands mid-redraw is repeated
+        points = d.find_elements(By.CSS_SELECTOR, "#lm-cost .scatterlayer .trace path.point")
+        if points:
+            try:
+                ActionChains(d).move_to_element(points[len(points) // 2]).click().perform()
+            except StaleElementReferenceException:
+                return None
+        return d.find_elements(By.CSS_SELECTOR, "#lm-explained .js-plotly-plot")
+
+    wait_for(page, click_an_instance, "the clicked instance's explanation")
     explained = text_of(page, "#lm-explained")
     assert "Instance #" in explained and "input_vx" in explained
     waterfalls = page.execute_script(
@@ -188,6 +192,34 @@ def test_live_monitor_grows_and_explains_a_clicked_instance(services, page):
     assert waterfalls == 2  # one per KPI of the monitor: cost and solve time
     page.execute_script("document.getElementById('lm-explanation').scrollIntoView()")
     shot(page, "live-monitor-explanation")
+
+
+def test_live_monitor_follows_a_run_being_simulated(services, page):
+    import httpx
+
+    seeded, url = services
+    job_id, worker = start_live_run(seeded.data_dir, duration=6.0)
+    try:
+        job = wait_for(
+            page,
+            lambda _: httpx.get(f"{seeded.api_url}/jobs/{job_id}").json()["result"] or None,
+            "the live run's first rows in the store",
+            timeout=60.0,
+        )
+        page.get(f"{url}/live?dataset={job['dataset_id']}")
+        wait_for(page, lambda d: "following" in text_of(d, "#lm-status"), "following the live run")
+        first = graph_with(page, "lm-solve-time", "measured", 1)["measured"]
+        assert httpx.get(f"{seeded.api_url}/jobs/{job_id}").json()["status"] == "running"
+        later = graph_with(page, "lm-solve-time", "measured", first + 20)["measured"]
+        shot(page, "live-monitor-following")
+        wait_for(page, lambda d: "run complete" in text_of(d, "#lm-status"), "the end of the run")
+        assert worker.wait(timeout=60) == 0
+        stored = httpx.get(f"{seeded.api_url}/jobs/{job_id}").json()["result"]["steps"]
+        final = trace_points(page, "lm-solve-time")["measured"]
+        assert first < later <= final == stored  # grew as it arrived, and nothing was missed
+    finally:
+        if worker.poll() is None:
+            stop(worker)
 
 
 def test_approximate_nmpc_shows_plans_hulls_and_mse_vs_resafe(services, page):

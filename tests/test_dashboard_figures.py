@@ -92,21 +92,23 @@ def test_ol_trajectories_shade_each_hull_region_around_the_decoded_plan():
     assert len(plans) == 4
 
 
-def test_waterfall_adds_up_to_the_prediction():
+def test_waterfall_starts_at_the_base_value_and_adds_up_to_the_prediction():
     shap_values = np.array([0.5, -0.2, 0.05, 0.01, -0.3])
     names = [f"input_f{i}" for i in range(5)]
     fig = figures.shap_waterfall(
         names, shap_values, 1.0, np.arange(5.0), output="cost", max_display=3
     )
     wf = fig.data[0]
-    labels = list(wf.y)[::-1]  # drawn bottom-up
-    assert labels[0] == "base value" and labels[-1] == "prediction"
-    assert labels[1].startswith("f0 =") and labels[2].startswith("f4 =")
-    assert labels[4] == "2 other features"
-    deltas = list(wf.x)[::-1]
-    assert deltas[4] == pytest.approx(0.06)
-    assert deltas[-1] == pytest.approx(1.0 + shap_values.sum())
-    assert deltas[0] + sum(deltas[1:-1]) == pytest.approx(deltas[-1])
+    assert wf.base == 1.0
+    labels = list(wf.y)  # drawn top-down: the y axis is reversed
+    assert fig.layout.yaxis.autorange == "reversed"
+    assert labels[0].startswith("f0 =") and labels[1].startswith("f4 =")
+    assert labels[3] == "2 other features" and labels[-1] == "prediction"
+    deltas = list(wf.x)
+    assert deltas[3] == pytest.approx(0.06)
+    assert sum(deltas[:-1]) == pytest.approx(deltas[-1])  # the total bar spans all effects
+    assert wf.base + deltas[-1] == pytest.approx(1.0 + shap_values.sum())
+    assert [s.x0 for s in fig.layout.shapes] == [1.0]  # the base value is marked
 
 
 def test_beeswarm_orders_features_by_mean_absolute_shap():

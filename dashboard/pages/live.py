@@ -83,7 +83,7 @@ def layout(dataset=None, **_):
                 dcc.Dropdown(
                     id="lm-mode",
                     options=[{"label": v, "value": k} for k, v in MODES.items()],
-                    value="replay-5",
+                    value="replay-1",
                     clearable=False,
                 ),
             ),
@@ -107,7 +107,10 @@ def layout(dataset=None, **_):
             dcc.Interval(id="lm-tick", interval=TICK_MS, disabled=True),
             dcc.Store(id="lm-state"),
             html.Div(id="lm-status"),
-            html.Div([graph("lm-cost"), graph("lm-solve-time")], className="card"),
+            html.Div(
+                [graph("lm-cost", loading=False), graph("lm-solve-time", loading=False)],
+                className="card",
+            ),
             html.Div(
                 [
                     html.H3("Explanation of the instance"),
@@ -131,19 +134,20 @@ def layout(dataset=None, **_):
     Output("lm-budget", "value"),
     Output("lm-monitor", "value"),
     Output("lm-approx", "value"),
+    Output("lm-mode", "value"),
     Input("lm-dataset", "value"),
     State("lm-monitor", "options"),
     State("lm-approx", "options"),
 )
 def choose_dataset(dataset_id, monitors, approximations):
     if dataset_id is None:
-        return [], None, None, no_update, no_update
+        return [], None, None, no_update, no_update, no_update
     try:
         runs = api().runs(dataset_id)
         dataset = api().dataset(dataset_id)
         own = {m["id"] for m in api().models(dataset_id=dataset_id)}
     except ApiError:
-        return [], None, None, no_update, no_update  # the tick's status line says what failed
+        return [], None, None, no_update, no_update, no_update  # the tick's status says why
     options = [
         {
             "label": f"run {r['label']} (#{r['id']}{', live' if r['live'] else ''}, "
@@ -156,7 +160,8 @@ def choose_dataset(dataset_id, monitors, approximations):
     period = dataset.get("meta", {}).get("control_period")
     budget = round(1000 * float(period), 3) if period else None
     run_id = live[0] if live else (runs[0]["id"] if runs else None)
-    return options, run_id, budget, _prefer(monitors, own), _prefer(approximations, own)
+    mode = "live" if live else "replay-1"
+    return options, run_id, budget, _prefer(monitors, own), _prefer(approximations, own), mode
 
 
 def _prefer(options: list[dict], own: set[int]):
