@@ -140,8 +140,11 @@ class AvpScenario:
 
 
 # -- scenario generation -------------------------------------------------------------
-def _parking_lot_points(rng: np.random.Generator) -> np.ndarray:
-    """Aisles joined by quarter turns, the last turn into the spot; points every 0.5 m."""
+def _parking_lot_points(rng: np.random.Generator, short: bool) -> np.ndarray:
+    """Aisles joined by quarter turns, the last turn into the spot; points every 0.5 m.
+
+    short: one aisle and one turn less, and shorter aisles (about 45 m instead of 100 m).
+    """
     pts, heading, pos = [np.zeros(2)], 0.0, np.zeros(2)
 
     def straight(length):
@@ -155,41 +158,47 @@ def _parking_lot_points(rng: np.random.Generator) -> np.ndarray:
         n = max(int(0.5 * math.pi * radius / 0.5), 4)
         for _ in range(n):
             heading += side * 0.5 * math.pi / n
-            pos = pos + (0.5 * math.pi * radius / n) * np.array(
-                [math.cos(heading), math.sin(heading)]
-            )
+            step = 0.5 * math.pi * radius / n
+            pos = pos + step * np.array([math.cos(heading), math.sin(heading)])
             pts.append(pos)
 
-    straight(rng.uniform(12.0, 30.0))
-    for _ in range(rng.integers(1, 3)):
+    straight(rng.uniform(12.0, 16.0) if short else rng.uniform(12.0, 30.0))
+    for _ in range(1 if short else rng.integers(1, 3)):
         turn(rng.uniform(6.0, 9.0), rng.choice([-1.0, 1.0]))
-        straight(rng.uniform(10.0, 25.0))
+        straight(rng.uniform(4.0, 8.0) if short else rng.uniform(10.0, 25.0))
     turn(rng.uniform(5.0, 7.0), rng.choice([-1.0, 1.0]))  # into the parking row
     straight(8.0)
     return np.array(pts)
 
 
-def make_scenario(scenario_id: int, seed: int) -> AvpScenario:
+def make_scenario(scenario_id: int, seed: int, short: bool = False) -> AvpScenario:
     """The scenario drawn from one seed: path, spot, speed, start offsets, obstacles."""
     rng = np.random.default_rng(seed)
-    pts = _parking_lot_points(rng)
+    pts = _parking_lot_points(rng, short)
     length = float(np.sum(np.hypot(*np.diff(pts, axis=0).T)))
     spot = length - 3.0
     speed = rng.uniform(10.0, 20.0) / 3.6
     obstacles = []
+    lo, hi = 10.0, spot - 12.0  # obstacles neither at the start nor at the spot
     for _ in range(rng.integers(0, 3)):
         side = rng.choice([-1.0, 1.0])
-        obstacles.append(Obstacle("static", float(rng.uniform(15.0, spot - 15.0)),
+        obstacles.append(Obstacle("static", float(rng.uniform(lo, hi)),
                                   float(side * rng.uniform(2.4, 3.0)), 2.2, 0.9))  # fmt: skip
     if rng.random() < 0.6:
         # Not beside a static obstacle: two barriers active at once leave the OCP degenerate.
-        s_p = float(rng.uniform(15.0, spot - 10.0))
-        while any(abs(s_p - o.s) < PEDESTRIAN_CLEARANCE for o in obstacles):
-            s_p = float(rng.uniform(15.0, spot - 10.0))
-        side, v = rng.choice([-1.0, 1.0]), rng.uniform(1.0, 1.5)
-        t_cross = 2.0 + s_p / speed * rng.uniform(0.7, 1.3)  # when it is on the path
-        obstacles.append(Obstacle("pedestrian", s_p, float(-side * v * t_cross), PEDESTRIAN_RADIUS,
-                                  PEDESTRIAN_RADIUS, vw=float(side * v)))  # fmt: skip
+        s_p = float(rng.uniform(lo, hi))
+        for _ in range(100):
+            if all(abs(s_p - o.s) >= PEDESTRIAN_CLEARANCE for o in obstacles):
+                break
+            s_p = float(rng.uniform(lo, hi))
+        else:
+            s_p = None
+        if s_p is not None:
+            side, v = rng.choice([-1.0, 1.0]), rng.uniform(1.0, 1.5)
+            t_cross = 2.0 + s_p / speed * rng.uniform(0.7, 1.3)  # when it is on the path
+            w_start = float(-side * v * t_cross)
+            size = (PEDESTRIAN_RADIUS, PEDESTRIAN_RADIUS)
+            obstacles.append(Obstacle("pedestrian", s_p, w_start, *size, vw=float(side * v)))
     return AvpScenario(
         id=scenario_id,
         seed=seed,
@@ -202,10 +211,11 @@ def make_scenario(scenario_id: int, seed: int) -> AvpScenario:
     )
 
 
-def sample_scenarios(n: int, seed: int) -> list[AvpScenario]:
-    """n scenarios, ids 0..n-1, each from its own child seed of `seed`."""
+def sample_scenarios(n: int, seed: int, short: bool = False) -> list[AvpScenario]:
+    """n scenarios, ids 0..n-1, each from its own child seed of `seed` (short paths: see
+    `make_scenario`)."""
     children = np.random.SeedSequence(seed).generate_state(n)
-    return [make_scenario(i, int(s)) for i, s in enumerate(children)]
+    return [make_scenario(i, int(s), short) for i, s in enumerate(children)]
 
 
 # -- the OCP ---------------------------------------------------------------------------
