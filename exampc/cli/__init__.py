@@ -2,6 +2,7 @@
 
 import click
 
+from exampc.cli import racing  # noqa: F401  (registers "simulate racing")
 from exampc.cli.api import api
 from exampc.cli.dashboard import dashboard
 from exampc.cli.embedding import embedding

@@ -29,7 +29,7 @@ from exampc.nmpc.problem import OcpDefinition, ProblemError
 from exampc.spline import SplineLayout, decode, fit
 from exampc.tracks import Track
 from exampc.vehicle import CONTROLS, RACE_CAR, STATES, Plant, PlantState, VehicleParams
-from exampc.vehicle.model import SLIP_SPEED, axle_loads, path_dynamics
+from exampc.vehicle.model import SLIP_SPEED, axle_loads, pacejka, path_dynamics
 from exampc.vehicle.params import GRAVITY
 from exampc.vehicle.plant import Noise
 
@@ -54,7 +54,9 @@ class RacingTuning:
     progress: weight of -s(T) / (T v_max) (-). steer_rate, throttle_rate: weights
     of the squared control rates normalized by their limits, averaged over the
     horizon (-). grip: share of the model's friction the ellipse may use (-).
-    max_slip: largest front and rear slip angle (rad). max_yaw_rate: (rad/s).
+    max_slip: largest front and rear slip angle (rad).
+    max_yaw_rate: (rad/s); at speed the lateral acceleration
+    limit vx r <= grip mu (g + D vx^2 / m) is tighter.
     min_speed: lowest planned speed (m/s).
     """
 
@@ -76,19 +78,52 @@ def collocation_index(t: float) -> int:
     return k
 
 
-def tire_usage(car: VehicleParams, x, u):
-    """Friction-ellipse usage (-) and slip angles (rad) of the model at state x."""
+def lateral_limit(car: VehicleParams, vx):
+    """Largest steady lateral acceleration of the model at speed vx (m/s^2): mu (g + D vx^2 / m)."""
+    return car.mu * (GRAVITY + car.downforce * vx * vx / car.mass)
+
+
+def yaw_rate_bounds(
+    car: VehicleParams, tuning: RacingTuning, plan: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds on r (rad/s) per section and hull region, shape (sections, regions).
+
+    The yaw rate at which the lateral acceleration vx r reaches grip times the
+    model's limit, at the highest speed the guessed plan (vx coefficients, m/s)
+    reaches in the region, capped by max_yaw_rate.
+    """
+    span = region_times(LAYOUT)
+    t = span[..., :1] + (span[..., 1:] - span[..., :1]) * np.linspace(0.0, 1.0, 5)
+    vx = np.maximum(decode(LAYOUT, plan, t.ravel()).reshape(t.shape).max(axis=-1), 1.0)
+    limit = np.minimum(tuning.grip * lateral_limit(car, vx) / vx, tuning.max_yaw_rate)
+    return -limit, limit
+
+
+def tire_usage(car: VehicleParams, x):
+    """Friction usage of the front and rear axle (-) and their slip angles (rad).
+
+    Usage is (Fx^2 + Fy^2) / (mu Fz)^2 per axle, with the longitudinal load
+    transfer the prediction model leaves out, the plant's brake split and
+    rear-wheel drive: under braking into a corner the rear axle saturates first,
+    which the model's lateral-only tires would not see.
+    """
     vx, vy, r, delta, t_r = x[3], x[4], x[5], x[6], x[7]
-    front, rear = axle_loads(car, vx)
+    static_front, static_rear = axle_loads(car, vx)
     drive = 0.5 * (t_r + ca.sqrt(t_r * t_r + 1e-6))
-    tire_fx = car.power / ca.sqrt(vx * vx + (car.power / car.drive_force) ** 2) * drive
-    tire_fx += car.brake_force * (t_r - drive)
-    lateral = car.mass * vx * r
-    usage = (tire_fx**2 + lateral**2) / (car.mu * (front + rear)) ** 2
+    drive_force = car.power / ca.sqrt(vx * vx + (car.power / car.drive_force) ** 2) * drive
+    brake_force = car.brake_force * (t_r - drive)
+    transfer = (drive_force + brake_force) * car.cg_height / car.wheelbase
+    front, rear = static_front - transfer, static_rear + transfer
     speed = ca.sqrt(vx * vx + SLIP_SPEED**2)
     alpha_f = delta - ca.atan((vy + car.lf * r) / speed)
     alpha_r = -ca.atan((vy - car.lr * r) / speed)
-    return usage, alpha_f, alpha_r
+    fy_f = pacejka(car.pacejka_b, car.pacejka_c, car.mu * static_front, alpha_f)
+    fy_r = pacejka(car.pacejka_b, car.pacejka_c, car.mu * static_rear, alpha_r)
+    fx_f = car.brake_front * brake_force
+    fx_r = drive_force + (1.0 - car.brake_front) * brake_force
+    usage_f = (fx_f**2 + fy_f**2) / (car.mu * front) ** 2
+    usage_r = (fx_r**2 + fy_r**2) / (car.mu * rear) ** 2
+    return usage_f, usage_r, alpha_f, alpha_r
 
 
 def racing_ocp(
@@ -120,10 +155,14 @@ def racing_ocp(
         return -tuning.progress * x[0] / (horizon * car.max_speed)
 
     def path_constraints(x, u, p, t):
-        usage, alpha_f, alpha_r = tire_usage(car, x, u)
+        usage_f, usage_r, alpha_f, alpha_r = tire_usage(car, x)
         slip = tuning.max_slip
+        lateral = tuning.grip * lateral_limit(car, x[3])
         return ca.vertcat(
-            tuning.grip**2 - usage,
+            tuning.grip**2 - usage_f,
+            tuning.grip**2 - usage_r,
+            lateral - x[3] * x[5],
+            lateral + x[3] * x[5],
             slip - alpha_f,
             slip + alpha_f,
             slip - alpha_r,
@@ -246,7 +285,7 @@ class RacingTask:
     track: Track
     nmpc: Nmpc
     car: VehicleParams
-    keep: float
+    tuning: RacingTuning
     laps: float
     progress: Callable[[float], None] | None = None
     feature_names: tuple[str, ...] = FEATURES
@@ -266,10 +305,13 @@ class RacingTask:
         if previous is None:  # cold start: the car keeps its speed
             t_fit = np.linspace(0.0, LAYOUT.horizon, 50)
             s_plan = fit(LAYOUT, t_fit, max(measured.vx, 1.0) * t_fit).coefs
+            vx_plan = fit(LAYOUT, t_fit, np.full_like(t_fit, measured.vx)).coefs
         else:
-            s_plan = self.nmpc.shifted(previous)[0]
+            guess = self.nmpc.shifted(previous)
+            s_plan, vx_plan = guess[0], guess[3]
         params = curvature_parameters(self.track, self.s, s_plan)
-        lower, upper = width_bounds(self.track, self.s, s_plan, self.keep)
+        keep = 0.5 * self.car.width + self.tuning.margin
+        lower, upper = width_bounds(self.track, self.s, s_plan, keep)
         v_ref = float(speed_reference(self.car, centerline.curvature(self.s)))
         features = np.array([measured.vx, measured.r, w, theta, *command, measured.vx - v_ref])
         if self.progress is not None:
@@ -279,7 +321,7 @@ class RacingTask:
             params=params,
             features=features,
             extra={"progress": self.s},
-            bounds={"w": (lower, upper)},
+            bounds={"w": (lower, upper), "r": yaw_rate_bounds(self.car, self.tuning, vx_plan)},
         )
 
     def finished(self, t: float, obs: Observation) -> str | None:
@@ -318,20 +360,25 @@ def simulate(
     solver: str = DEFAULT_SOLVER,
     warm_start: str = "shift",
     start_speed: float = 40.0,
+    noise: Noise | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> ClosedLoopLog:
-    """Race `laps` laps of `track` from a rolling start at s = 0 (start_speed, m/s).
+    """Race `laps` laps of `track` from a rolling start near s = 0.
 
-    seed: of the plant's measurement noise. The log has the racing features,
+    seed: draws the start (lateral offset within +-1 m, speed start_speed +-5
+    m/s) and the plant's measurement noise, if any (`noise`; without a state
+    estimator, noisy vy and r make the SQP take several times more iterations).
+    The log has the racing features,
     plant_* pose columns, progress (m), and in its metadata kind "racing", the
     track drawing, the lap times (s) and the end reason.
     """
     nmpc = racing_nmpc(track, car, tuning, solver, warm_start)
-    keep = 0.5 * car.width + tuning.margin
-    task = RacingTask(track, nmpc, car, keep, laps, progress)
-    plant = Plant(car, noise=Noise(), seed=seed)
-    x, y = track.centerline.position(0.0)
-    start = PlantState(float(x), float(y), float(track.centerline.heading(0.0)), start_speed)
+    task = RacingTask(track, nmpc, car, tuning, laps, progress)
+    plant = Plant(car, noise=noise, seed=seed)
+    rng = np.random.default_rng(seed)
+    x, y = track.centerline.from_frenet(0.0, rng.uniform(-1.0, 1.0))
+    speed = start_speed + rng.uniform(-5.0, 5.0)
+    start = PlantState(float(x), float(y), float(track.centerline.heading(0.0)), speed)
     # Generous: half the speed of the slowest corner all the way round.
     duration = laps * track.length / 10.0
     log = ClosedLoop(plant, nmpc).run(task, start, duration, run_id=seed)

@@ -1,0 +1,50 @@
+"""`exampc simulate racing`: laps of a track in closed loop, written in the upload format."""
+
+from __future__ import annotations
+
+import click
+from tqdm import tqdm
+
+from exampc.cli.simulate import simulate
+
+
+@simulate.command("racing")
+@click.option(
+    "--track",
+    "track_arg",
+    default="builtin",
+    show_default=True,
+    help="A track CSV (x_m, y_m, w_tr_right_m, w_tr_left_m) or 'builtin'.",
+)
+@click.option("--laps", default=1.0, show_default=True, help="Laps to race.")
+@click.option("--seed", default=0, show_default=True, help="Built-in track and start draw.")
+@click.option("--solver", default=None, help="NLP solver (default: the racing default).")
+@click.option(
+    "--out", type=click.Path(dir_okay=False, writable=True), required=True, help="Parquet file."
+)
+def racing(track_arg, laps, seed, solver, out) -> None:
+    """Autonomous racing: a lap-time NMPC on a track file or the built-in track."""
+    from exampc.nmpc import SOLVERS
+    from exampc.scenarios import racing as scenario
+    from exampc.tracks import TrackError, track_from_arg
+
+    solver = solver or scenario.DEFAULT_SOLVER
+    if solver not in SOLVERS:
+        raise click.BadParameter(f"choose one of {sorted(SOLVERS)}", param_hint="--solver")
+    if laps <= 0:
+        raise click.BadParameter("must be positive", param_hint="--laps")
+    try:
+        track = track_from_arg(track_arg, seed)
+    except TrackError as err:
+        raise click.ClickException(str(err)) from err
+    click.echo(f"track {track.name}: {track.length:.0f} m")
+    with tqdm(total=1000, unit="‰", desc="racing") as bar:
+
+        def progress(fraction: float) -> None:
+            bar.update(round(1000 * fraction) - bar.n)
+
+        log = scenario.simulate(track, laps=laps, seed=seed, solver=solver, progress=progress)
+    log.write_parquet(out)
+    click.echo(f"{len(log)} steps -> {out} ({log.meta['end_reasons'][str(seed)]})")
+    for i, lap in enumerate(log.meta["lap_times"], start=1):
+        click.echo(f"lap {i}: {lap:.2f} s")
