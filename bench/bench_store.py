@@ -11,7 +11,8 @@ Run: OMP_NUM_THREADS=1 python bench/bench_store.py [--rows 100000] [--repeat 3]
    (SQLite file; PostgreSQL with --postgres); median rows/s.
 3. Campaign (exampc.scenarios.avp, real NMPC closed loops): a worker with a
    local Dask cluster of 1 and of 2 processes runs the same campaign; closed-loop
-   steps per second of wall time, cluster start-up excluded.
+   steps per second of wall time, cluster start-up and NMPC build excluded (a
+   one-step warm-up campaign runs first on the same cluster).
 """
 
 from __future__ import annotations
@@ -138,7 +139,10 @@ def bench_campaign(scenarios: int, duration: float, folder: Path) -> None:
         url = f"sqlite:///{folder / f'campaign{n_workers}.db'}"
         store = open_store(url)
         worker = Worker(store, Settings(database_url=url), dask_workers=n_workers)
-        worker.dask()  # start the cluster before the clock
+        # Start the cluster, and build the NMPC in each Dask worker, before the clock.
+        warm_up = {"scenario": "avp", "n": n_workers, "seed": 1, "duration": 0.05}
+        submit(store, "campaign", warm_up)
+        worker.run_one()
         params = {"scenario": "avp", "n": scenarios, "seed": 0, "duration": duration}
         job_id = submit(store, "campaign", params)
         start = time.perf_counter()

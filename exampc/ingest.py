@@ -325,7 +325,8 @@ def _coefficients(table, names, meta, filename):
         )
     layout = _layout(spec, filename)
     want = (layout.n_sections, layout.order + 1)
-    coefs = np.empty((table.num_rows, len(variables), *want))
+    # Column by column into contiguous rows, transposed once: strided writes are slow.
+    columns = np.empty((len(variables), *want, table.num_rows))
     for v, var in enumerate(variables):
         cells = dict(groups[var])
         for s in range(want[0]):
@@ -335,7 +336,7 @@ def _coefficients(table, names, meta, filename):
                     raise LogError(
                         filename, f"column {name} is missing for the layout {layout.to_dict()}"
                     )
-                coefs[:, v, s, j] = _numeric(table, name, filename)
+                columns[v, s, j] = _numeric(table, name, filename)
         if len(cells) != want[0] * want[1]:
             extra = sorted(set(cells) - {(s, j) for s in range(want[0]) for j in range(want[1])})
             raise LogError(
@@ -343,7 +344,7 @@ def _coefficients(table, names, meta, filename):
                 f"coefficients of {var} beyond the layout {layout.to_dict()}",
                 column=cells[extra[0]],
             )
-    return layout, tuple(variables), coefs
+    return layout, tuple(variables), np.ascontiguousarray(np.moveaxis(columns, -1, 0))
 
 
 def _samples(table, names, meta, filename):
@@ -378,11 +379,12 @@ def _samples(table, names, meta, filename):
             "check --ol-step and --horizon",
         )
     grid = np.arange(n_samples) * step
-    samples = np.empty((table.num_rows, len(variables), n_samples))
+    columns = np.empty((len(variables), n_samples, table.num_rows))
     for v, var in enumerate(variables):
         for k in range(n_samples):
             name = f"{SAMPLE_PREFIX}{var}_{k}"
-            samples[:, v, k] = _numeric_sample(table, name, filename, n_samples)
+            columns[v, k] = _numeric_sample(table, name, filename, n_samples)
+    samples = np.moveaxis(columns, -1, 0)  # (rows, variables, samples), fitted chunk by chunk
     coefs = np.empty((table.num_rows, len(variables), layout.n_sections, layout.order + 1))
     worst = np.zeros(len(variables))
     try:

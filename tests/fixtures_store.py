@@ -75,6 +75,20 @@ def store_fixture(empty_url):
     opened.close()
 
 
+def make_stale(store, job_id: int) -> None:
+    """What a dead worker leaves: a running job whose last heartbeat is long past."""
+    from datetime import datetime
+
+    from sqlalchemy import update
+
+    from store.models import Job
+
+    with store.write() as session:
+        session.execute(
+            update(Job).where(Job.id == job_id).values(heartbeat_at=datetime(2000, 1, 1))
+        )
+
+
 def plans(t0: np.ndarray, seed: int) -> np.ndarray:
     """SYNTHETIC smooth OL plans (n, V, sections, order+1): cubic trends fitted exactly."""
     rng = np.random.default_rng(seed)

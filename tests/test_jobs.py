@@ -8,6 +8,7 @@ import pytest
 from fixtures_store import (
     empty_url_fixture,  # noqa: F401
     make_log,
+    make_stale,
     store_fixture,  # noqa: F401
 )
 from sqlalchemy import update
@@ -19,16 +20,6 @@ from workers.jobs import JobLost, Status, claim, get_job, heartbeat, submit
 from workers.worker import Worker
 
 FAST = Settings(heartbeat_s=0.2, stale_after_s=5.0, poll_s=0.05)
-
-
-def make_stale(store, job_id: int) -> None:
-    """What a dead worker leaves: a running job whose last heartbeat is long past."""
-    from datetime import datetime
-
-    with store.write() as session:
-        session.execute(
-            update(Job).where(Job.id == job_id).values(heartbeat_at=datetime(2000, 1, 1))
-        )
 
 
 def test_an_ingest_job_stores_the_file_and_reports_progress(store, tmp_path):

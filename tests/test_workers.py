@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 from fixtures_store import (
     empty_url_fixture,  # noqa: F401
+    make_stale,
     store_fixture,  # noqa: F401
 )
 from sqlalchemy import func, select
-from test_jobs import make_stale
 
 from store.models import JobPart, Run
 from store.repository import list_instances, list_runs, read_dataset
