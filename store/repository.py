@@ -85,7 +85,7 @@ def ingest_file(
     A refused file raises exampc.ingest.LogError and leaves the store unchanged.
     """
     path = Path(path)
-    log = read_log(path, overrides, max_bytes or get_settings().max_upload_bytes)
+    log = read_log(path, overrides, max_bytes or get_settings().upload_max_bytes)
     with store.write() as session:
         return add_dataset(session, log, name or path.stem, path.name)
 

@@ -10,8 +10,6 @@ from pathlib import Path
 from pydantic import SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from exampc.ingest import DEFAULT_MAX_BYTES
-
 
 class Settings(BaseSettings):
     """data_dir: where the embedded SQLite file lives. database_url: SQLAlchemy URL
@@ -35,7 +33,6 @@ class Settings(BaseSettings):
     heartbeat_s: float = 2.0
     stale_after_s: float = 15.0
     poll_s: float = 1.0
-    max_upload_bytes: int = DEFAULT_MAX_BYTES
     api_host: str = "127.0.0.1"
     api_port: int = 8000
     api_token: SecretStr | None = None

@@ -22,7 +22,7 @@ def ingest(ctx: JobContext) -> dict:
     done = ctx.done_parts()
     if 0 in done:
         return done[0]
-    log = read_log(path, overrides, get_settings().max_upload_bytes)
+    log = read_log(path, overrides, get_settings().upload_max_bytes)
 
     def write(session, job_result):
         job_result["dataset_id"] = add_dataset(session, log, name, path.name)
