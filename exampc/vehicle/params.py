@@ -101,7 +101,7 @@ AVP_PROTOTYPE = VehicleParams(
     drive_lag=0.12,
     max_speed=20.0 / 3.6,
     blend_speed=1.5,
-    blend_width=0.5,
+    blend_width=0.3,
     stop_speed=0.3,
 )
 
