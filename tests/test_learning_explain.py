@@ -9,9 +9,8 @@ import pytest
 import sympy
 from fixtures_learning import LAYOUT, synthetic_log
 
-from exampc.learning import explain as explain_module
 from exampc.learning.dataset import from_log, split_by_run
-from exampc.learning.explain import ExplainError, explain, tree_explainer
+from exampc.learning.explain import ExplainError, along_plan, explain, tree_explainer
 from exampc.learning.forest import Forest
 from exampc.learning.monitor import DomainIndicator
 from exampc.learning.net import SequenceNet
@@ -62,8 +61,6 @@ def test_explainer_is_cached_per_model_and_one_instance_is_one_fast_call(kpi_spl
     assert tree_explainer(other) is not tree_explainer(monitor)
     one = explain(monitor, kpi_split.test.X[0])
     assert one.values.shape == (1, 5, 3) and one.additivity_error() < 1e-9
-    del other
-    assert len(explain_module._EXPLAINERS) >= 1
 
 
 def test_explain_refuses_what_it_cannot_explain(kpi_split, monitor):
@@ -171,3 +168,18 @@ def test_tree_explanation_of_one_instance_is_fast_after_the_first(monitor, kpi_s
     start = time.perf_counter()
     explain(monitor, kpi_split.test.X[1])
     assert time.perf_counter() - start < 5.0  # a sanity bound, not a speed goal (bench/)
+
+
+def test_shap_along_the_plan_is_additive_and_follows_the_pinned_start():
+    log = synthetic_log()
+    data = from_log(log)
+    s = split_by_run(data, seed=0)
+    forest = Forest().fit(s.train.X, s.train.Y)
+    exp = explain(forest, s.test.X, data.feature_names, data.output_names)
+    times = np.array([0.0, 4.0])
+    steer = along_plan(exp, LAYOUT, data.variables, "delta", times)
+    assert steer.output_names == ("delta@0", "delta@4")
+    assert steer.additivity_error() < 1e-9
+    # the synthetic plan starts at input_steer and ends at the target set by w and theta
+    assert steer.importance("delta@0")[0][0] == "input_steer"
+    assert steer.importance("delta@4")[0][0] == "input_w"

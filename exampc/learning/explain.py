@@ -15,6 +15,7 @@ import numpy as np
 import shap
 
 from exampc.learning.forest import Forest
+from exampc.spline import SplineLayout, basis_matrix
 
 _EXPLAINERS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
@@ -103,4 +104,24 @@ def explain(
         prediction=model.predict(X).reshape(len(X), n_out),
         feature_names=tuple(feature_names or (f"x{i}" for i in range(X.shape[1]))),
         output_names=tuple(output_names or (f"y{j}" for j in range(n_out))),
+    )
+
+
+def along_plan(exp: Explanation, layout: SplineLayout, variables, variable: str, t) -> Explanation:
+    """SHAP of a planned variable's decoded value at times t (s) in the horizon.
+
+    SHAP values are linear in the model output and x(t) = A(t) @ alpha, so the
+    coefficient explanations map through the basis matrix. Needs the outputs in
+    `coef_names` order; outputs of the result are named <variable>@<t>.
+    """
+    v = list(variables).index(variable)
+    cols = slice(v * layout.n_coef, (v + 1) * layout.n_coef)
+    basis = basis_matrix(layout, np.asarray(t, dtype=float)).T  # (n_coef, len(t))
+    return Explanation(
+        values=exp.values[:, :, cols] @ basis,
+        base_values=exp.base_values[cols] @ basis,
+        data=exp.data,
+        prediction=exp.prediction[:, cols] @ basis,
+        feature_names=exp.feature_names,
+        output_names=tuple(f"{variable}@{ti:g}" for ti in np.asarray(t, dtype=float)),
     )

@@ -43,6 +43,7 @@ class Forest(RegressorMixin, BaseEstimator):
         Y2 = Y.reshape(len(Y), -1)
         self.x_norm_ = Normalizer().fit(X)
         self.y_norm_ = Normalizer().fit(Y2)
+        target = self.y_norm_.transform(Y2)  # one column goes in 1-d: sklearn warns on (n, 1)
         self.forest_ = RandomForestRegressor(
             n_estimators=self.n_estimators,
             max_leaf_nodes=self.max_leaf_nodes,
@@ -51,7 +52,7 @@ class Forest(RegressorMixin, BaseEstimator):
             max_features=self.max_features,
             random_state=self.random_state,
             n_jobs=self.n_jobs,
-        ).fit(self.x_norm_.transform(X), self.y_norm_.transform(Y2))
+        ).fit(self.x_norm_.transform(X), target[:, 0] if target.shape[1] == 1 else target)
         self.n_features_in_ = self.forest_.n_features_in_
         self.n_outputs_ = Y2.shape[1]
         return self
