@@ -5,9 +5,11 @@ One class for the whole service: the API and dashboard add their fields here.
 
 from __future__ import annotations
 
+import os
+import secrets
 from pathlib import Path
 
-from pydantic import SecretStr
+from pydantic import SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -40,10 +42,39 @@ class Settings(BaseSettings):
     upload_max_bytes: int = 64 * 1024 * 1024
     model_cache_size: int = 32
 
+    @model_validator(mode="after")
+    def _token_from_file(self) -> Settings:
+        # The token `exampc up` created is the one in force when none is configured.
+        if self.api_token is None and self.token_file.is_file():
+            token = self.token_file.read_text().strip()
+            self.api_token = SecretStr(token) if token else None
+        return self
+
+    @property
+    def token_file(self) -> Path:
+        """Where `exampc up` keeps the write token it created (owner-only)."""
+        return self.data_dir / "api-token"
+
     @property
     def url(self) -> str:
         """The database URL in force."""
         return self.database_url or f"sqlite:///{self.data_dir / 'exampc.db'}"
+
+
+def ensure_api_token(settings: Settings) -> tuple[str, bool]:
+    """The write token in force, creating one in the data folder when none exists.
+
+    Returns the token and whether it was just created. The file is the owner's only.
+    """
+    if settings.api_token is not None:
+        return settings.api_token.get_secret_value(), False
+    settings.data_dir.mkdir(parents=True, exist_ok=True)
+    token = secrets.token_urlsafe(32)
+    fd = os.open(settings.token_file, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as out:
+        out.write(token + "\n")
+    settings.api_token = SecretStr(token)
+    return token, True
 
 
 def get_settings() -> Settings:

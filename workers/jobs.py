@@ -138,13 +138,18 @@ def job_kind(name: str) -> Callable[[JobFunction], JobFunction]:
     return register
 
 
+def queue(session: Session, kind: str, params: dict[str, Any]) -> Job:
+    """Add a queued job to session's transaction; returns its row (id set)."""
+    job = Job(kind=kind, params=params, status=Status.QUEUED, result={}, done=0, attempts=0)
+    session.add(job)
+    session.flush()
+    return job
+
+
 def submit(store: Store, kind: str, params: dict[str, Any]) -> int:
     """Queue a job; returns its id."""
     with store.write() as session:
-        job = Job(kind=kind, params=params, status=Status.QUEUED, result={}, done=0, attempts=0)
-        session.add(job)
-        session.flush()
-        return job.id
+        return queue(session, kind, params).id
 
 
 def get_job(store: Store, job_id: int) -> Job:

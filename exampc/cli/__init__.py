@@ -9,6 +9,7 @@ from exampc.cli.embedding import embedding
 from exampc.cli.simulate import simulate
 from exampc.cli.store import campaign, ingest, worker
 from exampc.cli.train import train_command
+from exampc.cli.up import up
 
 
 @click.group()
@@ -25,3 +26,4 @@ main.add_command(campaign)
 main.add_command(dashboard)
 main.add_command(api)
 main.add_command(simulate)
+main.add_command(up)

@@ -1,0 +1,151 @@
+"""The demo seed of an empty store: campaigns, then the trainings on what they stored.
+
+`reconcile(store, size)` compares what the store holds with the demo's plan and
+queues only what is missing, so it may be called again at any time (every
+second while `exampc up` follows the seed, or after a restart): it never seeds a
+store that holds anything but the demo, and never queues a job twice. Demo
+campaigns are known by their dataset name, demo trainings by `params["demo"]`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sqlalchemy import func, select
+
+from store.db import Store
+from store.models import Dataset, Job
+from workers.jobs import Status, queue
+
+
+@dataclass(frozen=True)
+class DemoCampaign:
+    """A campaign of the demo: `name` is its dataset's name; duration in s."""
+
+    name: str
+    scenario: str
+    n: int
+    duration: float
+    tuning: str | None = None
+    seed: int = 0
+
+    def params(self) -> dict:
+        params = {"scenario": self.scenario, "n": self.n, "seed": self.seed, "name": self.name}
+        params["duration"] = self.duration
+        if self.tuning is not None:
+            params["tuning"] = self.tuning
+        return params
+
+
+@dataclass(frozen=True)
+class DemoTraining:
+    """A training run on every demo dataset: target trajectory | kpi, algo as in `train`."""
+
+    target: str
+    algo: str
+    trees: int = 20
+    epochs: int = 200
+
+    def params(self, dataset_id: int, campaign: str) -> dict:
+        return {
+            "dataset_id": dataset_id,
+            "target": self.target,
+            "algo": self.algo,
+            "kpis": None,
+            "seed": 0,
+            "trees": self.trees,
+            "epochs": self.epochs,
+            "demo": f"{campaign}/{self.target}/{self.algo}",
+        }
+
+
+@dataclass(frozen=True)
+class DemoPlan:
+    campaigns: tuple[DemoCampaign, ...]
+    trainings: tuple[DemoTraining, ...]
+
+
+PLANS = {
+    # For tests: seconds of driving, the fast models only.
+    "tiny": DemoPlan(
+        campaigns=(DemoCampaign("demo-avp-baseline", "avp", n=3, duration=5.0),),
+        trainings=(
+            DemoTraining("trajectory", "forest", trees=5),
+            DemoTraining("kpi", "forest", trees=5),
+        ),
+    ),
+    # What `exampc up` seeds: two tunings of the same AVP scenarios (so the
+    # explanations can be compared side by side), a short racing run, and every model.
+    "demo": DemoPlan(
+        campaigns=(
+            DemoCampaign("demo-avp-baseline", "avp", n=8, duration=30.0, tuning="baseline"),
+            DemoCampaign("demo-avp-speed", "avp", n=8, duration=30.0, tuning="speed"),
+            DemoCampaign("demo-racing", "racing", n=1, duration=30.0),
+        ),
+        trainings=(
+            DemoTraining("trajectory", "forest"),
+            DemoTraining("kpi", "forest"),
+            DemoTraining("kpi", "symbolic"),
+            DemoTraining("trajectory", "net-mse", epochs=150),
+            DemoTraining("trajectory", "net-resafe", epochs=150),
+        ),
+    ),
+}
+
+
+@dataclass(frozen=True)
+class SeedState:
+    """Where the demo seed stands: jobs it will have in all, how many ended, failures."""
+
+    seeded: bool  # False: the store holds other data, and the demo stays out of it
+    jobs: int
+    ended: int
+    failed: tuple[str, ...]
+
+    @property
+    def finished(self) -> bool:
+        return self.seeded and self.ended == self.jobs
+
+
+def reconcile(store: Store, size: str = "demo") -> SeedState:
+    """Queue what the demo plan still lacks; returns the state of the seed.
+
+    One write transaction, so two starts at once cannot both queue the same job.
+    """
+    plan = PLANS[size]
+    names = {c.name for c in plan.campaigns}
+    with store.write() as session:
+        jobs = session.scalars(select(Job).order_by(Job.id)).all()
+        campaigns = {
+            j.params.get("name"): j
+            for j in jobs
+            if j.kind == "campaign" and j.params.get("name") in names
+        }
+        if not campaigns and (jobs or session.scalar(select(func.count()).select_from(Dataset))):
+            return SeedState(seeded=False, jobs=0, ended=0, failed=())
+        trainings = {
+            j.params["demo"]: j for j in jobs if j.kind == "train" and j.params.get("demo")
+        }
+        for campaign in plan.campaigns:
+            job = campaigns.get(campaign.name)
+            if job is None:
+                campaigns[campaign.name] = queue(session, "campaign", campaign.params())
+            elif job.status == Status.DONE:
+                for training in plan.trainings:
+                    params = training.params(job.result["dataset_id"], campaign.name)
+                    if params["demo"] not in trainings:
+                        trainings[params["demo"]] = queue(session, "train", params)
+        # a failed campaign ends its branch: no trainings will follow it
+        expected = sum(
+            1 if campaigns[c.name].status == Status.FAILED else 1 + len(plan.trainings)
+            for c in plan.campaigns
+        )
+        ended = [
+            j
+            for j in (*campaigns.values(), *trainings.values())
+            if j.status in (Status.DONE, Status.FAILED)
+        ]
+        failed = tuple(
+            f"job {j.id} ({j.kind}): {j.error}" for j in ended if j.status == Status.FAILED
+        )
+    return SeedState(seeded=True, jobs=expected, ended=len(ended), failed=failed)
