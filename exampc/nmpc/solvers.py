@@ -124,7 +124,7 @@ class OsqpQp:
         else:
             self._solver.update(q=g, l=lo, u=hi, Px=px, Ax=ax)
         self._solver.warm_start(x=np.zeros(len(g)), y=lam0)
-        res = self._solver.solve()
+        res = self._solver.solve(raise_error=False)
         st = osqp.SolverStatus
         status = res.info.status_val
         ok = status in (st.OSQP_SOLVED, st.OSQP_SOLVED_INACCURATE)

@@ -1,0 +1,143 @@
+"""The NMPC machinery on a problem small enough to know its answer: a double integrator
+with a speed limit below its reference. Every solver agrees; the plan starts at the
+estimate, obeys the dynamics at the collocation points and its bounds on dense samples
+(the hull guarantee); warm starts help; a failed solve never raises."""
+
+from __future__ import annotations
+
+import itertools
+
+import casadi as ca
+import numpy as np
+import pytest
+from numpy.polynomial import legendre as npleg
+
+from exampc.hull import dense_violation
+from exampc.logformat import SolveStatus
+from exampc.nmpc import ACCEPTED, SOLVERS, Nmpc, OcpDefinition, ProblemError, Transcription
+from exampc.spline import SplineLayout, decode, fit
+
+LAYOUT = SplineLayout(horizon=2.0, sections=3, order=4, regions=2)
+V_MAX = 0.8  # m/s, below the reference of 1 m/s: the bound is active
+
+
+def double_integrator(path_constraints=None, **kw) -> OcpDefinition:
+    return OcpDefinition(
+        states=("p", "v"),
+        controls=("a",),
+        parameters=("v_ref",),
+        dynamics=lambda x, u, p, t: ca.vertcat(x[1], u[0]),
+        stage_cost=lambda x, u, p, t: (x[1] - p[0]) ** 2 + 0.1 * u[0] ** 2,
+        layout=LAYOUT,
+        bounds={"v": (-V_MAX, V_MAX), "a": (-1.0, 1.0)},
+        path_constraints=path_constraints,
+        **kw,
+    )
+
+
+@pytest.fixture(scope="module")
+def plans():
+    ocp = double_integrator()
+    out = {}
+    for name in SOLVERS:
+        nmpc = Nmpc(ocp, solver=name, control_period=0.1)
+        out[name] = (nmpc, nmpc.solve([0.0, 0.0], [1.0]))
+    return out
+
+
+def test_every_solver_converges_to_the_same_plan(plans):
+    costs = {name: plan.cost for name, (_, plan) in plans.items()}
+    assert all(plan.status == SolveStatus.SOLVED for _, plan in plans.values()), costs
+    ref = plans["ipopt"][1]
+    for name, (_, plan) in plans.items():
+        assert plan.cost == pytest.approx(ref.cost, rel=1e-4), name
+        np.testing.assert_allclose(plan.coefs, ref.coefs, atol=2e-3, err_msg=name)
+        assert plan.solve_time > 0 and plan.sqp_iter >= 1
+        assert set(plan.kpis()) == {"cost", "solve_time", "sqp_iter", "qp_iter", "status"}
+
+
+def test_the_plan_starts_at_the_estimate_and_obeys_the_dynamics(plans):
+    _, plan = plans["sqp-osqp"]
+    p, v, a = plan.coefs
+    assert decode(LAYOUT, p, np.array([0.0]))[0] == pytest.approx(0.0, abs=1e-8)
+    tau, _ = npleg.leggauss(LAYOUT.order)
+    edges = LAYOUT.section_times
+    t = np.concatenate([lo + (tau + 1) / 2 * (hi - lo) for lo, hi in itertools.pairwise(edges)])
+    np.testing.assert_allclose(decode(LAYOUT, p, t, derivative=1), decode(LAYOUT, v, t), atol=1e-6)
+    np.testing.assert_allclose(decode(LAYOUT, v, t, derivative=1), decode(LAYOUT, a, t), atol=1e-6)
+    # Sections join: value at each inner break from both sides.
+    for b in edges[1:-1]:
+        left, right = decode(LAYOUT, v, np.array([b - 1e-9, b + 1e-9]))
+        assert left == pytest.approx(right, abs=1e-6)
+
+
+def test_the_plan_keeps_its_bounds_on_dense_samples(plans):
+    for name, (nmpc, plan) in plans.items():
+        lower = [nmpc.ocp.bounds.get(v, (-np.inf, np.inf))[0] for v in nmpc.variables]
+        upper = [nmpc.ocp.bounds.get(v, (-np.inf, np.inf))[1] for v in nmpc.variables]
+        check = dense_violation(LAYOUT, plan.coefs, lower, upper, samples_per_section=500)
+        assert check.magnitude.max() < 1e-5, (name, check.magnitude)
+        # The speed limit is active: the plan rides it.
+        v = decode(LAYOUT, plan.coefs[1], np.linspace(1.0, 2.0, 50))
+        assert v.max() > V_MAX - 1e-3
+
+
+def test_a_shifted_warm_start_converges_in_few_iterations():
+    nmpc = Nmpc(double_integrator(), solver="sqp-qpoases", control_period=0.1)
+    first = nmpc.solve([0.0, 0.0], [1.0])
+    moved = decode(LAYOUT, first.coefs[:2], np.array([0.1]))[:, 0]
+    again = nmpc.solve(moved, [1.0])
+    assert again.status == SolveStatus.SOLVED and again.sqp_iter <= 3
+    assert again.cost < first.cost  # the car is further along and faster
+
+
+def test_a_guess_is_used_and_checked():
+    nmpc = Nmpc(double_integrator(), solver="sqp-daqp", control_period=0.1, warm_start="cold")
+    plan = nmpc.solve([0.0, 0.2], [1.0])
+    nmpc.reset()
+    again = nmpc.solve([0.0, 0.2], [1.0], guess=plan.coefs)
+    assert again.sqp_iter <= 2
+    np.testing.assert_allclose(again.coefs, plan.coefs, atol=1e-6)
+    with pytest.raises(ValueError, match="shape"):
+        nmpc.solve([0.0, 0.2], [1.0], guess=plan.coefs[:, :2])
+    with pytest.raises(ValueError, match="parameters"):
+        nmpc.solve([0.0, 0.2], [1.0, 2.0])
+
+
+def test_an_infeasible_problem_is_a_status_and_the_previous_plan_shifted():
+    # Ask for p >= 10 m within 2 s at <= 0.8 m/s: impossible.
+    def too_far(x, u, p, t):
+        return ca.vertcat(x[0] - 10.0 * t / 2.0)
+
+    for name in SOLVERS:
+        nmpc = Nmpc(double_integrator(path_constraints=too_far), solver=name, control_period=0.1)
+        plan = nmpc.solve([0.0, 0.0], [1.0])
+        assert plan.status not in ACCEPTED and plan.fallback, name
+        assert np.all(np.isfinite(plan.coefs))
+        second = nmpc.solve([0.0, 0.0], [1.0])
+        assert second.fallback
+        np.testing.assert_allclose(second.coefs, nmpc.shifted(plan.coefs), atol=1e-12)
+
+
+def test_relative_states_start_at_zero():
+    nmpc = Nmpc(double_integrator(relative=("p",)), solver="sqp-daqp", control_period=0.1)
+    plan = nmpc.solve([123.0, 0.0], [1.0])
+    assert decode(LAYOUT, plan.coefs[0], np.array([0.0]))[0] == pytest.approx(0.0, abs=1e-8)
+
+
+def test_the_shift_moves_a_trajectory_by_one_period():
+    tr = Transcription(double_integrator())
+    t = np.linspace(0, LAYOUT.horizon, 200)
+    coefs = fit(LAYOUT, t, np.sin(t)).coefs
+    moved = (coefs.reshape(1, -1) @ tr.shift_operator(0.1).T).reshape(coefs.shape)
+    inner = np.linspace(0.0, LAYOUT.horizon - 0.3, 50)  # the tail holds the end value
+    np.testing.assert_allclose(decode(LAYOUT, moved, inner), np.sin(inner + 0.1), atol=3e-3)
+
+
+def test_a_definition_that_does_not_fit_is_refused():
+    with pytest.raises(ProblemError, match="unknown"):
+        double_integrator(scale={"nope": 1.0})
+    with pytest.raises(ProblemError, match="relative"):
+        double_integrator(relative=("a",))
+    with pytest.raises(ValueError, match="unknown solver"):
+        Nmpc(double_integrator(), solver="simplex")
