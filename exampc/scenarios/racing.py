@@ -36,6 +36,8 @@ from exampc.vehicle.plant import Noise
 LAYOUT = SplineLayout(horizon=7.0, sections=3, order=4, regions=2)
 CONTROL_PERIOD = 0.02  # s
 DEFAULT_SOLVER = "sqp-daqp"
+RELAX_TIME = 1.0  # s over which the plan must come back within the constraints x0 breaks
+N_PATH = 8  # path constraints (see grip_constraints)
 PAD_S = 5.0  # m of track either side of a hull region's guessed stretch for its width bound
 _NODES, _WEIGHTS = npleg.leggauss(LAYOUT.order)
 _START, _WIDTH = LAYOUT.section_times[:-1, None], np.diff(LAYOUT.section_times)[:, None]
@@ -126,6 +128,33 @@ def tire_usage(car: VehicleParams, x):
     return usage_f, usage_r, alpha_f, alpha_r
 
 
+def grip_constraints(car: VehicleParams, tuning: RacingTuning, x):
+    """The racing path constraints g(x) >= 0 (N_PATH of them, CasADi).
+
+    Per-axle friction usage within grip^2; lateral acceleration vx r within grip
+    times the model's limit; front and rear slip angles within max_slip.
+    """
+    usage_f, usage_r, alpha_f, alpha_r = tire_usage(car, x)
+    slip = tuning.max_slip
+    lateral = tuning.grip * lateral_limit(car, x[3])
+    return ca.vertcat(
+        tuning.grip**2 - usage_f,
+        tuning.grip**2 - usage_r,
+        lateral - x[3] * x[5],
+        lateral + x[3] * x[5],
+        slip - alpha_f,
+        slip + alpha_f,
+        slip - alpha_r,
+        slip + alpha_r,
+    )
+
+
+def relaxation(car: VehicleParams, tuning: RacingTuning) -> ca.Function:
+    """x0 -> how far the estimate breaks each path constraint (>= 0, plus a small margin)."""
+    x = ca.SX.sym("x", len(STATES))
+    return ca.Function("relax", [x], [ca.fmax(0.0, -grip_constraints(car, tuning, x)) * 1.2])
+
+
 def racing_ocp(
     car: VehicleParams = RACE_CAR,
     tuning: RacingTuning = RacingTuning(),
@@ -155,26 +184,17 @@ def racing_ocp(
         return -tuning.progress * x[0] / (horizon * car.max_speed)
 
     def path_constraints(x, u, p, t):
-        usage_f, usage_r, alpha_f, alpha_r = tire_usage(car, x)
-        slip = tuning.max_slip
-        lateral = tuning.grip * lateral_limit(car, x[3])
-        return ca.vertcat(
-            tuning.grip**2 - usage_f,
-            tuning.grip**2 - usage_r,
-            lateral - x[3] * x[5],
-            lateral + x[3] * x[5],
-            slip - alpha_f,
-            slip + alpha_f,
-            slip - alpha_r,
-            slip + alpha_r,
-        )
+        # What the estimate already breaks is relaxed, the relaxation fading over RELAX_TIME.
+        fade = max(0.0, 1.0 - float(t) / RELAX_TIME)
+        return grip_constraints(car, tuning, x) + fade * p[3 * n : 3 * n + N_PATH]
 
     keep = 0.5 * car.width + tuning.margin
     return OcpDefinition(
         states=STATES,
         controls=CONTROLS,
-        parameters=tuple(
-            f"{name}_{k}" for name in ("s_guess", "kappa", "dkappa") for k in range(n)
+        parameters=(
+            *(f"{name}_{k}" for name in ("s_guess", "kappa", "dkappa") for k in range(n)),
+            *(f"relax_{k}" for k in range(N_PATH)),
         ),
         dynamics=dynamics,
         stage_cost=stage_cost,
@@ -207,7 +227,7 @@ def racing_ocp(
 
 
 def curvature_parameters(track: Track, s: float, s_plan: np.ndarray) -> np.ndarray:
-    """The OCP parameters for the car at arc length s (m) and a guessed plan of s.
+    """The curvature parameters of the OCP for the car at arc length s (m) and a guessed plan.
 
     s_plan: (sections, order + 1) coefficients of the relative progress (m), the
     warm start. Returns the guessed progress at the collocation times (m), and
@@ -292,6 +312,7 @@ class RacingTask:
 
     def __post_init__(self) -> None:
         self.s = 0.0
+        self._relax = relaxation(self.car, self.tuning)
 
     def observe(self, t: float, measured: PlantState, command: np.ndarray) -> Observation:
         centerline, length = self.track.centerline, self.track.length
@@ -309,7 +330,8 @@ class RacingTask:
         else:
             guess = self.nmpc.shifted(previous)
             s_plan, vx_plan = guess[0], guess[3]
-        params = curvature_parameters(self.track, self.s, s_plan)
+        relax = np.asarray(self._relax(x0)).ravel()
+        params = np.concatenate([curvature_parameters(self.track, self.s, s_plan), relax])
         keep = 0.5 * self.car.width + self.tuning.margin
         lower, upper = width_bounds(self.track, self.s, s_plan, keep)
         v_ref = float(speed_reference(self.car, centerline.curvature(self.s)))
