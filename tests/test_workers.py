@@ -22,7 +22,7 @@ from sqlalchemy import func, select
 from store.models import JobPart, Run
 from store.repository import list_instances, list_runs, read_dataset
 from store.settings import Settings
-from workers.jobs import Status, get_job, submit
+from workers.jobs import Status, claim, get_job, submit
 from workers.worker import Worker
 
 avp = pytest.importorskip("exampc.scenarios.avp", reason="the AVP scenarios are not in the tree")
@@ -120,7 +120,7 @@ def test_a_worker_killed_mid_job_is_taken_over_without_duplicates_or_losses(stor
     held = get_job(store, job_id)
     assert held.status == Status.RUNNING and 1 <= held.done < held.total, "not killed mid-job"
     time.sleep(3.5)  # the dead worker's lease goes stale
-    second = start_worker(store.url, dask_workers=2, once=True)
+    second = start_worker(store.url, dask_workers=1, once=True)
     _, stderr = second.communicate(timeout=240)
     assert second.returncode == 0, stderr.decode()[-2000:]
     job = get_job(store, job_id)
@@ -170,9 +170,12 @@ def test_a_live_run_taken_over_stores_each_step_once(store, straight_run):
     thread.start()
     wait_for(lambda: get_job(store, job_id).done >= 3, 120, "the first steps")
     make_stale(store, job_id)
-    second = Worker(store, Settings(heartbeat_s=0.5, stale_after_s=5), worker_id="second")
-    assert second.run_one() == job_id
-    thread.join()  # the first worker found its job taken at its next write and stopped
+    taken = claim(store, "second", stale_after_s=5)
+    assert taken.job_id == job_id
+    # The first worker finds its job taken at its next write and stops; only then does the
+    # second start (two workers in one process would share the process's NMPC).
+    thread.join()
+    Worker(store, Settings(heartbeat_s=0.5), worker_id="second").run_job(taken)
     job = get_job(store, job_id)
     assert (job.status, job.worker_id, job.attempts) == (Status.DONE, "second", 2)
     with store.read() as session:

@@ -48,11 +48,16 @@ class Worker:
 
     def run_one(self) -> int | None:
         """Claim and run one job; returns its id, or None when none is waiting."""
-        import workers.kinds  # noqa: F401
-
         ctx = claim(self.store, self.worker_id, self.settings.stale_after_s)
         if ctx is None:
             return None
+        self.run_job(ctx)
+        return ctx.job_id
+
+    def run_job(self, ctx: JobContext) -> None:
+        """Run a job this worker has claimed, heartbeating, and record how it ended."""
+        import workers.kinds  # noqa: F401  registers the job kinds
+
         ctx.resources["dask"] = self.dask
         log.info("worker %s runs job %d (%s)", self.worker_id, ctx.job_id, ctx.kind)
         stop = threading.Event()
@@ -65,16 +70,15 @@ class Worker:
             result = fn(ctx)
         except JobLost:
             log.warning("worker %s lost job %d to another worker", self.worker_id, ctx.job_id)
-            return ctx.job_id
+            return
         except Exception as exc:  # a failing job must not take the worker down
             log.error("job %d failed:\n%s", ctx.job_id, traceback.format_exc())
             self._close_job(ctx, Status.FAILED, None, f"{type(exc).__name__}: {exc}")
-            return ctx.job_id
+            return
         finally:
             stop.set()
             beat.join()
         self._close_job(ctx, Status.DONE, result, None)
-        return ctx.job_id
 
     def dask(self):
         """The worker's Dask client, started on first use and kept for later jobs."""
