@@ -61,8 +61,8 @@ class Tuning:
     lateral: float = 1.0  # w^2, m^-2
     heading: float = 2.0  # theta^2, rad^-2
     steer_rate: float = 2.0  # (rad/s)^-2
-    throttle_rate: float = 0.5  # (1/s)^-2
-    throttle: float = 0.2  # t_r^2, energy
+    throttle_rate: float = 3.0  # (1/s)^-2
+    throttle: float = 1.0  # t_r^2, energy
 
     def weights(self) -> np.ndarray:
         return np.array([self.speed, self.lateral, self.heading, self.steer_rate,
