@@ -316,6 +316,8 @@ class Ipopt:
 
 SOLVERS = {
     "sqp-osqp": lambda: Sqp(OsqpQp()),
+    # OSQP at real-time-iteration tolerances: cheaper QPs, one more SQP iteration or so.
+    "sqp-osqp-rti": lambda: Sqp(OsqpQp(eps_abs=1e-4, eps_rel=1e-4)),
     "sqp-qpoases": lambda: Sqp(ConicQp("qpoases")),
     "sqp-daqp": lambda: Sqp(ConicQp("daqp")),
     "ipopt": Ipopt,
