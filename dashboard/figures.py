@@ -192,50 +192,61 @@ def ol_trajectories(
     )
     envelopes = envelopes or {}
     bounds = bounds or {}
+    # traces collected and added in one call: per-trace add_scatter(row=, col=) is slow
+    traces, at = [], []
     for k, (source, values) in enumerate(plans.items()):
         color = PLAN_COLORS[k % len(PLAN_COLORS)]
         values = np.asarray(values, dtype=float)
         env = envelopes.get(source)
         for v in range(len(variables)):
-            row, col = v // columns + 1, v % columns + 1
             if env is not None and region_t is not None:
                 xs, ys = _hull_band(np.asarray(region_t), env[0][v], env[1][v])
-                fig.add_scatter(
-                    x=xs,
-                    y=ys,
-                    fill="toself",
-                    mode="lines",
-                    line={"width": 0},
-                    fillcolor=color,
-                    opacity=0.18,
-                    name=f"{source} hull",
-                    legendgroup=f"{source} hull",
-                    showlegend=v == 0,
-                    hoverinfo="skip",
-                    row=row,
-                    col=col,
+                traces.append(
+                    go.Scatter(
+                        x=xs,
+                        y=ys,
+                        fill="toself",
+                        mode="lines",
+                        line={"width": 0},
+                        fillcolor=color,
+                        opacity=0.18,
+                        name=f"{source} hull",
+                        legendgroup=f"{source} hull",
+                        showlegend=v == 0,
+                        hoverinfo="skip",
+                    )
                 )
-            fig.add_scatter(
-                x=t,
-                y=values[v],
-                mode="lines",
-                line={"color": color, "width": 2, "dash": "solid" if k == 0 else "dash"},
-                name=source,
-                legendgroup=source,
-                showlegend=v == 0,
-                row=row,
-                col=col,
+                at.append(v)
+            traces.append(
+                go.Scatter(
+                    x=t,
+                    y=values[v],
+                    mode="lines",
+                    line={"color": color, "width": 2, "dash": "solid" if k == 0 else "dash"},
+                    name=source,
+                    legendgroup=source,
+                    showlegend=v == 0,
+                )
             )
+            at.append(v)
+    first_bound = True
     for v, name in enumerate(variables):
-        row, col = v // columns + 1, v % columns + 1
         for edge in bounds.get(name, ()):
             if edge is not None and np.isfinite(edge):
-                fig.add_hline(
-                    y=float(edge),
-                    line={"color": BUDGET, "dash": "dot", "width": 1},
-                    row=row,
-                    col=col,
+                traces.append(
+                    go.Scatter(
+                        x=[t[0], t[-1]],
+                        y=[float(edge)] * 2,
+                        mode="lines",
+                        line={"color": BUDGET, "dash": "dot", "width": 1},
+                        name="bound",
+                        legendgroup="bound",
+                        showlegend=first_bound,
+                    )
                 )
+                at.append(v)
+                first_bound = False
+    fig.add_traces(traces, rows=[v // columns + 1 for v in at], cols=[v % columns + 1 for v in at])
     fig.update_layout(
         template=TEMPLATE,
         height=max(320, 250 * rows),

@@ -17,6 +17,7 @@ import pytest
 from fixtures_dashboard import (
     CHROMEDRIVER,
     CHROMIUM,
+    TOKEN,
     free_port,
     seed,
     start_api,
@@ -36,6 +37,7 @@ pytestmark = [
 
 SCREENSHOTS = Path(__file__).parent / "screenshots"
 WAIT_S = 30.0
+WIDTH, HEIGHT = 1500, 1100  # px, the browser window
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +69,7 @@ def browser(tmp_path_factory):
         "--disable-gpu",
         "--disable-background-networking",
         "--disable-dev-shm-usage",
-        "--window-size=1500,1100",
+        f"--window-size={WIDTH},{HEIGHT}",
         f"--user-data-dir={tmp_path_factory.mktemp('chromium-profile')}",
     ):
         options.add_argument(arg)
@@ -137,8 +139,13 @@ def text_of(driver, css: str) -> str:
 
 
 def shot(driver, name: str) -> None:
+    """A screenshot of the whole page (the window grown to its height, then restored)."""
     time.sleep(0.5)  # let transitions and MathJax settle
+    height = driver.execute_script("return document.documentElement.scrollHeight")
+    driver.set_window_size(WIDTH, min(max(height, HEIGHT), 4000))
+    time.sleep(0.3)
     driver.save_screenshot(str(SCREENSHOTS / f"{name}.png"))
+    driver.set_window_size(WIDTH, HEIGHT)
 
 
 def test_overview_lists_datasets_models_and_jobs(services, page):
@@ -154,6 +161,26 @@ def test_overview_lists_datasets_models_and_jobs(services, page):
     bars = page.execute_script("return document.querySelectorAll('#ov-jobs progress').length")
     assert bars >= len(seeded.models)
     shot(page, "overview")
+
+
+def test_overview_starts_a_training_as_a_job(services, page):
+    import httpx
+    from selenium.webdriver.common.by import By
+
+    seeded, url = services
+    page.get(url + "/")
+    wait_for(page, lambda d: "AVP baseline" in text_of(d, "#ov-datasets"), "the datasets table")
+    page.find_element(By.CSS_SELECTOR, "#ov-train-dataset input").send_keys("AVP baseline\n")
+    page.find_element(By.ID, "ov-train-start").click()
+    started = wait_for(page, lambda d: text_of(d, "#ov-train-result"), "the training's job")
+    assert "Training started as job #" in started
+    job_id = int(started.split("#")[1].split(";")[0])
+    job = httpx.get(f"{seeded.api_url}/jobs/{job_id}").json()
+    assert (job["kind"], job["params"]["dataset_id"]) == ("train", seeded.datasets["baseline"])
+    wait_for(page, lambda d: f"#{job_id}" in text_of(d, "#ov-jobs"), "the job in the jobs table")
+    # no worker runs it here: cancel it, so that later tests' worker takes only their own job
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    assert httpx.post(f"{seeded.api_url}/jobs/{job_id}/cancel", headers=auth).status_code == 200
 
 
 def test_live_monitor_grows_and_explains_a_clicked_instance(services, page):

@@ -86,7 +86,7 @@ def test_ol_trajectories_shade_each_hull_region_around_the_decoded_plan():
     for (t0, t1), a, b in zip(times, lo[1].ravel(), hi[1].ravel(), strict=True):
         inside = (t >= t0) & (t <= t1)
         assert np.all(plan[1, inside] >= a - 1e-9) and np.all(plan[1, inside] <= b + 1e-9)
-    bound_lines = sorted(s.y0 for s in fig.layout.shapes if s.type == "line")
+    bound_lines = sorted(tr.y[0] for tr in fig.data if tr.name == "bound")
     assert bound_lines == [-0.5, 0.0, 0.5]  # infinite bounds are not drawn
     plans = [tr for tr in fig.data if tr.name in ("NMPC", "forest")]
     assert len(plans) == 4

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dash
 import numpy as np
-from dash import Input, Output, callback, dcc, html
+from dash import Input, Output, State, callback, dcc, html
 
 from dashboard import figures
 from dashboard.app import api
@@ -22,6 +22,7 @@ from exampc.spline import SplineLayout, decode
 dash.register_page(__name__, path="/approx", name="Approximate NMPC", order=2)
 
 POINTS = 101  # decoded samples over the horizon
+PREFERRED = ("approx_forest", "approx_net_resafe")
 
 
 def layout(dataset=None, **_):
@@ -54,7 +55,7 @@ def layout(dataset=None, **_):
                         dcc.Dropdown(
                             id="ap-models",
                             options=[{"label": model_label(m), "value": m["id"]} for m in models],
-                            value=[m["id"] for m in models][:3],
+                            value=_default_approximations(models),
                             multi=True,
                         ),
                     ),
@@ -84,41 +85,38 @@ def layout(dataset=None, **_):
     )
 
 
+def _default_approximations(models: list[dict]) -> list[int]:
+    """The newest forest and RESAFE net: the accurate one and the one that keeps the bounds."""
+    picks = [next((m["id"] for m in models if m["kind"] == k), None) for k in PREFERRED]
+    return [p for p in picks if p is not None] or [m["id"] for m in models][:2]
+
+
 @callback(
     Output("ap-run", "options"),
     Output("ap-run", "value"),
-    Input("ap-dataset", "value"),
-)
-def choose_dataset(dataset_id):
-    if dataset_id is None:
-        return [], None
-    try:
-        runs = api().runs(dataset_id)
-    except ApiError:
-        return [], None
-    options = [
-        {"label": f"run {r['label']} ({r['n_instances']} steps)", "value": r["id"]} for r in runs
-    ]
-    return options, runs[0]["id"] if runs else None
-
-
-@callback(
     Output("ap-step", "max"),
     Output("ap-step", "marks"),
     Output("ap-step", "value"),
-    Input("ap-run", "value"),
     Input("ap-dataset", "value"),
+    Input("ap-run", "value"),
 )
-def choose_run(run_id, dataset_id):
-    if run_id is None:
-        return 0, {}, 0
+def choose_run(dataset_id, run_id):
+    """The dataset's runs (the first chosen when the dataset changes) and the run's steps."""
+    if dataset_id is None:
+        return [], None, 0, {}, 0
     try:
-        n = api().run(dataset_id, run_id)["n_instances"]
+        runs = api().runs(dataset_id)
     except ApiError:
-        return 0, {}, 0
-    last = max(n - 1, 0)
-    marks = {int(k): str(int(k)) for k in np.linspace(0, last, min(6, n or 1))}
-    return last, marks, last // 2
+        return [], None, 0, {}, 0  # show_plans says what failed
+    options = [
+        {"label": f"run {r['label']} ({r['n_instances']} steps)", "value": r["id"]} for r in runs
+    ]
+    chosen = next((r for r in runs if r["id"] == run_id), runs[0] if runs else None)
+    if chosen is None:
+        return options, None, 0, {}, 0
+    last = max(chosen["n_instances"] - 1, 0)
+    marks = {int(k): str(int(k)) for k in np.linspace(0, last, min(6, last + 1))}
+    return options, chosen["id"], last, marks, last // 2
 
 
 @callback(
@@ -126,8 +124,8 @@ def choose_run(run_id, dataset_id):
     Output("ap-status", "children"),
     Input("ap-step", "value"),
     Input("ap-models", "value"),
-    Input("ap-run", "value"),
-    Input("ap-dataset", "value"),
+    State("ap-run", "value"),
+    State("ap-dataset", "value"),
 )
 def show_plans(step, model_ids, run_id, dataset_id):
     if run_id is None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dash
 import numpy as np
-from dash import Input, Output, callback, dcc, html
+from dash import Input, Output, State, callback, dcc, html
 
 from dashboard import figures
 from dashboard.app import api
@@ -38,6 +38,7 @@ def layout(**_):
         m["id"] for m in models
     ]
     defaults = (monitors[0], monitors[1] if len(monitors) > 1 else monitors[0])
+    by_id = {m["id"]: m for m in models}
     options = [{"label": model_label(m), "value": m["id"]} for m in models]
     return html.Div(
         [
@@ -59,7 +60,12 @@ def layout(**_):
                                     ),
                                     field(
                                         "output",
-                                        dcc.Dropdown(id=f"ex-{side}-output", clearable=False),
+                                        dcc.Dropdown(
+                                            id=f"ex-{side}-output",
+                                            options=_outputs(by_id[defaults[k]])[0],
+                                            value=_outputs(by_id[defaults[k]])[1],
+                                            clearable=False,
+                                        ),
                                     ),
                                     field(
                                         "dependence on",
@@ -81,40 +87,58 @@ def layout(**_):
     )
 
 
+def _outputs(model: dict) -> tuple[list[str], str | None]:
+    """A model's outputs and the one shown first (a KPI where there is one)."""
+    outputs = model["params"].get("output_names", [])
+    kpis = [o for o in outputs if not o.startswith("coef_")]
+    return outputs, (kpis or outputs or [None])[0]
+
+
+def _dependence(summary: dict, feature: str, output: str):
+    names = summary["feature_names"]
+    shap_values = np.array(summary["beeswarm"]["shap"])
+    values = np.array(summary["beeswarm"]["feature"])
+    j = names.index(feature)
+    # color by the most important other feature: the likeliest interaction
+    other = next((i["feature"] for i in summary["importance"] if i["feature"] != feature), None)
+    color = values[:, names.index(other)] if other else None
+    return figures.shap_dependence(
+        feature, values[:, j], shap_values[:, j], output=output, color=color, color_name=other or ""
+    )
+
+
 def _register(side: str) -> None:
     @callback(
         Output(f"ex-{side}-output", "options"),
         Output(f"ex-{side}-output", "value"),
         Input(f"ex-{side}-model", "value"),
+        prevent_initial_call=True,  # the layout fills the first model's outputs
     )
     def choose_model(model_id):
         try:
-            outputs = api().model(model_id)["params"].get("output_names", [])
+            return _outputs(api().model(model_id))
         except ApiError:
             return [], None
-        kpis = [o for o in outputs if not o.startswith("coef_")]
-        return outputs, (kpis or outputs or [None])[0]
 
     @callback(
         Output(f"ex-{side}-beeswarm", "figure"),
+        Output(f"ex-{side}-dependence", "figure"),
         Output(f"ex-{side}-feature", "options"),
         Output(f"ex-{side}-feature", "value"),
         Output(f"ex-{side}-note", "children"),
         Input(f"ex-{side}-output", "value"),
-        Input(f"ex-{side}-model", "value"),
+        State(f"ex-{side}-model", "value"),
     )
-    def show_beeswarm(output, model_id):
+    def show_output(output, model_id):
+        """The beeswarm of an output and the dependence on its most important feature."""
         if output is None:
-            return figures.message_figure("Choose an output."), [], None, None
+            empty = figures.message_figure("Choose an output.")
+            return empty, empty, [], None, None
         try:
             summary = api().explain_global(model_id, output, beeswarm=True)[0]
         except ApiError as exc:
-            return (
-                figures.message_figure(f"No explanation: {exc.message}"),
-                [],
-                None,
-                failure(exc, "read the explanation"),
-            )
+            empty = figures.message_figure(f"No explanation: {exc.message}")
+            return empty, empty, [], None, failure(exc, "read the explanation")
         names = summary["feature_names"]
         swarm = summary["beeswarm"]
         fig = figures.shap_beeswarm(names, swarm["shap"], swarm["feature"], output=output)
@@ -125,13 +149,14 @@ def _register(side: str) -> None:
             f"over {summary['instances']} test instances.",
             "info",
         )
-        return fig, names, top["feature"], note
+        return fig, _dependence(summary, top["feature"], output), names, top["feature"], note
 
     @callback(
-        Output(f"ex-{side}-dependence", "figure"),
+        Output(f"ex-{side}-dependence", "figure", allow_duplicate=True),
         Input(f"ex-{side}-feature", "value"),
-        Input(f"ex-{side}-output", "value"),
-        Input(f"ex-{side}-model", "value"),
+        State(f"ex-{side}-output", "value"),
+        State(f"ex-{side}-model", "value"),
+        prevent_initial_call=True,
     )
     def show_dependence(feature, output, model_id):
         if feature is None or output is None:
@@ -140,21 +165,7 @@ def _register(side: str) -> None:
             summary = api().explain_global(model_id, output, beeswarm=True)[0]
         except ApiError as exc:
             return figures.message_figure(f"No explanation: {exc.message}")
-        names = summary["feature_names"]
-        shap_values = np.array(summary["beeswarm"]["shap"])
-        values = np.array(summary["beeswarm"]["feature"])
-        j = names.index(feature)
-        # color by the most important other feature: the likeliest interaction
-        other = next((i["feature"] for i in summary["importance"] if i["feature"] != feature), None)
-        color = values[:, names.index(other)] if other else None
-        return figures.shap_dependence(
-            feature,
-            values[:, j],
-            shap_values[:, j],
-            output=output,
-            color=color,
-            color_name=other or "",
-        )
+        return _dependence(summary, feature, output)
 
 
 for _side in SIDES:

@@ -145,7 +145,7 @@ def choose_dataset(dataset_id, monitors, approximations):
     try:
         runs = api().runs(dataset_id)
         dataset = api().dataset(dataset_id)
-        own = {m["id"] for m in api().models(dataset_id=dataset_id)}
+        own = _kin_models(dataset)
     except ApiError:
         return [], None, None, no_update, no_update, no_update  # the tick's status says why
     options = [
@@ -164,10 +164,24 @@ def choose_dataset(dataset_id, monitors, approximations):
     return options, run_id, budget, _prefer(monitors, own), _prefer(approximations, own), mode
 
 
-def _prefer(options: list[dict], own: set[int]):
-    """The first model trained on the dataset, else the first of all (its features may differ)."""
+def _kin_models(dataset: dict) -> list[int]:
+    """Models trained on this dataset, then on datasets of the same tuning (a live run's)."""
+    tuning = (dataset.get("meta") or {}).get("tuning")
+    kin = [
+        d["id"]
+        for d in api().datasets()
+        if d["id"] != dataset["id"] and tuning and (d.get("meta") or {}).get("tuning") == tuning
+    ]
+    by_dataset = {}
+    for m in api().models():
+        by_dataset.setdefault(m["dataset_id"], []).append(m["id"])
+    return [m for d in (dataset["id"], *kin) for m in by_dataset.get(d, [])]
+
+
+def _prefer(options: list[dict], own: list[int]):
+    """The first of `own` offered, else the first offered (its features may differ)."""
     values = [o["value"] for o in options]
-    return next((v for v in values if v in own), values[0] if values else None)
+    return next((v for v in own if v in values), values[0] if values else None)
 
 
 def _empty_state(dataset_id, run_id) -> dict:

@@ -1,0 +1,68 @@
+"""The dashboard's parts that are not figures: the API client's errors, the lookahead
+features, the scene of a parking run, and the command line. No browser here."""
+
+import socket
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from dashboard.client import ApiClient, ApiUnavailable
+from dashboard.lookahead import lookahead_instances
+from dashboard.scene import scenario_of, scene_at
+from exampc.cli import main
+
+
+def test_an_api_that_does_not_answer_is_an_error_naming_it():
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]  # free, and nothing listens once closed
+    client = ApiClient(f"http://127.0.0.1:{port}/api/v1", timeout=2.0)
+    with pytest.raises(ApiUnavailable, match=f"127.0.0.1:{port}/api/v1 does not answer"):
+        client.datasets()
+
+
+def test_lookahead_features_follow_the_plan_and_hold_the_rest():
+    features = {"input_vx": 2.0, "input_refv_error": 1.0, "input_refv": 3.0}
+    plan = {"vx": [2.0, 2.5, 3.0]}
+    ahead = lookahead_instances(features, plan, [0.0, 1.0, 2.0])
+    assert [a["input_vx"] for a in ahead] == [2.5, 3.0]
+    # the speed error falls as vx rises to the held reference
+    assert [a["input_refv_error"] for a in ahead] == [0.5, 0.0]
+    assert all(a["input_refv"] == 3.0 for a in ahead)
+    with pytest.raises(ValueError, match="decoded at 0 s first"):
+        lookahead_instances(features, plan, [1.0, 2.0])
+
+
+def test_scene_of_a_parking_run_puts_its_obstacles_beside_the_path():
+    from exampc.scenarios.avp import make_scenario
+
+    scenario = next(
+        s for s in (make_scenario(i, i) for i in range(50)) if any(o.vw for o in s.obstacles)
+    )
+    dataset = {"meta": {"scenarios": {"7": scenario.to_dict()}}}
+    found = scenario_of({"label": "7", "scenario": None}, dataset)
+    assert found["waypoints"] == scenario.to_dict()["waypoints"]
+    start, later = scene_at(found, 0.0), scene_at(found, 2.0)
+    path = scenario.path
+    for ob, drawn in zip(scenario.obstacles, start.obstacles, strict=True):
+        x, y = path.from_frenet(np.array([ob.s]), np.array([ob.w]))
+        assert (drawn["x"], drawn["y"]) == pytest.approx((x[0], y[0]))
+    moved = [
+        np.hypot(a["x"] - b["x"], a["y"] - b["y"])
+        for a, b in zip(start.obstacles, later.obstacles, strict=True)
+    ]
+    speeds = [np.hypot(o.vs, o.vw) for o in scenario.obstacles]
+    np.testing.assert_allclose(moved, 2.0 * np.array(speeds), rtol=0.05, atol=1e-9)
+    assert scene_at({}, 0.0).path is None  # an uploaded log without scenario: nothing to draw
+
+
+def test_dashboard_command_reads_its_token_file(tmp_path):
+    result = CliRunner().invoke(main, ["dashboard", "--help"])
+    assert result.exit_code == 0
+    for option in ("--port", "--host", "--api-url", "--token-file"):
+        assert option in result.output
+    empty = tmp_path / "token"
+    empty.write_text("\n")
+    result = CliRunner().invoke(main, ["dashboard", "--token-file", str(empty)])
+    assert result.exit_code != 0 and "is empty" in result.output
