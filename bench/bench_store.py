@@ -1,8 +1,8 @@
 """Store benchmark: ingest rows/s of a 100 000-row log, store write/read rows/s, and
 campaign closed-loop steps/s with 1 and 2 Dask workers (the speed-up is the figure).
 
-Run: OMP_NUM_THREADS=1 python bench/bench_store.py [--rows 100000] [--repeat 3]
-     [--postgres] [--scenarios 4] [--duration 5] [--no-campaign]
+Run: OMP_NUM_THREADS=1 python -u bench/bench_store.py [--rows 100000] [--repeat 3]
+     [--postgres] [--scenarios 4] [--duration 5] [--only ingest|campaign]
 
 1. Ingest (SYNTHETIC log of the AVP shape: 10 features, 5 KPIs, 10 variables x
    15 coefficients; and 2 variables x 100 samples fitted at ingest): Parquet and
@@ -172,20 +172,21 @@ def main() -> None:
     parser.add_argument("--postgres", action="store_true", help="also the local PostgreSQL")
     parser.add_argument("--scenarios", type=int, default=4)
     parser.add_argument("--duration", type=float, default=5.0, help="s of closed loop each")
-    parser.add_argument("--no-campaign", action="store_true")
+    parser.add_argument("--only", choices=["ingest", "campaign"], help="run one part")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        log = bench_ingest(args.rows, args.repeat, folder)
-        print(f"store of {args.rows} rows in one dataset (median of {args.repeat})")
-        bench_store(log, args.repeat, f"sqlite:///{folder / 'store.db'}", "SQLite")
-        if args.postgres:
-            sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
-            from fixtures_store import temporary_postgres
+        if args.only != "campaign":
+            log = bench_ingest(args.rows, args.repeat, folder)
+            print(f"store of {args.rows} rows in one dataset (median of {args.repeat})")
+            bench_store(log, args.repeat, f"sqlite:///{folder / 'store.db'}", "SQLite")
+            if args.postgres:
+                sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
+                from fixtures_store import temporary_postgres
 
-            with temporary_postgres() as url:
-                bench_store(log, args.repeat, url, "PostgreSQL")
-        if not args.no_campaign:
+                with temporary_postgres() as url:
+                    bench_store(log, args.repeat, url, "PostgreSQL")
+        if args.only != "ingest":
             bench_campaign(args.scenarios, args.duration, folder)
 
 
