@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, Query
 from sqlalchemy import select, update
 
 from backend.deps import PageDep, SessionDep, StoreDep, require_write
-from backend.errors import Conflict
+from backend.errors import Conflict, ErrorBody
 from backend.queries import get_row, page
 from backend.schemas.common import Page
 from backend.schemas.jobs import JobOut
@@ -40,7 +40,12 @@ def read_job(job_id: int, session: SessionDep):
     return get_row(session, Job, job_id, "job")
 
 
-@router.post("/jobs/{job_id}/cancel", response_model=JobOut, dependencies=[Depends(require_write)])
+@router.post(
+    "/jobs/{job_id}/cancel",
+    response_model=JobOut,
+    dependencies=[Depends(require_write)],
+    responses={409: {"model": ErrorBody, "description": "the job has already ended"}},
+)
 def cancel_job(job_id: int, store: StoreDep):
     """Stop a queued or running job; a finished one is 409."""
     with store.write() as session:

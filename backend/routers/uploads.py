@@ -17,7 +17,7 @@ from starlette.datastructures import UploadFile
 from starlette.formparsers import MultiPartException, MultiPartParser
 
 from backend.deps import SettingsDep, StoreDep, require_write
-from backend.errors import PayloadTooLarge, Unprocessable
+from backend.errors import ErrorBody, PayloadTooLarge, Unprocessable
 from backend.schemas.datasets import DatasetOut
 from exampc.ingest import Overrides, read_log_bytes
 from store.models import Dataset
@@ -86,7 +86,7 @@ async def _limited(stream: AsyncIterator[bytes], limit: int) -> AsyncIterator[by
     response_model=DatasetOut,
     dependencies=[Depends(require_write)],
     openapi_extra={"requestBody": _request_body()},
-    responses={413: {"description": "the file is over the upload limit"}},
+    responses={413: {"model": ErrorBody, "description": "the file is over the upload limit"}},
 )
 async def upload_log(request: Request, store: StoreDep, settings: SettingsDep):
     """Store a CSV, Parquet or JSON-lines log as a new dataset; 422 names the row and column."""

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict
+
+from backend.schemas.common import UtcTime
 
 
 class DatasetOut(BaseModel):
@@ -16,7 +17,7 @@ class DatasetOut(BaseModel):
     id: int
     name: str
     source: str
-    created_at: datetime
+    created_at: UtcTime
     layout: dict[str, Any]
     variables: list[str]
     feature_names: list[str]
@@ -41,7 +42,7 @@ class RunOut(BaseModel):
     live: bool
     n_instances: int
     t_end: float | None
-    created_at: datetime
+    created_at: UtcTime
 
 
 class InstanceOut(BaseModel):

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from backend.schemas.common import UtcTime
 
 
 class JobOut(BaseModel):
@@ -26,10 +27,10 @@ class JobOut(BaseModel):
     error: str | None
     result: dict[str, Any]
     attempts: int
-    created_at: datetime
-    started_at: datetime | None
-    finished_at: datetime | None
-    heartbeat_at: datetime | None
+    created_at: UtcTime
+    started_at: UtcTime | None
+    finished_at: UtcTime | None
+    heartbeat_at: UtcTime | None
 
 
 class SimulationRequest(BaseModel):

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat
 
+from backend.schemas.common import UtcTime
 from backend.served import MAX_BATCH
 
 Features = dict[str, FiniteFloat]
@@ -26,7 +26,7 @@ class ModelOut(BaseModel):
     name: str
     params: dict[str, Any]
     metrics: dict[str, Any]
-    created_at: datetime
+    created_at: UtcTime
 
 
 class PredictionRequest(BaseModel):
