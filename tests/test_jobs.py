@@ -136,3 +136,16 @@ def test_a_worker_uses_an_existing_dask_cluster_by_address():
             assert client.scheduler_info()["address"] == cluster.scheduler_address
         finally:
             client.close()
+
+
+def test_a_cancelled_job_stops_its_worker_at_the_next_write(store):
+    job_id = submit(store, "campaign", {"n": 2})
+    ctx = claim(store, "w", stale_after_s=60)
+    with store.write() as session:
+        session.execute(update(Job).where(Job.id == job_id).values(status=Status.CANCELLED))
+    with pytest.raises(JobLost):
+        heartbeat(ctx)
+    with pytest.raises(JobLost):
+        ctx.record_part(0, lambda session, result: {})
+    assert Status(get_job(store, job_id).status).ended
+    assert claim(store, "other", stale_after_s=0) is None  # an ended job is never claimed

@@ -27,6 +27,11 @@ class Status(StrEnum):
     RUNNING = "running"
     DONE = "done"
     FAILED = "failed"
+    CANCELLED = "cancelled"  # stopped by a user; its worker loses the lease at its next write
+
+    @property
+    def ended(self) -> bool:
+        return self in (Status.DONE, Status.FAILED, Status.CANCELLED)
 
 
 class JobLost(RuntimeError):
@@ -52,11 +57,6 @@ class JobContext:
         """Declare how many parts the job has."""
         with self.store.write() as session:
             self._guard(session, total=total)
-
-    def progress(self, done: int) -> None:
-        """Report progress of a job without parts (done of total)."""
-        with self.store.write() as session:
-            self._guard(session, done=done)
 
     def done_parts(self) -> dict[int, dict[str, Any]]:
         """Parts already finished (by any worker): part -> its result."""

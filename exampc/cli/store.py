@@ -80,12 +80,12 @@ def follow_job(job_id: int, poll_s: float = 0.5) -> str:
             bar.total = job.total
             bar.n = job.done
             bar.refresh()
-            if job.status in (Status.DONE, Status.FAILED):
+            if Status(job.status).ended:
                 break
             time.sleep(poll_s)
     store.close()
-    if job.status == Status.FAILED:
-        click.echo(f"job {job_id} failed: {job.error}", err=True)
+    if job.status != Status.DONE:
+        click.echo(f"job {job_id} {job.status}: {job.error}", err=True)
     else:
         click.echo(f"job {job_id} done: {job.result}")
     return job.status
