@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 import osqp
+import scipy.linalg as sla
 import scipy.sparse as sp
 
 from exampc.logformat import SolveStatus
@@ -61,20 +62,32 @@ class NlpFunctions:
         lam = ca.SX.sym("lam", tr.ng)
         jac = ca.jacobian(tr.g, z)
         hess = ca.hessian(tr.f + ca.dot(lam, tr.g), z)[0]
-        self.step = ca.Function("sqp_step", [z, par, lam], [ca.gradient(tr.f, z), tr.g, jac, hess])
+        outputs = [tr.f, ca.gradient(tr.f, z), tr.g, jac, hess]
+        self.step = ca.Function("sqp_step", [z, par, lam], outputs)
         self.objective = ca.Function("objective", [z, par], [tr.f, tr.g])
         colind, row = jac.sparsity().get_ccs()
         cols = np.repeat(np.arange(tr.nz), np.diff(colind))
         self._jac_index = np.asarray(row) * tr.nz + cols  # flat index of each nonzero
         self.nz, self.ng = tr.nz, tr.ng
         self.n_eq = tr.rows.dynamics.stop  # initial, continuity and collocation rows
+        # The equalities fix every state coefficient and, through continuity, each
+        # control's offset on sections 1.. : those are the dependent variables.
+        coef = np.arange(tr.nz).reshape(tr.nv, tr.ns, tr.m1)
+        dependent = np.concatenate([coef[: tr.nx].ravel(), coef[tr.nx :, 1:, 0].ravel()])
+        self.dependent = np.sort(dependent)
+        self.free = np.setdiff1d(np.arange(tr.nz), self.dependent)
+        if len(self.dependent) != self.n_eq:
+            raise ValueError(
+                f"{self.n_eq} equality rows but {len(self.dependent)} dependent coefficients"
+            )
 
     def evaluate(self, z, par, lam):
-        """Gradient, constraints, dense Jacobian and dense Hessian of the Lagrangian."""
-        grad, g, jac, hess = self.step(z, par, lam)
+        """Objective, gradient, constraints, dense Jacobian, dense Lagrangian Hessian."""
+        f, grad, g, jac, hess = self.step(z, par, lam)
         dense = np.zeros(self.ng * self.nz)
         dense[self._jac_index] = jac.nonzeros()
-        return grad.full().ravel(), g.full().ravel(), dense.reshape(self.ng, self.nz), hess.full()
+        jac = dense.reshape(self.ng, self.nz)
+        return float(f), grad.full().ravel(), g.full().ravel(), jac, hess.full()
 
 
 @dataclass(frozen=True)
@@ -95,7 +108,7 @@ class OsqpQp:
     eps_abs: float = 1e-6
     eps_rel: float = 1e-6
     max_iter: int = 10_000
-    polishing: bool = True
+    polishing: bool = False  # OSQP prints a line whenever polishing finds no active set
     name: str = "osqp"
 
     def reset(self) -> None:
@@ -181,10 +194,11 @@ class Sqp:
 
     qp: OsqpQp | ConicQp
     max_iter: int = 15
-    tol_step: float = 1e-5
+    tol_step: float = 1e-3
     tol_feas: float = 1e-3
     hessian_floor: float = 1e-4
     backtracks: int = 5
+    trusted_step: float = 0.1
 
     @property
     def name(self) -> str:
@@ -199,36 +213,37 @@ class Sqp:
 
     def solve(self, z, lam, par, lbg, ubg) -> SolverResult:
         fun, ne = self._fun, self._fun.n_eq
-        qp_iter, it = 0, 0
+        qp_iter, it, last = 0, 0, None
         status = SolveStatus.ITERATION_LIMIT
         for it in range(1, self.max_iter + 1):  # noqa: B007 (the count is a KPI)
-            grad, g, jac, hess = fun.evaluate(z, par, lam)
+            f, grad, g, jac, hess = fun.evaluate(z, par, lam)
             if not (np.all(np.isfinite(g)) and np.all(np.isfinite(hess))):
                 status = SolveStatus.FAILED
                 break
-            # Null space of the equality Jacobian: dz = dz_p + Z y satisfies them exactly.
-            q, r = np.linalg.qr(jac[:ne].T, mode="complete")
-            q1, null, r1 = q[:, :ne], q[:, ne:], r[:ne]
-            dz_p = q1 @ np.linalg.solve(r1.T, lbg[:ne] - g[:ne])
+            basis = _null_space(fun, jac[:ne], lbg[:ne] - g[:ne])
+            if basis is None:
+                status = SolveStatus.FAILED
+                break
+            dz_p, null, lu = basis
             h = null.T @ hess @ null
             w, v = np.linalg.eigh(0.5 * (h + h.T))
             h = (v * np.maximum(w, self.hessian_floor)) @ v.T
             a_in = jac[ne:]
-            a_red = a_in @ null
             shift = g[ne:] + a_in @ dz_p
             res = self.qp.solve(
-                h, null.T @ (grad + hess @ dz_p), a_red, lbg[ne:] - shift, ubg[ne:] - shift,
-                lam[ne:],
+                h, null.T @ (grad + hess @ dz_p), a_in @ null, lbg[ne:] - shift,
+                ubg[ne:] - shift, lam[ne:],
             )  # fmt: skip
             qp_iter += res.iterations
             if not res.ok:
                 status = SolveStatus.INFEASIBLE if res.infeasible else SolveStatus.FAILED
                 break
             dz = dz_p + null @ res.y
-            # Equality multipliers from stationarity, in the least-squares sense.
-            lam_eq = np.linalg.solve(r1, q1.T @ -(grad + hess @ dz + a_in.T @ res.lam))
+            # Equality multipliers from stationarity on the dependent coefficients.
+            residual = -(grad + hess @ dz + a_in.T @ res.lam)
+            lam_eq = sla.lu_solve(lu, residual[fun.dependent], trans=1, check_finite=False)
             lam_qp = np.concatenate([lam_eq, res.lam])
-            step = self._step_length(z, dz, g, lam_qp, par, lbg, ubg)
+            step, last = self._step_length(z, dz, f, g, lam_qp, par, lbg, ubg)
             z, lam = z + step * dz, lam + step * (lam_qp - lam)
             if not np.all(np.isfinite(z)):
                 status = SolveStatus.FAILED
@@ -236,40 +251,65 @@ class Sqp:
             if np.max(np.abs(dz)) <= self.tol_step:
                 status = SolveStatus.SOLVED
                 break
-        return _finish(fun.objective, z, lam, par, lbg, ubg, status, it, qp_iter, self.tol_feas)
+        if last is None or not np.array_equal(last[0], z):
+            f, g = fun.objective(z, par)
+            last = (z, float(f), g.full().ravel())
+        return _finish(last, lam, lbg, ubg, status, it, qp_iter, self.tol_feas)
 
-    def _step_length(self, z, dz, g, lam, par, lbg, ubg) -> float:
+    def _step_length(self, z, dz, f0, g, lam, par, lbg, ubg):
         """1 (the full step) unless it raises the l1 merit f + mu |violation|_1; then halve.
 
-        A safeguard, not a line search: near a solution the full step stays, and a
-        step that lands feasible is always taken (no Maratos rejections).
+        A safeguard, not a line search: steps under `trusted_step` (scaled units) are
+        taken as they are (near a solution), and so is a step that lands feasible.
+        Returns the step length and (z, f, g) at the new point when it was evaluated.
         """
+        if np.max(np.abs(dz)) <= self.trusted_step:
+            return 1.0, None
         mu = 1.1 * float(np.max(np.abs(lam), initial=1.0))
-        f0, _ = self._fun.objective(z, par)
-        merit0 = float(f0) + mu * _l1(g, lbg, ubg)
+        merit0 = f0 + mu * _l1(g, lbg, ubg)
         step = 1.0
         for _ in range(self.backtracks):
-            f, g_new = self._fun.objective(z + step * dz, par)
-            g_new = g_new.full().ravel()
-            if violation(g_new, lbg, ubg) <= self.tol_feas or (
-                float(f) + mu * _l1(g_new, lbg, ubg) <= merit0
+            trial = z + step * dz
+            f, g_new = self._fun.objective(trial, par)
+            f, g_new = float(f), g_new.full().ravel()
+            if violation(g_new, lbg, ubg) <= self.tol_feas or f + mu * _l1(g_new, lbg, ubg) <= (
+                merit0
             ):
-                return step
+                return step, (trial, f, g_new)
             step *= 0.5
-        return step
+        return step, None
+
+
+def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
+    """dz_p, Z and the LU factors of the dependent block: J dz = rhs iff dz = dz_p + Z y.
+
+    Eliminates the dependent coefficients (states, control offsets) against the free
+    ones; None when the dependent block is singular.
+    """
+    lu = sla.lu_factor(jac_eq[:, fun.dependent], check_finite=False)
+    if not np.all(np.isfinite(lu[0])) or np.min(np.abs(np.diag(lu[0]))) < 1e-12:
+        return None
+    solved = sla.lu_solve(lu, np.column_stack([rhs, jac_eq[:, fun.free]]), check_finite=False)
+    dz_p = np.zeros(fun.nz)
+    dz_p[fun.dependent] = solved[:, 0]
+    null = np.zeros((fun.nz, len(fun.free)))
+    null[fun.dependent] = -solved[:, 1:]
+    null[fun.free, np.arange(len(fun.free))] = 1.0
+    # An orthonormal basis keeps the reduced QP as well conditioned as the problem.
+    return dz_p, np.linalg.qr(null)[0], lu
 
 
 def _l1(g, lbg, ubg) -> float:
     return float(np.sum(np.maximum(lbg - g, 0.0)) + np.sum(np.maximum(g - ubg, 0.0)))
 
 
-def _finish(objective, z, lam, par, lbg, ubg, status, sqp_iter, qp_iter, tol_feas) -> SolverResult:
-    """Evaluate the final iterate; one that breaks the constraints is a FAILED solve."""
-    f, g = objective(z, par)
-    viol = violation(g.full().ravel(), lbg, ubg)
+def _finish(final, lam, lbg, ubg, status, sqp_iter, qp_iter, tol_feas) -> SolverResult:
+    """The final iterate (z, f, g); one that breaks the constraints is a FAILED solve."""
+    z, f, g = final
+    viol = violation(g, lbg, ubg)
     if status in (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT) and viol > tol_feas:
         status = SolveStatus.FAILED
-    return SolverResult(z, lam, status, sqp_iter, qp_iter, float(f), viol)
+    return SolverResult(z, lam, status, sqp_iter, qp_iter, f, viol)
 
 
 @dataclass
@@ -293,7 +333,6 @@ class Ipopt:
             "ipopt.mu_init": 1e-3,
         }
         self._solver = ca.nlpsol("ipopt", "ipopt", nlp, opts)
-        self._objective = ca.Function("objective", [tr.z, tr.parameters], [tr.f, tr.g])
 
     def reset(self) -> None:
         """IPOPT keeps nothing between solves but what is handed in."""
@@ -309,9 +348,9 @@ class Ipopt:
         }.get(stats.get("return_status", ""), SolveStatus.FAILED)
         n_iter = int(stats.get("iter_count", 0))
         z, lam = res["x"].full().ravel(), res["lam_g"].full().ravel()
+        final = (z, float(res["f"]), res["g"].full().ravel())
         # One linear KKT solve per interior-point iteration: reported as its QP iterations.
-        return _finish(self._objective, z, lam, par, lbg, ubg, status, n_iter, n_iter,
-                       self.tol_feas)  # fmt: skip
+        return _finish(final, lam, lbg, ubg, status, n_iter, n_iter, self.tol_feas)
 
 
 SOLVERS = {
