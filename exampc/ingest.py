@@ -152,9 +152,10 @@ def _read_table(data: bytes, filename: str, kind: str):
         )
         return pacsv.read_csv(body, convert_options=options), {}
     except pa.ArrowInvalid as exc:
-        if kind == "csv":
-            _raise_on_ragged_row(text, filename)
-        raise LogError(filename, f"cannot be parsed as {kind.upper()}: {exc}") from exc
+        if kind == "jsonl":
+            return _jsonl_as_text(text, filename), {}
+        _raise_on_ragged_row(text, filename)
+        raise LogError(filename, f"cannot be parsed as CSV: {exc}") from exc
 
 
 def _utf8(data: bytes, filename: str) -> str:
@@ -182,6 +183,26 @@ def _raise_on_ragged_row(text: str, filename: str) -> None:
     for row, record in enumerate(records, start=1):
         if record and len(record) != width:
             raise LogError(filename, f"has {len(record)} fields; the header has {width}", row=row)
+
+
+def _jsonl_as_text(text: str, filename: str):
+    """JSON lines that Arrow could not type (e.g. text in a number), as text columns,
+    so that validation names the faulty row and column."""
+    import pyarrow as pa
+
+    records = []
+    for row, line in enumerate(text.splitlines(), start=1):
+        if line.strip():
+            try:
+                record = json.loads(line)
+            except ValueError as exc:
+                raise LogError(filename, f"is not a JSON object ({exc})", row) from None
+            if not isinstance(record, dict):
+                raise LogError(filename, "is not a JSON object", row)
+            records.append(record)
+    names = list(dict.fromkeys(k for record in records for k in record))
+    cells = {n: [None if r.get(n) is None else str(r[n]) for r in records] for n in names}
+    return pa.table({n: pa.array(v, type=pa.string()) for n, v in cells.items()})
 
 
 def _json_object(raw: bytes | str, filename: str, what: str) -> dict[str, Any]:

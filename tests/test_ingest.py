@@ -122,3 +122,11 @@ def test_a_sidecar_that_is_not_json_is_refused(tmp_path):
     (tmp_path / "log.parquet.json").write_text("{horizon: 4}")
     with pytest.raises(LogError, match=r"log.parquet: sidecar log.parquet.json is not valid JSON"):
         read_log(tmp_path / "log.parquet")
+
+
+def test_json_lines_with_text_in_a_number_name_the_row(tmp_path):
+    frame = make_log(n_runs=1, steps=6).to_frame().astype({"input_w": object})
+    frame.loc[4, "input_w"] = "left"
+    frame.to_json(tmp_path / "log.jsonl", orient="records", lines=True)
+    with pytest.raises(LogError, match=r"log.jsonl, row 5, column 'input_w': holds text 'left'"):
+        read_log(tmp_path / "log.jsonl", Overrides(horizon=2.0))
