@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 from fixtures_store import (
     empty_url_fixture,  # noqa: F401
     make_stale,
@@ -19,6 +20,7 @@ from fixtures_store import (
 )
 from sqlalchemy import func, select
 
+from exampc.cli import main
 from store.models import JobPart, Run
 from store.repository import list_instances, list_runs, read_dataset
 from store.settings import Settings
@@ -59,14 +61,29 @@ def assert_same_rows(stored, direct):
 
 
 @pytest.mark.parametrize("empty_url", ["sqlite"], indirect=True)  # PostgreSQL: the SIGKILL test
-def test_a_campaign_on_two_dask_workers_stores_exactly_the_expected_runs(store, straight_run):
-    job_id = submit(store, "campaign", CAMPAIGN)
+def test_a_campaign_on_two_dask_workers_stores_exactly_the_expected_runs(
+    store, straight_run, monkeypatch
+):
+    """Submitted and followed by `exampc simulate avp --store`, run by a worker meanwhile."""
     worker = Worker(store, Settings(heartbeat_s=0.5), dask_workers=2)
-    try:
-        assert worker.run_one() == job_id
-        assert len(worker.dask().scheduler_info()["workers"]) == 2
-    finally:
+    workers_seen = []
+
+    def run_when_queued():
+        while worker.run_one() is None:
+            time.sleep(0.1)
+        workers_seen.append(len(worker.dask().scheduler_info()["workers"]))
         worker.close()
+
+    thread = threading.Thread(target=run_when_queued)
+    thread.start()
+    monkeypatch.setenv("EXAMPC_DATABASE_URL", store.url)
+    options = ["--scenarios", "3", "--seed", "7", "--duration", "1", "--store"]
+    followed = CliRunner().invoke(main, ["simulate", "avp", *options])
+    thread.join()
+    assert followed.exit_code == 0, followed.output
+    job_id = int(followed.output.splitlines()[0])
+    assert f"job {job_id} done" in followed.output
+    assert workers_seen == [2]
     job = get_job(store, job_id)
     assert (job.status, job.error, job.done, job.total) == (Status.DONE, None, 3, 3)
     scenarios = avp.sample_scenarios(CAMPAIGN["n"], CAMPAIGN["seed"])

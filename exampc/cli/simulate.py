@@ -36,13 +36,27 @@ def simulate() -> None:
     help="Cost tuning of the NMPC.",
 )
 @click.option("--solver", default=None, help="NLP solver (default: the AVP default).")
+@click.option("--out", type=click.Path(dir_okay=False, writable=True), help="Parquet file.")
 @click.option(
-    "--out", type=click.Path(dir_okay=False, writable=True), required=True, help="Parquet file."
+    "--store",
+    "to_store",
+    is_flag=True,
+    help="Submit as a campaign job to the store (run by `exampc worker`) and follow it.",
 )
-def avp(n, duration, seed, tuning, solver, out) -> None:
+def avp(n, duration, seed, tuning, solver, out, to_store) -> None:
     """Automated valet parking: randomized parking-lot scenarios in closed loop."""
     from exampc.nmpc import SOLVERS
     from exampc.scenarios import avp as scenarios
+
+    if to_store:
+        from exampc.cli.store import submit_campaign
+
+        if solver or out:
+            raise click.BadParameter("--store takes neither --solver nor --out")
+        params = {"scenario": "avp", "n": n, "seed": seed, "tuning": tuning, "duration": duration}
+        return submit_campaign(params, follow=True)
+    if out is None:
+        raise click.BadParameter("give --out FILE (or --store)", param_hint="--out")
 
     solver = solver or scenarios.DEFAULT_SOLVER
     if solver not in SOLVERS:

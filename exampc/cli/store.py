@@ -101,14 +101,18 @@ def follow_job(job_id: int, poll_s: float = 0.5) -> str:
 @click.option("--follow/--no-follow", default=True, help="print progress until the job ends")
 def campaign(kind, n, seed, tuning, duration, name, follow) -> None:
     """Submit a simulation campaign as a job; `exampc worker` runs it. Prints the job id."""
-    from store import open_store
-    from workers.jobs import submit
-
     params = {"scenario": kind, "n": n, "seed": seed, "tuning": tuning, "duration": duration}
-    params["name"] = name
+    submit_campaign({**params, "name": name}, follow)
+
+
+def submit_campaign(params: dict, follow: bool) -> None:
+    """Queue a campaign job (None parameters take the defaults), print its id, maybe follow it."""
+    from store import open_store
+    from workers.jobs import Status, submit
+
     store = open_store()
     job_id = submit(store, "campaign", {k: v for k, v in params.items() if v is not None})
     store.close()
     click.echo(job_id)
-    if follow and follow_job(job_id) != "done":
+    if follow and follow_job(job_id) != Status.DONE:
         sys.exit(1)
