@@ -170,7 +170,17 @@ def test_overview_starts_a_training_as_a_job(services, page):
     seeded, url = services
     page.get(url + "/")
     wait_for(page, lambda d: "AVP baseline" in text_of(d, "#ov-datasets"), "the datasets table")
-    page.find_element(By.CSS_SELECTOR, "#ov-train-dataset input").send_keys("AVP baseline\n")
+    page.find_element(By.ID, "ov-train-dataset").click()  # Dash 4's dropdown: a button
+    option = wait_for(
+        page,
+        lambda d: [
+            o
+            for o in d.find_elements(By.CSS_SELECTOR, ".dash-dropdown-option")
+            if "AVP baseline" in o.text
+        ],
+        "the dataset in the dropdown",
+    )
+    option[0].click()
     page.find_element(By.ID, "ov-train-start").click()
     started = wait_for(page, lambda d: text_of(d, "#ov-train-result"), "the training's job")
     assert "Training started as job #" in started

@@ -222,10 +222,14 @@ def _fetch(state: dict, mode: str, run: dict) -> list[dict]:
     return new
 
 
-def _append(state: dict, new: list[dict], monitor_id) -> None:
-    forecasts = (
-        api().forecast(monitor_id, [i["features"] for i in new]) if monitor_id and new else []
-    )
+def _append(state: dict, new: list[dict], monitor_id):
+    """Add new instances with their forecasts; returns a message when the monitor failed."""
+    note, forecasts = None, []
+    if monitor_id and new:
+        try:
+            forecasts = api().forecast(monitor_id, [i["features"] for i in new])
+        except ApiError as exc:  # the measurements are still worth showing
+            note = failure(exc, f"forecast with monitor {monitor_id}")
     for k, inst in enumerate(new):
         state["id"].append(inst["id"])
         state["t"].append(inst["t"])
@@ -239,6 +243,7 @@ def _append(state: dict, new: list[dict], monitor_id) -> None:
         state["in_domain"].append(forecasts[k]["in_domain"] if forecasts else True)
     if new:
         state["features"] = new[-1]["features"]
+    return note
 
 
 def _lookahead(state: dict, monitor_id, approx_id) -> dict:
@@ -289,18 +294,19 @@ def tick(_, run_id, monitor_id, approx_id, mode, budget_ms, dataset_id, state):
     if not state or state.get("run") != run_id or trigger in ("lm-run", "lm-monitor", "lm-mode"):
         state = _empty_state(dataset_id, run_id)
         trigger = "lm-tick"
+    notes = []
     if trigger == "lm-tick":
         try:
             new = _fetch(state, mode, api().run(dataset_id, run_id))
-            _append(state, new, monitor_id)
         except ApiError as exc:
             shown = figures.message_figure(f"No data: {exc.message}")
             return state, shown, shown, failure(exc, "read the run's instances"), False
+        notes.append(_append(state, new, monitor_id))
     try:
         ahead = _lookahead(state, monitor_id, approx_id)
-        note = None
     except ApiError as exc:
-        ahead, note = {}, failure(exc, "forecast the coming seconds")
+        ahead = {}
+        notes.append(failure(exc, "forecast the coming seconds"))
     budget = None if budget_ms in (None, "") else float(budget_ms) / 1000.0
     figs = [
         _kpi_figure(
@@ -315,7 +321,7 @@ def tick(_, run_id, monitor_id, approx_id, mode, budget_ms, dataset_id, state):
         for name, title, unit, scale in KPIS
     ]
     status = _status(state, mode)
-    return state, *figs, html.Div([status, note]), bool(state["done"])
+    return state, *figs, html.Div([status, *notes]), bool(state["done"])
 
 
 def _kpi_figure(state, name, title, unit, scale, budget, ahead):

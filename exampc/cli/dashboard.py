@@ -42,9 +42,12 @@ def read_token(token_file: Path | None) -> str | None:
 )
 def dashboard(host: str, port: int, api_url: str | None, token_file: Path | None) -> None:
     """Serve the dashboard on HOST:PORT; everything it shows comes from the API at --api-url."""
+    import waitress
+
     from dashboard.app import create_app
 
     url = api_url or default_api_url()
     app = create_app(url, read_token(token_file))
     click.echo(f"dashboard on http://{host}:{port}/ (API {url})")
-    app.run(host=host, port=port, debug=False)
+    # waitress: a production WSGI server; live pages poll every second from many tabs
+    waitress.serve(app.server, host=host, port=port, threads=8, ident="exampc-dashboard")
