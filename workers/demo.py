@@ -107,6 +107,11 @@ class SeedState:
         return self.seeded and self.ended == self.jobs
 
 
+def stopped(job: Job) -> bool:
+    """Ended without its result: failed, or cancelled by a user."""
+    return Status(job.status).ended and job.status != Status.DONE
+
+
 def reconcile(store: Store, size: str = "demo") -> SeedState:
     """Queue what the demo plan still lacks; returns the state of the seed.
 
@@ -135,17 +140,14 @@ def reconcile(store: Store, size: str = "demo") -> SeedState:
                     params = training.params(job.result["dataset_id"], campaign.name)
                     if params["demo"] not in trainings:
                         trainings[params["demo"]] = queue(session, "train", params)
-        # a failed campaign ends its branch: no trainings will follow it
+        # a failed or cancelled campaign ends its branch: no trainings will follow it
         expected = sum(
-            1 if campaigns[c.name].status == Status.FAILED else 1 + len(plan.trainings)
-            for c in plan.campaigns
+            1 + len(plan.trainings) if not stopped(campaigns[c.name]) else 1 for c in plan.campaigns
         )
-        ended = [
-            j
-            for j in (*campaigns.values(), *trainings.values())
-            if j.status in (Status.DONE, Status.FAILED)
-        ]
+        ended = [j for j in (*campaigns.values(), *trainings.values()) if Status(j.status).ended]
         failed = tuple(
-            f"job {j.id} ({j.kind}): {j.error}" for j in ended if j.status == Status.FAILED
+            f"job {j.id} ({j.kind}) {j.status}: {j.error or 'by a user'}"
+            for j in ended
+            if j.status != Status.DONE
         )
     return SeedState(seeded=True, jobs=expected, ended=len(ended), failed=failed)
