@@ -2,17 +2,26 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
-from fixtures_learning import LAYOUT, synthetic_log, synthetic_plans
+from fixtures_learning import LAYOUT, synthetic_kpis, synthetic_log, synthetic_plans
 
+from exampc.closedloop import Observation
 from exampc.hull import hull_matrices, resafe_penalty
 from exampc.learning.dataset import DatasetError, Normalizer, from_log, split_by_run
 from exampc.learning.forest import Forest
 from exampc.learning.metrics import kpi_metrics, trajectory_metrics
-from exampc.learning.monitor import DomainIndicator, lookahead_features
+from exampc.learning.monitor import (
+    DomainIndicator,
+    lookahead_error,
+    lookahead_features,
+    lookahead_forecast,
+)
 from exampc.learning.net import SequenceNet, resafe_penalty_torch
+from exampc.learning.warmstart import cases_from_run
 
 
 @pytest.fixture(scope="module")
@@ -152,3 +161,42 @@ def test_lookahead_features_follow_the_plan_and_hold_the_rest(split):
     assert np.allclose(ahead[:, :, 0], vx_at)
     assert np.allclose(ahead[:, :, 0] + ahead[:, :, 1], (X[:, 0] + X[:, 1])[:, None])
     assert np.array_equal(ahead[:, :, 2:], np.repeat(X[:, None, 2:], 2, axis=1))
+
+
+class _Exact:
+    """The synthetic controller's own plan and cost as 'models' (no learning error)."""
+
+    def __init__(self, fn):
+        self.fn = fn
+
+    def predict(self, X):
+        return self.fn(np.asarray(X))
+
+
+def test_lookahead_forecast_is_exact_now_and_error_is_paired_with_the_future_instance(log):
+    kpi = from_log(log, target="kpi", kpis=["cost"])
+    plans = from_log(log)
+    approximator = _Exact(lambda X: synthetic_plans(X).reshape(len(X), -1))
+    monitor = _Exact(lambda X: synthetic_kpis(X)["cost"][:, None])
+    times = (0.0, 0.5)
+    feature_map = {"input_vx": ("vx", 1.0), "input_refv_error": ("vx", -1.0)}
+    forecast = lookahead_forecast(monitor, approximator, kpi, plans, feature_map, times)
+    assert forecast.shape == (len(kpi), 2, 1)
+    error = lookahead_error(forecast, kpi, times)
+    assert error[0.0]["kpi_cost"] < 1e-12
+    assert error[0.5]["kpi_cost"] > 0  # the synthetic features drift, the plan cannot know
+    # a forecast that is the future value itself has no error at any lookahead
+    ahead = np.stack([kpi.t + tau for tau in times], axis=1)[:, :, None]
+    clock = replace(kpi, Y=kpi.t[:, None], output_names=("t",))
+    assert all(v["t"] < 1e-9 for v in lookahead_error(ahead, clock, times).values())
+
+
+def test_warm_start_cases_are_labelled_first_disturbed_or_steady():
+    flags = [np.array([0.0, 1.0, 2.0, 0.0]), np.array([0.0, 1.1, 2.0, 0.0])]
+    flags += [np.array([0.0, 1.2, 2.0, 1.0]), np.array([0.0, 1.3, 2.0, 1.0])]
+    observations = [Observation(np.zeros(3), np.zeros(2), f) for f in flags]
+    coefs = np.arange(4 * 6, dtype=float).reshape(4, 1, 2, 3)
+    cases = cases_from_run(observations, coefs, disturbance=[3])
+    assert [c.label for c in cases] == ["first step", "steady", "after disturbance", "steady"]
+    assert cases[0].previous is None
+    assert all(np.array_equal(c.previous, coefs[k]) for k, c in enumerate(cases[1:]))

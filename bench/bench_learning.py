@@ -1,0 +1,213 @@
+"""Learning benchmark: training cost and model size vs dataset size, latency, RESAFE, warm start.
+
+Run: OMP_NUM_THREADS=1 python bench/bench_learning.py [--sizes 1000 10000 100000]
+     [--scenarios 12] [--duration 15] [--epochs 100] [--log campaign.parquet]
+
+1. Scaling (SYNTHETIC instances with the AVP output size: 10 features -> 10
+   variables x 15 coefficients): forest fit time and artifact size, net time per
+   epoch and artifact size, for each dataset size.
+2. On a simulated AVP campaign (exampc.scenarios.avp, or --log to reuse one):
+   predict + decode latency for one instance and a batch of 1000 next to the
+   NMPC's median solve time (goal: >= 20x faster), SHAP latency per instance,
+   MSE vs RESAFE net violations on the test runs, and warm-start SQP iterations
+   (cold / shifted / approximate) on a held-out scenario.
+Timings are medians of --repeat runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from exampc.learning import (
+    Forest,
+    Normalizer,
+    SequenceNet,
+    dump_model,
+    explain,
+    from_log,
+    lookahead_error,
+    lookahead_forecast,
+    split_by_run,
+    trajectory_metrics,
+)
+from exampc.learning.warmstart import compare_warm_starts, recorded_cases, summarize
+from exampc.spline import SplineLayout, decode
+
+
+def timed(fn, repeat: int) -> float:
+    """Median wall time (s) of fn() over repeat runs."""
+    runs = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        runs.append(time.perf_counter() - start)
+    return float(np.median(runs))
+
+
+def table(header: list[str], rows: list[list], width: int = 13) -> None:
+    print("".join(f"{h:>{width}}" for h in header))
+    for row in rows:
+        cells = [f"{c:>{width}.4g}" if isinstance(c, float) else f"{c!s:>{width}}" for c in row]
+        print("".join(cells))
+
+
+def synthetic_instances(n: int, features: int, outputs: int, seed: int = 0):
+    """SYNTHETIC smooth map features -> outputs, in runs of 100 near-copy instances."""
+    rng = np.random.default_rng(seed)
+    centers = rng.uniform(-1, 1, (n // 100 + 1, features))
+    X = np.repeat(centers, 100, axis=0)[:n] + rng.normal(0, 0.05, (n, features))
+    W = rng.normal(0, 1, (features, outputs))
+    return X, np.tanh(X @ W) + 0.01 * rng.normal(size=(n, outputs))
+
+
+def scaling(sizes, features: int, variables: int, epochs: int) -> None:
+    layout = SplineLayout(horizon=4.0, sections=3, order=4, regions=2)
+    outputs = variables * layout.n_coef
+    print(f"\n1. scaling on SYNTHETIC data: {features} features -> {outputs} outputs")
+    rows = []
+    for n in sizes:
+        X, Y = synthetic_instances(n, features, outputs)
+        start = time.perf_counter()
+        forest = Forest().fit(X, Y)
+        t_forest = time.perf_counter() - start
+        start = time.perf_counter()
+        net = SequenceNet(layout=layout, epochs=epochs).fit(X, Y)
+        t_net = (time.perf_counter() - start) / epochs
+        mb = [len(dump_model(m)) / 1e6 for m in (forest, net)]
+        rows.append([n, t_forest, mb[0], t_net, mb[1]])
+    table(["instances", "forest fit s", "forest MB", "net s/epoch", "net MB"], rows)
+
+
+def campaign(args):
+    from exampc.ingest import read_log
+    from exampc.scenarios import avp
+
+    if args.log:
+        return read_log(args.log)
+    start = time.perf_counter()
+    log = avp.run_campaign(args.scenarios, args.duration, seed=0, tuning="baseline")
+    print(f"\nAVP campaign simulated in {time.perf_counter() - start:.0f} s")
+    return log
+
+
+def latency(models: dict, data, solve_time: float, repeat: int) -> None:
+    layout = data.layout
+    t = np.linspace(0, layout.horizon, 201)  # the 20 ms grid of the horizon
+    one, batch = data.X[:1], data.X[np.arange(1000) % len(data.X)]
+    print(f"\n2a. predict + decode, NMPC median solve time {solve_time * 1e3:.2f} ms")
+    rows = []
+    for name, model in models.items():
+
+        def run(x, model=model):
+            return decode(layout, data.coefs(model.predict(x)), t)
+
+        t1, tb = timed(lambda: run(one), repeat), timed(lambda: run(batch), repeat)
+        rows.append([name, t1 * 1e3, f"{solve_time / t1:.0f}x", tb * 1e3, tb * 1e6 / 1000])
+    table(["model", "1 inst ms", "vs NMPC", "1000 inst ms", "us per inst"], rows)
+
+
+def warm_start(model, duration: float) -> None:
+    from exampc.closedloop import ClosedLoop
+    from exampc.nmpc import Nmpc
+    from exampc.scenarios import avp
+    from exampc.vehicle import AVP_PROTOTYPE
+    from exampc.vehicle.plant import Plant
+
+    scenario = avp.sample_scenarios(1, seed=999)[0]  # not in the campaign (seed 0)
+    nmpc = Nmpc(avp.avp_ocp(), solver=avp.DEFAULT_SOLVER, control_period=avp.CONTROL_PERIOD)
+    loop = ClosedLoop(Plant(AVP_PROTOTYPE, seed=scenario.seed), nmpc)
+    flags = tuple(f for f in avp.FEATURES if f.endswith("_on"))
+    task = avp.AvpTask(scenario, avp.TUNINGS["baseline"])
+    cases = recorded_cases(loop, task, avp.start_state(scenario), duration, flags)
+    summary = summarize(compare_warm_starts(nmpc, model, cases))
+    print(f"\n2d. warm start on a held-out scenario ({len(cases)} steps), medians")
+    rows = [[label, start, r["cases"], r["sqp_iter"], r["solve_time"] * 1e3]
+            for (label, start), r in summary.items()]  # fmt: skip
+    table(["step", "start", "cases", "SQP iter", "solve ms"], rows, width=19)
+
+
+# AVP feature -> (planned variable, gain): input_refv_error = vx - v_target with the target
+# held; the distances to the spot and to obstacles shrink as the relative progress s grows
+AVP_FEATURE_MAP = {
+    "input_vx": ("vx", 1.0),
+    "input_vy": ("vy", 1.0),
+    "input_yawrate": ("r", 1.0),
+    "input_w": ("w", 1.0),
+    "input_theta": ("theta", 1.0),
+    "input_steer": ("delta", 1.0),
+    "input_throttle": ("t_r", 1.0),
+    "input_refv_error": ("vx", 1.0),
+    "input_dist_to_spot": ("s", -1.0),
+}
+AHEAD_S = (0.5, 1.0, 2.0, 3.0)
+
+
+def lookahead(log, split, approximator, plan_test) -> None:
+    kpi = from_log(log, target="kpi", kpis=["cost", "solve_time"])
+    train_runs, test_runs = np.unique(split.train.run), np.unique(split.test.run)
+    train, test = kpi.subset(np.isin(kpi.run, train_runs)), kpi.subset(np.isin(kpi.run, test_runs))
+    monitor = Forest().fit(train.X, train.Y)
+    ahead = lookahead_error(
+        lookahead_forecast(monitor, approximator, test, plan_test, AVP_FEATURE_MAP, AHEAD_S),
+        test,
+        AHEAD_S,
+    )
+    now = np.repeat(monitor.predict(test.X)[:, None], len(AHEAD_S), axis=1)
+    held = lookahead_error(now, test, AHEAD_S)
+    print("\n2e. KPI lookahead on test runs: RMSE along the plan vs with the features held")
+    rows = [[tau, ahead[tau]["kpi_cost"], held[tau]["kpi_cost"],
+             ahead[tau]["kpi_solve_time"] * 1e3, held[tau]["kpi_solve_time"] * 1e3]
+            for tau in ahead]  # fmt: skip
+    table(["ahead s", "cost plan", "cost held", "solve ms plan", "solve ms held"], rows, width=15)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10_000, 100_000])
+    parser.add_argument("--features", type=int, default=10)
+    parser.add_argument("--variables", type=int, default=10)
+    parser.add_argument("--scaling-epochs", type=int, default=3)
+    parser.add_argument("--scenarios", type=int, default=12)
+    parser.add_argument("--duration", type=float, default=15.0)
+    parser.add_argument("--log", help="reuse a campaign log file instead of simulating one")
+    parser.add_argument("--epochs", type=int, default=100)
+    parser.add_argument("--warm-duration", type=float, default=6.0)
+    parser.add_argument("--repeat", type=int, default=7)
+    args = parser.parse_args()
+
+    scaling(args.sizes, args.features, args.variables, args.scaling_epochs)
+    log = campaign(args)
+    data = from_log(log)
+    split = split_by_run(data, seed=0)
+    tr, va, te = split.train, split.validation, split.test
+    print(f"\n2. AVP campaign: {len(log.runs)} runs, {len(log)} instances, {len(te)} on test runs")
+    lo, hi = tr.bound_arrays()
+    models = {"forest": Forest().fit(tr.X, tr.Y)}
+    for loss in ("mse", "resafe"):
+        net = SequenceNet(loss=loss, layout=data.layout, lower=lo, upper=hi, epochs=args.epochs)
+        models[f"net-{loss}"] = net.fit(tr.X, tr.Y, va.X, va.Y)
+    latency(models, te, float(np.median(log.kpis["solve_time"])), args.repeat)
+
+    forest = models["forest"]
+    explain(forest, te.X[0])
+    t_shap = timed(lambda: explain(forest, te.X[1]), args.repeat)
+    print(f"\n2b. SHAP of one instance, all {forest.n_outputs_} outputs: {t_shap * 1e3:.1f} ms")
+
+    y_norm = Normalizer().fit(tr.Y)
+    rows = []
+    for name, model in models.items():
+        m = trajectory_metrics(te, model.predict(te.X), y_norm)
+        rows.append([name, m.coef_mse, m.violating, m.violation_max, m.violation_mean])
+    rows.append(["NMPC itself", "", m.nmpc_violating, "", ""])
+    print(f"\n2c. test runs, {len(te)} instances: continuous-time violations on dense samples")
+    table(["model", "coef MSE", "violating", "max excess", "mean excess"], rows)
+
+    lookahead(log, split, forest, te)
+    warm_start(models["net-resafe"], args.warm_duration)
+
+
+if __name__ == "__main__":
+    main()
