@@ -59,10 +59,14 @@ def wait_http(url: str, process: subprocess.Popen, timeout: float = 60.0) -> Non
     raise TimeoutError(f"{url} did not answer within {timeout} s")
 
 
-def start(args: list[str], env: dict[str, str], health_url: str) -> subprocess.Popen:
-    process = subprocess.Popen(
+def launch(args: list[str], env: dict[str, str]) -> subprocess.Popen:
+    return subprocess.Popen(
         args, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
+
+
+def start(args: list[str], env: dict[str, str], health_url: str) -> subprocess.Popen:
+    process = launch(args, env)
     wait_http(health_url, process)
     return process
 
@@ -84,14 +88,20 @@ def start_api(data_dir: Path) -> tuple[subprocess.Popen, str]:
     return start(args, service_env(data_dir), f"{url}/health"), url
 
 
-def start_dashboard(data_dir: Path, api_url: str) -> tuple[subprocess.Popen, str]:
+def launch_dashboard(data_dir: Path, api_url: str) -> tuple[subprocess.Popen, str]:
+    """`exampc dashboard` on a free port, not waited for (its imports take a while)."""
     port = free_port()
     token_file = data_dir / "token"
     token_file.write_text(TOKEN)
     args = [sys.executable, "-m", "exampc", "dashboard", "--port", str(port)]
     args += ["--api-url", api_url, "--token-file", str(token_file)]
-    url = f"http://127.0.0.1:{port}"
-    return start(args, service_env(data_dir), url + "/"), url
+    return launch(args, service_env(data_dir)), f"http://127.0.0.1:{port}"
+
+
+def start_dashboard(data_dir: Path, api_url: str) -> tuple[subprocess.Popen, str]:
+    process, url = launch_dashboard(data_dir, api_url)
+    wait_http(url + "/", process)
+    return process, url
 
 
 @dataclass

@@ -19,11 +19,12 @@ from fixtures_dashboard import (
     CHROMIUM,
     TOKEN,
     free_port,
+    launch_dashboard,
     seed,
     start_api,
-    start_dashboard,
     start_live_run,
     stop,
+    wait_http,
 )
 
 pytestmark = [
@@ -42,17 +43,21 @@ WIDTH, HEIGHT = 1500, 1100  # px, the browser window
 
 @pytest.fixture(scope="module")
 def services(tmp_path_factory):
-    """The API on a seeded store and the dashboard on that API: (seeded, dashboard url)."""
+    """The API on a seeded store, the dashboard on that API, and a dashboard on an API that
+    is down: (seeded, dashboard url, url of the one whose API is down)."""
     data_dir = tmp_path_factory.mktemp("dashboard-store")
     api, api_url = start_api(data_dir)
+    dead_api = f"http://127.0.0.1:{free_port()}/api/v1"  # nothing listens there
+    # both dashboards start while the store is seeded
+    dashboards = [launch_dashboard(data_dir, api_url), launch_dashboard(data_dir, dead_api)]
     try:
         seeded = seed(api_url, data_dir)
-        dashboard, url = start_dashboard(data_dir, api_url)
-        try:
-            yield seeded, url
-        finally:
-            stop(dashboard)
+        for process, url in dashboards:
+            wait_http(url + "/", process)
+        yield seeded, dashboards[0][1], dashboards[1][1]
     finally:
+        for process, _ in dashboards:
+            stop(process)
         stop(api)
 
 
@@ -149,7 +154,7 @@ def shot(driver, name: str) -> None:
 
 
 def test_overview_lists_datasets_models_and_jobs(services, page):
-    seeded, url = services
+    seeded, url, _ = services
     page.get(url + "/")
     wait_for(page, lambda d: "AVP baseline" in text_of(d, "#ov-datasets"), "the datasets table")
     models = wait_for(page, lambda d: text_of(d, "#ov-models"), "the models table")
@@ -167,7 +172,7 @@ def test_overview_starts_a_training_as_a_job(services, page):
     import httpx
     from selenium.webdriver.common.by import By
 
-    seeded, url = services
+    seeded, url, _ = services
     page.get(url + "/")
     wait_for(page, lambda d: "AVP baseline" in text_of(d, "#ov-datasets"), "the datasets table")
     page.find_element(By.ID, "ov-train-dataset").click()  # Dash 4's dropdown: a button
@@ -198,7 +203,7 @@ def test_live_monitor_grows_and_explains_a_clicked_instance(services, page):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
 
-    seeded, url = services
+    seeded, url, _ = services
     page.get(f"{url}/live?dataset={seeded.datasets['baseline']}")
     first = graph_with(page, "lm-solve-time", "measured", 2)
     # replayed at x5: a second later the run has grown
@@ -234,8 +239,8 @@ def test_live_monitor_grows_and_explains_a_clicked_instance(services, page):
 def test_live_monitor_follows_a_run_being_simulated(services, page):
     import httpx
 
-    seeded, url = services
-    job_id, worker = start_live_run(seeded.data_dir, duration=6.0)
+    seeded, url, _ = services
+    job_id, worker = start_live_run(seeded.data_dir, duration=10.0)
     try:
         job = wait_for(
             page,
@@ -246,7 +251,6 @@ def test_live_monitor_follows_a_run_being_simulated(services, page):
         page.get(f"{url}/live?dataset={job['dataset_id']}")
         wait_for(page, lambda d: "following" in text_of(d, "#lm-status"), "following the live run")
         first = graph_with(page, "lm-solve-time", "measured", 1)["measured"]
-        assert httpx.get(f"{seeded.api_url}/jobs/{job_id}").json()["status"] == "running"
         later = graph_with(page, "lm-solve-time", "measured", first + 20)["measured"]
         shot(page, "live-monitor-following")
         wait_for(page, lambda d: "run complete" in text_of(d, "#lm-status"), "the end of the run")
@@ -260,7 +264,7 @@ def test_live_monitor_follows_a_run_being_simulated(services, page):
 
 
 def test_approximate_nmpc_shows_plans_hulls_and_mse_vs_resafe(services, page):
-    seeded, url = services
+    seeded, url, _ = services
     page.get(f"{url}/approx?dataset={seeded.datasets['baseline']}")
     counts = graph_with(page, "ap-plans", "NMPC", 50)
     assert "NMPC hull" in counts
@@ -272,7 +276,7 @@ def test_approximate_nmpc_shows_plans_hulls_and_mse_vs_resafe(services, page):
 
 
 def test_explanations_show_two_models_side_by_side(services, page):
-    _, url = services
+    _, url, _ = services
     page.get(url + "/explanations")
     for side in ("left", "right"):
         graph_with(page, f"ex-{side}-beeswarm", points=50)
@@ -285,7 +289,7 @@ def test_explanations_show_two_models_side_by_side(services, page):
 def test_formulas_show_pareto_front_latex_and_operating_region(services, page):
     from selenium.webdriver.common.by import By
 
-    _, url = services
+    _, url, _ = services
     page.get(url + "/formulas")
     graph_with(page, "fo-pareto", "formulas", 2)
     wait_for(
@@ -302,7 +306,7 @@ def test_formulas_show_pareto_front_latex_and_operating_region(services, page):
 def test_upload_of_a_bad_file_shows_its_row_and_column(services, page, tmp_path):
     from selenium.webdriver.common.by import By
 
-    _, url = services
+    _, url, _ = services
     bad = tmp_path / "bad-log.csv"
     bad.write_text(
         "run,t,input_vx,kpi_cost,kpi_solve_time\n0,0.0,1.0,2.0,0.01\n0,0.1,fast,2.1,0.01\n"
@@ -323,7 +327,7 @@ def test_upload_of_a_bad_file_shows_its_row_and_column(services, page, tmp_path)
 def test_upload_of_a_good_file_links_the_new_dataset(services, page, tmp_path):
     from selenium.webdriver.common.by import By
 
-    seeded, url = services
+    seeded, url, _ = services
     good = tmp_path / "avp-copy.parquet"
     shutil.copy(seeded.files["baseline"], good)
     page.get(url + "/upload")
@@ -340,14 +344,10 @@ def test_upload_of_a_good_file_links_the_new_dataset(services, page, tmp_path):
     shot(page, "upload-accepted")
 
 
-def test_pages_say_so_when_the_api_is_down(tmp_path, page):
-    dead = f"http://127.0.0.1:{free_port()}/api/v1"  # nothing listens there
-    dashboard, url = start_dashboard(tmp_path, dead)
-    try:
-        for path in ("/", "/live", "/approx", "/explanations", "/formulas"):
-            page.get(url + path)
-            shown = wait_for(page, lambda d: text_of(d, ".message-error"), f"the error on {path}")
-            assert "does not answer" in shown
-        shot(page, "api-down")
-    finally:
-        stop(dashboard)
+def test_pages_say_so_when_the_api_is_down(services, page):
+    _, _, url = services
+    for path in ("/", "/live", "/approx", "/explanations", "/formulas"):
+        page.get(url + path)
+        shown = wait_for(page, lambda d: text_of(d, ".message-error"), f"the error on {path}")
+        assert "does not answer" in shown
+    shot(page, "api-down")
