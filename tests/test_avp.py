@@ -98,13 +98,14 @@ def test_the_three_tunings_behave_measurably_differently():
 def test_an_obstacle_on_the_car_is_a_logged_status_not_a_traceback():
     base = avp.sample_scenarios(1, SEED, short=True)[0]
     blocked = dataclasses.replace(base, obstacles=(avp.Obstacle("static", 0.5, base.w0, 2.2, 0.9),))
-    log = avp.simulate(blocked, "baseline", duration=3.0)
-    assert len(log) > 0
-    status = log.kpis["status"]
-    assert np.any(~np.isin(status, [int(s) for s in ACCEPTED]))
-    reason = log.meta["end_reasons"][str(blocked.id)]
-    assert reason == "duration" or reason.startswith("nmpc failed")
-    assert np.all(np.isfinite(log.coefs))
+    for rescue, duration in ((False, 3.0), (True, 0.2)):  # IPOPT's rescue fails slowly
+        log = avp.simulate(blocked, "baseline", duration=duration, rescue=rescue)
+        assert len(log) > 0
+        status = log.kpis["status"]
+        assert np.any(~np.isin(status, [int(s) for s in ACCEPTED]))
+        reason = log.meta["end_reasons"][str(blocked.id)]
+        assert reason == "duration" or reason.startswith("nmpc failed"), reason
+        assert np.all(np.isfinite(log.coefs))
 
 
 def test_the_cli_writes_a_campaign_in_the_upload_format(tmp_path):
