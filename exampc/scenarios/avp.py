@@ -35,6 +35,7 @@ from exampc.path import Path, wrap_angle
 from exampc.spline import SplineLayout
 from exampc.vehicle import AVP_PROTOTYPE, CONTROLS, STATES, Plant, PlantState, VehicleParams
 from exampc.vehicle.model import curvature_at, path_dynamics
+from exampc.vehicle.plant import Noise
 
 CONTROL_PERIOD = 0.05  # s
 LAYOUT = SplineLayout(horizon=4.0, sections=3, order=4, regions=2)
@@ -384,8 +385,6 @@ def simulate(
     solver_rescued column marks those steps.
     """
     tuning = TUNINGS[tuning] if isinstance(tuning, str) else tuning
-    from exampc.vehicle.plant import Noise
-
     plant = Plant(AVP_PROTOTYPE, noise=Noise() if noise else None, seed=scenario.seed)
     loop = ClosedLoop(plant, _controller(solver, warm_start, rescue), predictor=predictor)
     meta = {
