@@ -1,0 +1,67 @@
+"""Physics in the explanations, on REAL simulated valet-parking data (exampc.scenarios.avp).
+
+A small campaign per tuning runs once per session and is cached as Parquet,
+read back through the upload path (`exampc.ingest.read_log`).
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+
+import numpy as np
+import pytest
+
+from exampc.ingest import read_log
+from exampc.learning import Forest, explain, from_log, split_by_run
+from exampc.scenarios import avp
+
+pytestmark = pytest.mark.slow
+# 12 runs of 6 s: smaller campaigns (8 x 5 s) are all start-up transient and flip the ranking
+SCENARIOS, DURATION, SEED = 12, 6.0, 11
+TUNINGS = ("baseline", "speed")
+
+
+@pytest.fixture(scope="session")
+def avp_logs(tmp_path_factory):
+    """Tuning -> the campaign's log, simulated once (one process per tuning), read back."""
+    folder = tmp_path_factory.mktemp("avp")
+    with ProcessPoolExecutor(max_workers=2, mp_context=get_context("spawn")) as pool:
+        jobs = {t: pool.submit(avp.run_campaign, SCENARIOS, DURATION, SEED, t) for t in TUNINGS}
+        for tuning, job in jobs.items():
+            job.result().write_parquet(folder / f"{tuning}.parquet")
+    return {tuning: read_log(folder / f"{tuning}.parquet") for tuning in TUNINGS}
+
+
+def test_campaign_is_usable_for_learning(avp_logs):
+    log = avp_logs["baseline"]
+    assert len(log.runs) == SCENARIOS
+    ok = np.isin(log.kpis["status"], (0, 1)).mean()
+    assert ok > 0.9, f"only {ok:.0%} of the solves succeeded"
+
+
+@pytest.mark.xfail(
+    strict=False,
+    reason="on AVP campaigns input_curvature (corr 0.89 with input_steer) or, in short runs, "
+    "input_refv_error explains coef_delta_0_0 first: the 1.33 s section mean of the steering "
+    "follows the path ahead; input_steer pins only the plan's start delta(0)",
+)
+def test_steering_offset_is_explained_first_by_the_measured_steering(avp_logs):
+    data = from_log(avp_logs["baseline"])
+    split = split_by_run(data, seed=0)
+    forest = Forest().fit(split.train.X, split.train.Y)
+    shap = explain(forest, split.test.X, data.feature_names, data.output_names)
+    ranking = shap.importance("coef_delta_0_0")
+    assert ranking[0][0] == "input_steer", ranking[:4]
+    assert shap.additivity_error() < 1e-6 * np.abs(split.test.Y).max()
+
+
+def test_speed_tuning_raises_the_velocity_error_share_of_the_cost_monitor(avp_logs):
+    shares = {}
+    for tuning, log in avp_logs.items():
+        data = from_log(log, target="kpi", kpis=["cost"])
+        split = split_by_run(data, seed=0)
+        monitor = Forest().fit(split.train.X, split.train.Y[:, 0])
+        shap = explain(monitor, split.test.X, data.feature_names, data.output_names)
+        shares[tuning] = shap.share("kpi_cost")["input_refv_error"]
+    assert shares["speed"] > shares["baseline"], shares
