@@ -35,5 +35,7 @@ def dataset_options(datasets: list[dict]) -> list[dict]:
     ]
 
 
-def model_label(model: dict) -> str:
-    return f"{model['name']} (#{model['id']}, {model['kind']})"
+def model_label(model: dict, dataset_names: dict[int, str] | None = None) -> str:
+    """A model as a person picks it: its name, id and kind, and its dataset's name if known."""
+    on = (dataset_names or {}).get(model.get("dataset_id"))
+    return f"{model['name']} (#{model['id']}, {model['kind']})" + (f" on {on}" if on else "")

@@ -288,6 +288,10 @@ def approximation_comparison(metrics: Mapping[str, Mapping[str, float]]) -> go.F
         row=1,
         col=2,
     )
+    # text outside the bars, so that a count of 0 still reads "0 of n"
+    fig.update_traces(textposition="outside", cliponaxis=False)
+    fig.update_yaxes(rangemode="tozero")
+    fig.update_yaxes(range=[0, max(1.0, 1.15 * np.nanmax([0.0, *violating]))], row=1, col=1)
     fig.update_layout(template=TEMPLATE, height=330, margin={"l": 50, "r": 20, "t": 50, "b": 40})
     return fig
 

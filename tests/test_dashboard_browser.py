@@ -147,7 +147,7 @@ def shot(driver, name: str) -> None:
     """A screenshot of the whole page (the window grown to its height, then restored)."""
     time.sleep(0.5)  # let transitions and MathJax settle
     height = driver.execute_script("return document.documentElement.scrollHeight")
-    driver.set_window_size(WIDTH, min(max(height, HEIGHT), 4000))
+    driver.set_window_size(WIDTH, min(max(height + 200, HEIGHT), 4000))
     time.sleep(0.3)
     driver.save_screenshot(str(SCREENSHOTS / f"{name}.png"))
     driver.set_window_size(WIDTH, HEIGHT)

@@ -25,6 +25,7 @@ FORESTS = ("monitor_forest", "approx_forest")
 def layout(**_):
     try:
         models = [m for m in api().models() if m["kind"] in FORESTS]
+        names = {d["id"]: d["name"] for d in api().datasets()}
     except ApiError as exc:
         return html.Div([html.H2("Explanations"), failure(exc, "read the models")])
     if not models:
@@ -39,7 +40,7 @@ def layout(**_):
     ]
     defaults = (monitors[0], monitors[1] if len(monitors) > 1 else monitors[0])
     by_id = {m["id"]: m for m in models}
-    options = [{"label": model_label(m), "value": m["id"]} for m in models]
+    options = [{"label": model_label(m, names), "value": m["id"]} for m in models]
     return html.Div(
         [
             html.H2("Explanations"),

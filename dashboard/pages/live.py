@@ -44,6 +44,7 @@ def layout(dataset=None, **_):
     except ApiError as exc:
         return html.Div([html.H2("Live monitor"), failure(exc, "read the datasets and models")])
     chosen = int(dataset) if dataset else (datasets[0]["id"] if datasets else None)
+    names = {d["id"]: d["name"] for d in datasets}
     monitors = [m for m in models if m["kind"].startswith("monitor_forest")]
     # the forest first: the most accurate plans for the lookahead
     approximations = sorted(
@@ -66,7 +67,7 @@ def layout(dataset=None, **_):
                 "KPI monitor",
                 dcc.Dropdown(
                     id="lm-monitor",
-                    options=[{"label": model_label(m), "value": m["id"]} for m in monitors],
+                    options=[{"label": model_label(m, names), "value": m["id"]} for m in monitors],
                     value=None,
                 ),
             ),
@@ -74,7 +75,9 @@ def layout(dataset=None, **_):
                 "approximate NMPC (lookahead)",
                 dcc.Dropdown(
                     id="lm-approx",
-                    options=[{"label": model_label(m), "value": m["id"]} for m in approximations],
+                    options=[
+                        {"label": model_label(m, names), "value": m["id"]} for m in approximations
+                    ],
                     value=None,
                 ),
             ),
