@@ -10,6 +10,7 @@ from __future__ import annotations
 import dash
 import numpy as np
 from dash import Input, Output, State, callback, dcc, html
+from dash.exceptions import PreventUpdate
 
 from dashboard import figures
 from dashboard.app import api
@@ -76,6 +77,7 @@ def layout(**_):
                                 className="row card",
                             ),
                             html.Div(id=f"ex-{side}-note"),
+                            dcc.Store(id=f"ex-{side}-drawn"),
                             html.Div([graph(f"ex-{side}-beeswarm")], className="card"),
                             html.Div([graph(f"ex-{side}-dependence")], className="card"),
                         ]
@@ -127,6 +129,7 @@ def _register(side: str) -> None:
         Output(f"ex-{side}-feature", "options"),
         Output(f"ex-{side}-feature", "value"),
         Output(f"ex-{side}-note", "children"),
+        Output(f"ex-{side}-drawn", "data"),
         Input(f"ex-{side}-output", "value"),
         State(f"ex-{side}-model", "value"),
     )
@@ -134,12 +137,12 @@ def _register(side: str) -> None:
         """The beeswarm of an output and the dependence on its most important feature."""
         if output is None:
             empty = figures.message_figure("Choose an output.")
-            return empty, empty, [], None, None
+            return empty, empty, [], None, None, None
         try:
             summary = api().explain_global(model_id, output, beeswarm=True)[0]
         except ApiError as exc:
             empty = figures.message_figure(f"No explanation: {exc.message}")
-            return empty, empty, [], None, failure(exc, "read the explanation")
+            return empty, empty, [], None, failure(exc, "read the explanation"), None
         names = summary["feature_names"]
         swarm = summary["beeswarm"]
         fig = figures.shap_beeswarm(names, swarm["shap"], swarm["feature"], output=output)
@@ -150,23 +153,28 @@ def _register(side: str) -> None:
             f"over {summary['instances']} test instances.",
             "info",
         )
-        return fig, _dependence(summary, top["feature"], output), names, top["feature"], note
+        dependence = _dependence(summary, top["feature"], output)
+        return fig, dependence, names, top["feature"], note, top["feature"]
 
     @callback(
         Output(f"ex-{side}-dependence", "figure", allow_duplicate=True),
+        Output(f"ex-{side}-drawn", "data", allow_duplicate=True),
         Input(f"ex-{side}-feature", "value"),
         State(f"ex-{side}-output", "value"),
         State(f"ex-{side}-model", "value"),
+        State(f"ex-{side}-drawn", "data"),
         prevent_initial_call=True,
     )
-    def show_dependence(feature, output, model_id):
+    def show_dependence(feature, output, model_id, drawn):
+        if feature == drawn:
+            raise PreventUpdate  # show_output has just drawn this one
         if feature is None or output is None:
-            return figures.message_figure("Choose a feature.")
+            return figures.message_figure("Choose a feature."), None
         try:
             summary = api().explain_global(model_id, output, beeswarm=True)[0]
         except ApiError as exc:
-            return figures.message_figure(f"No explanation: {exc.message}")
-        return _dependence(summary, feature, output)
+            return figures.message_figure(f"No explanation: {exc.message}"), None
+        return _dependence(summary, feature, output), feature
 
 
 for _side in SIDES:

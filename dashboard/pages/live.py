@@ -167,24 +167,27 @@ def choose_dataset(dataset_id, monitors, approximations):
     return options, run_id, budget, _prefer(monitors, own), _prefer(approximations, own), mode
 
 
-def _kin_models(dataset: dict) -> list[int]:
-    """Models trained on this dataset, then on datasets of the same tuning (a live run's)."""
+def _kin_models(dataset: dict) -> dict[int, int]:
+    """Model id -> 0 if trained on this dataset, 1 if on one of the same tuning (a live run's)."""
     tuning = (dataset.get("meta") or {}).get("tuning")
-    kin = [
+    kin = {
         d["id"]
         for d in api().datasets()
         if d["id"] != dataset["id"] and tuning and (d.get("meta") or {}).get("tuning") == tuning
-    ]
-    by_dataset = {}
+    }
+    rank = {}
     for m in api().models():
-        by_dataset.setdefault(m["dataset_id"], []).append(m["id"])
-    return [m for d in (dataset["id"], *kin) for m in by_dataset.get(d, [])]
+        if m["dataset_id"] == dataset["id"]:
+            rank[m["id"]] = 0
+        elif m["dataset_id"] in kin:
+            rank[m["id"]] = 1
+    return rank
 
 
-def _prefer(options: list[dict], own: list[int]):
-    """The first of `own` offered, else the first offered (its features may differ)."""
+def _prefer(options: list[dict], rank: dict[int, int]):
+    """The best-ranked model offered, in the order offered (unranked ones last)."""
     values = [o["value"] for o in options]
-    return next((v for v in own if v in values), values[0] if values else None)
+    return min(values, key=lambda v: (rank.get(v, 2), values.index(v)), default=None)
 
 
 def _empty_state(dataset_id, run_id) -> dict:
