@@ -2,14 +2,17 @@
 
 The OCP maximizes progress s at the end of a 7 s horizon (3 sections of order
 4, 20 ms control period) in the path frame of the track's centerline, with a
-small regularization of the control rates. Constraints: the track width minus
-a margin on w, in continuous time through the hulls, region by region from the
-widths the previous plan drives past; a friction ellipse on the tire forces and
-slip-angle (non-slip) limits at the collocation points; a yaw-rate limit and the
-actuator limits through the hulls. The progress s is relative: each plan
-starts at s = 0 at the car's position. The track's curvature enters as
-parameters: at every collocation point, linearized in s about the progress the
-warm start (the previous plan, shifted) reaches there.
+small regularization of the control rates. Constraints through the hulls (in
+continuous time): w within the track width minus half the car and a margin,
+and the yaw rate within the friction limit at the planned speed, both region by
+region from what the previous plan (shifted) drives past; the actuator limits.
+At the collocation points: per-axle friction usage with load transfer, the
+lateral acceleration, and front and rear slip angles (`grip_constraints`);
+those the measured state already breaks are relaxed, fading over RELAX_TIME.
+The progress s is relative: each plan starts at s = 0 at the car's position.
+The track's curvature enters as parameters: at every collocation point,
+averaged over the stretch of track that point stands for and linearized in s
+about the progress the warm start reaches there (`curvature_parameters`).
 """
 
 from __future__ import annotations
@@ -31,13 +34,15 @@ from exampc.tracks import Track
 from exampc.vehicle import CONTROLS, RACE_CAR, STATES, Plant, PlantState, VehicleParams
 from exampc.vehicle.model import SLIP_SPEED, axle_loads, pacejka, path_dynamics
 from exampc.vehicle.params import GRAVITY
-from exampc.vehicle.plant import Noise
+from exampc.vehicle.plant import Mismatch, Noise
 
 LAYOUT = SplineLayout(horizon=7.0, sections=3, order=4, regions=2)
 CONTROL_PERIOD = 0.02  # s
 DEFAULT_SOLVER = "sqp-daqp"
 RELAX_TIME = 1.0  # s over which the plan must come back within the constraints x0 breaks
 N_PATH = 8  # path constraints (see grip_constraints)
+# A race team identifies its car closely: half the AVP prototype's model mismatch.
+RACE_MISMATCH = Mismatch(mass=1.03, mu=0.975, stiffness=0.95, drag=1.05)
 PAD_S = 5.0  # m of track either side of a hull region's guessed stretch for its width bound
 _NODES, _WEIGHTS = npleg.leggauss(LAYOUT.order)
 _START, _WIDTH = LAYOUT.section_times[:-1, None], np.diff(LAYOUT.section_times)[:, None]
@@ -94,11 +99,38 @@ def yaw_rate_bounds(
     model's limit, at the highest speed the guessed plan (vx coefficients, m/s)
     reaches in the region, capped by max_yaw_rate.
     """
-    span = region_times(LAYOUT)
-    t = span[..., :1] + (span[..., 1:] - span[..., :1]) * np.linspace(0.0, 1.0, 5)
-    vx = np.maximum(decode(LAYOUT, plan, t.ravel()).reshape(t.shape).max(axis=-1), 1.0)
+    vx = np.maximum(_region_extremes(plan)[1], 1.0)
     limit = np.minimum(tuning.grip * lateral_limit(car, vx) / vx, tuning.max_yaw_rate)
     return -limit, limit
+
+
+def throttle_bounds(
+    car: VehicleParams, tuning: RacingTuning, plan: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds on t_r (-) per section and hull region, shape (sections, regions).
+
+    Straight-line braking and traction within grip times each axle's friction
+    (static load plus downforce) at the lowest speed the guessed plan (vx
+    coefficients, m/s) reaches in the region: the model itself would brake at
+    up to 4 g, the tires cannot; the hulls keep the whole t_r trajectory inside.
+    """
+    vx = np.maximum(_region_extremes(plan)[0], 0.0)
+    front, rear = (np.asarray(a) for a in axle_loads(car, vx))
+    grip = tuning.grip * car.mu
+    brake = np.minimum(
+        grip * front / (car.brake_front * car.brake_force),
+        grip * rear / ((1.0 - car.brake_front) * car.brake_force),
+    )
+    drive_force = car.power / np.sqrt(vx * vx + (car.power / car.drive_force) ** 2)
+    return -np.minimum(brake, 1.0), np.minimum(grip * rear / drive_force, 1.0)
+
+
+def _region_extremes(plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lowest and highest value of a planned variable (coefficients) per hull region."""
+    span = region_times(LAYOUT)
+    t = span[..., :1] + (span[..., 1:] - span[..., :1]) * np.linspace(0.0, 1.0, 5)
+    values = decode(LAYOUT, plan, t.ravel()).reshape(t.shape)
+    return values.min(axis=-1), values.max(axis=-1)
 
 
 def tire_usage(car: VehicleParams, x):
@@ -343,7 +375,11 @@ class RacingTask:
             params=params,
             features=features,
             extra={"progress": self.s},
-            bounds={"w": (lower, upper), "r": yaw_rate_bounds(self.car, self.tuning, vx_plan)},
+            bounds={
+                "w": (lower, upper),
+                "r": yaw_rate_bounds(self.car, self.tuning, vx_plan),
+                "t_r": throttle_bounds(self.car, self.tuning, vx_plan),
+            },
         )
 
     def finished(self, t: float, obs: Observation) -> str | None:
@@ -368,9 +404,8 @@ def racing_nmpc(
     """The racing NMPC for `track`: constant w bounds from its narrowest point."""
     width = (float(track.width_right.min()), float(track.width_left.min()))
     ocp = racing_ocp(car, tuning, width=width)
-    return Nmpc(
-        ocp, solver=solver, control_period=CONTROL_PERIOD, warm_start=warm_start, bootstrap=True
-    )
+    # IPOPT starts a run (cold) and rescues a failed SQP solve before the plan falls back.
+    return Nmpc(ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True)
 
 
 def simulate(
@@ -396,7 +431,7 @@ def simulate(
     """
     nmpc = racing_nmpc(track, car, tuning, solver, warm_start)
     task = RacingTask(track, nmpc, car, tuning, laps, progress)
-    plant = Plant(car, noise=noise, seed=seed)
+    plant = Plant(car, mismatch=RACE_MISMATCH, noise=noise, seed=seed)
     rng = np.random.default_rng(seed)
     x, y = track.centerline.from_frenet(0.0, rng.uniform(-1.0, 1.0))
     speed = start_speed + rng.uniform(-5.0, 5.0)
