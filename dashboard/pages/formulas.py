@@ -74,7 +74,7 @@ def layout(**_):
                             ),
                             html.Div(
                                 field(
-                                    "budget",
+                                    "budget (in the KPI's units: s for solve time)",
                                     dcc.Slider(
                                         id="fo-budget",
                                         min=0,
