@@ -6,7 +6,7 @@ import hmac
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, Query, Request
+from fastapi import Depends, Path, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
@@ -83,3 +83,5 @@ class PageParams:
 
 
 PageDep = Annotated[PageParams, Depends()]
+# Row ids as the store can hold them (SQLite integers are 64-bit signed).
+RowId = Annotated[int, Path(ge=1, le=2**62)]

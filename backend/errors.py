@@ -104,7 +104,9 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(HTTPException)
     async def _http(_: Request, exc: HTTPException):
-        return error_response(exc.status_code, str(exc.detail), getattr(exc, "headers", None))
+        # FastAPI's only 400 is a body it cannot parse: a bad body, hence 422
+        status = 422 if exc.status_code == 400 else exc.status_code
+        return error_response(status, str(exc.detail), getattr(exc, "headers", None))
 
     @app.exception_handler(Exception)
     async def _crash(request: Request, exc: Exception):

@@ -84,7 +84,14 @@ class Served:
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         """Outputs (n, O) in physical units."""
-        return np.asarray(self.estimator.predict(X), dtype=float).reshape(len(X), -1)
+        Y = np.asarray(self.estimator.predict(X), dtype=float).reshape(len(X), -1)
+        if not np.isfinite(Y).all():
+            bad = int(np.argmax(~np.isfinite(Y).all(axis=1)))
+            raise Unprocessable(
+                f"instance {bad}: model {self.model_id} gives no finite output for these "
+                "features; they are far outside its training data"
+            )
+        return Y
 
     def in_domain(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per instance: in the training domain, and distance / threshold (NaN: no indicator)."""

@@ -1,8 +1,9 @@
 """Fixtures of the API tests: a real store in a temporary directory, a log file, trained models.
 
-The log is the learning tests' synthetic closed-loop log (a known controller,
-labelled synthetic there), written as Parquet in the upload format; the models
-are trained from it by the real `train` job kind run by a real worker.
+The log is a short real AVP campaign (the NMPC driving the plant, 4 scenarios
+of 3 s), simulated once per session and written as Parquet in the upload
+format; the models are trained from it by the real `train` job kind run by a
+real worker.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ from pathlib import Path
 import httpx
 import pytest
 from fastapi.testclient import TestClient
-from fixtures_learning import synthetic_log
 
 from backend.app import create_app
+from exampc.scenarios.avp import run_campaign
 from store.settings import Settings
 
 TOKEN = "test-token-5d1c"
@@ -40,9 +41,9 @@ def free_port() -> int:
 
 @pytest.fixture(scope="session", name="log_file")
 def log_file_fixture(tmp_path_factory) -> Path:
-    """A 12-run closed-loop log in the upload format (Parquet with its metadata)."""
-    path = tmp_path_factory.mktemp("logs") / "synthetic.parquet"
-    synthetic_log(n_runs=12, steps=40).write_parquet(path)
+    """A 4-run AVP closed-loop log in the upload format (Parquet with its metadata)."""
+    path = tmp_path_factory.mktemp("logs") / "avp.parquet"
+    run_campaign(4, 3.0, seed=0).write_parquet(path)
     return path
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 
-import pytest
 from fastapi.testclient import TestClient
 from fixtures_api import (
     AUTH,
@@ -50,8 +49,8 @@ def test_upload_stores_the_log_as_read_by_ingest(client, log_file):
 def test_runs_and_instances_page_and_filter_by_time(client, log_file):
     dataset = upload(client, log_file)
     log = read_log(log_file)
-    runs = client.get(f"/api/v1/datasets/{dataset['id']}/runs", params={"limit": 5}).json()
-    assert runs["total"] == len(log.runs) and len(runs["items"]) == 5
+    runs = client.get(f"/api/v1/datasets/{dataset['id']}/runs", params={"limit": 3}).json()
+    assert runs["total"] == len(log.runs) and len(runs["items"]) == 3
     run = runs["items"][1]
     url = f"/api/v1/datasets/{dataset['id']}/runs/{run['id']}/instances"
     first = client.get(url, params={"limit": 10}).json()
@@ -61,15 +60,17 @@ def test_runs_and_instances_page_and_filter_by_time(client, log_file):
     second = client.get(url, params={"limit": 10, "offset": 10}).json()
     assert [i["step"] for i in second["items"]] == list(range(10, 20))
     # what is new since t: strictly later instances only
-    t_seen = first["items"][-1]["t"]
-    new = client.get(url, params={"t_after": t_seen, "t_before": t_seen + 0.55}).json()
-    assert [i["t"] for i in new["items"]] == pytest.approx([t_seen + 0.1 * k for k in range(1, 6)])
     rows = log.run == int(run["label"])
+    t_run = log.t[rows]
+    t_seen = first["items"][-1]["t"]
+    window = {"t_after": t_seen, "t_before": t_run[15]}
+    new = client.get(url, params=window).json()
+    assert [i["t"] for i in new["items"]] == t_run[10:15].tolist()
     item = new["items"][0]
     assert item["features"] == dict(zip(log.feature_names, log.features[rows][10], strict=True))
     assert item["coefs"] is None
     with_coefs = client.get(url, params={"limit": 1, "coefs": True}).json()["items"][0]
-    assert with_coefs["coefs"]["vx"] == log.coefs[rows][0, 0].tolist()
+    assert with_coefs["coefs"]["vx"] == log.coefs[rows][0, log.variables.index("vx")].tolist()
     assert client.get(f"/api/v1/instances/{item['id']}").json()["kpis"] == item["kpis"]
 
 

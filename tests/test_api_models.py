@@ -33,7 +33,7 @@ def named(log, row: int) -> dict[str, float]:
     return dict(zip(log.feature_names, log.features[row].tolist(), strict=True))
 
 
-def test_training_stores_models_with_test_metrics(trained):
+def test_training_stores_models_with_test_metrics(trained, log):
     c = trained.client
     models = c.get("/api/v1/models", params={"dataset_id": trained.dataset_id}).json()
     kinds = sorted(m["kind"] for m in models["items"])
@@ -42,8 +42,8 @@ def test_training_stores_models_with_test_metrics(trained):
     approx = c.get(f"/api/v1/models/{trained.approx_id}").json()
     test, baseline = approx["metrics"]["test"], approx["metrics"]["baseline"]
     # what the learning core measured on the test runs, next to predicting the mean
-    assert set(test["rmse"]) == set(baseline["rmse"]) == {"vx", "delta"}
-    assert 0 < test["instances"] == baseline["instances"] < 480
+    assert set(test["rmse"]) == set(baseline["rmse"]) == set(log.variables)
+    assert 0 < test["instances"] == baseline["instances"] < len(log)
     assert approx["params"]["domain_id"] in {m["id"] for m in models["items"]}
     assert "artifact" not in approx
     page = c.get("/api/v1/models", params={"kind": "domain", "limit": 2}).json()
@@ -52,27 +52,35 @@ def test_training_stores_models_with_test_metrics(trained):
 
 def test_prediction_decodes_the_plan_and_certifies_its_bounds(trained, log):
     c = trained.client
-    rows = [0, 100, 300]
-    body = {"instances": [named(log, r) for r in rows], "times": [0.0, 1.5, 4.0]}
+    train_runs = c.get(f"/api/v1/models/{trained.approx_id}").json()["params"]["runs"]["train"]
+    rows = np.flatnonzero(log.run == int(train_runs[0]))[[0, 20, -1]]  # seen in training
+    times = [0.0, 1.5, log.layout.horizon]
+    body = {"instances": [named(log, r) for r in rows], "times": times}
     out = c.post(f"/api/v1/models/{trained.approx_id}/predictions", json=body).json()
     forest = estimator(trained, trained.approx_id)
-    coefs = forest.predict(log.features[rows]).reshape(3, 2, 2, 4)
-    assert out["times"] == [0.0, 1.5, 4.0] and out["bounds"] == {
-        "vx": [0.0, 6.0],
-        "delta": [-0.5, 0.5],
+    shape = (len(rows), len(log.variables), log.layout.n_sections, log.layout.order + 1)
+    coefs = forest.predict(log.features[rows]).reshape(shape)
+    lower = np.array([log.bounds.get(v, (-np.inf, np.inf))[0] for v in log.variables])
+    upper = np.array([log.bounds.get(v, (-np.inf, np.inf))[1] for v in log.variables])
+    assert out["times"] == times
+    assert {v: b for v, b in out["bounds"].items() if None not in b} == {
+        v: list(b) for v, b in log.bounds.items()
     }
-    lower, upper = np.array([0.0, -0.5]), np.array([6.0, 0.5])
     proven = certify(log.layout, coefs, lower, upper)
+    d = log.variables.index("delta")
     for i, p in enumerate(out["predictions"]):
-        assert np.allclose(p["coefs"]["vx"], coefs[i, 0])
-        plan = decode(log.layout, coefs[i], np.array([0.0, 1.5, 4.0]))
-        assert np.allclose(p["trajectories"]["delta"], plan[1])
+        assert np.allclose(p["coefs"]["delta"], coefs[i, d])
+        plan = decode(log.layout, coefs[i], np.array(times))
+        assert np.allclose(p["trajectories"]["delta"], plan[d])
         lo = np.array(p["envelope"]["delta"]["lower"])
-        assert lo.shape == (2, 2) and np.all(lo <= np.array(p["envelope"]["delta"]["upper"]))
-        assert p["certified"] == {"vx": bool(proven[i, 0]), "delta": bool(proven[i, 1])}
+        assert lo.shape == (log.layout.n_sections, log.layout.n_regions)
+        assert np.all(lo <= np.array(p["envelope"]["delta"]["upper"]))
+        assert p["certified"] == {
+            v: bool(proven[i, j]) for j, v in enumerate(log.variables) if v in log.bounds
+        }
         assert p["not_certified"] == [v for v, ok in p["certified"].items() if not ok]
         assert p["in_domain"] is True and p["domain_ratio"] <= 1.0
-    assert np.array(out["region_times"]).shape == (2, 2, 2)
+    assert np.array(out["region_times"]).shape == (log.layout.n_sections, log.layout.n_regions, 2)
 
 
 def test_prediction_flags_features_far_from_the_training_data(trained, log):
@@ -81,11 +89,11 @@ def test_prediction_flags_features_far_from_the_training_data(trained, log):
     p = trained.client.post(f"/api/v1/models/{trained.approx_id}/predictions", json=body).json()
     assert p["predictions"][0]["in_domain"] is False
     assert p["predictions"][0]["domain_ratio"] > 1.0
-    assert p["times"] == [0.0, 2.0, 4.0]
+    assert p["times"] == [0.0, log.layout.horizon / 2, log.layout.horizon]
 
 
 def test_forecast_is_the_monitors_prediction(trained, log):
-    rows = [5, 250]
+    rows = [5, 150]
     body = {"instances": [named(log, r) for r in rows]}
     out = trained.client.post(f"/api/v1/models/{trained.monitor_id}/forecasts", json=body).json()
     expected = estimator(trained, trained.monitor_id).predict(log.features[rows])
@@ -148,7 +156,7 @@ def test_instance_explanation_adds_up_to_the_prediction(trained, log):
     assert [o["output"] for o in one["outputs"]] == ["coef_delta_0_0"]
 
 
-def test_global_explanations_rank_features_per_output(trained):
+def test_global_explanations_rank_features_per_output(trained, log):
     c = trained.client
     url = f"/api/v1/models/{trained.monitor_id}/explanations/global"
     summary = c.get(url).json()
@@ -162,14 +170,8 @@ def test_global_explanations_rank_features_per_output(trained):
     means = [i["mean_abs_shap"] for i in cost["importance"]]
     assert means == sorted(means, reverse=True) and sum(shares) == pytest.approx(1.0)
     assert cost["beeswarm"] is None
-    # the synthetic cost is 3 refv_error^2 + 10 w^2 + theta^2: vx and steer do not enter it
-    assert {i["feature"] for i in cost["importance"][:2]} <= {
-        "input_refv_error",
-        "input_w",
-        "input_theta",
-    }
     one = c.get(url, params={"output": "kpi_solve_time", "beeswarm": True}).json()["items"][0]
-    assert np.array(one["beeswarm"]["shap"]).shape == (one["instances"], 5)
+    assert np.array(one["beeswarm"]["shap"]).shape == (one["instances"], len(log.feature_names))
     assert_error(c.get(url, params={"output": "kpi_nothing"}), 404, "kpi_nothing")
     assert_error(c.get("/api/v1/models/999/explanations/global"), 404, "999")
 

@@ -8,7 +8,7 @@ from typing import Annotated
 from fastapi import APIRouter, Query
 from sqlalchemy import select
 
-from backend.deps import PageDep, SessionDep
+from backend.deps import PageDep, RowId, SessionDep
 from backend.queries import get_row, get_run, instance_values, instances_query, page
 from backend.schemas.common import Page
 from backend.schemas.datasets import DatasetOut, InstanceOut, RunOut
@@ -25,26 +25,26 @@ def list_datasets(session: SessionDep, paging: PageDep):
 
 
 @router.get("/datasets/{dataset_id}", response_model=DatasetOut)
-def read_dataset(dataset_id: int, session: SessionDep):
+def read_dataset(dataset_id: RowId, session: SessionDep):
     return get_row(session, Dataset, dataset_id, "dataset")
 
 
 @router.get("/datasets/{dataset_id}/runs", response_model=Page[RunOut])
-def list_runs(dataset_id: int, session: SessionDep, paging: PageDep):
+def list_runs(dataset_id: RowId, session: SessionDep, paging: PageDep):
     """The runs of a dataset in the order stored."""
     get_row(session, Dataset, dataset_id, "dataset")
     return page(session, select(Run).where(Run.dataset_id == dataset_id).order_by(Run.id), paging)
 
 
 @router.get("/datasets/{dataset_id}/runs/{run_id}", response_model=RunOut)
-def read_run(dataset_id: int, run_id: int, session: SessionDep):
+def read_run(dataset_id: RowId, run_id: RowId, session: SessionDep):
     return get_run(session, dataset_id, run_id)
 
 
 @router.get("/datasets/{dataset_id}/runs/{run_id}/instances", response_model=Page[InstanceOut])
 def list_instances(
-    dataset_id: int,
-    run_id: int,
+    dataset_id: RowId,
+    run_id: RowId,
     session: SessionDep,
     paging: PageDep,
     t_after: Annotated[float | None, Query(description="only t > t_after (s)")] = None,
@@ -59,6 +59,6 @@ def list_instances(
 
 
 @router.get("/instances/{instance_id}", response_model=InstanceOut)
-def read_instance(instance_id: int, session: SessionDep, coefs: WithCoefs = True):
+def read_instance(instance_id: RowId, session: SessionDep, coefs: WithCoefs = True):
     instance = get_row(session, Instance, instance_id, "instance")
     return instance_values(session.get(Dataset, instance.dataset_id), instance, coefs)

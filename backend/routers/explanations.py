@@ -9,7 +9,7 @@ import numpy as np
 from fastapi import APIRouter, Query
 from sqlalchemy import select
 
-from backend.deps import ModelsDep, PageDep, SessionDep
+from backend.deps import ModelsDep, PageDep, RowId, SessionDep
 from backend.errors import NotFound, Unprocessable
 from backend.queries import features_of, get_row, page
 from backend.schemas.common import Page
@@ -54,7 +54,9 @@ def _explain(served: Served, x: np.ndarray, output: str | None, instance_id: int
 
 
 @router.post("/models/{model_id}/explanations", response_model=InstanceExplanationOut)
-def explain_features(model_id: int, body: ExplainRequest, models: ModelsDep, output: Output = None):
+def explain_features(
+    model_id: RowId, body: ExplainRequest, models: ModelsDep, output: Output = None
+):
     """SHAP values of a posted feature vector, per output."""
     served = models.get(model_id)
     return _explain(served, served.matrix([body.features])[0], output, None)
@@ -65,7 +67,11 @@ def explain_features(model_id: int, body: ExplainRequest, models: ModelsDep, out
     response_model=InstanceExplanationOut,
 )
 def explain_instance(
-    model_id: int, instance_id: int, session: SessionDep, models: ModelsDep, output: Output = None
+    model_id: RowId,
+    instance_id: RowId,
+    session: SessionDep,
+    models: ModelsDep,
+    output: Output = None,
 ):
     """SHAP values of a stored instance, per output; its dataset must have the model's features."""
     served = models.get(model_id)
@@ -81,7 +87,7 @@ def explain_instance(
 
 @router.get("/models/{model_id}/explanations/global", response_model=Page[GlobalExplanationOut])
 def global_explanations(
-    model_id: int,
+    model_id: RowId,
     session: SessionDep,
     paging: PageDep,
     output: Output = None,

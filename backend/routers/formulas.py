@@ -10,7 +10,7 @@ import sympy
 from fastapi import APIRouter, Query
 from sqlalchemy import select
 
-from backend.deps import PageDep, SessionDep
+from backend.deps import PageDep, RowId, SessionDep
 from backend.errors import Unprocessable
 from backend.queries import get_row, page
 from backend.schemas.common import Page
@@ -54,12 +54,12 @@ def list_formulas(
 
 
 @router.get("/formulas/{formula_id}", response_model=FormulaOut)
-def read_formula(formula_id: int, session: SessionDep):
+def read_formula(formula_id: RowId, session: SessionDep):
     return formula_values(get_row(session, Formula, formula_id, "formula"))
 
 
 @router.post("/formulas/{formula_id}/region", response_model=RegionOut)
-def formula_region(formula_id: int, body: RegionRequest, session: SessionDep):
+def formula_region(formula_id: RowId, body: RegionRequest, session: SessionDep):
     """Grid the chosen features over their ranges, others held: where is kpi <= budget?"""
     formula = get_row(session, Formula, formula_id, "formula")
     names = tuple(session.get(Model, formula.model_id).params["feature_names"])
@@ -77,6 +77,8 @@ def formula_region(formula_id: int, body: RegionRequest, session: SessionDep):
         region = operating_region(predict, names, body.budget, body.ranges, body.held, body.points)
     except ValueError as exc:
         raise Unprocessable(str(exc)) from None
+    if not all(np.isfinite(axis).all() for axis in region.axes.values()):
+        raise Unprocessable("the ranges are too wide to grid in floating point")
     return {
         "formula_id": formula_id,
         "kpi": formula.kpi,

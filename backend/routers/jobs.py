@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Query
 from sqlalchemy import select, update
 
-from backend.deps import PageDep, SessionDep, StoreDep, require_write
+from backend.deps import PageDep, RowId, SessionDep, StoreDep, require_write
 from backend.errors import Conflict, ErrorBody
 from backend.queries import get_row, page
 from backend.schemas.common import Page
@@ -16,7 +16,6 @@ from store.models import Job, utcnow
 from workers.jobs import Status
 
 router = APIRouter(tags=["jobs"])
-CANCELLED = "cancelled"  # a job a user stopped; the worker holding it loses its lease
 
 
 @router.get("/jobs", response_model=Page[JobOut])
@@ -36,7 +35,7 @@ def list_jobs(
 
 
 @router.get("/jobs/{job_id}", response_model=JobOut)
-def read_job(job_id: int, session: SessionDep):
+def read_job(job_id: RowId, session: SessionDep):
     return get_row(session, Job, job_id, "job")
 
 
@@ -46,14 +45,14 @@ def read_job(job_id: int, session: SessionDep):
     dependencies=[Depends(require_write)],
     responses={409: {"model": ErrorBody, "description": "the job has already ended"}},
 )
-def cancel_job(job_id: int, store: StoreDep):
+def cancel_job(job_id: RowId, store: StoreDep):
     """Stop a queued or running job; a finished one is 409."""
     with store.write() as session:
         job = get_row(session, Job, job_id, "job")
         stopped = session.execute(
             update(Job)
             .where(Job.id == job_id, Job.status.in_([Status.QUEUED, Status.RUNNING]))
-            .values(status=CANCELLED, finished_at=utcnow(), error="cancelled by a user")
+            .values(status=Status.CANCELLED, finished_at=utcnow(), error="cancelled by a user")
         )
         if stopped.rowcount != 1:
             raise Conflict(f"job {job_id} is {job.status}; only queued or running jobs can stop")

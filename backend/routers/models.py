@@ -7,7 +7,7 @@ from typing import Annotated
 from fastapi import APIRouter, Depends, Query
 from sqlalchemy import select
 
-from backend.deps import PageDep, SessionDep, StoreDep, require_write
+from backend.deps import PageDep, RowId, SessionDep, StoreDep, require_write
 from backend.errors import Unprocessable
 from backend.queries import get_row, page
 from backend.schemas.common import Page
@@ -36,7 +36,7 @@ def list_models(
 
 
 @router.get("/models/{model_id}", response_model=ModelOut)
-def read_model(model_id: int, session: SessionDep):
+def read_model(model_id: RowId, session: SessionDep):
     return get_row(session, Model, model_id, "model")
 
 

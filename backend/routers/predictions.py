@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from fastapi import APIRouter
 
-from backend.deps import ModelsDep
+from backend.deps import ModelsDep, RowId
 from backend.errors import Unprocessable
 from backend.schemas.models import ForecastOut, ForecastRequest, PredictionOut, PredictionRequest
 from backend.served import Served
@@ -30,7 +30,7 @@ def _finite(value: float) -> float | None:
 
 
 @router.post("/models/{model_id}/predictions", response_model=PredictionOut)
-def predict_plans(model_id: int, body: PredictionRequest, models: ModelsDep):
+def predict_plans(model_id: RowId, body: PredictionRequest, models: ModelsDep):
     """The approximate NMPC's OL plan for each feature vector: coefficients, the plan decoded
     at the requested times, each variable's hull envelope, and which bounds the hulls prove."""
     served = _served(models, model_id, "trajectory")
@@ -80,7 +80,7 @@ def predict_plans(model_id: int, body: PredictionRequest, models: ModelsDep):
 
 
 @router.post("/models/{model_id}/forecasts", response_model=ForecastOut)
-def forecast_kpis(model_id: int, body: ForecastRequest, models: ModelsDep):
+def forecast_kpis(model_id: RowId, body: ForecastRequest, models: ModelsDep):
     """A KPI monitor's forecast for each feature vector, before the NMPC solves."""
     served = _served(models, model_id, "kpi")
     X = served.matrix(body.instances)
