@@ -86,7 +86,7 @@ def formula_model():
 
 def test_symbolic_backend_recovers_a_known_formula_up_to_constants(formula_model):
     expr = sympy.expand(formula_model.formula_.expression)
-    a, b = sympy.symbols("a b")
+    a, b = sympy.symbols("a b", real=True)
     assert expr.free_symbols == {a, b}
     poly = sympy.Poly(expr, a, b)
     assert set(poly.monoms()) == {(2, 0), (0, 1), (0, 0)}

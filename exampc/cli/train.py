@@ -15,7 +15,11 @@ from exampc.learning.train import ALGOS, TARGETS, TrainingError, train
 def _echo_metrics(title: str, metrics: dict) -> None:
     click.echo(title)
     for key, value in metrics.items():
-        if isinstance(value, dict):
+        if key == "pareto":
+            click.echo(f"  pareto front: {len(value)} formulas (complexity, training MSE)")
+            for f in value:
+                click.echo(f"    {f['complexity']:>3}  {f['loss']:.3g}  {f['formula']}")
+        elif isinstance(value, dict):
             inner = ", ".join(f"{k} {v:.4g}" for k, v in value.items())
             click.echo(f"  {key}: {inner}")
         elif isinstance(value, float):

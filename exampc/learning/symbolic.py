@@ -48,7 +48,8 @@ def julia_available() -> bool:
 
 
 def _symbols(names: tuple[str, ...]) -> dict[str, sympy.Symbol]:
-    return {n: sympy.Symbol(n) for n in names}
+    # real features: lets sympy fold Abs(x)**2 into x**2
+    return {n: sympy.Symbol(n, real=True) for n in names}
 
 
 def _parse(text: str, names: tuple[str, ...]) -> sympy.Expr:
@@ -119,7 +120,7 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         return self
 
     def _lambdify(self):
-        symbols = [sympy.Symbol(n) for n in self.feature_names_]
+        symbols = list(_symbols(self.feature_names_).values())
         return sympy.lambdify(symbols, self.formula_.expression, "numpy")
 
     def __getstate__(self):

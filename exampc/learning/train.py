@@ -92,6 +92,10 @@ def train(
     if isinstance(model, SymbolicRegressor):
         metrics["formula"] = str(model.formula_)
         metrics["latex"] = model.formula_.latex
+        metrics["pareto"] = [
+            {"complexity": f.complexity, "loss": f.loss, "formula": str(f), "latex": f.latex}
+            for f in model.pareto_
+        ]
     runs = {
         name: sorted(map(str, np.unique(part.run)))
         for name, part in zip(("train", "validation", "test"), (tr, va, te), strict=True)
