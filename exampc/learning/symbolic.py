@@ -18,7 +18,7 @@ import sympy
 from sklearn.base import BaseEstimator, RegressorMixin
 
 OPERON_SYMBOLS = "add,sub,mul,atan,cos,sin,exp,abs,square,constant,variable"
-PYSR_BINARY = ["+", "-", "*", "atan2"]
+PYSR_BINARY = ["+", "-", "*", "atan2(y, x) = atan(y, x)"]  # Julia's two-argument atan
 PYSR_UNARY = ["cos", "sin", "exp", "abs", "square"]
 
 
@@ -158,6 +158,7 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         engine = pysr.PySRRegressor(
             binary_operators=PYSR_BINARY,
             unary_operators=PYSR_UNARY,
+            extra_sympy_mappings={"atan2": sympy.atan2},
             niterations=self.generations,
             population_size=self.population_size,
             maxsize=self.max_length,
