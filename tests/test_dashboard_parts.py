@@ -66,3 +66,16 @@ def test_dashboard_command_reads_its_token_file(tmp_path):
     empty.write_text("\n")
     result = CliRunner().invoke(main, ["dashboard", "--token-file", str(empty)])
     assert result.exit_code != 0 and "is empty" in result.output
+
+
+def test_scene_of_a_racing_run_is_its_track_with_both_edges():
+    from dashboard.figures import vehicle_on_path
+    from exampc.tracks import builtin_track
+
+    drawing = builtin_track(0).to_meta()  # what a racing log carries in its metadata
+    scene = scene_at(
+        scenario_of({"label": "0", "scenario": None}, {"meta": {"track": drawing}}), 3.0
+    )
+    assert scene.path["left_x"] == drawing["left_x"] and scene.obstacles == []
+    fig = vehicle_on_path(scene.path, (drawing["x"][5], drawing["y"][5], 0.0))
+    assert [tr.name for tr in fig.data].count("track edge") == 2
