@@ -35,23 +35,26 @@ class ApiClient:
     """Client of the API at base_url (…/api/v1). token: the bearer token (writes need it).
 
     timeout: s per request; pages poll every second, so a slow answer is an error.
+    http: the httpx client to send through (default: a new one on base_url; tests hand
+    in FastAPI's TestClient, an httpx client on the app itself).
     """
 
     base_url: str
     token: str | None = None
     timeout: float = 10.0
-    _http: httpx.Client = field(init=False, repr=False)
+    http: httpx.Client | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         self.base_url = self.base_url.rstrip("/")
-        self._http = httpx.Client(base_url=self.base_url, timeout=self.timeout)
+        if self.http is None:
+            self.http = httpx.Client(base_url=self.base_url, timeout=self.timeout)
 
     # -- plumbing ------------------------------------------------------------
     def _request(self, method: str, path: str, **kwargs) -> Any:
         # sent on reads too: the API can be configured to keep reads private
         headers = {"Authorization": f"Bearer {self.token}"} if self.token else {}
         try:
-            response = self._http.request(method, path, headers=headers, **kwargs)
+            response = self.http.request(method, path, headers=headers, **kwargs)
         except httpx.TimeoutException as exc:
             raise ApiUnavailable(
                 f"the API at {self.base_url} did not answer within {self.timeout:g} s"
@@ -71,12 +74,10 @@ class ApiClient:
     def _pages(self, path: str, limit: int | None = None, **params) -> Iterator[dict]:
         """Items of a paged list, page after page, at most `limit` of them."""
         offset, seen = 0, 0
-        while True:
-            size = PAGE_LIMIT if limit is None else max(1, min(limit - seen, PAGE_LIMIT))
+        while limit is None or seen < limit:
+            size = PAGE_LIMIT if limit is None else min(limit - seen, PAGE_LIMIT)
             page = self._get(path, limit=size, offset=offset, **params)
-            for item in page["items"]:
-                if limit is not None and seen >= limit:
-                    return
+            for item in page["items"][: None if limit is None else limit - seen]:
                 seen += 1
                 yield item
             offset += len(page["items"])
@@ -84,7 +85,7 @@ class ApiClient:
                 return
 
     def close(self) -> None:
-        self._http.close()
+        self.http.close()
 
     # -- reads ---------------------------------------------------------------
     def health(self) -> dict:

@@ -22,6 +22,43 @@ def test_an_api_that_does_not_answer_is_an_error_naming_it():
         client.datasets()
 
 
+def test_client_pages_through_the_real_api_and_carries_its_messages(tmp_path):
+    from fastapi.testclient import TestClient
+    from fixtures_learning import synthetic_log
+
+    from backend.app import create_app
+    from dashboard.client import ApiError
+    from store.settings import Settings
+
+    log_file = tmp_path / "synthetic.parquet"  # the learning tests' SYNTHETIC log
+    synthetic_log(n_runs=3, steps=30).write_parquet(log_file)
+    bad = b"run,t,input_vx,kpi_cost,kpi_solve_time\n0,0.0,1.0,2.0,0.01\n0,0.1,fast,2.1,0.01\n"
+    app = create_app(Settings(data_dir=tmp_path, api_token="t0ken"))
+    with TestClient(app, base_url="http://testserver/api/v1") as http:
+        client = ApiClient("http://testserver/api/v1", token="t0ken", http=http)
+        with pytest.raises(ApiError, match="row 2, column 'input_vx'") as refused:
+            client.upload("bad.csv", bad)
+        assert refused.value.status == 422
+        dataset = client.upload(log_file.name, log_file.read_bytes(), {"name": "synthetic"})
+        assert [d["id"] for d in client.datasets()] == [dataset["id"]]
+        run = client.runs(dataset["id"])[1]
+        every = client.instances(dataset["id"], run["id"])
+        assert len(every) == 30 and [i["step"] for i in every] == list(range(30))
+        assert len(client.instances(dataset["id"], run["id"], limit=7)) == 7
+        t = every[9]["t"]
+        since = client.instances(dataset["id"], run["id"], t_after=t, t_before=every[20]["t"])
+        assert [i["step"] for i in since] == list(range(10, 20))  # "what is new since t"
+        assert client.instance_at(dataset["id"], run["id"], 4)["coefs"]
+        assert client.instance_at(dataset["id"], run["id"], 30) is None
+        with pytest.raises(ApiError, match="does not exist") as missing:
+            client.model(999)
+        assert missing.value.status == 404
+        anonymous = ApiClient("http://testserver/api/v1", http=http)
+        with pytest.raises(ApiError, match="bearer token") as unauthorized:
+            anonymous.start_simulation({"scenario": "avp"})
+        assert unauthorized.value.status == 401
+
+
 def test_lookahead_features_follow_the_plan_and_hold_the_rest():
     features = {"input_vx": 2.0, "input_refv_error": 1.0, "input_refv": 3.0}
     plan = {"vx": [2.0, 2.5, 3.0]}
