@@ -10,8 +10,10 @@ Run: OMP_NUM_THREADS=1 python bench/bench_nmpc_avp.py [--scenarios 3] [--duratio
    control period, the closed-loop setting; the first step of a run, which has no
    previous plan, is bootstrapped by IPOPT and left out of the figures) and with a
    cold start (states held at the estimate, controls zero, multipliers zero) at
-   every step. No rescue: what is measured is the solver alone. The configurations
-   are interleaved instance by instance, so machine load hits them alike.
+   every step. No rescue (what is measured is the solver alone), except in the
+   "+rescue" configurations, where IPOPT re-solves the steps the SQP fails, as the
+   AVP simulations do. The configurations are interleaved instance by instance, so
+   machine load hits them alike.
 Per configuration: solve time median / p99 / max (ms), mean SQP and QP iterations,
 and the share of steps with an accepted plan (SOLVED or ITERATION_LIMIT within the
 feasibility tolerance). The control period is 50 ms.
@@ -27,7 +29,8 @@ import numpy as np
 from exampc.nmpc import ACCEPTED, SOLVERS, Nmpc
 from exampc.scenarios import avp
 
-CONFIGS = ("sqp-osqp", "sqp-osqp-rti", "sqp-qpoases", "sqp-daqp", "ipopt")
+CONFIGS = ("sqp-osqp", "sqp-osqp-rti", "sqp-qpoases", "sqp-daqp", "ipopt", "sqp-daqp+rescue")
+RESCUE = "+rescue"  # suffix: failed solves re-solved by IPOPT (the AVP default setting)
 
 
 class Recorder:
@@ -61,11 +64,13 @@ def record(n: int, duration: float, seed: int) -> list[list[tuple[np.ndarray, np
 
 def replay(runs, configs) -> dict[tuple[str, str], dict[str, list]]:
     ocp = avp.avp_ocp()
-    nmpcs = {
-        (c, w): Nmpc(ocp, c, avp.CONTROL_PERIOD, warm_start=w, bootstrap=w == "shift")
-        for c in configs
-        for w in ("shift", "cold")
-    }
+    nmpcs = {}
+    for c in configs:
+        solver, rescue = c.removesuffix(RESCUE), c.endswith(RESCUE)
+        for w in ("shift",) if rescue else ("shift", "cold"):
+            nmpcs[c, w] = Nmpc(
+                ocp, solver, avp.CONTROL_PERIOD, warm_start=w, bootstrap=w == "shift", rescue=rescue
+            )
     out = {k: {"time": [], "sqp": [], "qp": [], "ok": []} for k in nmpcs}
     for instances in runs:
         for nmpc in nmpcs.values():
@@ -88,7 +93,8 @@ def main() -> None:
     ap.add_argument("--scenarios", type=int, default=3)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--solvers", nargs="+", default=list(CONFIGS), choices=sorted(SOLVERS))
+    choices = sorted(SOLVERS) + [s + RESCUE for s in sorted(SOLVERS)]
+    ap.add_argument("--solvers", nargs="+", default=list(CONFIGS), choices=choices)
     args = ap.parse_args()
     tic = time.perf_counter()
     runs = record(args.scenarios, args.duration, args.seed)
@@ -96,12 +102,12 @@ def main() -> None:
     print(f"recorded {n} instances from {args.scenarios} AVP runs of <= {args.duration:g} s "
           f"(seed {args.seed}) in {time.perf_counter() - tic:.0f} s")  # fmt: skip
     results = replay(runs, args.solvers)
-    head = f"{'solver':<14}{'start':<7}{'median ms':>10}{'p99 ms':>9}{'max ms':>9}"
+    head = f"{'solver':<17}{'start':<7}{'median ms':>10}{'p99 ms':>9}{'max ms':>9}"
     print(head + f"{'SQP it':>8}{'QP it':>9}{'accepted':>10}")
     for (config, warm), rec in results.items():
         t = 1000 * np.array(rec["time"])
         print(
-            f"{config:<14}{warm:<7}{np.median(t):>10.1f}{np.percentile(t, 99):>9.1f}{t.max():>9.1f}"
+            f"{config:<17}{warm:<7}{np.median(t):>10.1f}{np.percentile(t, 99):>9.1f}{t.max():>9.1f}"
             f"{np.mean(rec['sqp']):>8.2f}{np.mean(rec['qp']):>9.1f}"
             f"{100 * np.mean(rec['ok']):>9.1f}%"
         )
