@@ -17,8 +17,9 @@ from exampc.learning import Forest, explain, from_log, split_by_run
 from exampc.scenarios import avp
 
 pytestmark = pytest.mark.slow
-# 12 runs of 6 s: smaller campaigns (8 x 5 s) are all start-up transient and flip the ranking
-SCENARIOS, DURATION, SEED = 12, 6.0, 11
+# runs of 10 s reach cruise, turns and the spot; 5 s runs are all start-up transient, where
+# input_refv_error explains everything and the tunings' rankings flip
+SCENARIOS, DURATION, SEED = 8, 10.0, 11
 TUNINGS = ("baseline", "speed")
 
 
@@ -42,9 +43,9 @@ def test_campaign_is_usable_for_learning(avp_logs):
 
 @pytest.mark.xfail(
     strict=False,
-    reason="on AVP campaigns input_curvature (corr 0.89 with input_steer) or, in short runs, "
-    "input_refv_error explains coef_delta_0_0 first: the 1.33 s section mean of the steering "
-    "follows the path ahead; input_steer pins only the plan's start delta(0)",
+    reason="holds on some AVP campaigns and splits, not all: input_curvature (correlated with "
+    "input_steer), input_yawrate or, in short runs, input_refv_error can rank first, as the "
+    "1.33 s section mean of the steering follows the path ahead; input_steer pins only delta(0)",
 )
 def test_steering_offset_is_explained_first_by_the_measured_steering(avp_logs):
     data = from_log(avp_logs["baseline"])
