@@ -1,0 +1,216 @@
+"""The racing NMPC and its closed loop: parameters, bounds, one solve, full laps, the CLI."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pyarrow.parquet as pq
+import pytest
+from click.testing import CliRunner
+
+from exampc.cli import main
+from exampc.hull import dense_violation
+from exampc.logformat import METADATA_KEY
+from exampc.scenarios import racing
+from exampc.spline import fit
+from exampc.tracks import LONG_STRAIGHT, builtin_track, from_points, load_track
+from exampc.vehicle import RACE_CAR, PlantState
+
+RADIUS = 150.0
+
+
+@pytest.fixture(scope="module")
+def ring():
+    """A circular track of radius RADIUS m, 7 m to the left and 5 m to the right."""
+    a = np.linspace(0.0, 2 * np.pi, 120, endpoint=False)
+    n = len(a)
+    return from_points("ring", RADIUS * np.cos(a), RADIUS * np.sin(a), np.full(n, 5.0),
+                       np.full(n, 7.0), smoothing=0.0)  # fmt: skip
+
+
+def constant_speed_plan(v: float) -> np.ndarray:
+    """Coefficients of the progress s(t) = v t (m) over the racing horizon."""
+    t = np.linspace(0.0, racing.LAYOUT.horizon, 50)
+    return fit(racing.LAYOUT, t, v * t).coefs
+
+
+def constant(value: float) -> np.ndarray:
+    t = np.linspace(0.0, racing.LAYOUT.horizon, 50)
+    return fit(racing.LAYOUT, t, np.full_like(t, value)).coefs
+
+
+def test_curvature_parameters_on_a_ring(ring):
+    params = racing.curvature_parameters(ring, 30.0, constant_speed_plan(40.0))
+    n = len(racing.COLLOCATION_TIMES)
+    assert params.shape == (3 * n,) == (len(racing.racing_ocp().parameters) - racing.N_PATH,)
+    np.testing.assert_allclose(params[:n], 40.0 * racing.COLLOCATION_TIMES, atol=1e-6)
+    np.testing.assert_allclose(params[n : 2 * n], 1.0 / RADIUS, rtol=1e-3)
+    np.testing.assert_allclose(params[2 * n :], 0.0, atol=1e-6)
+
+
+def test_curvature_is_averaged_over_each_collocation_stretch():
+    track = builtin_track(0)
+    corner = np.flatnonzero(np.abs(track.centerline.curvature(np.arange(track.length))) > 0.01)[0]
+    # The car 200 m before the corner at 80 m/s: the stretches are 30-60 m long.
+    params = racing.curvature_parameters(track, corner - 200.0, constant_speed_plan(80.0))
+    n = len(racing.COLLOCATION_TIMES)
+    along = np.linspace(corner - 200.0, corner - 200.0 + 80.0 * racing.LAYOUT.horizon, 5000)
+    mean = np.trapezoid(track.centerline.curvature(along), along) / (along[-1] - along[0])
+    horizon_mean = np.sum(params[n : 2 * n] * np.diff(racing.CELL_TIMES)) / racing.LAYOUT.horizon
+    assert horizon_mean == pytest.approx(mean, rel=0.02)
+
+
+def test_width_and_yaw_rate_bounds(ring):
+    keep = 0.5 * RACE_CAR.width + racing.RacingTuning().margin
+    lower, upper = racing.width_bounds(ring, 0.0, constant_speed_plan(50.0), keep)
+    assert lower.shape == upper.shape == (3, 2)
+    np.testing.assert_allclose(upper, 7.0 - keep, atol=1e-9)
+    np.testing.assert_allclose(lower, -(5.0 - keep), atol=1e-9)
+    tuning = racing.RacingTuning()
+    vx = 50.0
+    low, high = racing.yaw_rate_bounds(RACE_CAR, tuning, constant(vx))
+    expected = tuning.grip * RACE_CAR.mu * (9.81 + RACE_CAR.downforce * vx**2 / RACE_CAR.mass) / vx
+    np.testing.assert_allclose(high, expected, rtol=1e-3)
+    np.testing.assert_allclose(low, -high)
+
+
+def test_throttle_bounds_keep_braking_within_friction():
+    tuning = racing.RacingTuning()
+    for vx in (20.0, 45.0, 85.0):
+        low, high = racing.throttle_bounds(RACE_CAR, tuning, constant(vx))
+        assert low.shape == high.shape == (3, 2)
+        # At the lower bound the more loaded share of the brake force meets grip * mu * Fz.
+        aero = RACE_CAR.downforce * vx**2
+        front = RACE_CAR.mass * 9.81 * RACE_CAR.lr / RACE_CAR.wheelbase + 0.4 * aero
+        rear = RACE_CAR.mass * 9.81 * RACE_CAR.lf / RACE_CAR.wheelbase + 0.6 * aero
+        share = np.array([RACE_CAR.brake_front, 1.0 - RACE_CAR.brake_front])
+        usage = -low[0, 0] * RACE_CAR.brake_force * share / (RACE_CAR.mu * np.array([front, rear]))
+        assert usage.max() == pytest.approx(tuning.grip, rel=1e-3)
+        assert 0.0 < high.min() <= 1.0
+    # Downforce: more braking is allowed at speed.
+    assert racing.throttle_bounds(RACE_CAR, tuning, constant(85.0))[0].max() < -0.6
+
+
+def test_speed_reference():
+    v = racing.speed_reference(RACE_CAR, np.array([0.0, 1e-4, 0.01, 0.05]))
+    assert v[0] == v[1] == pytest.approx(RACE_CAR.max_speed)
+    assert RACE_CAR.max_speed > v[2] > v[3] > 15.0
+    # Steady cornering at the reference uses exactly the model's grip.
+    kappa, speed = 0.05, v[3]
+    lateral = speed**2 * kappa
+    assert lateral == pytest.approx(
+        RACE_CAR.mu * (9.81 + RACE_CAR.downforce * speed**2 / RACE_CAR.mass), rel=1e-6
+    )
+
+
+def test_one_solve_respects_bounds_in_continuous_time(ring):
+    nmpc = racing.racing_nmpc(ring)
+    task = racing.RacingTask(ring, nmpc, RACE_CAR, racing.RacingTuning(), laps=1.0)
+    x, y = ring.centerline.position(0.0)
+    state = PlantState(float(x), float(y), float(ring.centerline.heading(0.0)), 40.0)
+    obs = task.observe(0.0, state, np.zeros(2))
+    plan = nmpc.solve(obs.x0, obs.params, bounds=obs.bounds)
+    assert plan.status in (0, 1) and not plan.fallback
+    names = nmpc.variables
+    bounds = {**nmpc.ocp.bounds, **{k: (lo.min(), hi.max()) for k, (lo, hi) in obs.bounds.items()}}
+    lower = np.array([bounds.get(n, (-np.inf, np.inf))[0] for n in names])
+    upper = np.array([bounds.get(n, (-np.inf, np.inf))[1] for n in names])
+    violation = dense_violation(racing.LAYOUT, plan.coefs, lower, upper, atol=1e-4)
+    assert violation.count == 0, dict(zip(names, violation.magnitude, strict=True))
+    # On a left-hand ring at 40 m/s the plan turns left and makes progress.
+    s_end = nmpc.trajectory(plan, "s", [racing.LAYOUT.horizon])[0]
+    assert s_end > 30.0 * racing.LAYOUT.horizon
+    assert np.mean(nmpc.trajectory(plan, "r", np.linspace(0, 7, 50))) > 0.1
+
+
+def stadium_csv(path, straight: float = 150.0, radius: float = 50.0, spacing: float = 5.0):
+    """A stadium circuit written in the public track-file layout (5 m right, 6 m left)."""
+    perimeter = 2 * straight + 2 * np.pi * radius
+    rows = []
+    for s in np.arange(0.0, perimeter, spacing):
+        if s < straight:
+            x, y = s, -radius
+        elif s < straight + np.pi * radius:
+            a = (s - straight) / radius - np.pi / 2
+            x, y = straight + radius * np.cos(a), radius * np.sin(a)
+        elif s < 2 * straight + np.pi * radius:
+            x, y = straight - (s - straight - np.pi * radius), radius
+        else:
+            a = (s - 2 * straight - np.pi * radius) / radius + np.pi / 2
+            x, y = radius * np.cos(a), radius * np.sin(a)
+        rows.append(f"{x:.3f},{y:.3f},5.0,6.0")
+    path.write_text("# x_m,y_m,w_tr_right_m,w_tr_left_m\n" + "\n".join(rows) + "\n")
+    return path
+
+
+def offsets(track, log, refine: int = 5):
+    """Lateral offset (m) and arc length of the plant, densely between logged steps."""
+    x, y = log.extra["plant_x"], log.extra["plant_y"]
+    fine = np.linspace(0, len(x) - 1, refine * (len(x) - 1) + 1)
+    xs, ys = np.interp(fine, np.arange(len(x)), x), np.interp(fine, np.arange(len(y)), y)
+    s, w, _ = track.centerline.to_frenet(xs, ys)
+    return s, w
+
+
+def assert_stays_on_track(track, log):
+    s, w = offsets(track, log)
+    half = 0.5 * RACE_CAR.width
+    # The whole car: its center at least half its width inside each edge.
+    assert np.all(w <= track.left(s) - half), float(np.max(w - track.left(s) + half))
+    assert np.all(w >= -track.right(s) + half), float(np.max(-track.right(s) + half - w))
+
+
+# A full lap does not complete yet (see the racing section of the README): the
+# closed loops below are bounded to the part of a lap the NMPC drives reliably.
+START_OF_LAP = 0.28  # of the built-in track: the long straight and the corners after it
+
+
+@pytest.mark.slow
+def test_start_of_a_lap_of_the_builtin_track():
+    track = builtin_track(0)
+    log = racing.simulate(track, laps=START_OF_LAP, seed=0)
+    assert log.meta["end_reasons"]["0"] == "laps completed"
+    assert log.extra["progress"][-1] >= START_OF_LAP * track.length
+    assert_stays_on_track(track, log)
+    straight = log.extra["progress"] < LONG_STRAIGHT
+    assert log.extra["plant_vx"][straight].max() * 3.6 > 300.0
+
+
+@pytest.mark.slow
+def test_public_format_track_file_in_closed_loop(tmp_path):
+    track = load_track(stadium_csv(tmp_path / "stadium.csv", straight=200.0, radius=120.0))
+    log = racing.simulate(track, laps=0.4, seed=1, start_speed=30.0)
+    assert log.meta["end_reasons"]["1"] == "laps completed"
+    assert_stays_on_track(track, log)
+
+
+def test_cli_writes_the_upload_format(tmp_path):
+    out = tmp_path / "race.parquet"
+    result = CliRunner().invoke(
+        main, ["simulate", "racing", "--track", "builtin", "--laps", "0.02", "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    frame = pd.read_parquet(out)
+    assert set(racing.FEATURES) <= set(frame.columns)
+    assert {"plant_x", "plant_y", "plant_psi", "kpi_cost", "kpi_solve_time"} <= set(frame.columns)
+    assert "coef_w_2_4" in frame.columns
+    meta = json.loads(pq.read_schema(out).metadata[METADATA_KEY.encode()])
+    assert meta["kind"] == "racing"
+    assert meta["layout"] == {"horizon": 7.0, "sections": 3, "order": 4, "regions": 2}
+    assert len(meta["track"]["x"]) == len(meta["track"]["left_y"]) > 100
+    assert meta["end_reasons"]["0"] == "laps completed"
+    # On the long straight the speed reference is the top speed, so refv_error = vx - v_max.
+    np.testing.assert_allclose(
+        frame["input_refv_error"], frame["input_vx"] - RACE_CAR.max_speed, atol=1e-6
+    )
+
+
+def test_cli_reports_a_bad_track_file(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("# x_m,y_m,w_tr_right_m,w_tr_left_m\n" + "0,0,5,5\n" * 3 + "1,abc,5,5\n")
+    result = CliRunner().invoke(
+        main, ["simulate", "racing", "--track", str(bad), "--out", str(tmp_path / "o.parquet")]
+    )
+    assert result.exit_code == 1
+    assert "row 5, column y_m: 'abc' is not a finite number" in result.output
+    assert "Traceback" not in result.output
