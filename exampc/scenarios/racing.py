@@ -288,17 +288,12 @@ def width_bounds(
     guessed plan s_plan (relative progress coefficients, m) covers in it and in
     the region before (their shared hull point), padded by PAD_S m each way.
     """
-    span = region_times(LAYOUT)  # (sections, regions, 2), s
-    t = span[..., :1] + (span[..., 1:] - span[..., :1]) * np.linspace(0.0, 1.0, 5)
-    along = decode(LAYOUT, s_plan, t.ravel()).reshape(t.shape)
-    lo, hi = along.min(axis=-1).ravel(), along.max(axis=-1).ravel()
+    lo, hi = (a.ravel() for a in _region_extremes(s_plan))
     lo = np.minimum(lo, np.concatenate([[lo[0]], lo[:-1]])) - PAD_S
-    hi = hi + PAD_S
-    left, right = track.min_widths(s + lo, s + hi)
-    upper = np.maximum(left - keep, 0.0)
-    lower = np.minimum(-(right - keep), 0.0)
-    shape = span.shape[:2]
-    return lower.reshape(shape), upper.reshape(shape)
+    left, right = track.min_widths(s + lo, s + hi + PAD_S)
+    shape = (LAYOUT.n_sections, LAYOUT.n_regions)
+    upper = np.maximum(left - keep, 0.0).reshape(shape)
+    return np.minimum(keep - right, 0.0).reshape(shape), upper
 
 
 def speed_reference(car: VehicleParams, kappa) -> np.ndarray:
