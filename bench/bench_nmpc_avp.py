@@ -15,8 +15,8 @@ Run: OMP_NUM_THREADS=1 python bench/bench_nmpc_avp.py [--scenarios 3] [--duratio
    AVP simulations do. The configurations are interleaved instance by instance, so
    machine load hits them alike.
 Per configuration: solve time median / p99 / max (ms), mean SQP and QP iterations,
-and the share of steps with an accepted plan (SOLVED or ITERATION_LIMIT within the
-feasibility tolerance). The control period is 50 ms.
+the share of steps with an accepted plan (SOLVED or ITERATION_LIMIT within the
+feasibility tolerance) and of steps rescued by IPOPT. The control period is 50 ms.
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def replay(runs, configs) -> dict[tuple[str, str], dict[str, list]]:
             nmpcs[c, w] = Nmpc(
                 ocp, solver, avp.CONTROL_PERIOD, warm_start=w, bootstrap=w == "shift", rescue=rescue
             )
-    out = {k: {"time": [], "sqp": [], "qp": [], "ok": []} for k in nmpcs}
+    out = {k: {"time": [], "sqp": [], "qp": [], "ok": [], "rescued": []} for k in nmpcs}
     for instances in runs:
         for nmpc in nmpcs.values():
             nmpc.reset()
@@ -85,6 +85,7 @@ def replay(runs, configs) -> dict[tuple[str, str], dict[str, list]]:
                 rec["sqp"].append(plan.sqp_iter)
                 rec["qp"].append(plan.qp_iter)
                 rec["ok"].append(plan.status in ACCEPTED)
+                rec["rescued"].append(plan.rescued)
     return out
 
 
@@ -103,13 +104,13 @@ def main() -> None:
           f"(seed {args.seed}) in {time.perf_counter() - tic:.0f} s")  # fmt: skip
     results = replay(runs, args.solvers)
     head = f"{'solver':<17}{'start':<7}{'median ms':>10}{'p99 ms':>9}{'max ms':>9}"
-    print(head + f"{'SQP it':>8}{'QP it':>9}{'accepted':>10}")
+    print(head + f"{'SQP it':>8}{'QP it':>9}{'accepted':>10}{'rescued':>9}")
     for (config, warm), rec in results.items():
         t = 1000 * np.array(rec["time"])
         print(
             f"{config:<17}{warm:<7}{np.median(t):>10.1f}{np.percentile(t, 99):>9.1f}{t.max():>9.1f}"
             f"{np.mean(rec['sqp']):>8.2f}{np.mean(rec['qp']):>9.1f}"
-            f"{100 * np.mean(rec['ok']):>9.1f}%"
+            f"{100 * np.mean(rec['ok']):>9.1f}%{100 * np.mean(rec['rescued']):>8.1f}%"
         )
     print(f"control period {1000 * avp.CONTROL_PERIOD:g} ms; IPOPT's QP it = its iterations")
 
