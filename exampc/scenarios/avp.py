@@ -50,6 +50,8 @@ PEDESTRIAN_RADIUS = 0.4  # m
 PEDESTRIAN_CLEARANCE = 15.0  # m, least distance along the path from a static obstacle
 WINDOW = (-15.0, 40.0)  # m, obstacles this far behind / ahead are handed to the NMPC
 PARKED_SPEED, PARKED_DISTANCE, PARKED_TIME = 0.05, 0.5, 1.0  # m/s, m, s
+# SQP with DAQP, failed steps rescued by IPOPT: in bench/bench_nmpc_avp.py the fastest
+# configuration that gives an accepted plan on as many steps as IPOPT alone.
 DEFAULT_SOLVER = "sqp-daqp"
 
 
