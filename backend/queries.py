@@ -67,7 +67,14 @@ def instance_values(dataset: Dataset, instance: Instance, with_coefs: bool) -> d
         "t": instance.t,
         "features": dict(zip(dataset.feature_names, features.tolist(), strict=True)),
         "kpis": dict(zip(dataset.kpi_names, kpis.tolist(), strict=True)),
+        "extra": {},
     }
+    if instance.extra is not None:
+        extra = np.frombuffer(instance.extra, dtype="<f8")
+        out["extra"] = {
+            name: (float(v) if np.isfinite(v) else None)
+            for name, v in zip(dataset.extra_names, extra, strict=True)
+        }
     if with_coefs and instance.coefs is not None:
         n_var = len(dataset.variables)
         coefs = np.frombuffer(instance.coefs, dtype="<f8").reshape(n_var, -1)

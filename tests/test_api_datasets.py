@@ -69,6 +69,9 @@ def test_runs_and_instances_page_and_filter_by_time(client, log_file):
     item = new["items"][0]
     assert item["features"] == dict(zip(log.feature_names, log.features[rows][10], strict=True))
     assert item["coefs"] is None
+    # the plant's pose at that step, for drawing the vehicle on its path
+    assert item["extra"]["plant_x"] == log.extra["plant_x"][rows][10]
+    assert set(item["extra"]) == set(log.extra)
     with_coefs = client.get(url, params={"limit": 1, "coefs": True}).json()["items"][0]
     assert with_coefs["coefs"]["vx"] == log.coefs[rows][0, log.variables.index("vx")].tolist()
     assert client.get(f"/api/v1/instances/{item['id']}").json()["kpis"] == item["kpis"]

@@ -48,7 +48,9 @@ class RunOut(BaseModel):
 class InstanceOut(BaseModel):
     """One control step: time t (s), features, KPIs; the OL plan when asked for.
 
-    coefs: variable -> sections x (order + 1) Legendre coefficients.
+    coefs: variable -> sections x (order + 1) Legendre coefficients. extra: the
+    log's further columns at this step (plant_x, plant_y in m, plant_psi in rad, ...;
+    null where the log held no finite value).
     """
 
     id: int
@@ -58,4 +60,5 @@ class InstanceOut(BaseModel):
     t: float
     features: dict[str, float]
     kpis: dict[str, float]
+    extra: dict[str, float | None] = {}
     coefs: dict[str, list[list[float]]] | None = None
