@@ -6,10 +6,7 @@ from pathlib import Path
 
 import click
 
-from exampc.ingest import LogError, read_log
-from exampc.learning.dataset import DatasetError
-from exampc.learning.serialize import dump_model
-from exampc.learning.train import ALGOS, TARGETS, TrainingError, train
+from exampc.learning import ALGOS, TARGETS
 
 
 def _echo_metrics(title: str, metrics: dict) -> None:
@@ -39,6 +36,12 @@ def _echo_metrics(title: str, metrics: dict) -> None:
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), help="Write the model.")
 def train_command(dataset, target, algo, kpis, seed, epochs, trees, out) -> None:
     """Train on DATASET (a log file: Parquet, CSV or JSON lines) split 64/16/20 by run."""
+    # Here, not at the top: torch and shap take seconds to import, every other command skips them.
+    from exampc.ingest import LogError, read_log
+    from exampc.learning.dataset import DatasetError
+    from exampc.learning.serialize import dump_model
+    from exampc.learning.train import TrainingError, train
+
     try:
         log = read_log(dataset)
     except LogError as exc:

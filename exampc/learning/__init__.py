@@ -6,24 +6,56 @@ scikit-learn contract: `Forest` (approximate NMPC and KPI monitor),
 (KPI formulas). `train` runs one training end to end.
 """
 
-from exampc.learning.dataset import Dataset, DatasetError, Normalizer, Split, from_log, split_by_run
-from exampc.learning.explain import Explanation, explain, tree_explainer
-from exampc.learning.forest import Forest
-from exampc.learning.metrics import KpiMetrics, TrajectoryMetrics, kpi_metrics, trajectory_metrics
-from exampc.learning.monitor import (
-    DomainCheck,
-    DomainIndicator,
-    lookahead_error,
-    lookahead_features,
-    lookahead_forecast,
-)
-from exampc.learning.net import SequenceNet
-from exampc.learning.region import OperatingRegion, operating_region
-from exampc.learning.serialize import dump_model, load_model, model_metadata, read_metadata
-from exampc.learning.symbolic import Formula, SymbolicRegressor, julia_available
-from exampc.learning.train import TrainResult, train
+# Submodules load on first use: `import exampc.learning.monitor` must not pull in torch and shap.
+_SOURCES = {
+    "Dataset": "dataset",
+    "DatasetError": "dataset",
+    "DomainCheck": "monitor",
+    "DomainIndicator": "monitor",
+    "Explanation": "explain",
+    "Forest": "forest",
+    "Formula": "symbolic",
+    "KpiMetrics": "metrics",
+    "Normalizer": "dataset",
+    "OperatingRegion": "region",
+    "SequenceNet": "net",
+    "Split": "dataset",
+    "SymbolicRegressor": "symbolic",
+    "TrainResult": "train",
+    "TrajectoryMetrics": "metrics",
+    "dump_model": "serialize",
+    "explain": "explain",
+    "from_log": "dataset",
+    "julia_available": "symbolic",
+    "kpi_metrics": "metrics",
+    "load_model": "serialize",
+    "lookahead_error": "monitor",
+    "lookahead_features": "monitor",
+    "lookahead_forecast": "monitor",
+    "model_metadata": "serialize",
+    "operating_region": "region",
+    "read_metadata": "serialize",
+    "split_by_run": "dataset",
+    "train": "train",
+    "trajectory_metrics": "metrics",
+    "tree_explainer": "explain",
+}
+
+ALGOS = ("forest", "net-mse", "net-resafe", "symbolic")
+TARGETS = ("trajectory", "kpi")
+
+
+def __getattr__(name: str):
+    if name not in _SOURCES:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from importlib import import_module
+
+    return getattr(import_module(f"{__name__}.{_SOURCES[name]}"), name)
+
 
 __all__ = [
+    "ALGOS",
+    "TARGETS",
     "Dataset",
     "DatasetError",
     "DomainCheck",

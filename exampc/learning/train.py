@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from exampc.learning import ALGOS, TARGETS
 from exampc.learning.dataset import Dataset, Normalizer, Split, from_log, split_by_run
 from exampc.learning.forest import Forest
 from exampc.learning.metrics import kpi_metrics, trajectory_metrics
@@ -19,9 +20,6 @@ from exampc.learning.net import SequenceNet
 from exampc.learning.serialize import model_metadata
 from exampc.learning.symbolic import SymbolicRegressor
 from exampc.logformat import ClosedLoopLog
-
-ALGOS = ("forest", "net-mse", "net-resafe", "symbolic")
-TARGETS = ("trajectory", "kpi")
 
 
 class TrainingError(ValueError):
