@@ -1,6 +1,6 @@
 """Learning benchmark: training cost and model size vs dataset size, latency, RESAFE, warm start.
 
-Run: OMP_NUM_THREADS=1 python bench/bench_learning.py [--sizes 1000 10000 100000]
+Run: OMP_NUM_THREADS=1 python bench/bench_learning.py [--sizes 1000 10000 100000 | --sizes]
      [--scenarios 12] [--duration 15] [--epochs 100] [--log campaign.parquet]
 
 1. Scaling (SYNTHETIC instances with the AVP output size: 10 features -> 10
@@ -116,17 +116,20 @@ def warm_start(model, duration: float) -> None:
     from exampc.vehicle import AVP_PROTOTYPE
     from exampc.vehicle.plant import Plant
 
-    scenario = avp.sample_scenarios(1, seed=999)[0]  # not in the campaign (seed 0)
-    nmpc = Nmpc(avp.avp_ocp(), solver=avp.DEFAULT_SOLVER, control_period=avp.CONTROL_PERIOD)
-    loop = ClosedLoop(Plant(AVP_PROTOTYPE, seed=scenario.seed), nmpc)
+    scenario = avp.sample_scenarios(3, seed=12)[2]  # not in a campaign of seed 0 or 11
+    ocp, solver, period = avp.avp_ocp(), avp.DEFAULT_SOLVER, avp.CONTROL_PERIOD
+    # the steps come from the production loop (IPOPT bootstrap and rescue); the
+    # comparison measures the SQP alone from each start
+    production = Nmpc(ocp, solver, period, bootstrap=True, rescue=True)
+    loop = ClosedLoop(Plant(AVP_PROTOTYPE, seed=scenario.seed), production)
     flags = tuple(f for f in avp.FEATURES if f.endswith("_on"))
     task = avp.AvpTask(scenario, avp.TUNINGS["baseline"])
     cases = recorded_cases(loop, task, avp.start_state(scenario), duration, flags)
-    summary = summarize(compare_warm_starts(nmpc, model, cases))
-    print(f"\n2d. warm start on a held-out scenario ({len(cases)} steps), medians")
-    rows = [[label, start, r["cases"], r["sqp_iter"], r["solve_time"] * 1e3]
+    summary = summarize(compare_warm_starts(Nmpc(ocp, solver, period), model, cases))
+    print(f"\n2d. SQP warm start on a held-out scenario ({len(cases)} steps), medians")
+    rows = [[label, start, r["cases"], r["converged"], r["sqp_iter"], r["solve_time"] * 1e3]
             for (label, start), r in summary.items()]  # fmt: skip
-    table(["step", "start", "cases", "SQP iter", "solve ms"], rows, width=19)
+    table(["step", "start", "cases", "converged", "SQP iter", "solve ms"], rows, width=18)
 
 
 # AVP feature -> (planned variable, gain): input_refv_error = vx - v_target with the target
@@ -166,7 +169,7 @@ def lookahead(log, split, approximator, plan_test) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[1000, 10_000, 100_000])
+    parser.add_argument("--sizes", type=int, nargs="*", default=[1000, 10_000, 100_000])
     parser.add_argument("--features", type=int, default=10)
     parser.add_argument("--variables", type=int, default=10)
     parser.add_argument("--scaling-epochs", type=int, default=3)
@@ -178,7 +181,8 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=7)
     args = parser.parse_args()
 
-    scaling(args.sizes, args.features, args.variables, args.scaling_epochs)
+    if args.sizes:
+        scaling(args.sizes, args.features, args.variables, args.scaling_epochs)
     log = campaign(args)
     data = from_log(log)
     split = split_by_run(data, seed=0)

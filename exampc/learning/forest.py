@@ -59,8 +59,13 @@ class Forest(RegressorMixin, BaseEstimator):
 
     def predict_normalized(self, X) -> np.ndarray:
         """Outputs in the normalized [-1, 1] space of the training data, (n, O)."""
-        out = self.forest_.predict(self.x_norm_.transform(X))
-        return out.reshape(len(out), -1)
+        # the trees one by one: RandomForestRegressor.predict spends ~1 ms per call in
+        # validation and joblib, which dominates the latency of a single instance
+        Z = np.ascontiguousarray(self.x_norm_.transform(X), dtype=np.float32).reshape(
+            -1, self.n_features_in_
+        )
+        out = sum(tree.tree_.predict(Z) for tree in self.forest_.estimators_)
+        return out.reshape(len(Z), -1) / len(self.forest_.estimators_)
 
     def predict(self, X) -> np.ndarray:
         out = self.y_norm_.inverse_transform(self.predict_normalized(X))

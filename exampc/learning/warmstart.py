@@ -113,12 +113,14 @@ def compare_warm_starts(nmpc, approximator, cases: list[WarmStartCase]) -> list[
 
 
 def summarize(rows: list[WarmStartRow]) -> dict[tuple[str, str], dict[str, float]]:
-    """Median SQP iterations and solve time (s) per (label, start), with the case count."""
+    """Per (label, start): case count, share converged (SOLVED), median SQP iterations and
+    solve time (s)."""
     out = {}
     for key in sorted({(r.label, r.start) for r in rows}):
         sel = [r for r in rows if (r.label, r.start) == key]
         out[key] = {
             "cases": len(sel),
+            "converged": float(np.mean([r.status == 0 for r in sel])),
             "sqp_iter": float(np.median([r.sqp_iter for r in sel])),
             "solve_time": float(np.median([r.solve_time for r in sel])),
         }
