@@ -200,3 +200,14 @@ def test_warm_start_cases_are_labelled_first_disturbed_or_steady():
     assert [c.label for c in cases] == ["first step", "steady", "after disturbance", "steady"]
     assert cases[0].previous is None
     assert all(np.array_equal(c.previous, coefs[k]) for k, c in enumerate(cases[1:]))
+
+
+def test_trajectory_dataset_drops_failed_solves_and_kpi_dataset_keeps_them(log):
+    status = np.zeros(len(log), dtype=int)
+    status[::10] = 3  # FAILED: the logged plan is the previous one shifted
+    failed = replace(log, kpis={**log.kpis, "status": status})
+    assert len(from_log(failed)) == len(log) - len(status[::10])
+    assert len(from_log(failed, solved_only=False)) == len(log)
+    assert len(from_log(failed, target="kpi")) == len(log)
+    with pytest.raises(DatasetError, match="no instance"):
+        from_log(replace(log, kpis={**log.kpis, "status": np.full(len(log), 3)}))

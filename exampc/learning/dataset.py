@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from exampc.logformat import ClosedLoopLog
+from exampc.logformat import ClosedLoopLog, SolveStatus
 from exampc.spline import SplineLayout, coef_names
 
 
@@ -73,12 +73,16 @@ class Dataset:
         return lo.astype(float), hi.astype(float)
 
 
-def from_log(log: ClosedLoopLog, target: str = "trajectory", kpis=None) -> Dataset:
+def from_log(
+    log: ClosedLoopLog, target: str = "trajectory", kpis=None, solved_only: bool = True
+) -> Dataset:
     """Dataset of a log: target "trajectory" (all OL coefficients) or "kpi".
 
     kpis: names (without kpi_) of the KPI outputs; default cost, solve_time and
-    sqp_iter where the log has them. Rows whose solve did not succeed are kept:
-    the monitor must learn the slow and failed solves too.
+    sqp_iter where the log has them. solved_only: for trajectory targets, keep
+    only instances whose kpi_status is SOLVED or ITERATION_LIMIT (after a failed
+    solve the logged plan is the previous one shifted, not a solution to imitate).
+    KPI targets keep every row: the monitor must learn the slow and failed solves too.
     """
     if target == "trajectory":
         if log.coefs is None:
@@ -97,7 +101,7 @@ def from_log(log: ClosedLoopLog, target: str = "trajectory", kpis=None) -> Datas
         raise DatasetError(f"target must be 'trajectory' or 'kpi', got {target!r}")
     if not np.all(np.isfinite(log.features)):
         raise DatasetError("features hold NaN or inf values; clean the log first")
-    return Dataset(
+    data = Dataset(
         X=np.asarray(log.features, dtype=float),
         Y=np.asarray(Y, dtype=float),
         run=np.asarray(log.run),
@@ -109,6 +113,12 @@ def from_log(log: ClosedLoopLog, target: str = "trajectory", kpis=None) -> Datas
         variables=tuple(log.variables),
         bounds=dict(log.bounds),
     )
+    if target == "trajectory" and solved_only and "status" in log.kpis:
+        solved = np.isin(log.kpis["status"], (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT))
+        if not solved.any():
+            raise DatasetError("no instance of the log was solved (kpi_status); nothing to imitate")
+        data = data.subset(solved)
+    return data
 
 
 @dataclass(frozen=True)
