@@ -26,13 +26,13 @@ from exampc.learning import (
     Normalizer,
     SequenceNet,
     dump_model,
-    explain,
     from_log,
     lookahead_error,
     lookahead_forecast,
     split_by_run,
     trajectory_metrics,
 )
+from exampc.learning.explain import explain
 from exampc.learning.warmstart import compare_warm_starts, recorded_cases, summarize
 from exampc.spline import SplineLayout, decode
 

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from exampc.ingest import read_log
-from exampc.learning import Forest, explain, from_log, split_by_run
+from exampc.learning import Forest, from_log, split_by_run
+from exampc.learning.explain import explain
 from exampc.scenarios import avp
 
 pytestmark = pytest.mark.slow

@@ -3,7 +3,9 @@
 Pure arrays in, arrays out; no database, web or jobs here. Estimators keep the
 scikit-learn contract: `Forest` (approximate NMPC and KPI monitor),
 `SequenceNet` (approximate NMPC, loss "mse" or "resafe"), `SymbolicRegressor`
-(KPI formulas). `train` runs one training end to end.
+(KPI formulas). `exampc.learning.train.train` runs one training end to end;
+`exampc.learning.explain.explain` gives SHAP values. Those two are not
+re-exported here: a submodule of the same name, once imported, would shadow them.
 """
 
 # Submodules load on first use: `import exampc.learning.monitor` must not pull in torch and shap.
@@ -24,7 +26,6 @@ _SOURCES = {
     "TrainResult": "train",
     "TrajectoryMetrics": "metrics",
     "dump_model": "serialize",
-    "explain": "explain",
     "from_log": "dataset",
     "julia_available": "symbolic",
     "kpi_metrics": "metrics",
@@ -36,7 +37,6 @@ _SOURCES = {
     "operating_region": "region",
     "read_metadata": "serialize",
     "split_by_run": "dataset",
-    "train": "train",
     "trajectory_metrics": "metrics",
     "tree_explainer": "explain",
 }
@@ -72,7 +72,6 @@ __all__ = [
     "TrainResult",
     "TrajectoryMetrics",
     "dump_model",
-    "explain",
     "from_log",
     "julia_available",
     "kpi_metrics",
@@ -84,7 +83,6 @@ __all__ = [
     "operating_region",
     "read_metadata",
     "split_by_run",
-    "train",
     "trajectory_metrics",
     "tree_explainer",
 ]
