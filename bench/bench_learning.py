@@ -178,6 +178,8 @@ def main() -> None:
     parser.add_argument("--log", help="reuse a campaign log file instead of simulating one")
     parser.add_argument("--epochs", type=int, default=100)
     parser.add_argument("--warm-duration", type=float, default=6.0)
+    warm_models = ("forest", "net-mse", "net-resafe")
+    parser.add_argument("--warm-model", choices=warm_models, default="forest")
     parser.add_argument("--repeat", type=int, default=7)
     args = parser.parse_args()
 
@@ -210,7 +212,7 @@ def main() -> None:
     table(["model", "coef MSE", "violating", "max excess", "mean excess"], rows)
 
     lookahead(log, split, forest, te)
-    warm_start(models["net-resafe"], args.warm_duration)
+    warm_start(models[args.warm_model], args.warm_duration)
 
 
 if __name__ == "__main__":
