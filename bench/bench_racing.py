@@ -36,7 +36,7 @@ def main() -> None:
     print(f"track {track.name}, {track.length:.0f} m; solver {args.solver}; budget {period:g} ms")
     for start in args.starts.split(","):
         tic = time.perf_counter()
-        log = racing.simulate(
+        log = racing.race(
             track, laps=args.laps, seed=args.seed, solver=args.solver, warm_start=start
         )
         wall = time.perf_counter() - tic

@@ -168,7 +168,7 @@ START_OF_LAP = 0.28  # of the built-in track: the long straight and the corners 
 @pytest.mark.slow
 def test_start_of_a_lap_of_the_builtin_track():
     track = builtin_track(0)
-    log = racing.simulate(track, laps=START_OF_LAP, seed=0)
+    log = racing.race(track, laps=START_OF_LAP, seed=0)
     assert log.meta["end_reasons"]["0"] == "laps completed"
     assert log.extra["progress"][-1] >= START_OF_LAP * track.length
     assert_stays_on_track(track, log)
@@ -179,7 +179,7 @@ def test_start_of_a_lap_of_the_builtin_track():
 @pytest.mark.slow
 def test_public_format_track_file_in_closed_loop(tmp_path):
     track = load_track(stadium_csv(tmp_path / "stadium.csv", straight=200.0, radius=120.0))
-    log = racing.simulate(track, laps=0.4, seed=1, start_speed=30.0)
+    log = racing.race(track, laps=0.4, seed=1, start_speed=30.0)
     assert log.meta["end_reasons"]["1"] == "laps completed"
     assert_stays_on_track(track, log)
 
@@ -214,3 +214,14 @@ def test_cli_reports_a_bad_track_file(tmp_path):
     assert result.exit_code == 1
     assert "row 5, column y_m: 'abc' is not a finite number" in result.output
     assert "Traceback" not in result.output
+
+
+def test_campaign_scenarios_race_the_builtin_track_as_pure_tasks():
+    scenarios = racing.sample_scenarios(2, seed=5)
+    assert [s.id for s in scenarios] == [0, 1] and {s.track_seed for s in scenarios} == {5}
+    assert racing.RacingScenario.from_dict(scenarios[1].to_dict()) == scenarios[1]
+    log = racing.simulate(scenarios[1], duration=1.0)
+    assert set(log.run) == {1} and log.meta["end_reasons"] == {"1": "duration"}
+    assert log.t[-1] <= 1.0 and log.meta["kind"] == "racing"
+    with pytest.raises(ValueError, match="racing has one tuning"):
+        racing.simulate(scenarios[0], tuning="speed", duration=1.0)

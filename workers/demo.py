@@ -80,7 +80,7 @@ PLANS = {
         campaigns=(
             DemoCampaign("demo-avp-baseline", "avp", n=8, duration=30.0, tuning="baseline"),
             DemoCampaign("demo-avp-speed", "avp", n=8, duration=30.0, tuning="speed"),
-            DemoCampaign("demo-racing", "racing", n=1, duration=30.0),
+            DemoCampaign("demo-racing", "racing", n=1, duration=20.0),
         ),
         trainings=(
             DemoTraining("trajectory", "forest"),

@@ -43,7 +43,7 @@ def racing(track_arg, laps, seed, solver, out) -> None:
         def progress(fraction: float) -> None:
             bar.update(round(1000 * fraction) - bar.n)
 
-        log = scenario.simulate(track, laps=laps, seed=seed, solver=solver, progress=progress)
+        log = scenario.race(track, laps=laps, seed=seed, solver=solver, progress=progress)
     log.write_parquet(out)
     click.echo(f"{len(log)} steps -> {out} ({log.meta['end_reasons'][str(seed)]})")
     for i, lap in enumerate(log.meta["lap_times"], start=1):

@@ -30,7 +30,7 @@ from exampc.logformat import ClosedLoopLog
 from exampc.nmpc import Nmpc
 from exampc.nmpc.problem import OcpDefinition, ProblemError
 from exampc.spline import SplineLayout, decode, fit
-from exampc.tracks import Track
+from exampc.tracks import Track, builtin_track
 from exampc.vehicle import CONTROLS, RACE_CAR, STATES, Plant, PlantState, VehicleParams
 from exampc.vehicle.model import SLIP_SPEED, axle_loads, pacejka, path_dynamics
 from exampc.vehicle.params import GRAVITY
@@ -403,7 +403,7 @@ def racing_nmpc(
     return Nmpc(ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True)
 
 
-def simulate(
+def race(
     track: Track,
     laps: float = 1.0,
     seed: int = 0,
@@ -414,8 +414,12 @@ def simulate(
     start_speed: float = 40.0,
     noise: Noise | None = None,
     progress: Callable[[float], None] | None = None,
+    duration: float | None = None,
+    run_id: int | None = None,
 ) -> ClosedLoopLog:
-    """Race `laps` laps of `track` from a rolling start near s = 0.
+    """Race `laps` laps of `track` from a rolling start near s = 0 (for at most duration s).
+
+    run_id: of the log's rows (default: the seed).
 
     seed: draws the start (lateral offset within +-1 m, speed start_speed +-5
     m/s) and the plant's measurement noise, if any (`noise`; without a state
@@ -432,8 +436,10 @@ def simulate(
     speed = start_speed + rng.uniform(-5.0, 5.0)
     start = PlantState(float(x), float(y), float(track.centerline.heading(0.0)), speed)
     # Generous: half the speed of the slowest corner all the way round.
-    duration = laps * track.length / 10.0
-    log = ClosedLoop(plant, nmpc).run(task, start, duration, run_id=seed)
+    duration = min(laps * track.length / 10.0, duration or np.inf)
+    log = ClosedLoop(plant, nmpc).run(
+        task, start, duration, run_id=seed if run_id is None else run_id
+    )
     log.meta.update(
         kind="racing",
         track=track.to_meta(),
@@ -443,3 +449,35 @@ def simulate(
         tuning=asdict(tuning),
     )
     return log
+
+
+@dataclass(frozen=True)
+class RacingScenario:
+    """A racing run of a campaign: built-in track of `track_seed`, start drawn from `seed`."""
+
+    id: int
+    seed: int
+    track_seed: int = 0
+    laps: float = 1.0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> RacingScenario:
+        return cls(**data)
+
+
+def sample_scenarios(n: int, seed: int) -> list[RacingScenario]:
+    """n rolling starts on the built-in track of `seed` (the campaigns' scenario sampler)."""
+    return [RacingScenario(id=i, seed=seed + i, track_seed=seed) for i in range(n)]
+
+
+def simulate(
+    scenario: RacingScenario, tuning: str | None = None, duration: float | None = None
+) -> ClosedLoopLog:
+    """A campaign's pure task: race the scenario (duration s at most; tuning: "default" only)."""
+    if tuning not in (None, "default"):
+        raise ValueError(f"racing has one tuning, 'default'; got {tuning!r}")
+    track = builtin_track(scenario.track_seed)
+    return race(track, scenario.laps, scenario.seed, duration=duration, run_id=scenario.id)
