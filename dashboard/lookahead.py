@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-# feature -> (planned variable, gain); the velocity error falls as vx rises toward the reference
+# feature -> (planned variable, gain); input_refv_error is vx - v_ref, so it moves with vx
 FEATURE_MAP: dict[str, tuple[str, float]] = {
     "input_vx": ("vx", 1.0),
     "input_yawrate": ("r", 1.0),
@@ -18,7 +18,7 @@ FEATURE_MAP: dict[str, tuple[str, float]] = {
     "input_theta": ("theta", 1.0),
     "input_steer": ("delta", 1.0),
     "input_throttle": ("t_r", 1.0),
-    "input_refv_error": ("vx", -1.0),
+    "input_refv_error": ("vx", 1.0),
 }
 AHEAD_S = (0.5, 1.0, 1.5, 2.0, 3.0)  # lookahead times shown on the live monitor
 

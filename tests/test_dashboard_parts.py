@@ -60,12 +60,12 @@ def test_client_pages_through_the_real_api_and_carries_its_messages(tmp_path):
 
 
 def test_lookahead_features_follow_the_plan_and_hold_the_rest():
-    features = {"input_vx": 2.0, "input_refv_error": 1.0, "input_refv": 3.0}
+    features = {"input_vx": 2.0, "input_refv_error": -1.0, "input_refv": 3.0}
     plan = {"vx": [2.0, 2.5, 3.0]}
     ahead = lookahead_instances(features, plan, [0.0, 1.0, 2.0])
     assert [a["input_vx"] for a in ahead] == [2.5, 3.0]
-    # the speed error falls as vx rises to the held reference
-    assert [a["input_refv_error"] for a in ahead] == [0.5, 0.0]
+    # the speed error vx - v_ref closes as vx rises to the held reference
+    assert [a["input_refv_error"] for a in ahead] == [-0.5, 0.0]
     assert all(a["input_refv"] == 3.0 for a in ahead)
     with pytest.raises(ValueError, match="decoded at 0 s first"):
         lookahead_instances(features, plan, [1.0, 2.0])
