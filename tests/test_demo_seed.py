@@ -68,3 +68,18 @@ def test_a_store_with_other_work_is_never_seeded(tmp_path):
     state = reconcile(store, "demo")
     assert not state.seeded
     assert len(_jobs(store)) == 1
+
+
+def test_the_nets_train_on_the_baseline_campaign_only(tmp_path):
+    store = _store(tmp_path)
+    reconcile(store, "demo")
+    campaigns = _jobs(store)
+    assert campaigns[0].params["name"] == "demo-avp-baseline"
+    for i, job in enumerate(campaigns):
+        _end(store, job.id, Status.DONE, {"dataset_id": 10 + i})
+    state = reconcile(store, "demo")
+    trains = [j for j in _jobs(store) if j.kind == "train"]
+    nets = {j.params["dataset_id"] for j in trains if j.params["algo"].startswith("net")}
+    assert nets == {10}
+    assert {j.params["dataset_id"] for j in trains} == {10, 11, 12}
+    assert state.jobs == len(campaigns) + len(trains) and not state.finished

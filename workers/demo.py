@@ -45,6 +45,7 @@ class DemoTraining:
     algo: str
     trees: int = 20
     epochs: int = 200
+    only: tuple[str, ...] | None = None  # the campaigns it trains on (None: every one)
 
     def params(self, dataset_id: int, campaign: str) -> dict:
         return {
@@ -63,6 +64,9 @@ class DemoTraining:
 class DemoPlan:
     campaigns: tuple[DemoCampaign, ...]
     trainings: tuple[DemoTraining, ...]
+
+    def trainings_of(self, campaign: str) -> tuple[DemoTraining, ...]:
+        return tuple(t for t in self.trainings if t.only is None or campaign in t.only)
 
 
 PLANS = {
@@ -86,8 +90,9 @@ PLANS = {
             DemoTraining("trajectory", "forest"),
             DemoTraining("kpi", "forest"),
             DemoTraining("kpi", "symbolic"),
-            DemoTraining("trajectory", "net-mse", epochs=150),
-            DemoTraining("trajectory", "net-resafe", epochs=150),
+            # the nets take minutes: the MSE vs RESAFE comparison on one dataset
+            DemoTraining("trajectory", "net-mse", epochs=40, only=("demo-avp-baseline",)),
+            DemoTraining("trajectory", "net-resafe", epochs=40, only=("demo-avp-baseline",)),
         ),
     ),
 }
@@ -136,13 +141,14 @@ def reconcile(store: Store, size: str = "demo") -> SeedState:
             if job is None:
                 campaigns[campaign.name] = queue(session, "campaign", campaign.params())
             elif job.status == Status.DONE:
-                for training in plan.trainings:
+                for training in plan.trainings_of(campaign.name):
                     params = training.params(job.result["dataset_id"], campaign.name)
                     if params["demo"] not in trainings:
                         trainings[params["demo"]] = queue(session, "train", params)
         # a failed or cancelled campaign ends its branch: no trainings will follow it
         expected = sum(
-            1 + len(plan.trainings) if not stopped(campaigns[c.name]) else 1 for c in plan.campaigns
+            1 + len(plan.trainings_of(c.name)) if not stopped(campaigns[c.name]) else 1
+            for c in plan.campaigns
         )
         ended = [j for j in (*campaigns.values(), *trainings.values()) if Status(j.status).ended]
         failed = tuple(
