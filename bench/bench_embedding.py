@@ -10,22 +10,12 @@ them back from it.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
+from timing import timed
 
 from exampc.hull import hull_points
 from exampc.spline import SplineLayout, basis_matrix, fit_operator
-
-
-def timed(fn, repeat: int) -> float:
-    """Median wall time (s) of fn() over repeat runs."""
-    runs = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        runs.append(time.perf_counter() - start)
-    return float(np.median(runs))
 
 
 def main() -> None:
@@ -68,7 +58,7 @@ def main() -> None:
     )
     print(f"{'operation':<12}{'time (s)':>10}{'per trajectory (us)':>22}")
     for name, fn in [("decode", decode_all), ("fit", fit_all), ("hull points", hulls_all)]:
-        t = timed(fn, args.repeat)
+        t, _ = timed(fn, args.repeat)
         print(f"{name:<12}{t:>10.3f}{1e6 * t / args.batch:>22.2f}")
 
 

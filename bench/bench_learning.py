@@ -20,6 +20,7 @@ import argparse
 import time
 
 import numpy as np
+from timing import timed
 
 from exampc.learning import (
     Forest,
@@ -35,16 +36,6 @@ from exampc.learning import (
 from exampc.learning.explain import explain
 from exampc.learning.warmstart import compare_warm_starts, recorded_cases, summarize
 from exampc.spline import SplineLayout, decode
-
-
-def timed(fn, repeat: int) -> float:
-    """Median wall time (s) of fn() over repeat runs."""
-    runs = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        runs.append(time.perf_counter() - start)
-    return float(np.median(runs))
 
 
 def table(header: list[str], rows: list[list], width: int = 13) -> None:
@@ -104,7 +95,7 @@ def latency(models: dict, data, solve_time: float, repeat: int) -> None:
         def run(x, model=model):
             return decode(layout, data.coefs(model.predict(x)), t)
 
-        t1, tb = timed(lambda: run(one), repeat), timed(lambda: run(batch), repeat)
+        (t1, _), (tb, _) = timed(lambda: run(one), repeat), timed(lambda: run(batch), repeat)
         rows.append([name, t1 * 1e3, f"{solve_time / t1:.0f}x", tb * 1e3, tb * 1e6 / 1000])
     table(["model", "1 inst ms", "vs NMPC", "1000 inst ms", "us per inst"], rows)
 
@@ -199,7 +190,7 @@ def main() -> None:
 
     forest = models["forest"]
     explain(forest, te.X[0])
-    t_shap = timed(lambda: explain(forest, te.X[1]), args.repeat)
+    t_shap, _ = timed(lambda: explain(forest, te.X[1]), args.repeat)
     print(f"\n2b. SHAP of one instance, all {forest.n_outputs_} outputs: {t_shap * 1e3:.1f} ms")
 
     y_norm = Normalizer().fit(tr.Y)

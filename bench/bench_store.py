@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from timing import timed
 
 from exampc.ingest import Overrides, read_log
 from exampc.logformat import ClosedLoopLog
@@ -33,16 +34,6 @@ from exampc.spline import SplineLayout, decode
 LAYOUT = SplineLayout(horizon=7.0, sections=3, order=4, regions=2)
 SAMPLED = SplineLayout(horizon=2.0, sections=2, order=3, regions=2)
 OL_STEP = 0.02  # s
-
-
-def timed(fn, repeat: int) -> tuple[float, object]:
-    """Median wall time (s) of fn() over repeat runs, and its last result."""
-    runs, out = [], None
-    for _ in range(repeat):
-        start = time.perf_counter()
-        out = fn()
-        runs.append(time.perf_counter() - start)
-    return float(np.median(runs)), out
 
 
 def synthetic_log(rows: int, layout: SplineLayout, n_vars: int, seed: int = 0) -> ClosedLoopLog:
