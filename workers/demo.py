@@ -84,7 +84,7 @@ PLANS = {
         campaigns=(
             DemoCampaign("demo-avp-baseline", "avp", n=8, duration=30.0, tuning="baseline"),
             DemoCampaign("demo-avp-speed", "avp", n=8, duration=30.0, tuning="speed"),
-            DemoCampaign("demo-racing", "racing", n=1, duration=20.0),
+            DemoCampaign("demo-racing", "racing", n=3, duration=15.0),  # 3 runs: a split by run
         ),
         trainings=(
             DemoTraining("trajectory", "forest"),
