@@ -35,6 +35,7 @@ from exampc.learning import (
 )
 from exampc.learning.explain import explain
 from exampc.learning.warmstart import compare_warm_starts, recorded_cases, summarize
+from exampc.logformat import STATE_FEATURES
 from exampc.spline import SplineLayout, decode
 
 
@@ -123,19 +124,8 @@ def warm_start(model, duration: float) -> None:
     table(["step", "start", "cases", "converged", "SQP iter", "solve ms"], rows, width=18)
 
 
-# AVP feature -> (planned variable, gain): input_refv_error = vx - v_target with the target
-# held; the distances to the spot and to obstacles shrink as the relative progress s grows
-AVP_FEATURE_MAP = {
-    "input_vx": ("vx", 1.0),
-    "input_vy": ("vy", 1.0),
-    "input_yawrate": ("r", 1.0),
-    "input_w": ("w", 1.0),
-    "input_theta": ("theta", 1.0),
-    "input_steer": ("delta", 1.0),
-    "input_throttle": ("t_r", 1.0),
-    "input_refv_error": ("vx", 1.0),
-    "input_dist_to_spot": ("s", -1.0),
-}
+# AVP: the state features, and the distance to the spot shrinking as the relative progress s grows
+AVP_FEATURE_MAP = {**STATE_FEATURES, "input_dist_to_spot": ("s", -1.0)}
 AHEAD_S = (0.5, 1.0, 2.0, 3.0)
 
 

@@ -10,16 +10,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-# feature -> (planned variable, gain); input_refv_error is vx - v_ref, so it moves with vx
-FEATURE_MAP: dict[str, tuple[str, float]] = {
-    "input_vx": ("vx", 1.0),
-    "input_yawrate": ("r", 1.0),
-    "input_w": ("w", 1.0),
-    "input_theta": ("theta", 1.0),
-    "input_steer": ("delta", 1.0),
-    "input_throttle": ("t_r", 1.0),
-    "input_refv_error": ("vx", 1.0),
-}
+from exampc.logformat import STATE_FEATURES
+
 AHEAD_S = (0.5, 1.0, 1.5, 2.0, 3.0)  # lookahead times shown on the live monitor
 
 
@@ -27,7 +19,7 @@ def lookahead_instances(
     features: Mapping[str, float],
     trajectories: Mapping[str, Sequence[float]],
     times: Sequence[float],
-    feature_map: Mapping[str, tuple[str, float]] = FEATURE_MAP,
+    feature_map: Mapping[str, tuple[str, float]] = STATE_FEATURES,
 ) -> list[dict[str, float]]:
     """Feature vectors at each of times[1:] (s ahead; times[0] must be 0, the plan's start).
 

@@ -25,6 +25,18 @@ COEF_PREFIX = "coef_"
 SAMPLE_PREFIX = "ol_"
 METADATA_KEY = "exampc"
 REQUIRED_KPIS = ("cost", "solve_time")
+# The features that measure the NMPC's own states, with the planned variable each follows
+# along a plan and the gain (input_refv_error = vx - v_ref moves with vx, the reference held).
+STATE_FEATURES: dict[str, tuple[str, float]] = {
+    "input_vx": ("vx", 1.0),
+    "input_vy": ("vy", 1.0),
+    "input_yawrate": ("r", 1.0),
+    "input_w": ("w", 1.0),
+    "input_theta": ("theta", 1.0),
+    "input_steer": ("delta", 1.0),
+    "input_throttle": ("t_r", 1.0),
+    "input_refv_error": ("vx", 1.0),
+}
 
 
 class SolveStatus(IntEnum):
