@@ -52,6 +52,20 @@ def predicted_peaks(values, budget: float | None) -> np.ndarray:
     return values > budget
 
 
+def _mark(fig: go.Figure, t, y, mask, marker: dict, name: str, ids=None) -> None:
+    """Markers at the masked points of a series (peaks, out-of-domain forecasts), if any."""
+    mask = np.asarray(mask, dtype=bool)
+    if mask.any():
+        fig.add_scatter(
+            x=np.asarray(t)[mask],
+            y=np.asarray(y)[mask],
+            mode="markers",
+            marker=marker,
+            name=name,
+            customdata=None if ids is None else np.asarray(ids)[mask],
+        )
+
+
 def kpi_timeseries(
     t,
     measured,
@@ -103,27 +117,14 @@ def kpi_timeseries(
             customdata=ids,
             hovertemplate="t=%{x:.2f} s<br>forecast %{y:.4g}<extra></extra>",
         )
-        peaks = predicted_peaks(forecast, budget)
-        if peaks.any():
-            fig.add_scatter(
-                x=t[peaks],
-                y=forecast[peaks] * scale,
-                mode="markers",
-                marker={"symbol": "triangle-up", "size": 10, "color": BUDGET},
-                name="predicted peak",
-                customdata=None if ids is None else ids[peaks],
-            )
+        peak = {"symbol": "triangle-up", "size": 10, "color": BUDGET}
+        _mark(
+            fig, t, forecast * scale, predicted_peaks(forecast, budget), peak, "predicted peak", ids
+        )
         if in_domain is not None:
             outside = ~np.asarray(in_domain, dtype=bool)
-            if outside.any():
-                fig.add_scatter(
-                    x=t[outside],
-                    y=forecast[outside] * scale,
-                    mode="markers",
-                    marker={"symbol": "x", "size": 8, "color": OUT_OF_DOMAIN},
-                    name="outside training domain",
-                    customdata=None if ids is None else ids[outside],
-                )
+            cross = {"symbol": "x", "size": 8, "color": OUT_OF_DOMAIN}
+            _mark(fig, t, forecast * scale, outside, cross, "outside training domain", ids)
     if lookahead is not None and lookahead_t is not None and len(lookahead):
         ahead_t = np.asarray(lookahead_t, dtype=float)
         ahead = np.asarray(lookahead, dtype=float)
@@ -135,15 +136,8 @@ def kpi_timeseries(
             line={"color": FORECAST, "dash": "dot"},
             name="lookahead forecast",
         )
-        peaks = predicted_peaks(ahead, budget)
-        if peaks.any():
-            fig.add_scatter(
-                x=ahead_t[peaks],
-                y=ahead[peaks] * scale,
-                mode="markers",
-                marker={"symbol": "triangle-up", "size": 12, "color": BUDGET},
-                name="peak ahead",
-            )
+        peak = {"symbol": "triangle-up", "size": 12, "color": BUDGET}
+        _mark(fig, ahead_t, ahead * scale, predicted_peaks(ahead, budget), peak, "peak ahead")
     if budget_shown is not None:
         fig.add_hline(
             y=budget_shown,

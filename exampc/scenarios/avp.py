@@ -272,10 +272,7 @@ def avp_ocp(car: VehicleParams = AVP_PROTOTYPE) -> OcpDefinition:
         bounds={
             "w": (-LANE_HALF_WIDTH, LANE_HALF_WIDTH),
             "vx": (0.0, car.max_speed),
-            "delta": (-car.max_steer, car.max_steer),
-            "t_r": (-1.0, 1.0),
-            "steer_rate": (-car.max_steer_rate, car.max_steer_rate),
-            "throttle_rate": (-car.max_throttle_rate, car.max_throttle_rate),
+            **car.actuator_bounds(),
         },
         scale={
             "s": 10.0,

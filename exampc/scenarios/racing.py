@@ -237,10 +237,7 @@ def racing_ocp(
             "w": (-(width[0] - keep), width[1] - keep),
             "vx": (tuning.min_speed, car.max_speed),
             "r": (-tuning.max_yaw_rate, tuning.max_yaw_rate),
-            "delta": (-car.max_steer, car.max_steer),
-            "t_r": (-1.0, 1.0),
-            "steer_rate": (-car.max_steer_rate, car.max_steer_rate),
-            "throttle_rate": (-car.max_throttle_rate, car.max_throttle_rate),
+            **car.actuator_bounds(),
         },
         scale={
             "s": 300.0,

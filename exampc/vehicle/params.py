@@ -68,6 +68,15 @@ class VehicleParams:
         """lf + lr (m)."""
         return self.lf + self.lr
 
+    def actuator_bounds(self) -> dict[str, tuple[float, float]]:
+        """The NMPC's box bounds that the actuators set: delta (rad), t_r, and their rates."""
+        return {
+            "delta": (-self.max_steer, self.max_steer),
+            "t_r": (-1.0, 1.0),
+            "steer_rate": (-self.max_steer_rate, self.max_steer_rate),
+            "throttle_rate": (-self.max_throttle_rate, self.max_throttle_rate),
+        }
+
     def to_dict(self) -> dict:
         return asdict(self)
 
