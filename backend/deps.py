@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hmac
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Annotated
 
 from fastapi import Depends, Path, Query, Request
@@ -19,15 +20,18 @@ _bearer = HTTPBearer(auto_error=False, description="EXAMPC_API_TOKEN")
 Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 
 
-def get_store(request: Request) -> Store:
+# The cheap dependencies are coroutines: FastAPI runs a plain function dependency in its
+# thread pool, and those hops (and the GIL contention between the threads) were most of
+# the latency of a prediction under load.
+async def get_store(request: Request) -> Store:
     return request.app.state.store
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
-def get_models(request: Request) -> ModelCache:
+async def get_models(request: Request) -> ModelCache:
     return request.app.state.models
 
 
@@ -60,28 +64,32 @@ def _check_token(settings: Settings, credentials: HTTPAuthorizationCredentials |
         raise ApiError("the bearer token is not valid", 403)
 
 
-def require_write(settings: SettingsDep, credentials: Credentials) -> None:
+async def require_write(settings: SettingsDep, credentials: Credentials) -> None:
     """Writes (uploads, simulations, training, cancel) always need the token."""
     _check_token(settings, credentials)
 
 
-def require_read(settings: SettingsDep, credentials: Credentials) -> None:
+async def require_read(settings: SettingsDep, credentials: Credentials) -> None:
     """Reads need the token only when `api_private_reads` is set."""
     if settings.api_private_reads:
         _check_token(settings, credentials)
 
 
+@dataclass(frozen=True)
 class PageParams:
     """limit / offset of a list; every list answers with its total."""
 
-    def __init__(
-        self,
-        limit: Annotated[int, Query(ge=1, le=1000, description="items per page")] = 100,
-        offset: Annotated[int, Query(ge=0, le=2**40, description="items to skip")] = 0,
-    ):
-        self.limit, self.offset = limit, offset
+    limit: int = 100
+    offset: int = 0
 
 
-PageDep = Annotated[PageParams, Depends()]
+async def page_params(
+    limit: Annotated[int, Query(ge=1, le=1000, description="items per page")] = 100,
+    offset: Annotated[int, Query(ge=0, le=2**40, description="items to skip")] = 0,
+) -> PageParams:
+    return PageParams(limit, offset)
+
+
+PageDep = Annotated[PageParams, Depends(page_params)]
 # Row ids as the store can hold them (SQLite integers are 64-bit signed).
 RowId = Annotated[int, Path(ge=1, le=2**62)]

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from dataclasses import dataclass
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from starlette.concurrency import run_in_threadpool
 
 from backend.errors import NotFound, Unprocessable
 from exampc.learning.monitor import DomainIndicator
@@ -21,6 +23,37 @@ from store.db import Store
 from store.models import Model
 
 MAX_BATCH = 1000  # instances per prediction request
+EXPLANATIONS_KEPT = 512  # per-instance SHAP results cached per model
+INLINE_BATCH = 16  # instances a request computes on the event loop; larger batches go to a thread
+
+
+class Lru:
+    """A small thread-safe least-recently-used map."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self._items: OrderedDict[Hashable, Any] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: Hashable) -> Any | None:
+        with self._lock:
+            value = self._items.get(key)
+            if value is not None:
+                self._items.move_to_end(key)
+            return value
+
+    def put(self, key: Hashable, value: Any) -> None:
+        with self._lock:
+            self._items[key] = value
+            self._items.move_to_end(key)
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+
+
+async def compute(work: Callable[[], Any], instances: int) -> Any:
+    """Run work on the event loop when it is small (a thread hop costs more than the work),
+    in the thread pool when a batch would hold the loop up."""
+    return work() if instances <= INLINE_BATCH else await run_in_threadpool(work)
 
 
 @dataclass
@@ -32,6 +65,7 @@ class Served:
     estimator: Any
     meta: dict[str, Any]
     domain: DomainIndicator | None
+    explanations: Lru = field(default_factory=lambda: Lru(EXPLANATIONS_KEPT), repr=False)
 
     @property
     def target(self) -> str:
@@ -109,12 +143,22 @@ class ModelCache:
         self._loaded: OrderedDict[int, Served] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, model_id: int) -> Served:
+    def cached(self, model_id: int) -> Served | None:
         with self._lock:
             served = self._loaded.get(model_id)
             if served is not None:
                 self._loaded.move_to_end(model_id)
-                return served
+            return served
+
+    async def aget(self, model_id: int) -> Served:
+        """`get` for a coroutine: a hit on the loop, a load (store read, unpickling) in a thread."""
+        served = self.cached(model_id)
+        return served if served is not None else await run_in_threadpool(self.get, model_id)
+
+    def get(self, model_id: int) -> Served:
+        served = self.cached(model_id)
+        if served is not None:
+            return served
         served = self._load(model_id)  # outside the lock: a slow load does not stall hits
         with self._lock:
             self._loaded[model_id] = served

@@ -129,6 +129,54 @@ def test_prediction_errors(trained, log):
     assert_error(c.post(plans, json={"instances": [x]}), 422, "forecasts")
 
 
+def test_lookahead_feeds_the_monitor_the_features_along_the_approximate_plan(trained, log):
+    c = trained.client
+    rows = [10, 120]
+    times = [0.5, 1.0, 2.0]
+    body = {"approx_id": trained.approx_id, "instances": [named(log, r) for r in rows]}
+    out = c.post(
+        f"/api/v1/models/{trained.monitor_id}/lookahead", json={**body, "times": times}
+    ).json()
+    assert out["times"] == times and out["approx_id"] == trained.approx_id
+    assert out["moved"]["input_vx"] == ["vx", 1.0] and "input_refv_error" in out["moved"]
+    forest, monitor = estimator(trained, trained.approx_id), estimator(trained, trained.monitor_id)
+    shape = (len(rows), len(log.variables), log.layout.n_sections, log.layout.order + 1)
+    plans = decode(log.layout, forest.predict(log.features[rows]).reshape(shape), [0.0, *times])
+    vx, f_vx = log.variables.index("vx"), log.feature_names.index("input_vx")
+    for i, ahead in enumerate(out["lookaheads"]):
+        # the speed feature moves with the planned speed; a scenario parameter is held
+        moved = log.features[rows[i], f_vx] + plans[i, vx, 1:] - plans[i, vx, 0]
+        assert ahead["features"]["input_vx"] == pytest.approx(moved.tolist())
+        X = np.tile(log.features[rows[i]], (len(times), 1))
+        for f, (variable, gain) in out["moved"].items():
+            j, v = log.feature_names.index(f), log.variables.index(variable)
+            X[:, j] += gain * (plans[i, v, 1:] - plans[i, v, 0])
+        expected = monitor.predict(X)
+        assert ahead["kpis"]["kpi_cost"] == pytest.approx(expected[:, 0].tolist())
+        assert len(ahead["in_domain"]) == len(times)
+    url = f"/api/v1/models/{trained.monitor_id}/lookahead"
+    assert_error(c.post(url, json={**body, "times": [1.0, 0.5]}), 422, "increase")
+    assert_error(c.post(url, json={**body, "times": [log.layout.horizon + 1]}), 422, "horizon")
+    wrong = {**body, "approx_id": trained.monitor_id}
+    assert_error(c.post(url, json=wrong), 422, "forecasts")
+    assert_error(c.post(url, json={**body, "approx_id": 999999}), 404, "999999")
+
+
+def test_a_repeated_explanation_is_served_from_the_models_cache(trained, log):
+    c = trained.client
+    run = c.get(f"/api/v1/datasets/{trained.dataset_id}/runs").json()["items"][0]
+    instance = c.get(
+        f"/api/v1/datasets/{trained.dataset_id}/runs/{run['id']}/instances",
+        params={"limit": 1, "offset": 3},
+    ).json()["items"][0]
+    url = f"/api/v1/models/{trained.monitor_id}/explanations/instances/{instance['id']}"
+    first = c.get(url).json()
+    served = c.app.state.models.cached(trained.monitor_id)
+    assert served.explanations.get(("instance", instance["id"])) is not None
+    again = c.get(url, params={"output": "kpi_cost"}).json()
+    assert again["outputs"] == [first["outputs"][0]] and again["features"] == first["features"]
+
+
 def test_instance_explanation_adds_up_to_the_prediction(trained, log):
     c = trained.client
     run = c.get(f"/api/v1/datasets/{trained.dataset_id}/runs").json()["items"][0]

@@ -8,45 +8,58 @@ from typing import Annotated
 import numpy as np
 from fastapi import APIRouter, Query
 from sqlalchemy import select
+from starlette.concurrency import run_in_threadpool
 
-from backend.deps import ModelsDep, PageDep, RowId, SessionDep
+from backend.deps import ModelsDep, PageDep, RowId, SessionDep, StoreDep
 from backend.errors import NotFound, Unprocessable
 from backend.queries import features_of, get_row, page
 from backend.schemas.common import Page
 from backend.schemas.models import ExplainRequest, GlobalExplanationOut, InstanceExplanationOut
 from backend.served import Served
-from exampc.learning.explain import explain
+from exampc.learning.explain import Explanation, explain
 from exampc.learning.forest import Forest
-from store.models import Dataset, Explanation, Instance, Model
+from store.db import Store
+from store.models import Dataset, Instance, Model
+from store.models import Explanation as StoredExplanation
 
 router = APIRouter(tags=["explanations"])
 Output = Annotated[str | None, Query(max_length=200, description="only this output")]
 
 
-def _explain(served: Served, x: np.ndarray, output: str | None, instance_id: int | None):
+def _check(served: Served, output: str | None) -> None:
     if not isinstance(served.estimator, Forest):
         raise Unprocessable(
             f"model {served.model_id} is a {served.kind} model; SHAP explains forests only"
         )
-    names = served.output_names
-    if output is not None and output not in names:
+    if output is not None and output not in served.output_names:
         raise Unprocessable(
-            f"model {served.model_id} has no output {output!r}; it has {list(names)}"
+            f"model {served.model_id} has no output {output!r}; it has {list(served.output_names)}"
         )
-    result = explain(served.estimator, x[None, :], served.feature_names, names)
+
+
+def _shap(served: Served, key, x: np.ndarray) -> Explanation:
+    """SHAP of one feature vector, from the model's cache or computed (and then cached)."""
+    result = served.explanations.get(key)
+    if result is None:
+        result = explain(served.estimator, x[None, :], served.feature_names, served.output_names)
+        served.explanations.put(key, result)
+    return result
+
+
+def _answer(served: Served, result: Explanation, output: str | None, instance_id: int | None):
+    names, features = served.output_names, served.feature_names
     wanted = [names.index(output)] if output is not None else range(len(names))
+    values = result.values[0]
     return {
         "model_id": served.model_id,
         "instance_id": instance_id,
-        "features": dict(zip(served.feature_names, x.tolist(), strict=True)),
+        "features": dict(zip(features, result.data[0].tolist(), strict=True)),
         "outputs": [
             {
                 "output": names[j],
                 "base_value": float(result.base_values[j]),
                 "prediction": float(result.prediction[0, j]),
-                "shap": dict(
-                    zip(served.feature_names, result.values[0, :, j].tolist(), strict=True)
-                ),
+                "shap": dict(zip(features, values[:, j].tolist(), strict=True)),
             }
             for j in wanted
         ],
@@ -54,35 +67,52 @@ def _explain(served: Served, x: np.ndarray, output: str | None, instance_id: int
 
 
 @router.post("/models/{model_id}/explanations", response_model=InstanceExplanationOut)
-def explain_features(
+async def explain_features(
     model_id: RowId, body: ExplainRequest, models: ModelsDep, output: Output = None
 ):
     """SHAP values of a posted feature vector, per output."""
-    served = models.get(model_id)
-    return _explain(served, served.matrix([body.features])[0], output, None)
+    served = await models.aget(model_id)
+    _check(served, output)
+    x = served.matrix([body.features])[0]
+    key = ("features", x.tobytes())
+    result = served.explanations.get(key) or await run_in_threadpool(_shap, served, key, x)
+    return _answer(served, result, output, None)
 
 
 @router.get(
     "/models/{model_id}/explanations/instances/{instance_id}",
     response_model=InstanceExplanationOut,
 )
-def explain_instance(
+async def explain_instance(
     model_id: RowId,
     instance_id: RowId,
-    session: SessionDep,
+    store: StoreDep,
     models: ModelsDep,
     output: Output = None,
 ):
-    """SHAP values of a stored instance, per output; its dataset must have the model's features."""
-    served = models.get(model_id)
-    instance = get_row(session, Instance, instance_id, "instance")
-    dataset = session.get(Dataset, instance.dataset_id)
-    if tuple(dataset.feature_names) != served.feature_names:
-        raise Unprocessable(
-            f"instance {instance_id} has the features {dataset.feature_names}; "
-            f"model {model_id} takes {list(served.feature_names)}"
-        )
-    return _explain(served, features_of(instance), output, instance_id)
+    """SHAP values of a stored instance, per output; its dataset must have the model's features.
+
+    Stored instances do not change, so a repeated request is one lookup in the model's cache."""
+    served = await models.aget(model_id)
+    _check(served, output)
+    key = ("instance", instance_id)
+    result = served.explanations.get(key)
+    if result is None:
+        x = await run_in_threadpool(_instance_features, store, served, instance_id)
+        result = await run_in_threadpool(_shap, served, key, x)
+    return _answer(served, result, output, instance_id)
+
+
+def _instance_features(store: Store, served: Served, instance_id: int) -> np.ndarray:
+    with store.read() as session:
+        instance = get_row(session, Instance, instance_id, "instance")
+        dataset = session.get(Dataset, instance.dataset_id)
+        if tuple(dataset.feature_names) != served.feature_names:
+            raise Unprocessable(
+                f"instance {instance_id} has the features {dataset.feature_names}; "
+                f"model {served.model_id} takes {list(served.feature_names)}"
+            )
+        return features_of(instance)
 
 
 @router.get("/models/{model_id}/explanations/global", response_model=Page[GlobalExplanationOut])
@@ -95,20 +125,20 @@ def global_explanations(
 ):
     """Mean |SHAP| per feature for each output, computed on the test runs at training."""
     get_row(session, Model, model_id, "model")
-    query = select(Explanation).where(
-        Explanation.model_id == model_id, Explanation.instance_id.is_(None)
+    query = select(StoredExplanation).where(
+        StoredExplanation.model_id == model_id, StoredExplanation.instance_id.is_(None)
     )
     if output is not None:
-        query = query.where(Explanation.target == output)
+        query = query.where(StoredExplanation.target == output)
     result = page(
-        session, query.order_by(Explanation.id), paging, lambda row: _summary(row, beeswarm)
+        session, query.order_by(StoredExplanation.id), paging, lambda row: _summary(row, beeswarm)
     )
     if output is not None and not result["total"]:
         raise NotFound(f"model {model_id} has no global explanation of {output!r}")
     return result
 
 
-def _summary(row: Explanation, beeswarm: bool) -> dict:
+def _summary(row: StoredExplanation, beeswarm: bool) -> dict:
     payload = dict(row.payload)
     if not beeswarm:
         payload["beeswarm"] = None

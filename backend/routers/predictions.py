@@ -7,16 +7,25 @@ from fastapi import APIRouter
 
 from backend.deps import ModelsDep, RowId
 from backend.errors import Unprocessable
-from backend.schemas.models import ForecastOut, ForecastRequest, PredictionOut, PredictionRequest
-from backend.served import Served
+from backend.schemas.models import (
+    ForecastOut,
+    ForecastRequest,
+    LookaheadOut,
+    LookaheadRequest,
+    PredictionOut,
+    PredictionRequest,
+)
+from backend.served import Served, compute
 from exampc.hull import certify, envelope, region_times
+from exampc.learning.monitor import lookahead_features
+from exampc.logformat import STATE_FEATURES
 from exampc.spline import decode
 
 router = APIRouter(tags=["predictions"])
 
 
-def _served(models, model_id: int, target: str) -> Served:
-    served = models.get(model_id)
+async def _served(models, model_id: int, target: str) -> Served:
+    served = await models.aget(model_id)
     if served.kind == "domain" or served.target != target:
         other = "forecasts" if target == "trajectory" else "predictions"
         raise Unprocessable(
@@ -30,10 +39,14 @@ def _finite(value: float) -> float | None:
 
 
 @router.post("/models/{model_id}/predictions", response_model=PredictionOut)
-def predict_plans(model_id: RowId, body: PredictionRequest, models: ModelsDep):
+async def predict_plans(model_id: RowId, body: PredictionRequest, models: ModelsDep):
     """The approximate NMPC's OL plan for each feature vector: coefficients, the plan decoded
     at the requested times, each variable's hull envelope, and which bounds the hulls prove."""
-    served = _served(models, model_id, "trajectory")
+    served = await _served(models, model_id, "trajectory")
+    return await compute(lambda: _plans(served, body), len(body.instances))
+
+
+def _plans(served: Served, body: PredictionRequest) -> dict:
     layout, variables = served.layout, served.variables
     X = served.matrix(body.instances)
     coefs = served.predict(X).reshape(len(X), len(variables), layout.n_sections, -1)
@@ -68,7 +81,7 @@ def predict_plans(model_id: RowId, body: PredictionRequest, models: ModelsDep):
             }
         )
     return {
-        "model_id": model_id,
+        "model_id": served.model_id,
         "kind": served.kind,
         "times": times.tolist(),
         "region_times": region_times(layout).tolist(),
@@ -80,15 +93,19 @@ def predict_plans(model_id: RowId, body: PredictionRequest, models: ModelsDep):
 
 
 @router.post("/models/{model_id}/forecasts", response_model=ForecastOut)
-def forecast_kpis(model_id: RowId, body: ForecastRequest, models: ModelsDep):
+async def forecast_kpis(model_id: RowId, body: ForecastRequest, models: ModelsDep):
     """A KPI monitor's forecast for each feature vector, before the NMPC solves."""
-    served = _served(models, model_id, "kpi")
+    served = await _served(models, model_id, "kpi")
+    return await compute(lambda: _forecasts(served, body), len(body.instances))
+
+
+def _forecasts(served: Served, body: ForecastRequest) -> dict:
     X = served.matrix(body.instances)
     Y = served.predict(X)
     in_domain, ratio = served.in_domain(X)
     names = served.output_names
     return {
-        "model_id": model_id,
+        "model_id": served.model_id,
         "kind": served.kind,
         "forecasts": [
             {
@@ -97,5 +114,54 @@ def forecast_kpis(model_id: RowId, body: ForecastRequest, models: ModelsDep):
                 "domain_ratio": _finite(ratio[i]),
             }
             for i in range(len(X))
+        ],
+    }
+
+
+@router.post("/models/{model_id}/lookahead", response_model=LookaheadOut)
+async def lookahead(model_id: RowId, body: LookaheadRequest, models: ModelsDep):
+    """A KPI monitor's forecasts of the coming seconds: fed the features the NMPC would see
+    along the approximate NMPC's plan (states moved with the plan, scenario parameters held)."""
+    monitor = await _served(models, model_id, "kpi")
+    approx = await _served(models, body.approx_id, "trajectory")
+    if monitor.feature_names != approx.feature_names:
+        raise Unprocessable(
+            f"model {model_id} takes {list(monitor.feature_names)} but the approximate NMPC "
+            f"{body.approx_id} takes {list(approx.feature_names)}; lookahead needs the same"
+        )
+    horizon = approx.layout.horizon
+    times = np.asarray(body.times)
+    if (times <= 0).any() or (times > horizon).any() or (np.diff(times) <= 0).any():
+        raise Unprocessable(
+            f"times ahead must increase within (0, {horizon:g}] s, the approximate NMPC's "
+            f"horizon; got {body.times}"
+        )
+    return await compute(lambda: _lookahead(monitor, approx, body, times), len(body.instances))
+
+
+def _lookahead(monitor: Served, approx: Served, body: LookaheadRequest, times) -> dict:
+    names, variables = monitor.feature_names, approx.variables
+    moved = {f: m for f, m in STATE_FEATURES.items() if f in names and m[0] in variables}
+    X = monitor.matrix(body.instances)
+    coefs = approx.predict(X).reshape(len(X), len(variables), approx.layout.n_sections, -1)
+    ahead = lookahead_features(X, coefs, approx.layout, variables, names, moved, times)
+    n, L, F = ahead.shape
+    flat = ahead.reshape(n * L, F)
+    Y = monitor.predict(flat).reshape(n, L, -1)
+    in_domain, ratio = (a.reshape(n, L) for a in monitor.in_domain(flat))
+    columns = {f: names.index(f) for f in moved}
+    return {
+        "model_id": monitor.model_id,
+        "approx_id": approx.model_id,
+        "times": times.tolist(),
+        "moved": moved,
+        "lookaheads": [
+            {
+                "kpis": {k: Y[i, :, j].tolist() for j, k in enumerate(monitor.output_names)},
+                "features": {f: ahead[i, :, c].tolist() for f, c in columns.items()},
+                "in_domain": in_domain[i].tolist(),
+                "domain_ratio": [_finite(r) for r in ratio[i]],
+            }
+            for i in range(n)
         ],
     }

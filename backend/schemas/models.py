@@ -98,6 +98,38 @@ class ForecastOut(BaseModel):
     forecasts: list[Forecast]
 
 
+class LookaheadRequest(BaseModel):
+    """Feature vectors now, an approximate NMPC (same features) whose plans carry them ahead,
+    and the times ahead (s, within its horizon, increasing) to forecast at."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    approx_id: int = Field(ge=1, le=2**62)
+    instances: list[Features] = Field(min_length=1, max_length=MAX_BATCH)
+    times: list[FiniteFloat] = Field(default=[0.5, 1.0, 1.5, 2.0, 3.0], min_length=1, max_length=50)
+
+
+class Lookahead(BaseModel):
+    """One instance's forecasts ahead: kpis: name -> value at each time; features: the ones
+    that moved with the plan (name -> value at each time); in_domain per time."""
+
+    kpis: dict[str, list[float]]
+    features: dict[str, list[float]]
+    in_domain: list[bool]
+    domain_ratio: list[float | None]
+
+
+class LookaheadOut(BaseModel):
+    """moved: feature -> [plan variable, gain]: feature(t) = feature(0) + gain (x(t) - x(0));
+    every other feature (scenario parameters) is held."""
+
+    model_id: int
+    approx_id: int
+    times: list[float]
+    moved: dict[str, tuple[str, float]]
+    lookaheads: list[Lookahead]
+
+
 class ExplainRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 

@@ -9,7 +9,13 @@ import click
 @click.option("--host", help="address to bind (default: EXAMPC_API_HOST, 127.0.0.1)")
 @click.option("--port", type=int, help="port (default: EXAMPC_API_PORT, 8000)")
 @click.option("--workers", type=int, default=1, show_default=True, help="server processes")
-def api(host: str | None, port: int | None, workers: int) -> None:
+@click.option(
+    "--access-log/--no-access-log",
+    default=False,
+    show_default=True,
+    help="log a line per request (costs about a tenth of a prediction's time)",
+)
+def api(host: str | None, port: int | None, workers: int, access_log: bool) -> None:
     """Serve the REST API under /api/v1 (OpenAPI at /docs); the store upgrades itself first."""
     import uvicorn
 
@@ -24,4 +30,5 @@ def api(host: str | None, port: int | None, workers: int) -> None:
         port=port or settings.api_port,
         workers=workers,
         log_level="info",
+        access_log=access_log,
     )
