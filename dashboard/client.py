@@ -151,6 +151,14 @@ class ApiClient:
             out += self._post(f"/models/{model_id}/forecasts", body)["forecasts"]
         return out
 
+    def lookahead(
+        self, model_id: int, approx_id: int, instances: list[dict[str, float]], times
+    ) -> list[dict]:
+        """A KPI monitor's forecasts at `times` (s) ahead along the approximate NMPC's plans:
+        per instance, kpis (name -> value per time), the moved features and in_domain."""
+        body = {"approx_id": approx_id, "instances": instances, "times": list(times)}
+        return self._post(f"/models/{model_id}/lookahead", body)["lookaheads"]
+
     def explain_instance(self, model_id: int, instance_id: int) -> dict:
         return self._get(f"/models/{model_id}/explanations/instances/{instance_id}")
 

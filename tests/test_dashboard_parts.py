@@ -1,5 +1,5 @@
-"""The dashboard's parts that are not figures: the API client's errors, the lookahead
-features, the scene of a parking run, and the command line. No browser here."""
+"""The dashboard's parts that are not figures: the API client's errors, the scene of a
+parking run, and the command line. No browser here."""
 
 import socket
 
@@ -8,7 +8,6 @@ import pytest
 from click.testing import CliRunner
 
 from dashboard.client import ApiClient, ApiUnavailable
-from dashboard.lookahead import lookahead_instances
 from dashboard.scene import scenario_of, scene_at
 from exampc.cli import main
 
@@ -57,18 +56,6 @@ def test_client_pages_through_the_real_api_and_carries_its_messages(tmp_path):
         with pytest.raises(ApiError, match="bearer token") as unauthorized:
             anonymous.start_simulation({"scenario": "avp"})
         assert unauthorized.value.status == 401
-
-
-def test_lookahead_features_follow_the_plan_and_hold_the_rest():
-    features = {"input_vx": 2.0, "input_refv_error": -1.0, "input_refv": 3.0}
-    plan = {"vx": [2.0, 2.5, 3.0]}
-    ahead = lookahead_instances(features, plan, [0.0, 1.0, 2.0])
-    assert [a["input_vx"] for a in ahead] == [2.5, 3.0]
-    # the speed error vx - v_ref closes as vx rises to the held reference
-    assert [a["input_refv_error"] for a in ahead] == [-0.5, 0.0]
-    assert all(a["input_refv"] == 3.0 for a in ahead)
-    with pytest.raises(ValueError, match="decoded at 0 s first"):
-        lookahead_instances(features, plan, [1.0, 2.0])
 
 
 def test_scene_of_a_parking_run_puts_its_obstacles_beside_the_path():

@@ -17,12 +17,12 @@ from dashboard import figures
 from dashboard.app import api
 from dashboard.client import ApiError
 from dashboard.components import dataset_options, failure, field, graph, message, model_label
-from dashboard.lookahead import AHEAD_S, lookahead_instances
 from dashboard.scene import scenario_of, scene_at
 
 dash.register_page(__name__, path="/live", name="Live monitor", order=1)
 
 TICK_MS = 1000
+AHEAD_S = (0.5, 1.0, 1.5, 2.0, 3.0)  # s ahead the live monitor forecasts (the lookahead)
 MODES = {
     "live": "follow as it arrives",
     "replay-1": "replay x1",
@@ -256,19 +256,10 @@ def _lookahead(state: dict, monitor_id, approx_id) -> dict:
     """KPI forecasts of the coming seconds from the last instance, by KPI (absolute t, values)."""
     if not (monitor_id and approx_id and state["features"]):
         return {}
-    times = [0.0, *AHEAD_S]
-    plan = api().predict(approx_id, [state["features"]], times=times)["predictions"][0]
-    ahead = api().forecast(
-        monitor_id, lookahead_instances(state["features"], plan["trajectories"], times)
-    )
+    ahead = api().lookahead(monitor_id, approx_id, [state["features"]], AHEAD_S)[0]
+    by_kpi = {_kpi(n): v for n, v in ahead["kpis"].items()}
     t_now = state["t"][-1]
-    return {
-        name: (
-            [t_now + s for s in AHEAD_S],
-            [{_kpi(n): v for n, v in f["kpis"].items()}.get(name) for f in ahead],
-        )
-        for name, *_ in KPIS
-    }
+    return {name: ([t_now + s for s in AHEAD_S], by_kpi.get(name)) for name, *_ in KPIS}
 
 
 @callback(
