@@ -17,10 +17,12 @@ def failure(exc: ApiError, doing: str) -> html.Div:
     return message(f"Could not {doing}: {exc.message}")
 
 
-def graph(graph_id: str, loading: bool = True):
+def graph(graph_id: str, loading: bool = True, figure=None):
     """A graph, under a loading spinner (long work shows progress) unless it redraws every
-    second (a spinner over a live graph would flicker and catch the user's clicks)."""
-    shown = dcc.Graph(id=graph_id, config={"displaylogo": False})
+    second (a spinner over a live graph would flicker and catch the user's clicks).
+    figure: drawn with the page itself (no callback round trip before the first draw)."""
+    extra = {} if figure is None else {"figure": figure}
+    shown = dcc.Graph(id=graph_id, config={"displaylogo": False}, **extra)
     return dcc.Loading(shown, type="dot") if loading else shown
 
 

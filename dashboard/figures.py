@@ -10,6 +10,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 import plotly.graph_objects as go
+import plotly.io as pio
 from plotly.subplots import make_subplots
 
 MEASURED = "#1f4e79"
@@ -17,19 +18,34 @@ FORECAST = "#e07b00"
 BUDGET = "#c0392b"
 OUT_OF_DOMAIN = "#7f7f7f"
 PLAN_COLORS = ("#1f4e79", "#e07b00", "#2e8b57", "#8e44ad")
-TEMPLATE = "plotly_white"
+# The look of every figure, as plotly's default: a template set on each figure is validated
+# and deep-copied there (about 15 ms a figure); the default is applied once, when serialized.
+pio.templates.default = "plotly_white"
 
 
 def _base(title: str, height: int = 360) -> go.Figure:
     fig = go.Figure()
     fig.update_layout(
-        template=TEMPLATE,
         title={"text": title, "x": 0.01},
         height=height,
         margin={"l": 60, "r": 20, "t": 50, "b": 45},
         legend={"orientation": "h", "y": -0.18},
     )
     return fig
+
+
+def _rule(fig: go.Figure, *, x=None, y=None, line: dict, label: str | None = None) -> None:
+    """A vertical (x) or horizontal (y) line across the plot, with an optional label:
+    add_vline / add_hline draw the same for ~3 ms each, a shape costs a third of it."""
+    if x is not None:
+        span = {"x0": x, "x1": x, "xref": "x", "y0": 0, "y1": 1, "yref": "paper"}
+        at = {"x": x, "xref": "x", "y": 1, "yref": "paper", "xanchor": "left"}
+    else:
+        span = {"x0": 0, "x1": 1, "xref": "paper", "y0": y, "y1": y, "yref": "y"}
+        at = {"x": 0, "xref": "paper", "y": y, "yref": "y", "xanchor": "left"}
+    fig.add_shape(type="line", line=line, **span)
+    if label:
+        fig.add_annotation(text=label, showarrow=False, yanchor="bottom", **at)
 
 
 def message_figure(text: str, title: str = "") -> go.Figure:
@@ -139,11 +155,11 @@ def kpi_timeseries(
         peak = {"symbol": "triangle-up", "size": 12, "color": BUDGET}
         _mark(fig, ahead_t, ahead * scale, predicted_peaks(ahead, budget), peak, "peak ahead")
     if budget_shown is not None:
-        fig.add_hline(
+        _rule(
+            fig,
             y=budget_shown,
             line={"color": BUDGET, "dash": "dash", "width": 1},
-            annotation_text=f"budget {budget_shown:.4g} {unit}",
-            annotation_position="top left",
+            label=f"budget {budget_shown:.4g} {unit}",
         )
     fig.update_xaxes(title_text="t (s)")
     fig.update_yaxes(title_text=label)
@@ -160,6 +176,43 @@ def _hull_band(region_t: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[li
         xs += [t0, t1, t1, t0, t0, None]
         ys += [a, a, b, b, a, None]
     return xs, ys
+
+
+def _panel_grid(titles: Sequence[str], columns: int, v_gap: float, h_gap: float = 0.08):
+    """Layout of a grid of panels (axes and titles) and each panel's (xaxis, yaxis) names.
+
+    What make_subplots does, without its cost of ~25 ms a figure: the figures are
+    built for every page load and every slider step.
+    """
+    rows = -(-len(titles) // columns)
+    width = (1.0 - h_gap * (columns - 1)) / columns
+    height = (1.0 - v_gap * (rows - 1)) / rows
+    layout: dict = {"annotations": []}
+    refs = []
+    for i, title in enumerate(titles):
+        r, c = divmod(i, columns)
+        x0 = c * (width + h_gap)
+        y1 = 1.0 - r * (height + v_gap)
+        n = "" if i == 0 else str(i + 1)
+        layout[f"xaxis{n}"] = {"domain": [x0, x0 + width], "anchor": f"y{n}"}
+        layout[f"yaxis{n}"] = {"domain": [y1 - height, y1], "anchor": f"x{n}"}
+        if r == rows - 1 or i + columns >= len(titles):
+            layout[f"xaxis{n}"]["title"] = {"text": "t (s)"}
+        layout["annotations"].append(
+            {
+                "text": title,
+                "x": x0 + width / 2,
+                "y": y1,
+                "xref": "paper",
+                "yref": "paper",
+                "xanchor": "center",
+                "yanchor": "bottom",
+                "showarrow": False,
+                "font": {"size": 14},
+            }
+        )
+        refs.append((f"x{n}", f"y{n}"))
+    return layout, refs, rows
 
 
 def ol_trajectories(
@@ -181,74 +234,73 @@ def ol_trajectories(
     """
     t = np.asarray(t, dtype=float)
     rows = -(-len(variables) // columns)
-    fig = make_subplots(
-        rows=rows, cols=columns, subplot_titles=list(variables), vertical_spacing=0.35 / rows
-    )
+    layout, refs, rows = _panel_grid(list(variables), columns, v_gap=0.35 / rows)
     envelopes = envelopes or {}
     bounds = bounds or {}
-    # traces collected and added in one call: per-trace add_scatter(row=, col=) is slow
-    traces, at = [], []
+    traces: list[dict] = []
     for k, (source, values) in enumerate(plans.items()):
         color = PLAN_COLORS[k % len(PLAN_COLORS)]
         values = np.asarray(values, dtype=float)
         env = envelopes.get(source)
         for v in range(len(variables)):
+            axes = {"xaxis": refs[v][0], "yaxis": refs[v][1]}
             if env is not None and region_t is not None:
                 xs, ys = _hull_band(np.asarray(region_t), env[0][v], env[1][v])
                 traces.append(
-                    go.Scatter(
-                        x=xs,
-                        y=ys,
-                        fill="toself",
-                        mode="lines",
-                        line={"width": 0},
-                        fillcolor=color,
-                        opacity=0.18,
-                        name=f"{source} hull",
-                        legendgroup=f"{source} hull",
-                        showlegend=v == 0,
-                        hoverinfo="skip",
-                    )
+                    {
+                        "type": "scatter",
+                        "x": xs,
+                        "y": ys,
+                        "fill": "toself",
+                        "mode": "lines",
+                        "line": {"width": 0},
+                        "fillcolor": color,
+                        "opacity": 0.18,
+                        "name": f"{source} hull",
+                        "legendgroup": f"{source} hull",
+                        "showlegend": v == 0,
+                        "hoverinfo": "skip",
+                        **axes,
+                    }
                 )
-                at.append(v)
             traces.append(
-                go.Scatter(
-                    x=t,
-                    y=values[v],
-                    mode="lines",
-                    line={"color": color, "width": 2, "dash": "solid" if k == 0 else "dash"},
-                    name=source,
-                    legendgroup=source,
-                    showlegend=v == 0,
-                )
+                {
+                    "type": "scatter",
+                    "x": t,
+                    "y": values[v],
+                    "mode": "lines",
+                    "line": {"color": color, "width": 2, "dash": "solid" if k == 0 else "dash"},
+                    "name": source,
+                    "legendgroup": source,
+                    "showlegend": v == 0,
+                    **axes,
+                }
             )
-            at.append(v)
     first_bound = True
     for v, name in enumerate(variables):
         for edge in bounds.get(name, ()):
             if edge is not None and np.isfinite(edge):
                 traces.append(
-                    go.Scatter(
-                        x=[t[0], t[-1]],
-                        y=[float(edge)] * 2,
-                        mode="lines",
-                        line={"color": BUDGET, "dash": "dot", "width": 1},
-                        name="bound",
-                        legendgroup="bound",
-                        showlegend=first_bound,
-                    )
+                    {
+                        "type": "scatter",
+                        "x": [t[0], t[-1]],
+                        "y": [float(edge)] * 2,
+                        "mode": "lines",
+                        "line": {"color": BUDGET, "dash": "dot", "width": 1},
+                        "name": "bound",
+                        "legendgroup": "bound",
+                        "showlegend": first_bound,
+                        "xaxis": refs[v][0],
+                        "yaxis": refs[v][1],
+                    }
                 )
-                at.append(v)
                 first_bound = False
-    fig.add_traces(traces, rows=[v // columns + 1 for v in at], cols=[v % columns + 1 for v in at])
-    fig.update_layout(
-        template=TEMPLATE,
+    layout.update(
         height=max(320, 250 * rows),
         margin={"l": 50, "r": 20, "t": 60, "b": 40},
         legend={"orientation": "h", "y": 0.995, "yanchor": "top", "yref": "container"},
     )
-    fig.update_xaxes(title_text="t (s)", row=rows)
-    return fig
+    return go.Figure(data=traces, layout=layout)
 
 
 def approximation_comparison(metrics: Mapping[str, Mapping[str, float]]) -> go.Figure:
@@ -286,7 +338,7 @@ def approximation_comparison(metrics: Mapping[str, Mapping[str, float]]) -> go.F
     fig.update_traces(textposition="outside", cliponaxis=False)
     fig.update_yaxes(rangemode="tozero")
     fig.update_yaxes(range=[0, max(1.0, 1.15 * np.nanmax([0.0, *violating]))], row=1, col=1)
-    fig.update_layout(template=TEMPLATE, height=330, margin={"l": 50, "r": 20, "t": 50, "b": 40})
+    fig.update_layout(height=330, margin={"l": 50, "r": 20, "t": 50, "b": 40})
     return fig
 
 
@@ -338,11 +390,11 @@ def shap_waterfall(
         )
     )
     fig.update_yaxes(autorange="reversed")
-    fig.add_vline(
+    _rule(
+        fig,
         x=base_value,
         line={"color": "#999999", "dash": "dot", "width": 1},
-        annotation_text=f"base value {base_value:.4g}",
-        annotation_position="top right",
+        label=f"base value {base_value:.4g}",
     )
     fig.update_layout(showlegend=False, margin={"l": 170, "r": 40, "t": 50, "b": 40})
     fig.update_xaxes(title_text=output)
@@ -413,7 +465,7 @@ def shap_beeswarm(
         hovertemplate="%{text}<br>SHAP %{x:.3g}<extra></extra>",
         showlegend=False,
     )
-    fig.add_vline(x=0, line={"color": "#999999", "width": 1})
+    _rule(fig, x=0, line={"color": "#999999", "width": 1})
     fig.update_yaxes(
         tickvals=list(range(len(order))),
         ticktext=[_short(feature_names[j]) for j in order[::-1]],
@@ -444,7 +496,7 @@ def shap_dependence(
         marker=marker,
         showlegend=False,
     )
-    fig.add_hline(y=0, line={"color": "#999999", "width": 1})
+    _rule(fig, y=0, line={"color": "#999999", "width": 1})
     fig.update_xaxes(title_text=_short(feature))
     fig.update_yaxes(title_text=f"SHAP value for {output}")
     return fig
@@ -503,7 +555,7 @@ def operating_region(
             marker={"color": "#2e8b57", "size": 5},
             name="within budget",
         )
-        fig.add_hline(y=budget, line={"color": BUDGET, "dash": "dash"})
+        _rule(fig, y=budget, line={"color": BUDGET, "dash": "dash"})
         fig.update_xaxes(title_text=_short(names[0]))
         fig.update_yaxes(title_text=kpi)
         return fig

@@ -35,6 +35,11 @@ def layout(dataset=None, **_):
     trained = [m["dataset_id"] for m in models]  # newest first: the latest approximation's data
     fallback = trained[0] if trained else (with_plans[0]["id"] if with_plans else None)
     chosen = int(dataset) if dataset else fallback
+    # the run and step chosen here, not by a callback after the page arrives: a round trip less
+    try:
+        run_options, run_id, last, marks, step = _run_choice(chosen, None)
+    except ApiError:
+        run_options, run_id, last, marks, step = [], None, 0, {}, 0
     return html.Div(
         [
             html.H2("Approximate NMPC"),
@@ -49,7 +54,12 @@ def layout(dataset=None, **_):
                             clearable=False,
                         ),
                     ),
-                    field("run", dcc.Dropdown(id="ap-run", clearable=False)),
+                    field(
+                        "run",
+                        dcc.Dropdown(
+                            id="ap-run", options=run_options, value=run_id, clearable=False
+                        ),
+                    ),
                     field(
                         "approximations",
                         dcc.Dropdown(
@@ -66,7 +76,7 @@ def layout(dataset=None, **_):
                 [
                     field(
                         "instance (step of the run)",
-                        dcc.Slider(id="ap-step", min=0, max=0, step=1, value=0),
+                        dcc.Slider(id="ap-step", min=0, max=last, step=1, value=step, marks=marks),
                     )
                 ],
                 className="card",
@@ -99,15 +109,21 @@ def _default_approximations(models: list[dict]) -> list[int]:
     Output("ap-step", "value"),
     Input("ap-dataset", "value"),
     Input("ap-run", "value"),
+    prevent_initial_call=True,  # the layout makes the first choice
 )
 def choose_run(dataset_id, run_id):
-    """The dataset's runs (the first chosen when the dataset changes) and the run's steps."""
-    if dataset_id is None:
-        return [], None, 0, {}, 0
     try:
-        runs = api().runs(dataset_id)
+        return _run_choice(dataset_id, run_id)
     except ApiError:
         return [], None, 0, {}, 0  # show_plans says what failed
+
+
+def _run_choice(dataset_id, run_id):
+    """The dataset's runs (the first chosen when the dataset changes) and the run's steps:
+    run options, run id, last step, slider marks, the step shown first (the middle one)."""
+    if dataset_id is None:
+        return [], None, 0, {}, 0
+    runs = api().runs(dataset_id)
     options = [
         {"label": f"run {r['label']} ({r['n_instances']} steps)", "value": r["id"]} for r in runs
     ]

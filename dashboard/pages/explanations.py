@@ -42,6 +42,9 @@ def layout(**_):
     defaults = (monitors[0], monitors[1] if len(monitors) > 1 else monitors[0])
     by_id = {m["id"]: m for m in models}
     options = [{"label": model_label(m, names), "value": m["id"]} for m in models]
+    # each side drawn with the page, not by a callback after it arrives: a round trip less
+    first = [_outputs(by_id[model_id]) for model_id in defaults]
+    drawn = [_drawn(out[1], model_id) for out, model_id in zip(first, defaults, strict=True)]
     return html.Div(
         [
             html.H2("Explanations"),
@@ -64,22 +67,33 @@ def layout(**_):
                                         "output",
                                         dcc.Dropdown(
                                             id=f"ex-{side}-output",
-                                            options=_outputs(by_id[defaults[k]])[0],
-                                            value=_outputs(by_id[defaults[k]])[1],
+                                            options=first[k][0],
+                                            value=first[k][1],
                                             clearable=False,
                                         ),
                                     ),
                                     field(
                                         "dependence on",
-                                        dcc.Dropdown(id=f"ex-{side}-feature", clearable=False),
+                                        dcc.Dropdown(
+                                            id=f"ex-{side}-feature",
+                                            options=drawn[k][2],
+                                            value=drawn[k][3],
+                                            clearable=False,
+                                        ),
                                     ),
                                 ],
                                 className="row card",
                             ),
-                            html.Div(id=f"ex-{side}-note"),
-                            dcc.Store(id=f"ex-{side}-drawn"),
-                            html.Div([graph(f"ex-{side}-beeswarm")], className="card"),
-                            html.Div([graph(f"ex-{side}-dependence")], className="card"),
+                            html.Div(drawn[k][4], id=f"ex-{side}-note"),
+                            dcc.Store(id=f"ex-{side}-drawn", data=drawn[k][5]),
+                            html.Div(
+                                [graph(f"ex-{side}-beeswarm", figure=drawn[k][0])],
+                                className="card",
+                            ),
+                            html.Div(
+                                [graph(f"ex-{side}-dependence", figure=drawn[k][1])],
+                                className="card",
+                            ),
                         ]
                     )
                     for k, side in enumerate(SIDES)
@@ -110,6 +124,31 @@ def _dependence(summary: dict, feature: str, output: str):
     )
 
 
+def _drawn(output, model_id):
+    """One side for an output: beeswarm, dependence on its most important feature, the
+    feature options and the one chosen, a note, and the feature drawn (for show_dependence)."""
+    if output is None:
+        empty = figures.message_figure("Choose an output.")
+        return empty, empty, [], None, None, None
+    try:
+        summary = api().explain_global(model_id, output, beeswarm=True)[0]
+    except ApiError as exc:
+        empty = figures.message_figure(f"No explanation: {exc.message}")
+        return empty, empty, [], None, failure(exc, "read the explanation"), None
+    names = summary["feature_names"]
+    swarm = summary["beeswarm"]
+    fig = figures.shap_beeswarm(names, swarm["shap"], swarm["feature"], output=output)
+    top = summary["importance"][0]
+    note = message(
+        f"{output}: most of it is explained by {top['feature']} "
+        f"({100 * top['share']:.0f} % of the mean |SHAP|), "
+        f"over {summary['instances']} test instances.",
+        "info",
+    )
+    dependence = _dependence(summary, top["feature"], output)
+    return fig, dependence, names, top["feature"], note, top["feature"]
+
+
 def _register(side: str) -> None:
     @callback(
         Output(f"ex-{side}-output", "options"),
@@ -132,29 +171,10 @@ def _register(side: str) -> None:
         Output(f"ex-{side}-drawn", "data"),
         Input(f"ex-{side}-output", "value"),
         State(f"ex-{side}-model", "value"),
+        prevent_initial_call=True,  # the layout draws the first output
     )
     def show_output(output, model_id):
-        """The beeswarm of an output and the dependence on its most important feature."""
-        if output is None:
-            empty = figures.message_figure("Choose an output.")
-            return empty, empty, [], None, None, None
-        try:
-            summary = api().explain_global(model_id, output, beeswarm=True)[0]
-        except ApiError as exc:
-            empty = figures.message_figure(f"No explanation: {exc.message}")
-            return empty, empty, [], None, failure(exc, "read the explanation"), None
-        names = summary["feature_names"]
-        swarm = summary["beeswarm"]
-        fig = figures.shap_beeswarm(names, swarm["shap"], swarm["feature"], output=output)
-        top = summary["importance"][0]
-        note = message(
-            f"{output}: most of it is explained by {top['feature']} "
-            f"({100 * top['share']:.0f} % of the mean |SHAP|), "
-            f"over {summary['instances']} test instances.",
-            "info",
-        )
-        dependence = _dependence(summary, top["feature"], output)
-        return fig, dependence, names, top["feature"], note, top["feature"]
+        return _drawn(output, model_id)
 
     @callback(
         Output(f"ex-{side}-dependence", "figure", allow_duplicate=True),

@@ -51,6 +51,15 @@ def layout(dataset=None, **_):
         (m for m in models if m["kind"].startswith("approx_")),
         key=lambda m: m["kind"] != "approx_forest",
     )
+    monitor_options = [{"label": model_label(m, names), "value": m["id"]} for m in monitors]
+    approx_options = [{"label": model_label(m, names), "value": m["id"]} for m in approximations]
+    # the first choices made here, not by a callback after the page arrives: one round trip less
+    try:
+        runs, run_id, budget, monitor_id, approx_id, mode = _choices(
+            chosen, monitor_options, approx_options, datasets, models
+        )
+    except ApiError:
+        runs, run_id, budget, monitor_id, approx_id, mode = [], None, None, None, None, "replay-1"
     controls = html.Div(
         [
             field(
@@ -62,37 +71,27 @@ def layout(dataset=None, **_):
                     clearable=False,
                 ),
             ),
-            field("run", dcc.Dropdown(id="lm-run", clearable=False)),
+            field("run", dcc.Dropdown(id="lm-run", options=runs, value=run_id, clearable=False)),
             field(
                 "KPI monitor",
-                dcc.Dropdown(
-                    id="lm-monitor",
-                    options=[{"label": model_label(m, names), "value": m["id"]} for m in monitors],
-                    value=None,
-                ),
+                dcc.Dropdown(id="lm-monitor", options=monitor_options, value=monitor_id),
             ),
             field(
                 "approximate NMPC (lookahead)",
-                dcc.Dropdown(
-                    id="lm-approx",
-                    options=[
-                        {"label": model_label(m, names), "value": m["id"]} for m in approximations
-                    ],
-                    value=None,
-                ),
+                dcc.Dropdown(id="lm-approx", options=approx_options, value=approx_id),
             ),
             field(
                 "mode",
                 dcc.Dropdown(
                     id="lm-mode",
                     options=[{"label": v, "value": k} for k, v in MODES.items()],
-                    value="replay-1",
+                    value=mode,
                     clearable=False,
                 ),
             ),
             field(
                 "solve-time budget (ms)",
-                dcc.Input(id="lm-budget", type="number", value=None, min=0, debounce=True),
+                dcc.Input(id="lm-budget", type="number", value=budget, min=0, debounce=True),
             ),
         ],
         className="row card",
@@ -141,16 +140,25 @@ def layout(dataset=None, **_):
     Input("lm-dataset", "value"),
     State("lm-monitor", "options"),
     State("lm-approx", "options"),
+    prevent_initial_call=True,  # the layout makes the first choices
 )
 def choose_dataset(dataset_id, monitors, approximations):
     if dataset_id is None:
         return [], None, None, no_update, no_update, no_update
     try:
-        runs = api().runs(dataset_id)
-        dataset = api().dataset(dataset_id)
-        own = _kin_models(dataset)
+        return _choices(dataset_id, monitors, approximations, api().datasets(), api().models())
     except ApiError:
         return [], None, None, no_update, no_update, no_update  # the tick's status says why
+
+
+def _choices(dataset_id, monitors, approximations, datasets, models):
+    """For a dataset: its runs (options), the run to show (a live one first), the solve-time
+    budget (its control period), the monitor and approximation to use, the mode."""
+    if dataset_id is None:
+        return [], None, None, None, None, "replay-1"
+    runs = api().runs(dataset_id)
+    dataset = api().dataset(dataset_id)
+    own = _kin_models(dataset, datasets, models)
     options = [
         {
             "label": f"run {r['label']} (#{r['id']}{', live' if r['live'] else ''}, "
@@ -167,16 +175,16 @@ def choose_dataset(dataset_id, monitors, approximations):
     return options, run_id, budget, _prefer(monitors, own), _prefer(approximations, own), mode
 
 
-def _kin_models(dataset: dict) -> dict[int, int]:
+def _kin_models(dataset: dict, datasets: list[dict], models: list[dict]) -> dict[int, int]:
     """Model id -> 0 if trained on this dataset, 1 if on one of the same tuning (a live run's)."""
     tuning = (dataset.get("meta") or {}).get("tuning")
     kin = {
         d["id"]
-        for d in api().datasets()
+        for d in datasets
         if d["id"] != dataset["id"] and tuning and (d.get("meta") or {}).get("tuning") == tuning
     }
     rank = {}
-    for m in api().models():
+    for m in models:
         if m["dataset_id"] == dataset["id"]:
             rank[m["id"]] = 0
         elif m["dataset_id"] in kin:
