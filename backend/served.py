@@ -10,6 +10,7 @@ import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -79,7 +80,7 @@ class Served:
     def output_names(self) -> tuple[str, ...]:
         return tuple(self.meta["output_names"])
 
-    @property
+    @cached_property
     def layout(self) -> SplineLayout:
         return SplineLayout.from_dict(self.meta["layout"])
 

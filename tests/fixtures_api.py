@@ -111,8 +111,8 @@ def trained_fixture(tmp_path_factory, log_file) -> Trained:
 
 
 @contextmanager
-def served_api(data_dir: Path, **env: str):
-    """`exampc api` as a real uvicorn process on a free loopback port.
+def served_api(data_dir: Path, *args: str, **env: str):
+    """`exampc api [args]` as a real uvicorn process on a free loopback port.
 
     Yields (base URL, output): output() stops the server and returns what it printed.
     """
@@ -125,7 +125,7 @@ def served_api(data_dir: Path, **env: str):
         **env,
     }
     process = subprocess.Popen(
-        [sys.executable, "-m", "exampc", "api", "--port", str(port)],
+        [sys.executable, "-m", "exampc", "api", "--port", str(port), *args],
         env=environ,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

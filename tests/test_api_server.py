@@ -13,7 +13,8 @@ from store.settings import Settings
 @pytest.mark.slow  # starts a server process: imports torch, shap, sklearn (~10-30 s here)
 def test_exampc_api_serves_uploads_training_and_forecasts_over_http(tmp_path, log_file):
     log = read_log(log_file)
-    with served_api(tmp_path) as (base, output), httpx.Client(base_url=base, timeout=30) as http:
+    served = served_api(tmp_path, "--access-log")
+    with served as (base, output), httpx.Client(base_url=base, timeout=30) as http:
         assert base.startswith("http://127.0.0.1:")  # loopback by default
         assert http.get("/openapi.json").json()["info"]["title"] == "ExAMPC"
         assert http.get("/docs").status_code == 200
@@ -51,5 +52,5 @@ def test_exampc_api_serves_uploads_training_and_forecasts_over_http(tmp_path, lo
         missing = http.get("/api/v1/models/9999")
         assert missing.status_code == 404 and "model 9999" in missing.json()["error"]["message"]
         printed = output()
-    assert "POST /api/v1/uploads" in printed  # the access log is on ...
+    assert "POST /api/v1/uploads" in printed  # the access log asked for is on ...
     assert TOKEN not in printed  # ... and never shows the token
