@@ -4,17 +4,20 @@ Run: python bench/bench_api.py [--clients 32] [--seconds 10] [--scenarios 6] [--
 Builds a store in a temporary directory from a real AVP campaign (or from --log),
 trains an approximate NMPC (forest) and a KPI monitor (forest) with the `train`
 job kind, starts `exampc api` on a free loopback port, and drives three requests
-from --clients concurrent httpx clients (async, closed loop: each sends its next
-request when the last one is answered, optionally after --think s) for --seconds
-each: a prediction (one feature vector: plan, decoded trajectories, hulls,
-certificate, domain), a KPI forecast, and a per-instance SHAP explanation of a
-stored instance. Prints requests/s and p50/p99 latency. Goal: p99 < 50 ms at 32.
+from --clients concurrent clients (asyncio, one keep-alive HTTP/1.1 connection
+each, closed loop: each sends its next request when the last one is answered,
+optionally after --think s) for --seconds each: a prediction (one feature vector:
+plan, decoded trajectories, hulls, certificate, domain), a KPI forecast, and a
+per-instance SHAP explanation of a stored instance. Prints requests/s, p50/p99
+latency and the server's CPU time per request (all its processes; the one figure
+the machine's load does not move much). Goal: p99 < 50 ms at 32 clients.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import json as jsonlib
 import os
 import socket
 import subprocess
@@ -25,6 +28,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import psutil
 
 TOKEN = "bench-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -99,29 +103,81 @@ def start_server(data_dir: Path, workers: int) -> tuple[subprocess.Popen, str]:
     raise SystemExit("the server did not become ready within 120 s")
 
 
+class Connection:
+    """One keep-alive HTTP/1.1 connection, as lean as a client can be: the load generator
+    shares this machine's two cores with the server, and httpx spends about as much CPU per
+    request as the server does, which would be measured as server latency."""
+
+    def __init__(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter):
+        self.reader, self.writer = reader, writer
+
+    @classmethod
+    async def open(cls, host: str, port: int) -> Connection:
+        return cls(*await asyncio.open_connection(host, port))
+
+    async def send(self, raw: bytes) -> tuple[int, bytes]:
+        self.writer.write(raw)
+        head = await self.reader.readuntil(b"\r\n\r\n")
+        lines = head.decode("latin-1").split("\r\n")
+        status = int(lines[0].split()[1])
+        headers = dict(line.lower().split(": ", 1) for line in lines[1:] if ": " in line)
+        body = await self.reader.readexactly(int(headers.get("content-length", 0)))
+        return status, body
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def raw_request(host: str, port: int, method: str, url: str, json=None) -> bytes:
+    body = b"" if json is None else jsonlib.dumps(json).encode()
+    head = f"{method} {url} HTTP/1.1\r\nHost: {host}:{port}\r\nContent-Length: {len(body)}\r\n"
+    if json is not None:
+        head += "Content-Type: application/json\r\n"
+    return (head + "\r\n").encode() + body
+
+
+def server_cpu(process: subprocess.Popen) -> float:
+    """CPU seconds used so far by the server and its worker processes."""
+    root = psutil.Process(process.pid)
+    total = 0.0
+    for p in [root, *root.children(recursive=True)]:
+        try:
+            times = p.cpu_times()
+            total += times.user + times.system
+        except psutil.NoSuchProcess:
+            pass
+    return total
+
+
 async def drive(base: str, request: dict, clients: int, seconds: float, think: float):
-    """Closed-loop load from `clients` concurrent clients; latencies (s) and the elapsed time."""
+    """Closed-loop load from `clients` concurrent clients, each on its own keep-alive
+    connection; latencies (s), the elapsed time and the failed requests."""
+    url = httpx.URL(base)
+    raw = raw_request(url.host, url.port, **request)
     latencies: list[float] = []
     failures = 0
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
-    async with httpx.AsyncClient(base_url=base, limits=limits, timeout=30) as http:
-        for _ in range(3):  # warm the model cache and the connections
-            (await http.request(**request)).raise_for_status()
-        stop = time.perf_counter() + seconds
+    connections = [await Connection.open(url.host, url.port) for _ in range(clients)]
+    for connection in connections[:3]:  # warm the model cache
+        status, body = await connection.send(raw)
+        if status != 200:
+            raise SystemExit(f"{request['url']}: {status} {body[:300]!r}")
+    stop = time.perf_counter() + seconds
 
-        async def client() -> None:
-            nonlocal failures
-            while time.perf_counter() < stop:
-                start = time.perf_counter()
-                response = await http.request(**request)
-                latencies.append(time.perf_counter() - start)
-                failures += response.status_code != 200
-                if think:
-                    await asyncio.sleep(think)
+    async def client(connection: Connection) -> None:
+        nonlocal failures
+        while time.perf_counter() < stop:
+            start = time.perf_counter()
+            status, _ = await connection.send(raw)
+            latencies.append(time.perf_counter() - start)
+            failures += status != 200
+            if think:
+                await asyncio.sleep(think)
 
-        begin = time.perf_counter()
-        await asyncio.gather(*(client() for _ in range(clients)))
-        elapsed = time.perf_counter() - begin
+    begin = time.perf_counter()
+    await asyncio.gather(*(client(c) for c in connections))
+    elapsed = time.perf_counter() - begin
+    for connection in connections:
+        connection.close()
     return np.array(latencies), elapsed, failures
 
 
@@ -165,14 +221,22 @@ def main() -> None:
                 f"{args.clients} clients, {args.seconds:g} s each, think {args.think:g} s, "
                 f"{args.workers} server process(es), {os.cpu_count()} cores"
             )
-            print(f"{'request':<14}{'req/s':>9}{'p50 ms':>9}{'p99 ms':>9}{'n':>8}{'failed':>8}")
+            print(
+                f"{'request':<14}{'req/s':>9}{'p50 ms':>9}{'p99 ms':>9}{'n':>8}{'failed':>8}"
+                f"{'server CPU ms/req':>19}"
+            )
             for name, request in requests.items():
+                cpu = server_cpu(process)
                 lat, elapsed, failed = asyncio.run(
                     drive(base, request, args.clients, args.seconds, args.think)
                 )
+                per_request = (server_cpu(process) - cpu) / len(lat) * 1e3
                 p50, p99 = np.percentile(lat, [50, 99]) * 1e3
                 rate = len(lat) / elapsed
-                print(f"{name:<14}{rate:>9.0f}{p50:>9.1f}{p99:>9.1f}{len(lat):>8}{failed:>8}")
+                print(
+                    f"{name:<14}{rate:>9.0f}{p50:>9.1f}{p99:>9.1f}{len(lat):>8}{failed:>8}"
+                    f"{per_request:>19.2f}"
+                )
         finally:
             process.terminate()
             process.wait(timeout=30)
