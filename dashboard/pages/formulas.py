@@ -36,6 +36,11 @@ def layout(**_):
                 message("No formulas yet: train 'symbolic' on a dataset's KPIs.", "info"),
             ]
         )
+    # the first model and its region drawn with the page: no callback chain before the draw
+    (pareto, latex, context, names, shown, low, high, mid, step, marks) = _model_view(
+        models[0]["id"]
+    )
+    region, region_note = _region(shown, mid, context)
     return html.Div(
         [
             html.H2("Formulas"),
@@ -53,12 +58,15 @@ def layout(**_):
                 ],
                 className="row card",
             ),
-            dcc.Store(id="fo-context"),
+            dcc.Store(id="fo-context", data=context),
             html.Div(
                 [
-                    html.Div([graph("fo-pareto")], className="card"),
+                    html.Div([graph("fo-pareto", figure=pareto)], className="card"),
                     html.Div(
-                        [html.H3("Chosen formula"), html.Div(id="fo-latex", className="formula")],
+                        [
+                            html.H3("Chosen formula"),
+                            html.Div(latex, id="fo-latex", className="formula"),
+                        ],
                         className="card",
                     ),
                 ],
@@ -70,16 +78,21 @@ def layout(**_):
                     html.Div(
                         [
                             field(
-                                "features (one or two)", dcc.Dropdown(id="fo-features", multi=True)
+                                "features (one or two)",
+                                dcc.Dropdown(
+                                    id="fo-features", options=names, value=shown, multi=True
+                                ),
                             ),
                             html.Div(
                                 field(
                                     "budget (in the KPI's units: s for solve time)",
                                     dcc.Slider(
                                         id="fo-budget",
-                                        min=0,
-                                        max=1,
-                                        value=0.5,
+                                        min=low,
+                                        max=high,
+                                        value=mid,
+                                        step=step,
+                                        marks=marks,
                                         tooltip={"always_visible": False},
                                     ),
                                 ),
@@ -88,8 +101,8 @@ def layout(**_):
                         ],
                         className="row",
                     ),
-                    html.Div(id="fo-region-note"),
-                    graph("fo-region"),
+                    html.Div(region_note, id="fo-region-note"),
+                    graph("fo-region", figure=region),
                 ],
                 className="card",
             ),
@@ -131,8 +144,15 @@ def _spread(model: dict) -> dict:
     Output("fo-budget", "step"),
     Output("fo-budget", "marks"),
     Input("fo-model", "value"),
+    prevent_initial_call=True,  # the layout shows the first model
 )
 def choose_model(model_id):
+    return _model_view(model_id)
+
+
+def _model_view(model_id):
+    """Pareto front, chosen formula, context for the region, feature options and the two
+    shown, and the budget slider (min, max, value, step, marks) of a formula model."""
     try:
         model = api().model(model_id)
         front = api().formulas(model_id=model_id)
@@ -181,8 +201,14 @@ def choose_model(model_id):
     Input("fo-features", "value"),
     Input("fo-budget", "value"),
     State("fo-context", "data"),
+    prevent_initial_call=True,  # the layout draws the first region
 )
 def show_region(features, budget, context):
+    return _region(features, budget, context)
+
+
+def _region(features, budget, context):
+    """The operating region figure and its note."""
     if not context:
         return figures.message_figure("Choose a formula model."), None
     if not features or len(features) > 2:
