@@ -97,6 +97,10 @@ class ApiClient:
     def dataset(self, dataset_id: int) -> dict:
         return self._get(f"/datasets/{dataset_id}")
 
+    def statistics(self, dataset_id: int) -> dict:
+        """Spread (min, p1, median, p99, max, mean) of every feature and KPI of a dataset."""
+        return self._get(f"/datasets/{dataset_id}/statistics")
+
     def runs(self, dataset_id: int) -> list[dict]:
         return list(self._pages(f"/datasets/{dataset_id}/runs"))
 

@@ -77,6 +77,27 @@ def test_runs_and_instances_page_and_filter_by_time(client, log_file):
     assert client.get(f"/api/v1/instances/{item['id']}").json()["kpis"] == item["kpis"]
 
 
+def test_statistics_are_the_spread_of_every_feature_and_kpi(client, log_file):
+    import numpy as np
+    import pytest
+
+    dataset = upload(client, log_file)
+    log = read_log(log_file)
+    url = f"/api/v1/datasets/{dataset['id']}/statistics"
+    stats = client.get(url).json()
+    assert stats["instances"] == len(log)
+    j = log.feature_names.index("input_vx")
+    vx = stats["features"]["input_vx"]
+    assert vx["min"] == pytest.approx(log.features[:, j].min())
+    assert vx["median"] == pytest.approx(np.median(log.features[:, j]))
+    assert vx["p99"] == pytest.approx(np.percentile(log.features[:, j], 99))
+    solve_times = stats["kpis"][next(k for k in stats["kpis"] if k.endswith("solve_time"))]
+    assert solve_times["max"] == pytest.approx(max(log.kpis["solve_time"]))
+    assert set(stats["features"]) == set(log.feature_names)
+    assert client.get(url).json() == stats  # the second answer is the cached one
+    assert_error(client.get("/api/v1/datasets/987654/statistics"), 404, "dataset 987654")
+
+
 def test_unknown_ids_are_404(client, log_file):
     dataset = upload(client, log_file)
     assert_error(client.get("/api/v1/datasets/999"), 404, "dataset 999")

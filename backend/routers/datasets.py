@@ -5,16 +5,21 @@ from __future__ import annotations
 from functools import partial
 from typing import Annotated
 
+import numpy as np
 from fastapi import APIRouter, Query
 from sqlalchemy import select
 
 from backend.deps import PageDep, RowId, SessionDep
+from backend.errors import Unprocessable
 from backend.queries import get_row, get_run, instance_values, instances_query, page
 from backend.schemas.common import Page
-from backend.schemas.datasets import DatasetOut, InstanceOut, RunOut
+from backend.schemas.datasets import DatasetOut, DatasetStatisticsOut, InstanceOut, RunOut
+from backend.served import Lru
 from store.models import Dataset, Instance, Run
 
 router = APIRouter(tags=["datasets"])
+# statistics by (dataset id, instances): a dataset only grows, so its size names its content
+_statistics = Lru(64)
 WithCoefs = Annotated[bool, Query(description="include the OL coefficients")]
 
 
@@ -27,6 +32,41 @@ def list_datasets(session: SessionDep, paging: PageDep):
 @router.get("/datasets/{dataset_id}", response_model=DatasetOut)
 def read_dataset(dataset_id: RowId, session: SessionDep):
     return get_row(session, Dataset, dataset_id, "dataset")
+
+
+@router.get("/datasets/{dataset_id}/statistics", response_model=DatasetStatisticsOut)
+def dataset_statistics(dataset_id: RowId, session: SessionDep):
+    """Min, 1st percentile, median, 99th percentile, max and mean of every feature and KPI."""
+    dataset = get_row(session, Dataset, dataset_id, "dataset")
+    key = (dataset_id, dataset.n_instances)
+    cached = _statistics.get(key)
+    if cached is not None:
+        return cached
+    rows = session.execute(
+        select(Instance.features, Instance.kpis).where(Instance.dataset_id == dataset_id)
+    ).all()
+    if not rows:
+        raise Unprocessable(f"dataset {dataset_id} has no instances yet")
+    features = np.frombuffer(b"".join(r[0] for r in rows), dtype="<f8").reshape(len(rows), -1)
+    kpis = np.frombuffer(b"".join(r[1] for r in rows), dtype="<f8").reshape(len(rows), -1)
+    result = {
+        "dataset_id": dataset_id,
+        "instances": len(rows),
+        "features": _spreads(dataset.feature_names, features),
+        "kpis": _spreads(dataset.kpi_names, kpis),
+    }
+    _statistics.put(key, result)
+    return result
+
+
+def _spreads(names, values: np.ndarray) -> dict[str, dict[str, float]]:
+    q = np.nanpercentile(values, [0, 1, 50, 99, 100], axis=0)
+    mean = np.nanmean(values, axis=0)
+    keys = ("min", "p1", "median", "p99", "max")
+    return {
+        name: {**{k: float(q[i, j]) for i, k in enumerate(keys)}, "mean": float(mean[j])}
+        for j, name in enumerate(names)
+    }
 
 
 @router.get("/datasets/{dataset_id}/runs", response_model=Page[RunOut])

@@ -62,3 +62,24 @@ class InstanceOut(BaseModel):
     kpis: dict[str, float]
     extra: dict[str, float | None] = {}
     coefs: dict[str, list[list[float]]] | None = None
+
+
+class Spread(BaseModel):
+    """Spread of one column over a dataset's instances (its own units)."""
+
+    min: float
+    p1: float
+    median: float
+    p99: float
+    max: float
+    mean: float
+
+
+class DatasetStatisticsOut(BaseModel):
+    """Per feature and per KPI, their spread over every instance of the dataset: the ranges a
+    client grids an operating region over, the medians it holds the other features at."""
+
+    dataset_id: int
+    instances: int
+    features: dict[str, Spread]
+    kpis: dict[str, Spread]

@@ -20,7 +20,6 @@ from dashboard.components import failure, field, graph, message, model_label
 
 dash.register_page(__name__, path="/formulas", name="Formulas", order=4)
 
-SAMPLE_INSTANCES = 2000  # instances read to find the features' ranges and the KPI's spread
 REGION_POINTS = 61
 
 
@@ -111,24 +110,19 @@ def layout(**_):
 
 
 def _spread(model: dict) -> dict:
-    """Feature ranges and medians, and KPI percentiles, over instances of the model's dataset."""
-    client = api()
+    """Feature ranges and medians, and KPI percentiles, over the model's dataset."""
     kpi = model["params"]["output_names"][0].removeprefix("kpi_")
-    rows = []
-    for run in client.runs(model["dataset_id"]):
-        rows += client.instances(model["dataset_id"], run["id"], limit=SAMPLE_INSTANCES - len(rows))
-        if len(rows) >= SAMPLE_INSTANCES:
-            break
+    stats = api().statistics(model["dataset_id"])
     names = model["params"]["feature_names"]
-    X = np.array([[r["features"][n] for n in names] for r in rows])
-    y = np.array([r["kpis"][kpi] for r in rows])
+    features = stats["features"]
+    spread = stats["kpis"][kpi]
     return {
         "kpi": kpi,
         "names": names,
-        "low": dict(zip(names, X.min(axis=0).tolist(), strict=True)),
-        "high": dict(zip(names, X.max(axis=0).tolist(), strict=True)),
-        "median": dict(zip(names, np.median(X, axis=0).tolist(), strict=True)),
-        "kpi_percentiles": np.percentile(y, [1, 50, 99]).tolist(),
+        "low": {n: features[n]["min"] for n in names},
+        "high": {n: features[n]["max"] for n in names},
+        "median": {n: features[n]["median"] for n in names},
+        "kpi_percentiles": [spread["p1"], spread["median"], spread["p99"]],
     }
 
 
