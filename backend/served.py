@@ -19,12 +19,13 @@ from starlette.concurrency import run_in_threadpool
 from backend.errors import NotFound, Unprocessable
 from exampc.learning.monitor import DomainIndicator
 from exampc.learning.serialize import load_model
-from exampc.spline import SplineLayout
+from exampc.spline import SplineLayout, basis_matrix
 from store.db import Store
 from store.models import Model
 
 MAX_BATCH = 1000  # instances per prediction request
 EXPLANATIONS_KEPT = 512  # per-instance SHAP results cached per model
+BASES_KEPT = 32  # spline bases of time grids a client asked for, cached per model
 INLINE_BATCH = 16  # instances a request computes on the event loop; larger batches go to a thread
 
 
@@ -67,6 +68,7 @@ class Served:
     meta: dict[str, Any]
     domain: DomainIndicator | None
     explanations: Lru = field(default_factory=lambda: Lru(EXPLANATIONS_KEPT), repr=False)
+    bases: Lru = field(default_factory=lambda: Lru(BASES_KEPT), repr=False)
 
     @property
     def target(self) -> str:
@@ -87,6 +89,17 @@ class Served:
     @property
     def variables(self) -> tuple[str, ...]:
         return tuple(self.meta["variables"])
+
+    def decode(self, coefs: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Plans (..., sections, M + 1) at times (s): `spline.decode` with the basis of a time
+        grid kept, as clients ask for the same grid again and again. LayoutError off the horizon."""
+        key = times.tobytes()
+        basis = self.bases.get(key)
+        if basis is None:
+            basis = basis_matrix(self.layout, times)
+            self.bases.put(key, basis)
+        flat = coefs.reshape(*coefs.shape[:-2], -1)
+        return flat @ basis.T
 
     def bound_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bound per variable, +-inf where a variable has none."""

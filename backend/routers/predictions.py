@@ -16,10 +16,9 @@ from backend.schemas.models import (
     PredictionRequest,
 )
 from backend.served import Served, compute
-from exampc.hull import certify, envelope, region_times
+from exampc.hull import envelope, region_times
 from exampc.learning.monitor import lookahead_features
 from exampc.logformat import STATE_FEATURES
-from exampc.spline import decode
 
 router = APIRouter(tags=["predictions"])
 
@@ -55,10 +54,12 @@ def _plans(served: Served, body: PredictionRequest) -> dict:
         if body.times is not None
         else np.linspace(0.0, layout.horizon, body.points)
     )
-    plans = decode(layout, coefs, times)  # (n, V, T); LayoutError (422) for times off the horizon
+    plans = served.decode(coefs, times)  # (n, V, T); LayoutError (422) for times off the horizon
     lo_env, hi_env = envelope(layout, coefs)  # (n, V, S, K)
     lower, upper = served.bound_arrays()
-    proven = certify(layout, coefs, lower, upper)  # (n, V)
+    # what hull.certify proves, from the envelope already at hand
+    inside = (lo_env >= lower[:, None, None]) & (hi_env <= upper[:, None, None])
+    proven = inside.all(axis=(-2, -1))  # (n, V)
     bounded = [
         v for v, lo, hi in zip(variables, lower, upper, strict=True) if np.isfinite([lo, hi]).any()
     ]
