@@ -382,7 +382,7 @@ def shap_waterfall(
             measure=[*["relative"] * len(deltas), "total"],
             base=base_value,
             text=[*[f"{d:+.3g}" for d in deltas], f"{prediction:.4g}"],
-            textposition="auto",
+            textposition="outside",
             increasing={"marker": {"color": BUDGET}},
             decreasing={"marker": {"color": "#2471a3"}},
             totals={"marker": {"color": MEASURED}},
@@ -390,6 +390,12 @@ def shap_waterfall(
         )
     )
     fig.update_yaxes(autorange="reversed")
+    # room either side of the bars for the values written beside them: without it a value
+    # beside a bar at the plot's edge lands on the feature labels
+    ends = base_value + np.cumsum([0.0, *deltas])
+    low, high = float(min(ends.min(), prediction)), float(max(ends.max(), prediction))
+    pad = 0.25 * (high - low or abs(high) or 1.0)
+    fig.update_xaxes(range=[low - pad, high + pad])
     _rule(
         fig,
         x=base_value,

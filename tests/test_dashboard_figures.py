@@ -108,6 +108,10 @@ def test_waterfall_starts_at_the_base_value_and_adds_up_to_the_prediction():
     assert deltas[3] == pytest.approx(0.06)
     assert sum(deltas[:-1]) == pytest.approx(deltas[-1])  # the total bar spans all effects
     assert wf.base + deltas[-1] == pytest.approx(1.0 + shap_values.sum())
+    # every bar and the value written beside it lie inside the plot, clear of the labels
+    ends = 1.0 + np.cumsum([0.0, *deltas[:-1]])
+    low, high = fig.layout.xaxis.range
+    assert low < ends.min() - 0.2 * np.ptp(ends) and high > ends.max() + 0.2 * np.ptp(ends)
     assert [s.x0 for s in fig.layout.shapes] == [1.0]  # the base value is marked
 
 
