@@ -141,3 +141,35 @@ def test_a_definition_that_does_not_fit_is_refused():
         double_integrator(relative=("a",))
     with pytest.raises(ValueError, match="unknown solver"):
         Nmpc(double_integrator(), solver="simplex")
+
+
+def test_soft_constraints_keep_a_plan_where_hard_ones_have_none():
+    # From 0.8 m/s, v <= 0.5 - 0.1 t (a path constraint) is broken at once: no plan exists
+    # with it hard. Soft (an L1 penalty), the plan slows down and keeps it once it can.
+    def slower(x, u, p, t):
+        return ca.vertcat(0.5 - 0.1 * t - x[1])
+
+    hard = Nmpc(double_integrator(path_constraints=slower), solver="sqp-daqp")
+    assert hard.solve([0.0, 0.8], [1.0]).fallback
+    for name in ("sqp-daqp", "ipopt"):
+        ocp = double_integrator(path_constraints=slower, path_penalty=10.0, soft_bounds={"v": 10.0})
+        nmpc = Nmpc(ocp, solver=name)
+        plan = nmpc.solve([0.0, 0.8], [1.0])
+        assert plan.status == SolveStatus.SOLVED and not plan.fallback, name
+        # It can hold from t = 0.33 s on (at 1 m/s^2): so it does on the later sections,
+        # where it is enforced (collocation points and section ends).
+        tau = np.append(npleg.leggauss(LAYOUT.order)[0], 1.0)
+        edges = LAYOUT.section_times
+        t = np.concatenate(
+            [lo + (tau + 1) / 2 * (hi - lo) for lo, hi in zip(edges[1:-1], edges[2:])]
+        )
+        v = decode(LAYOUT, plan.coefs[1], t)
+        assert np.all(v <= 0.5 - 0.1 * t + 1e-4), name
+        assert np.any(v > 0.5 - 0.1 * t - 1e-3), name  # and it is active there
+    # Where a soft variable's bound holds, the soft plan is the hard one.
+    soft = Nmpc(double_integrator(soft_bounds={"v": 10.0}), solver="sqp-daqp")
+    hard = Nmpc(double_integrator(), solver="sqp-daqp")
+    plans = [nmpc.solve([0.0, 0.0], [1.0]) for nmpc in (soft, hard)]
+    np.testing.assert_allclose(plans[0].coefs, plans[1].coefs, atol=1e-4)
+    with pytest.raises(ProblemError, match="soft_bounds"):
+        double_integrator(soft_bounds={"p": 1.0})

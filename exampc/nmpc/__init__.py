@@ -13,7 +13,8 @@ Usage::
 
 `dynamics`, `stage_cost` and `path_constraints` take CasADi expressions
 (x, u, p, t) with t the prediction time (s); `terminal_cost` takes (x_T, p).
-Solvers (`SOLVERS`): "sqp-osqp", "sqp-osqp-rti", "sqp-qpoases", "sqp-daqp", "ipopt".
+Solvers (`SOLVERS`): "sqp-osqp", "sqp-osqp-rti", "sqp-qpoases", "sqp-daqp",
+"sqp-daqp-rti" (one SQP iteration per step), "ipopt".
 `Nmpc(..., bootstrap=True)` solves cold starts with IPOPT (full-step SQP from a
 car at rest diverges); `rescue=True` re-solves failed steps with IPOPT.
 A failed solve never raises: the plan is the previous one shifted by one

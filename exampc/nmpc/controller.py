@@ -61,6 +61,10 @@ class Nmpc:
     rescue: when the solver fails, solve again with IPOPT from the same start
     before falling back to the shifted plan (`Plan.rescued` says it happened;
     the KPIs then cover both attempts).
+    real_time: warm-started solves take one SQP iteration (real-time iteration:
+    the shifted plan is close to the new solution, so one Newton step from it
+    tracks the solution as the state moves); cold starts and rescues converge.
+    An SQP solver only.
     """
 
     def __init__(
@@ -71,6 +75,7 @@ class Nmpc:
         warm_start: str = "shift",
         bootstrap: bool = False,
         rescue: bool = False,
+        real_time: bool = False,
     ):
         if warm_start not in WARM_STARTS:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {warm_start!r}")
@@ -83,6 +88,9 @@ class Nmpc:
         self.transcription = Transcription(ocp)
         self.solver = make_solver(solver)
         self.solver.prepare(self.transcription)
+        if real_time and not hasattr(self.solver, "real_time"):
+            raise ValueError(f"real-time iteration needs an SQP solver, got {solver!r}")
+        self._warm = self.solver.real_time() if real_time else self.solver
         self._ipopt = make_solver("ipopt") if (bootstrap or rescue) else None
         if self._ipopt is not None:
             self._ipopt.prepare(self.transcription)
@@ -135,12 +143,13 @@ class Nmpc:
             raise ValueError(
                 f"expected {tr.np} parameters {self.ocp.parameters}, got {params.shape}"
             )
-        solver = self.solver
+        solver = self._warm
         if guess is not None:
             start = guess
         elif self.warm_start == "shift" and self._last is not None:
             start = self.shifted(self._last)
         else:
+            solver = self.solver
             start = tr.hold(x0)
             self._lam = np.zeros(tr.ng)
             solver = self._bootstrap or solver

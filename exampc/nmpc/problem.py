@@ -41,6 +41,12 @@ class OcpDefinition:
     divided by it. Missing variables have scale 1.
     relative: states measured from their current value at every solve (for
     example the progress s), so a plan always starts at 0 in them.
+    soft_bounds: bounded variable -> weight of its violation (per unit of the
+    variable and hull region) in an exact L1 penalty: one slack per section and
+    region, so a plan exists even where the bound cannot be met (a weight above
+    the bound's multiplier keeps the hard solution whenever there is one).
+    path_penalty: the same for the path constraints (per unit of g, one slack
+    per section shared by all of them, so g should be of order 1); 0 keeps them hard.
     """
 
     states: tuple[str, ...]
@@ -54,6 +60,8 @@ class OcpDefinition:
     terminal_cost: Callable[[ca.SX, ca.SX], ca.SX] | None = None
     path_constraints: StageFunction | None = None
     relative: tuple[str, ...] = ()
+    soft_bounds: Mapping[str, float] = field(default_factory=dict)
+    path_penalty: float = 0.0
 
     def __post_init__(self) -> None:
         known = set(self.variables)
@@ -68,6 +76,10 @@ class OcpDefinition:
                 raise ProblemError(f"bound of {name}: lower {lo} exceeds upper {hi}")
         if any(v <= 0 for v in self.scale.values()):
             raise ProblemError("every scale must be positive")
+        if set(self.soft_bounds) - set(self.bounds):
+            raise ProblemError(f"soft_bounds must name bounded variables, got {self.soft_bounds}")
+        if any(v <= 0 for v in self.soft_bounds.values()) or self.path_penalty < 0:
+            raise ProblemError("penalty weights must be positive")
 
     @property
     def variables(self) -> tuple[str, ...]:

@@ -21,7 +21,7 @@ starting primal and constraint-multiplier guesses.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -31,6 +31,8 @@ import scipy.sparse as sp
 
 from exampc.logformat import SolveStatus
 from exampc.nmpc.transcription import Transcription
+
+RTI_TOL_FEAS = 0.1  # scaled units: a tenth of a variable's scale, e.g. 0.3 m of w
 
 
 @dataclass(frozen=True)
@@ -72,7 +74,7 @@ class NlpFunctions:
         self.n_eq = tr.rows.dynamics.stop  # initial, continuity and collocation rows
         # The equalities fix every state coefficient and, through continuity, each
         # control's offset on sections 1.. : those are the dependent variables.
-        coef = np.arange(tr.nz).reshape(tr.nv, tr.ns, tr.m1)
+        coef = np.arange(tr.ncoef).reshape(tr.nv, tr.ns, tr.m1)  # the slacks are free
         dependent = np.concatenate([coef[: tr.nx].ravel(), coef[tr.nx :, 1:, 0].ravel()])
         self.dependent = np.sort(dependent)
         self.free = np.setdiff1d(np.arange(tr.nz), self.dependent)
@@ -207,6 +209,17 @@ class Sqp:
     def prepare(self, tr: Transcription) -> None:
         self._fun = NlpFunctions(tr)
         self.qp.prepare(tr.nz - self._fun.n_eq, tr.ng - self._fun.n_eq)
+
+    def real_time(self) -> Sqp:
+        """This prepared SQP at one iteration per solve (real-time iteration, RTI).
+
+        Shares the NLP functions and the QP (with its hot start). The single
+        iterate is used as it is: only a breakdown or an iterate off the
+        constraints by more than RTI_TOL_FEAS fails.
+        """
+        rti = replace(self, max_iter=1, tol_feas=RTI_TOL_FEAS)
+        rti._fun = self._fun
+        return rti
 
     def reset(self) -> None:
         self.qp.reset()

@@ -11,7 +11,14 @@ Constraints g, with lbg <= g <= ubg, in this order:
 4. hull rows: lower <= P^k <= upper for the hull points of every bounded
    variable, section and region (continuous-time bounds, linear in z),
    without the copies that continuity makes redundant;
-5. path constraints >= 0 at the collocation points and the end of every section.
+5. path constraints >= 0 at the collocation points and the end of every section;
+6. slacks >= 0, when the OCP has soft constraints.
+
+Soft constraints (`OcpDefinition.soft_bounds`, `path_penalty`) add slack
+variables after the coefficients in z: a soft variable's hull rows become
+P^k + slack >= lower and P^k - slack <= upper (one slack per section and hull
+region), the soft path constraints g + slack >= 0 (one slack per section,
+shared by all of them), and the cost gains weight * slack (an exact penalty).
 
 The running cost is integrated by (M + 1)-point Gauss-Legendre quadrature per
 section. The NLP parameters are P = [x0, p]. The Lagrangian Hessian is
@@ -45,6 +52,7 @@ class Rows:
     dynamics: slice
     hull: slice
     path: slice
+    slack: slice
 
 
 class Transcription:
@@ -57,12 +65,24 @@ class Transcription:
         self.nx, self.nu = len(ocp.states), len(ocp.controls)
         self.nv = self.nx + self.nu
         self.ns, self.m1 = lay.n_sections, lay.order + 1
-        self.nz = self.nv * self.ns * self.m1
+        self.ncoef = self.nv * self.ns * self.m1
         self.np = len(ocp.parameters)
         self.scale = np.array([ocp.scale_of(v) for v in ocp.variables])
-        self.z = ca.SX.sym("z", self.nz)
         self.x0 = ca.SX.sym("x0", self.nx)
         self.p = ca.SX.sym("p", self.np)
+        self.n_path = 0
+        if ocp.path_constraints is not None:
+            probe = lay.section_times[0] + (npleg.leggauss(lay.order)[0][0] + 1.0) * 0.5 * (
+                lay.section_times[1] - lay.section_times[0]
+            )  # a collocation time: tasks may look their parameters up by it
+            x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
+            self.n_path = int(ocp.path_constraints(x, u, self.p, probe).numel())
+        self.n_regions = len(hull_matrices(lay))
+        n_soft_bounds = len(ocp.soft_bounds) * self.ns * self.n_regions
+        n_soft_path = self.ns if ocp.path_penalty > 0 and self.n_path else 0
+        self.nslack = n_soft_bounds + n_soft_path
+        self.nz = self.ncoef + self.nslack
+        self.z = ca.SX.sym("z", self.nz)
         self._build()
 
     # -- helpers ---------------------------------------------------------------
@@ -95,6 +115,9 @@ class Transcription:
         tau_g = np.append(tau_c, 1.0)
         b_g = legendre_basis(tau_g, lay.order)
         p = self.p
+        slack = self.z[self.ncoef :]
+        soft_vars = list(ocp.soft_bounds)
+        path_slack0 = len(soft_vars) * self.ns * self.n_regions  # first path slack
 
         initial = [ca.dot(ca.DM(start), alpha[v][0]) / self.scale[v] for v in range(self.nx)]
         initial = ca.vertcat(*initial) - self.x0 / self.scale[: self.nx]
@@ -120,15 +143,19 @@ class Transcription:
                 xu = self._eval(alpha, i, b_q[q])
                 cost += 0.5 * h[i] * w_q[q] * ocp.stage_cost(xu[: self.nx], xu[self.nx :], p, t)
             if ocp.path_constraints is not None:
+                soft = 0.0
+                if ocp.path_penalty > 0:
+                    soft = slack[path_slack0 + i]
+                    cost += ocp.path_penalty * soft
                 for j, tau in enumerate(tau_g):
                     t = edges[i] + (tau + 1.0) * 0.5 * h[i]
                     xu = self._eval(alpha, i, b_g[j])
-                    path.append(ocp.path_constraints(xu[: self.nx], xu[self.nx :], p, t))
+                    path.append(ocp.path_constraints(xu[: self.nx], xu[self.nx :], p, t) + soft)
         if ocp.terminal_cost is not None:
             xu_end = self._eval(alpha, self.ns - 1, end)
             cost += ocp.terminal_cost(xu_end[: self.nx], p)
 
-        hull, hull_lo, hull_hi, hull_var, hull_region = [], [], [], [], []
+        hull, hull_lo, hull_hi, hull_var, hull_region, hull_side = [], [], [], [], [], []
         c = hull_matrices(lay)  # (K, M+1, M+1)
         # The first hull point of a region is the last of the one before, and a section's
         # first is the previous section's last (C0): leave these copies out, as they make
@@ -143,16 +170,30 @@ class Transcription:
                 k0 = (v * self.ns + i) * self.m1
                 keep_first = i == 0 and v >= self.nx
                 rows = np.vstack([first_region if keep_first else first_region[1:], later_regions])
-                hull.append(ca.mtimes(ca.DM(rows), self.z[k0 : k0 + self.m1]))
-                hull_lo.append(np.full(len(rows), lo / self.scale[v]))
-                hull_hi.append(np.full(len(rows), hi / self.scale[v]))
-                hull_var.append(np.full(len(rows), v))
+                points = ca.mtimes(ca.DM(rows), self.z[k0 : k0 + self.m1])
                 n_regions = len(c)  # region (section-major) of every kept hull point
                 first = np.zeros(len(first_region) - (0 if keep_first else 1), int)
                 later = np.repeat(np.arange(1, n_regions), self.m1 - 1)
-                hull_region.append(i * n_regions + np.concatenate([first, later]))
+                region = np.concatenate([first, later])
+                n = len(rows)
+                if name in ocp.soft_bounds:
+                    k0 = (soft_vars.index(name) * self.ns + i) * n_regions
+                    soft = slack[(k0 + region).tolist()]
+                    weight = ocp.soft_bounds[name] * self.scale[v]
+                    cost += weight * ca.sum1(slack[k0 : k0 + n_regions])
+                    hull += [points + soft, points - soft]
+                    sides = [np.full(n, -1), np.full(n, 1)]
+                else:
+                    hull.append(points)
+                    sides = [np.zeros(n, int)]
+                for side in sides:
+                    hull_lo.append(np.full(n, lo / self.scale[v]))
+                    hull_hi.append(np.full(n, hi / self.scale[v]))
+                    hull_var.append(np.full(n, v))
+                    hull_region.append(i * n_regions + region)
+                    hull_side.append(side)
         groups = [initial, ca.vertcat(*continuity), ca.vertcat(*dynamics), ca.vertcat(*hull)]
-        groups.append(ca.vertcat(*path))
+        groups += [ca.vertcat(*path), slack]
         sizes = np.cumsum([0, *[g.numel() for g in groups]])
         self.rows = Rows(*[slice(int(a), int(b)) for a, b in itertools.pairwise(sizes)])
         self.g = ca.vertcat(*groups)
@@ -163,10 +204,13 @@ class Transcription:
         if hull_lo:
             self._lbg[self.rows.hull] = np.concatenate(hull_lo)
             self._ubg[self.rows.hull] = np.concatenate(hull_hi)
-        self._lbg[self.rows.path] = 0.0
-        self._ubg[self.rows.path] = np.inf
+        for group in (self.rows.path, self.rows.slack):
+            self._lbg[group] = 0.0
+            self._ubg[group] = np.inf
         self._hull_var = np.concatenate(hull_var or [np.zeros(0)]).astype(int)
         self._hull_region = np.concatenate(hull_region or [np.zeros(0)]).astype(int)
+        # -1: the lower row of a soft bound, +1: its upper row, 0: a hard (two-sided) row
+        self._hull_side = np.concatenate(hull_side or [np.zeros(0)]).astype(int)
 
     # -- numeric pieces --------------------------------------------------------
     @property
@@ -202,6 +246,8 @@ class Transcription:
         x0s[is_state] = np.asarray(x0)[var[is_state]] / self.scale[var[is_state]]
         lbg[hull] = np.where(is_state, np.minimum(lbg[hull], x0s), lbg[hull])
         ubg[hull] = np.where(is_state, np.maximum(ubg[hull], x0s), ubg[hull])
+        lbg[hull] = np.where(self._hull_side > 0, -np.inf, lbg[hull])
+        ubg[hull] = np.where(self._hull_side < 0, np.inf, ubg[hull])
         return lbg, ubg
 
     def section_blocks(self) -> list[np.ndarray]:
@@ -211,15 +257,16 @@ class Transcription:
 
     def to_coefs(self, z: np.ndarray) -> np.ndarray:
         """Scaled decision vector -> coefficients (variables, sections, order + 1)."""
-        return (np.asarray(z).reshape(self.nv, self.ns, self.m1)) * self.scale[:, None, None]
+        coefs = np.asarray(z)[: self.ncoef].reshape(self.nv, self.ns, self.m1)
+        return coefs * self.scale[:, None, None]
 
     def from_coefs(self, coefs: np.ndarray) -> np.ndarray:
-        """Coefficients (variables, sections, order + 1) -> scaled decision vector."""
+        """Coefficients (variables, sections, order + 1) -> scaled decision vector (slacks 0)."""
         coefs = np.asarray(coefs, dtype=float)
         want = (self.nv, self.ns, self.m1)
         if coefs.shape != want:
             raise ValueError(f"coefficient guess must have shape {want}, got {coefs.shape}")
-        return (coefs / self.scale[:, None, None]).ravel()
+        return np.concatenate([(coefs / self.scale[:, None, None]).ravel(), np.zeros(self.nslack)])
 
     def hold(self, x0: np.ndarray) -> np.ndarray:
         """Cold-start coefficients: states held at x0 (relative ones at 0), controls zero."""
