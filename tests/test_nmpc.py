@@ -161,7 +161,7 @@ def test_soft_constraints_keep_a_plan_where_hard_ones_have_none():
         tau = np.append(npleg.leggauss(LAYOUT.order)[0], 1.0)
         edges = LAYOUT.section_times
         t = np.concatenate(
-            [lo + (tau + 1) / 2 * (hi - lo) for lo, hi in zip(edges[1:-1], edges[2:])]
+            [lo + (tau + 1) / 2 * (hi - lo) for lo, hi in itertools.pairwise(edges[1:])]
         )
         v = decode(LAYOUT, plan.coefs[1], t)
         assert np.all(v <= 0.5 - 0.1 * t + 1e-4), name
