@@ -253,20 +253,32 @@ def _self_clearance(x: np.ndarray, y: np.ndarray, skip: float) -> float:
     return float(np.min(np.where(along > skip, dist, np.inf)))
 
 
-def builtin_track(seed: int = 0, corners: int = 10, attempts: int = 200) -> Track:
-    """A closed circuit of about 3.5 to 5 km generated from `seed` (widths BUILTIN_WIDTH m).
+def builtin_track(
+    seed: int = 0,
+    corners: int = 10,
+    length: tuple[float, float] = (3500.0, 5000.0),
+    attempts: int = 200,
+) -> Track:
+    """A closed circuit generated from `seed` (widths BUILTIN_WIDTH m), `length` m around.
 
-    Corners of radius 25 to 250 m and mostly left-handed, so the sum of turns
-    is one full turn; straights of 60 to 400 m between them, the first one
-    LONG_STRAIGHT m. The straights are lengthened as little as possible to close the loop.
+    `corners` corners of radius 25 to 250 m and mostly left-handed, so the sum
+    of turns is one full turn; straights of 60 to 400 m between them, the first
+    one LONG_STRAIGHT m. The straights are lengthened as little as possible to
+    close the loop. Fewer corners and a shorter length (say 4 and 1.8 to 2.8 km)
+    give a short circuit that keeps the long straight.
     """
+    if corners < 3 or not 0.0 < length[0] < length[1]:
+        raise TrackError(f"a built-in track needs 3 corners or more and a length range, got "
+                         f"{corners} corners and {length} m")  # fmt: skip
     rng = np.random.default_rng(seed)
     for _ in range(attempts):
         angles = rng.uniform(np.radians(30.0), np.radians(150.0), corners)
         angles[rng.random(corners) < 0.25] *= -1.0
         left = angles > 0
+        if not left.any():
+            continue
         angles[left] *= (2 * np.pi - angles[~left].sum()) / angles[left].sum()
-        if not left.any() or np.max(np.abs(angles)) > np.radians(175.0):
+        if np.max(np.abs(angles)) > np.radians(175.0):
             continue
         radii = np.exp(rng.uniform(np.log(25.0), np.log(200.0), corners))
         straights = rng.uniform(50.0, 300.0, corners)
@@ -274,8 +286,8 @@ def builtin_track(seed: int = 0, corners: int = 10, attempts: int = 200) -> Trac
         # Direction of each straight: straight i follows corners 0..i-1.
         headings = np.concatenate([[0.0], np.cumsum(angles)[:-1]])
         segments = []
-        for length, radius, angle in zip(straights, radii, angles, strict=True):
-            segments += [(length, 0.0, 0.0), *_corner(radius, angle)]
+        for straight, radius, angle in zip(straights, radii, angles, strict=True):
+            segments += [(straight, 0.0, 0.0), *_corner(radius, angle)]
         x, y = _integrate(segments)
         gap = np.array([x[-1] - x[0], y[-1] - y[0]])
         # Close the loop with the least added straight length (straights only grow).
@@ -285,11 +297,11 @@ def builtin_track(seed: int = 0, corners: int = 10, attempts: int = 200) -> Trac
             continue
         straights += closure.x
         segments = []
-        for length, radius, angle in zip(straights, radii, angles, strict=True):
-            segments += [(length, 0.0, 0.0), *_corner(radius, angle)]
+        for straight, radius, angle in zip(straights, radii, angles, strict=True):
+            segments += [(straight, 0.0, 0.0), *_corner(radius, angle)]
         x, y = _integrate(segments)
-        length = float(np.sum(np.hypot(np.diff(x), np.diff(y))))
-        if not 3500.0 <= length <= 5000.0 or straights[0] > 1.5 * LONG_STRAIGHT:
+        lap = float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+        if not length[0] <= lap <= length[1] or straights[0] > 1.5 * LONG_STRAIGHT:
             continue
         if _self_clearance(x[:-1], y[:-1], skip=150.0) < 4.0 * BUILTIN_WIDTH:
             continue

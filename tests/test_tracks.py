@@ -133,3 +133,16 @@ def test_builtin_is_deterministic_and_round_trips(tmp_path):
     again = track_from_arg(str(f))
     assert again.length == pytest.approx(a.length, rel=1e-3)
     assert track_from_arg("builtin", seed=5).length == a.length
+
+
+def test_a_short_builtin_track_keeps_the_long_straight():
+    track = builtin_track(0, corners=5, length=(2000.0, 3000.0))
+    assert 2000.0 <= track.length <= 3000.0
+    s = np.arange(0.0, track.length, 1.0)
+    kappa = track.centerline.curvature(s)
+    assert np.max(np.abs(kappa[s < LONG_STRAIGHT - 10.0])) < 1e-3
+    assert np.sum(np.diff((np.abs(kappa) > 1e-3).astype(int)) == 1) >= 4  # corners after it
+    with pytest.raises(TrackError, match="3 corners or more"):
+        builtin_track(0, corners=2)
+    with pytest.raises(TrackError, match="no valid built-in track"):
+        builtin_track(0, corners=10, length=(1000.0, 1200.0), attempts=5)

@@ -1,18 +1,22 @@
 """Autonomous racing: a lap-time NMPC on a track, and its closed loop.
 
 The OCP maximizes progress s at the end of a 7 s horizon (3 sections of order
-4, 20 ms control period) in the path frame of the track's centerline, with a
-small regularization of the control rates. Constraints through the hulls (in
-continuous time): w within the track width minus half the car and a margin,
-and the yaw rate within the friction limit at the planned speed, both region by
-region from what the previous plan (shifted) drives past; the actuator limits.
-At the collocation points: per-axle friction usage with load transfer, the
-lateral acceleration, and front and rear slip angles (`grip_constraints`);
-those the measured state already breaks are relaxed, fading over RELAX_TIME.
-The progress s is relative: each plan starts at s = 0 at the car's position.
-The track's curvature enters as parameters: at every collocation point,
-averaged over the stretch of track that point stands for and linearized in s
-about the progress the warm start reaches there (`curvature_parameters`).
+4, over 0.7, 1.75 and 4.55 s; 20 ms control period) in the path frame of the
+track's centerline, with a small regularization of the control rates.
+Constraints through the hulls (in continuous time): w within the track width
+minus half the car and a margin, and the yaw rate within the friction limit at
+the planned speed, both region by region from what the previous plan (shifted)
+drives past; the actuator limits. At the collocation points: per-axle friction
+usage with load transfer, the lateral acceleration, and front and rear slip
+angles (`grip_constraints`); those the measured state already breaks are
+relaxed, fading over RELAX_TIME. Width, yaw-rate and grip constraints are soft
+(exact L1 penalties, `RacingTuning`): the plant, richer than the model, slides
+where the model does not, and a hard constraint it already breaks made the
+QP infeasible there. The progress s is relative: each plan starts at s = 0 at
+the car's position. The track's curvature enters as parameters: at every
+collocation point, averaged over the stretch of track that point stands for
+and linearized in s about the progress the warm start reaches there
+(`curvature_parameters`).
 """
 
 from __future__ import annotations
@@ -36,7 +40,10 @@ from exampc.vehicle.model import SLIP_SPEED, axle_loads, pacejka, path_dynamics
 from exampc.vehicle.params import GRAVITY
 from exampc.vehicle.plant import Mismatch, Noise
 
-LAYOUT = SplineLayout(horizon=7.0, sections=3, order=4, regions=2)
+# 3 sections of order 4 (15 coefficients per variable), the first 0.7 s short: equal
+# sections (2.33 s) collocate the dynamics too coarsely for the yaw and slip of the car
+# at the limit, and its first plan is what drives it (a spin out of the corners).
+LAYOUT = SplineLayout(horizon=7.0, sections=(-1.0, -0.8, -0.3, 1.0), order=4, regions=2)
 CONTROL_PERIOD = 0.02  # s
 DEFAULT_SOLVER = "sqp-daqp"
 RELAX_TIME = 1.0  # s over which the plan must come back within the constraints x0 breaks
@@ -61,10 +68,17 @@ class RacingTuning:
     progress: weight of -s(T) / (T v_max) (-). steer_rate, throttle_rate: weights
     of the squared control rates normalized by their limits, averaged over the
     horizon (-). grip: share of the model's friction the ellipse may use (-).
-    max_slip: largest front and rear slip angle (rad).
+    max_slip: largest front and rear slip angle (rad): 0.08 keeps the tires short
+    of their peak (0.17 rad), a margin for the plant's weaker, load-sensitive tires.
     max_yaw_rate: (rad/s); at speed the lateral acceleration
     limit vx r <= grip mu (g + D vx^2 / m) is tighter.
     min_speed: lowest planned speed (m/s).
+    width_penalty: weight of the L1 penalty on leaving the track width (per m
+    and hull region, -), yaw_rate_penalty (per rad/s) on the yaw-rate bound,
+    path_penalty on the grip constraints (per unit of `grip_constraints`): the
+    constraints are soft, so the QP is always feasible; the weights are far
+    above what a metre of width or a unit of grip is worth in progress (1 m of
+    progress is 1 / (T v_max) = 0.0016), so the plan keeps them where it can.
     """
 
     margin: float = 0.5
@@ -72,9 +86,12 @@ class RacingTuning:
     steer_rate: float = 0.05
     throttle_rate: float = 0.01
     grip: float = 0.9
-    max_slip: float = 0.12
+    max_slip: float = 0.08
     max_yaw_rate: float = 1.5
     min_speed: float = 5.0
+    width_penalty: float = 10.0
+    yaw_rate_penalty: float = 10.0
+    path_penalty: float = 10.0
 
 
 def collocation_index(t: float) -> int:
@@ -161,23 +178,25 @@ def tire_usage(car: VehicleParams, x):
 
 
 def grip_constraints(car: VehicleParams, tuning: RacingTuning, x):
-    """The racing path constraints g(x) >= 0 (N_PATH of them, CasADi).
+    """The racing path constraints g(x) >= 0 (N_PATH of them, CasADi), each of order 1.
 
     Per-axle friction usage within grip^2; lateral acceleration vx r within grip
-    times the model's limit; front and rear slip angles within max_slip.
+    times the model's limit; front and rear slip angles within max_slip. The
+    acceleration and slip rows are relative to their limits, so that one
+    penalty weight (`RacingTuning.path_penalty`) fits them all.
     """
     usage_f, usage_r, alpha_f, alpha_r = tire_usage(car, x)
     slip = tuning.max_slip
-    lateral = tuning.grip * lateral_limit(car, x[3])
+    lateral = x[3] * x[5] / (tuning.grip * lateral_limit(car, x[3]))
     return ca.vertcat(
         tuning.grip**2 - usage_f,
         tuning.grip**2 - usage_r,
-        lateral - x[3] * x[5],
-        lateral + x[3] * x[5],
-        slip - alpha_f,
-        slip + alpha_f,
-        slip - alpha_r,
-        slip + alpha_r,
+        1.0 - lateral,
+        1.0 + lateral,
+        1.0 - alpha_f / slip,
+        1.0 + alpha_f / slip,
+        1.0 - alpha_r / slip,
+        1.0 + alpha_r / slip,
     )
 
 
@@ -252,6 +271,8 @@ def racing_ocp(
             "throttle_rate": 4.0,
         },
         relative=("s",),
+        soft_bounds={"w": tuning.width_penalty, "r": tuning.yaw_rate_penalty},
+        path_penalty=tuning.path_penalty,
     )
 
 
@@ -348,7 +369,7 @@ class RacingTask:
         x0 = np.array([0.0, w, theta, measured.vx, measured.vy, measured.r, *command])
         previous = self.nmpc.previous
         if previous is None:  # cold start: the car keeps its speed
-            t_fit = np.linspace(0.0, LAYOUT.horizon, 50)
+            t_fit = np.linspace(0.0, LAYOUT.horizon, 351)
             s_plan = fit(LAYOUT, t_fit, max(measured.vx, 1.0) * t_fit).coefs
             vx_plan = fit(LAYOUT, t_fit, np.full_like(t_fit, measured.vx)).coefs
         else:
@@ -392,12 +413,18 @@ def racing_nmpc(
     tuning: RacingTuning = RacingTuning(),
     solver: str = DEFAULT_SOLVER,
     warm_start: str = "shift",
+    real_time: bool = False,
 ) -> Nmpc:
-    """The racing NMPC for `track`: constant w bounds from its narrowest point."""
+    """The racing NMPC for `track`: constant w bounds from its narrowest point.
+
+    real_time: one SQP iteration per warm-started step (see `Nmpc`).
+    """
     width = (float(track.width_right.min()), float(track.width_left.min()))
     ocp = racing_ocp(car, tuning, width=width)
     # IPOPT starts a run (cold) and rescues a failed SQP solve before the plan falls back.
-    return Nmpc(ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True)
+    return Nmpc(
+        ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True, real_time=real_time
+    )
 
 
 def race(
@@ -408,6 +435,7 @@ def race(
     tuning: RacingTuning = RacingTuning(),
     solver: str = DEFAULT_SOLVER,
     warm_start: str = "shift",
+    real_time: bool = False,
     start_speed: float = 40.0,
     noise: Noise | None = None,
     progress: Callable[[float], None] | None = None,
@@ -416,7 +444,7 @@ def race(
 ) -> ClosedLoopLog:
     """Race `laps` laps of `track` from a rolling start near s = 0 (for at most duration s).
 
-    run_id: of the log's rows (default: the seed).
+    run_id: of the log's rows (default: the seed). real_time: see `racing_nmpc`.
 
     seed: draws the start (lateral offset within +-1 m, speed start_speed +-5
     m/s) and the plant's measurement noise, if any (`noise`; without a state
@@ -425,7 +453,7 @@ def race(
     plant_* pose columns, progress (m), and in its metadata kind "racing", the
     track drawing, the lap times (s) and the end reason.
     """
-    nmpc = racing_nmpc(track, car, tuning, solver, warm_start)
+    nmpc = racing_nmpc(track, car, tuning, solver, warm_start, real_time)
     task = RacingTask(track, nmpc, car, tuning, laps, progress)
     plant = Plant(car, mismatch=RACE_MISMATCH, noise=noise, seed=seed)
     rng = np.random.default_rng(seed)
