@@ -30,12 +30,12 @@ def ring():
 
 def constant_speed_plan(v: float) -> np.ndarray:
     """Coefficients of the progress s(t) = v t (m) over the racing horizon."""
-    t = np.linspace(0.0, racing.LAYOUT.horizon, 50)
+    t = np.linspace(0.0, racing.LAYOUT.horizon, 351)
     return fit(racing.LAYOUT, t, v * t).coefs
 
 
 def constant(value: float) -> np.ndarray:
-    t = np.linspace(0.0, racing.LAYOUT.horizon, 50)
+    t = np.linspace(0.0, racing.LAYOUT.horizon, 351)
     return fit(racing.LAYOUT, t, np.full_like(t, value)).coefs
 
 
@@ -160,27 +160,32 @@ def assert_stays_on_track(track, log):
     assert np.all(w >= -track.right(s) + half), float(np.max(-track.right(s) + half - w))
 
 
-# A full lap does not complete yet (see the racing section of the README): the
-# closed loops below are bounded to the part of a lap the NMPC drives reliably.
-START_OF_LAP = 0.28  # of the built-in track: the long straight and the corners after it
+# The built-in default lap (4.3 km, about 60 s of driving) takes minutes to simulate here,
+# so the suite drives a short built-in circuit: same generator, seed SHORT_SEED, five
+# corners in 2 to 3 km, and the same LONG_STRAIGHT m straight to pass 300 km/h on.
+SHORT_SEED, SHORT_CORNERS, SHORT_LENGTH = 0, 5, (2000.0, 3000.0)
 
 
 @pytest.mark.slow
-def test_start_of_a_lap_of_the_builtin_track():
-    track = builtin_track(0)
-    log = racing.race(track, laps=START_OF_LAP, seed=0)
+def test_full_lap_of_a_short_builtin_track():
+    """A full lap of a short seeded built-in track (not the default 10-corner one, see above):
+    the plant stays on track all the way round, the lap completes, > 300 km/h on the straight."""
+    track = builtin_track(SHORT_SEED, corners=SHORT_CORNERS, length=SHORT_LENGTH)
+    log = racing.race(track, laps=1.0, seed=0)
     assert log.meta["end_reasons"]["0"] == "laps completed"
-    assert log.extra["progress"][-1] >= START_OF_LAP * track.length
+    assert log.extra["progress"][-1] >= track.length
+    assert len(log.meta["lap_times"]) == 1
     assert_stays_on_track(track, log)
     straight = log.extra["progress"] < LONG_STRAIGHT
     assert log.extra["plant_vx"][straight].max() * 3.6 > 300.0
 
 
 @pytest.mark.slow
-def test_public_format_track_file_in_closed_loop(tmp_path):
+def test_public_format_track_file_completes_a_lap(tmp_path):
     track = load_track(stadium_csv(tmp_path / "stadium.csv", straight=200.0, radius=120.0))
-    log = racing.race(track, laps=0.4, seed=1, start_speed=30.0)
+    log = racing.race(track, laps=1.0, seed=1, start_speed=30.0)
     assert log.meta["end_reasons"]["1"] == "laps completed"
+    assert len(log.meta["lap_times"]) == 1
     assert_stays_on_track(track, log)
 
 
@@ -196,7 +201,9 @@ def test_cli_writes_the_upload_format(tmp_path):
     assert "coef_w_2_4" in frame.columns
     meta = json.loads(pq.read_schema(out).metadata[METADATA_KEY.encode()])
     assert meta["kind"] == "racing"
-    assert meta["layout"] == {"horizon": 7.0, "sections": 3, "order": 4, "regions": 2}
+    # 3 sections of order 4, the first 0.7 s short (see racing.LAYOUT).
+    layout = {"horizon": 7.0, "sections": [-1.0, -0.8, -0.3, 1.0], "order": 4, "regions": 2}
+    assert meta["layout"] == layout
     assert len(meta["track"]["x"]) == len(meta["track"]["left_y"]) > 100
     assert meta["end_reasons"]["0"] == "laps completed"
     # On the long straight the speed reference is the top speed, so refv_error = vx - v_max.
