@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -94,7 +95,10 @@ def test_symbolic_backend_recovers_a_known_formula_up_to_constants(formula_model
     assert coef[(2, 0)] == pytest.approx(0.01, rel=1e-2)
     assert coef[(0, 1)] == pytest.approx(0.005, rel=1e-2)
     assert coef[(0, 0)] == pytest.approx(0.02, rel=1e-2)
-    assert "a^{2}" in formula_model.formula_.latex
+    latex = formula_model.formula_.latex
+    assert r"\mathrm{a}^{2}" in latex  # feature names upright
+    constants = re.findall(r"\d+\.\d+", latex)
+    assert constants and all(len(c.replace(".", "").lstrip("0")) <= 4 for c in constants)
 
 
 def test_symbolic_pareto_front_trades_complexity_for_loss(formula_model):

@@ -36,7 +36,13 @@ class Formula:
 
     @property
     def latex(self) -> str:
-        return sympy.latex(self.expression)
+        """LaTeX for a reader: constants to 4 significant digits, feature names upright and
+        whole (sympy would read the underscores of input_refv_error as nested subscripts)."""
+        expr = self.expression.xreplace(
+            {c: sympy.Float(c, 4) for c in self.expression.atoms(sympy.Float)}
+        )
+        names = {s: r"\mathrm{" + s.name.replace("_", r"\_") + "}" for s in expr.free_symbols}
+        return sympy.latex(expr, symbol_names=names)
 
     def __str__(self) -> str:
         return str(self.expression)
