@@ -42,20 +42,31 @@ def test_campaign_is_usable_for_learning(avp_logs):
     assert ok > 0.9, f"only {ok:.0%} of the solves succeeded"
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="holds on some AVP campaigns and splits, not all: input_curvature (correlated with "
-    "input_steer), input_yawrate or, in short runs, input_refv_error can rank first, as the "
-    "1.33 s section mean of the steering follows the path ahead; input_steer pins only delta(0)",
-)
-def test_steering_offset_is_explained_first_by_the_measured_steering(avp_logs):
+def test_the_steering_plan_starts_where_the_measured_steering_is_and_shap_says_so(avp_logs):
+    """The OCP pins the steering plan's start to input_steer (its initial state holds the last
+    command): SHAP of the plan's value at t = 0 ranks input_steer first, by far, although
+    input_yawrate and input_curvature correlate with it above 0.9; at the end of the horizon,
+    where the path ahead decides, input_steer explains little.
+
+    Why not the zero-order coefficient coef_delta_0_0, as the paper states (for racing, whose
+    features hold no curvature): it is the MEAN of section 0, 1.33 s long, and within about a
+    second the AVP plan follows the path ahead (steering rate up to 0.8 rad/s); on the AVP
+    campaigns input_steer and input_curvature tie in correlation with it (0.90 each) and SHAP
+    ranks either first depending on campaign and split.
+    """
     data = from_log(avp_logs["baseline"])
     split = split_by_run(data, seed=0)
-    forest = Forest().fit(split.train.X, split.train.Y)
-    shap = explain(forest, split.test.X, data.feature_names, data.output_names)
-    ranking = shap.importance("coef_delta_0_0")
-    assert ranking[0][0] == "input_steer", ranking[:4]
-    assert shap.additivity_error() < 1e-6 * np.abs(split.test.Y).max()
+    start, end = 0.0, data.layout.horizon
+    shares, ranking = {}, {}
+    for t in (start, end):
+        name = f"delta@{t:g}"
+        forest = Forest().fit(split.train.X, split.train.plan("delta", t)[:, 0])
+        shap = explain(forest, split.test.X, data.feature_names, [name])
+        assert shap.additivity_error() < 1e-6 * np.abs(shap.prediction).max(), name
+        shares[t], ranking[t] = shap.share(name), shap.importance(name)
+    assert ranking[start][0][0] == "input_steer", ranking[start][:4]
+    assert shares[start]["input_steer"] > 0.5, ranking[start][:4]
+    assert shares[end]["input_steer"] < 0.5 * shares[start]["input_steer"], ranking[end][:4]
 
 
 def test_speed_tuning_raises_the_velocity_error_share_of_the_cost_monitor(avp_logs):

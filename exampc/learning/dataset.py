@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from exampc.logformat import ClosedLoopLog, SolveStatus
-from exampc.spline import SplineLayout, coef_names
+from exampc.spline import SplineLayout, coef_names, decode
 
 
 class DatasetError(ValueError):
@@ -65,6 +65,16 @@ class Dataset:
         Y = self.Y if Y is None else np.asarray(Y)
         shape = (len(self.variables), self.layout.n_sections, self.layout.order + 1)
         return Y.reshape(len(Y), *shape)
+
+    def plan(self, variable: str, t) -> np.ndarray:
+        """The planned `variable` at times t (s) of the horizon, decoded from Y: (n, len(t)).
+
+        For explaining a plan where the OCP pins it, e.g. its start: a target of its own.
+        """
+        if variable not in self.variables:
+            raise DatasetError(f"no planned variable {variable!r}; variables are {self.variables}")
+        coefs = self.coefs()[:, self.variables.index(variable)]
+        return decode(self.layout, coefs, np.atleast_1d(np.asarray(t, dtype=float)))
 
     def bound_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bound per variable (+-inf where a variable has none)."""
