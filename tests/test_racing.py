@@ -12,7 +12,7 @@ from exampc.cli import main
 from exampc.hull import dense_violation
 from exampc.logformat import METADATA_KEY
 from exampc.scenarios import racing
-from exampc.spline import fit
+from exampc.spline import decode, fit
 from exampc.tracks import LONG_STRAIGHT, builtin_track, from_points, load_track
 from exampc.vehicle import RACE_CAR, PlantState
 
@@ -101,6 +101,20 @@ def test_speed_reference():
     assert lateral == pytest.approx(
         RACE_CAR.mu * (9.81 + RACE_CAR.downforce * speed**2 / RACE_CAR.mass), rel=1e-6
     )
+
+
+def test_the_fallback_lifts_the_throttle_and_keeps_the_braking():
+    t = racing.FIT_TIMES
+    coefs = np.zeros((len(racing.racing_ocp().variables), 3, 5))
+    k = racing.STATES.index("t_r")
+    coefs[k] = fit(racing.LAYOUT, t, np.cos(t)).coefs  # drive, brake, drive, ...
+    coefs[1] = constant(2.0)  # w: left as it is
+    lifted = racing.lift_throttle(coefs)
+    t_r = decode(racing.LAYOUT, lifted[k], t)
+    assert t_r.max() < 0.1  # the min() has kinks: the spline fit ripples a little
+    brake = np.cos(t) < -0.2
+    np.testing.assert_allclose(t_r[brake], np.cos(t)[brake], atol=0.1)
+    np.testing.assert_array_equal(lifted[1], coefs[1])
 
 
 def test_one_solve_respects_bounds_in_continuous_time(ring):

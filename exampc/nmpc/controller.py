@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -23,7 +24,8 @@ class Plan:
 
     coefs: (variables, sections, order + 1) Legendre-spline coefficients (unscaled).
     status: the solver's outcome; when it is not accepted, coefs is the previous
-    plan shifted by one control period (fallback = True).
+    plan shifted by one control period (fallback = True), then passed through
+    the NMPC's fallback rule, if it has one.
     cost: objective of the solver's final iterate. solve_time: wall time (s).
     rescued: the first solver failed and the rescue solver's plan is used.
     """
@@ -65,6 +67,8 @@ class Nmpc:
     the shifted plan is close to the new solution, so one Newton step from it
     tracks the solution as the state moves); cold starts and rescues converge.
     An SQP solver only.
+    fallback: coefficients -> coefficients, applied to the shifted previous plan
+    after a failed solve (for example: lift the throttle); None keeps it as it is.
     """
 
     def __init__(
@@ -76,6 +80,7 @@ class Nmpc:
         bootstrap: bool = False,
         rescue: bool = False,
         real_time: bool = False,
+        fallback: Callable[[np.ndarray], np.ndarray] | None = None,
     ):
         if warm_start not in WARM_STARTS:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {warm_start!r}")
@@ -85,6 +90,7 @@ class Nmpc:
         self.solver_name = solver
         self.control_period = float(control_period)
         self.warm_start = warm_start
+        self.fallback = fallback
         self.transcription = Transcription(ocp)
         self.solver = make_solver(solver)
         self.solver.prepare(self.transcription)
@@ -172,6 +178,8 @@ class Nmpc:
         else:
             prior = self._last if self._last is not None else tr.hold(x0)
             coefs, fallback = self.shifted(prior) if self._last is not None else prior, True
+            if self.fallback is not None:
+                coefs = self.fallback(coefs)
             self._lam = np.zeros(tr.ng)
         self._last = coefs
         if res is None:

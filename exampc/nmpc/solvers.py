@@ -32,7 +32,7 @@ import scipy.sparse as sp
 from exampc.logformat import SolveStatus
 from exampc.nmpc.transcription import Transcription
 
-RTI_TOL_FEAS = 0.1  # scaled units: a tenth of a variable's scale, e.g. 0.3 m of w
+RTI_TOL_FEAS = 0.3  # scaled units: 0.3 of a variable's scale, e.g. 0.9 m of w
 
 
 @dataclass(frozen=True)

@@ -58,6 +58,7 @@ COLLOCATION_TIMES = (_START + (_NODES + 1.0) * 0.5 * _WIDTH).ravel()
 # The stretch of horizon each collocation point stands for: its share of the quadrature.
 _SHARE = np.concatenate([[0.0], np.cumsum(_WEIGHTS) * 0.5])
 CELL_TIMES = np.append((_START + _SHARE[:-1] * _WIDTH).ravel(), LAYOUT.horizon)
+FIT_TIMES = np.linspace(0.0, LAYOUT.horizon, 351)  # s, 20 ms apart: samples to fit a plan to
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,9 @@ class RacingTuning:
     margin: distance kept from each track edge, beyond half the car's width (m).
     progress: weight of -s(T) / (T v_max) (-). steer_rate, throttle_rate: weights
     of the squared control rates normalized by their limits, averaged over the
-    horizon (-). grip: share of the model's friction the ellipse may use (-).
+    horizon (-); the steering one damps the weave the plant (whose rear goes
+    light under braking, which the model does not see) falls into when braking
+    from 300 km/h. grip: share of the model's friction the ellipse may use (-).
     max_slip: largest front and rear slip angle (rad): 0.08 keeps the tires short
     of their peak (0.17 rad), a margin for the plant's weaker, load-sensitive tires.
     max_yaw_rate: (rad/s); at speed the lateral acceleration
@@ -83,7 +86,7 @@ class RacingTuning:
 
     margin: float = 0.5
     progress: float = 1.0
-    steer_rate: float = 0.05
+    steer_rate: float = 0.5
     throttle_rate: float = 0.01
     grip: float = 0.9
     max_slip: float = 0.08
@@ -369,9 +372,8 @@ class RacingTask:
         x0 = np.array([0.0, w, theta, measured.vx, measured.vy, measured.r, *command])
         previous = self.nmpc.previous
         if previous is None:  # cold start: the car keeps its speed
-            t_fit = np.linspace(0.0, LAYOUT.horizon, 351)
-            s_plan = fit(LAYOUT, t_fit, max(measured.vx, 1.0) * t_fit).coefs
-            vx_plan = fit(LAYOUT, t_fit, np.full_like(t_fit, measured.vx)).coefs
+            s_plan = fit(LAYOUT, FIT_TIMES, max(measured.vx, 1.0) * FIT_TIMES).coefs
+            vx_plan = fit(LAYOUT, FIT_TIMES, np.full_like(FIT_TIMES, measured.vx)).coefs
         else:
             guess = self.nmpc.shifted(previous)
             s_plan, vx_plan = guess[0], guess[3]
@@ -407,6 +409,19 @@ def lap_times(log: ClosedLoopLog, length: float) -> np.ndarray:
     return np.diff(np.concatenate([[0.0], crossings]))
 
 
+def lift_throttle(coefs: np.ndarray) -> np.ndarray:
+    """The racing fallback after a failed solve: the shifted plan with its throttle cut.
+
+    t_r(t) becomes min(t_r(t), 0): planned braking stays, drive goes (a car the
+    plan lost is most often sliding, and drive at the rear makes that worse).
+    """
+    k = STATES.index("t_r")
+    out = coefs.copy()
+    t_r = decode(LAYOUT, coefs[k], FIT_TIMES)
+    out[k] = fit(LAYOUT, FIT_TIMES, np.minimum(t_r, 0.0)).coefs
+    return out
+
+
 def racing_nmpc(
     track: Track,
     car: VehicleParams = RACE_CAR,
@@ -423,8 +438,9 @@ def racing_nmpc(
     ocp = racing_ocp(car, tuning, width=width)
     # IPOPT starts a run (cold) and rescues a failed SQP solve before the plan falls back.
     return Nmpc(
-        ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True, real_time=real_time
-    )
+        ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True,
+        real_time=real_time, fallback=lift_throttle,
+    )  # fmt: skip
 
 
 def race(
