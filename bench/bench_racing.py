@@ -1,13 +1,18 @@
 """Racing benchmark: per-step solve time and iterations over a lap, warm vs cold start.
 
 Run: python bench/bench_racing.py [--track builtin|FILE] [--seed 0] [--laps 1]
-     [--solver sqp-daqp] [--starts shift,cold]
-For each warm-start rule, one closed-loop run of the laps: the median and p99
-of the per-step solve time against the 20 ms control period, the median and
-largest SQP and QP iterations, the solver statuses, the lap time(s) and the
-wall time of the whole simulation against the simulated time (goal: p99 <
-20 ms, and a lap simulated faster than it is driven). "cold" re-solves every
-step from the car held at its state (no previous plan).
+     [--corners 10 --length 3500,5000] (the built-in track; 5 and 2000,3000: the tests')
+     [--solvers sqp-daqp] [--modes shift,rti,cold] [--cold-duration 10]
+For each solver and mode, one closed-loop run: the median and p99 of the
+per-step solve time against the 20 ms control period, the median and largest
+SQP and QP iterations, the solver statuses and IPOPT rescues, the lap time(s),
+the top speed, the closest approach of the car's side to a track edge at the
+logged steps (< 0: off track), and the wall time against the simulated time
+(goal: p99 < 20 ms, and a lap simulated faster than it is driven).
+Modes: "shift" converges the SQP from the shifted previous plan; "rti" takes
+one SQP iteration from it (real-time iteration); "cold" solves every step from
+the car held at its state (no previous plan; IPOPT, as full-step SQP from there
+diverges), for the first --cold-duration s of driving only, as it takes long.
 """
 
 from __future__ import annotations
@@ -19,45 +24,65 @@ import numpy as np
 
 from exampc.logformat import SolveStatus
 from exampc.scenarios import racing
-from exampc.tracks import track_from_arg
+from exampc.tracks import builtin_track, load_track
+from exampc.vehicle import RACE_CAR
+
+
+def edge_clearance(track, log) -> float:
+    """Smallest distance (m) from the car's side to a track edge over the run (< 0: off track)."""
+    s, w, _ = track.centerline.to_frenet(log.extra["plant_x"], log.extra["plant_y"])
+    half = 0.5 * RACE_CAR.width
+    return float(np.min(np.minimum(track.left(s) - half - w, w + track.right(s) - half)))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--track", default="builtin")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--corners", type=int, default=10, help="of the built-in track")
+    parser.add_argument("--length", default="3500,5000", help="m, range of the built-in track")
     parser.add_argument("--laps", type=float, default=1.0)
-    parser.add_argument("--solver", default=racing.DEFAULT_SOLVER)
-    parser.add_argument("--starts", default="shift,cold")
+    parser.add_argument("--solvers", default=racing.DEFAULT_SOLVER)
+    parser.add_argument("--modes", default="shift,rti,cold")
+    parser.add_argument("--cold-duration", type=float, default=10.0)
     args = parser.parse_args()
 
-    track = track_from_arg(args.track, args.seed)
+    if args.track == "builtin":
+        low, high = (float(v) for v in args.length.split(","))
+        track = builtin_track(args.seed, corners=args.corners, length=(low, high))
+    else:
+        track = load_track(args.track)
     period = racing.CONTROL_PERIOD * 1e3
-    print(f"track {track.name}, {track.length:.0f} m; solver {args.solver}; budget {period:g} ms")
-    for start in args.starts.split(","):
-        tic = time.perf_counter()
-        log = racing.race(
-            track, laps=args.laps, seed=args.seed, solver=args.solver, warm_start=start
-        )
-        wall = time.perf_counter() - tic
-        solve = log.kpis["solve_time"] * 1e3
-        sqp, qp = log.kpis["sqp_iter"], log.kpis["qp_iter"]
-        counts = np.bincount(log.kpis["status"].astype(int), minlength=len(SolveStatus))
-        status = {s.name: int(counts[s]) for s in SolveStatus}
-        p50, p99 = np.median(solve), np.percentile(solve, 99)
-        driven = len(log) * racing.CONTROL_PERIOD
-        print(
-            f"{start:>5}: solve median {p50:.1f} ms, p99 {p99:.1f} ms, over budget"
-            f" {np.mean(solve > period):.1%}; SQP iterations median"
-            f" {np.median(sqp):g} max {sqp.max():g}; QP iterations median {np.median(qp):g} max"
-            f" {qp.max():g}; statuses {status}"
-        )
-        laps = ", ".join(f"{t:.2f} s" for t in log.meta["lap_times"]) or "none completed"
-        print(
-            f"       {len(log)} steps, {driven:.1f} s driven in {wall:.1f} s wall"
-            f" ({driven / wall:.2f}x real time); laps: {laps};"
-            f" end: {log.meta['end_reasons'][str(args.seed)]}"
-        )
+    print(f"track {track.name}, {track.length:.0f} m; budget {period:g} ms per step")
+    for solver in args.solvers.split(","):
+        for mode in args.modes.split(","):
+            tic = time.perf_counter()
+            log = racing.race(
+                track, laps=args.laps, seed=args.seed, solver=solver,
+                warm_start="cold" if mode == "cold" else "shift", real_time=mode == "rti",
+                duration=args.cold_duration if mode == "cold" else None,
+            )  # fmt: skip
+            wall = time.perf_counter() - tic
+            solve = log.kpis["solve_time"] * 1e3
+            sqp, qp = log.kpis["sqp_iter"], log.kpis["qp_iter"]
+            counts = np.bincount(log.kpis["status"].astype(int), minlength=len(SolveStatus))
+            status = {s.name: int(counts[s]) for s in SolveStatus}
+            p50, p99 = np.median(solve), np.percentile(solve, 99)
+            driven = len(log) * racing.CONTROL_PERIOD
+            print(
+                f"{solver} {mode}: solve median {p50:.1f} ms, p99 {p99:.1f} ms, over budget"
+                f" {np.mean(solve > period):.1%}; SQP iterations median {np.median(sqp):g}"
+                f" max {sqp.max():g}; QP iterations median {np.median(qp):g} max {qp.max():g};"
+                f" statuses {status}, rescued {int(log.extra['solver_rescued'].sum())}"
+            )
+            laps = ", ".join(f"{t:.2f} s" for t in log.meta["lap_times"]) or "none completed"
+            print(
+                f"    {len(log)} steps, {driven:.1f} s driven in {wall:.1f} s wall"
+                f" ({driven / wall:.2f}x real time); laps: {laps};"
+                f" top speed {log.extra['plant_vx'].max() * 3.6:.0f} km/h;"
+                f" edge clearance {edge_clearance(track, log):.2f} m;"
+                f" end: {log.meta['end_reasons'][str(args.seed)]}"
+            )
 
 
 if __name__ == "__main__":
