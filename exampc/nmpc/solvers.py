@@ -65,11 +65,8 @@ class NlpFunctions:
         jac = ca.jacobian(tr.g, z)
         hess = ca.hessian(tr.f + ca.dot(lam, tr.g), z)[0]
         outputs = [tr.f, ca.gradient(tr.f, z), tr.g, jac, hess]
-        self.step = ca.Function("sqp_step", [z, par, lam], outputs)
-        self.objective = ca.Function("objective", [z, par], [tr.f, tr.g])
-        colind, row = jac.sparsity().get_ccs()
-        cols = np.repeat(np.arange(tr.nz), np.diff(colind))
-        self._jac_index = np.asarray(row) * tr.nz + cols  # flat index of each nonzero
+        self._step = DenseCall(ca.Function("sqp_step", [z, par, lam], outputs))
+        self._objective = DenseCall(ca.Function("objective", [z, par], [tr.f, tr.g]))
         self.nz, self.ng = tr.nz, tr.ng
         self.n_eq = tr.rows.dynamics.stop  # initial, continuity and collocation rows
         # The equalities fix every state coefficient and, through continuity, each
@@ -85,11 +82,61 @@ class NlpFunctions:
 
     def evaluate(self, z, par, lam):
         """Objective, gradient, constraints, dense Jacobian, dense Lagrangian Hessian."""
-        f, grad, g, jac, hess = self.step(z, par, lam)
-        dense = np.zeros(self.ng * self.nz)
-        dense[self._jac_index] = jac.nonzeros()
-        jac = dense.reshape(self.ng, self.nz)
-        return float(f), grad.full().ravel(), g.full().ravel(), jac, hess.full()
+        f, grad, g, jac, hess = self._step(z, par, lam)
+        return float(f[0, 0]), grad.ravel(), g.ravel(), jac, hess
+
+    def objective(self, z, par) -> tuple[float, np.ndarray]:
+        """Objective and constraints at z."""
+        f, g = self._objective(z, par)
+        return float(f[0, 0]), g.ravel()
+
+
+class DenseCall:
+    """A CasADi Function called through its buffer: numpy in, dense numpy out.
+
+    Converting a DM output to numpy costs more than evaluating it (3 ms for the
+    165 x 165 racing Hessian); the buffer writes the nonzeros into numpy memory.
+    """
+
+    def __init__(self, function: ca.Function):
+        self._buffer, self._trigger = function.buffer()
+        self._names = function.name_in()
+        self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
+        self._outputs = [np.zeros(function.nnz_out(i)) for i in range(function.n_out())]
+        for i, a in enumerate(self._inputs):
+            if function.sparsity_in(i).nnz() != function.sparsity_in(i).numel():
+                raise ValueError(f"{function.name()}: input {i} must be dense")
+            self._buffer.set_arg(i, memoryview(a))
+        self._places = []
+        for i, a in enumerate(self._outputs):
+            self._buffer.set_res(i, memoryview(a))
+            sp = function.sparsity_out(i)
+            colind, row = sp.get_ccs()
+            cols = np.repeat(np.arange(sp.size2()), np.diff(colind))
+            self._places.append((sp.shape, np.asarray(row, dtype=int) * sp.size2() + cols))
+
+    def stats(self) -> dict:
+        """The function's statistics of the last call (for a solver: its outcome)."""
+        return self._buffer.stats()
+
+    def named(self, **inputs) -> list[np.ndarray]:
+        """Call by input name; inputs left out are zero."""
+        unknown = set(inputs) - set(self._names)
+        if unknown:
+            raise ValueError(f"unknown inputs {sorted(unknown)}; the function has {self._names}")
+        pairs = zip(self._names, self._inputs, strict=True)
+        return self(*(inputs.get(k, np.zeros(a.size)) for k, a in pairs))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for a, value in zip(self._inputs, args, strict=True):
+            a[:] = np.asarray(value, dtype=float).ravel(order="F")  # CasADi is column-major
+        self._trigger()
+        out = []
+        for a, (shape, place) in zip(self._outputs, self._places, strict=True):
+            dense = np.zeros(shape[0] * shape[1])
+            dense[place] = a
+            out.append(dense.reshape(shape))
+        return out
 
 
 @dataclass(frozen=True)
@@ -169,16 +216,19 @@ class ConicQp:
         if self.plugin == "qpoases":
             opts |= {"printLevel": "none"}
         shape = {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(m, n)}
-        self._solver = ca.conic("qp", self.plugin, shape, opts)
+        self._solver = DenseCall(ca.conic("qp", self.plugin, shape, opts))
 
     def solve(self, h, g, a, lo, hi, lam0) -> QpResult:
-        res = self._solver(h=h, g=g, a=a, lba=lo, uba=hi, x0=self._x0, lam_a0=lam0)
+        free = np.full(len(g), np.inf)
+        x, _, lam_a, _ = self._solver.named(
+            h=h, g=g, a=a, lba=lo, uba=hi, lbx=-free, ubx=free, x0=self._x0, lam_a0=lam0
+        )
         stats = self._solver.stats()
         unified = str(stats.get("unified_return_status", ""))
         infeasible = "INFEASIBLE" in unified or "infeasib" in str(stats.get("return_status"))
         return QpResult(
-            res["x"].full().ravel(),
-            res["lam_a"].full().ravel(),
+            x.ravel(),
+            lam_a.ravel(),
             bool(stats["success"]),
             infeasible,
             max(int(stats.get("iter_count", 0)), 0),  # DAQP does not count (-1)
@@ -265,8 +315,7 @@ class Sqp:
                 status = SolveStatus.SOLVED
                 break
         if last is None or not np.array_equal(last[0], z):
-            f, g = fun.objective(z, par)
-            last = (z, float(f), g.full().ravel())
+            last = (z, *fun.objective(z, par))
         return _finish(last, lam, lbg, ubg, status, it, qp_iter, self.tol_feas)
 
     def _step_length(self, z, dz, f0, g, lam, par, lbg, ubg):
@@ -284,7 +333,6 @@ class Sqp:
         for _ in range(self.backtracks):
             trial = z + step * dz
             f, g_new = self._fun.objective(trial, par)
-            f, g_new = float(f), g_new.full().ravel()
             if violation(g_new, lbg, ubg) <= self.tol_feas or f + mu * _l1(g_new, lbg, ubg) <= (
                 merit0
             ):
