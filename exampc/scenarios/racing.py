@@ -65,7 +65,9 @@ FIT_TIMES = np.linspace(0.0, LAYOUT.horizon, 351)  # s, 20 ms apart: samples to 
 class RacingTuning:
     """Weights and limits of the racing OCP.
 
-    margin: distance kept from each track edge, beyond half the car's width (m).
+    margin: distance kept from each track edge, beyond half the car's width (m):
+    the plant, richer than the model, strays up to about half a metre past a plan
+    braking from 300 km/h (0.5 m put the car off by 0.1 m on the built-in lap).
     progress: weight of -s(T) / (T v_max) (-). steer_rate, throttle_rate: weights
     of the squared control rates normalized by their limits, averaged over the
     horizon (-); the steering one damps the weave the plant (whose rear goes
@@ -84,7 +86,7 @@ class RacingTuning:
     progress is 1 / (T v_max) = 0.0016), so the plan keeps them where it can.
     """
 
-    margin: float = 0.5
+    margin: float = 1.0
     progress: float = 1.0
     steer_rate: float = 0.5
     throttle_rate: float = 0.01
