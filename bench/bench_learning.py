@@ -1,7 +1,8 @@
 """Learning benchmark: training cost and model size vs dataset size, latency, RESAFE, warm start.
 
 Run: OMP_NUM_THREADS=1 python bench/bench_learning.py [--sizes 1000 10000 100000 | --sizes]
-     [--scenarios 12] [--duration 15] [--epochs 100] [--log campaign.parquet]
+     [--scenarios 12] [--duration 15] [--seed 0] [--epochs 100] [--log campaign.parquet]
+     [--resafe-only] [--gamma 1] [--margin M] [--scaled | --no-scaled] [--augment A] ...
 
 1. Scaling (SYNTHETIC instances with the AVP output size: 10 features -> 10
    variables x 15 coefficients): forest fit time and artifact size, net time per
@@ -11,7 +12,10 @@ Run: OMP_NUM_THREADS=1 python bench/bench_learning.py [--sizes 1000 10000 100000
    NMPC's median solve time (goal: >= 20x faster), SHAP latency per instance,
    MSE vs RESAFE net violations on the test runs, and warm-start SQP iterations
    (cold / shifted / approximate) on a held-out scenario.
-Timings are medians of --repeat runs.
+Timings are medians of --repeat runs. --resafe-only: only the MSE vs RESAFE
+comparison (both nets: same seed, epochs and batches; the RESAFE options set
+the RESAFE net, defaults those of SequenceNet), with the violating instances
+on the training and validation runs beside the test runs.
 """
 
 from __future__ import annotations
@@ -80,7 +84,7 @@ def campaign(args):
     if args.log:
         return read_log(args.log)
     start = time.perf_counter()
-    log = avp.run_campaign(args.scenarios, args.duration, seed=0, tuning="baseline")
+    log = avp.run_campaign(args.scenarios, args.duration, seed=args.seed, tuning="baseline")
     print(f"\nAVP campaign simulated in {time.perf_counter() - start:.0f} s")
     return log
 
@@ -148,6 +152,20 @@ def lookahead(log, split, approximator, plan_test) -> None:
     table(["ahead s", "cost plan", "cost held", "solve ms plan", "solve ms held"], rows, width=15)
 
 
+def violations(models: dict, split) -> None:
+    tr, va, te = split.train, split.validation, split.test
+    y_norm = Normalizer().fit(tr.Y)
+    rows = []
+    for name, model in models.items():
+        m = trajectory_metrics(te, model.predict(te.X), y_norm)
+        seen = [trajectory_metrics(d, model.predict(d.X), y_norm).violating for d in (tr, va)]
+        rows.append([name, m.coef_mse, m.violating, m.violation_max, m.violation_mean, *seen])
+    rows.append(["NMPC itself", "", m.nmpc_violating, "", "", "", ""])
+    print(f"\n2c. test runs, {len(te)} instances: continuous-time violations on dense samples")
+    header = ["model", "coef MSE", "violating", "max excess", "mean excess"]
+    table([*header, f"train of {len(tr)}", f"val of {len(va)}"], rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="*", default=[1000, 10_000, 100_000])
@@ -156,13 +174,24 @@ def main() -> None:
     parser.add_argument("--scaling-epochs", type=int, default=3)
     parser.add_argument("--scenarios", type=int, default=12)
     parser.add_argument("--duration", type=float, default=15.0)
+    parser.add_argument("--seed", type=int, default=0, help="seed of the simulated campaign")
     parser.add_argument("--log", help="reuse a campaign log file instead of simulating one")
     parser.add_argument("--epochs", type=int, default=100)
     parser.add_argument("--warm-duration", type=float, default=6.0)
     warm_models = ("forest", "net-mse", "net-resafe")
     parser.add_argument("--warm-model", choices=warm_models, default="forest")
     parser.add_argument("--repeat", type=int, default=7)
+    parser.add_argument("--resafe-only", action="store_true", help="only MSE vs RESAFE nets")
+    defaults = SequenceNet().get_params()
+    for name in ("gamma", "margin", "augment", "noise", "warmup"):
+        parser.add_argument(f"--{name}", type=float, default=defaults[name])
+    parser.add_argument(
+        "--scaled", action=argparse.BooleanOptionalAction, default=defaults["scaled"]
+    )
     args = parser.parse_args()
+    resafe = {
+        k: getattr(args, k) for k in ("gamma", "margin", "augment", "noise", "warmup", "scaled")
+    }
 
     if args.sizes:
         scaling(args.sizes, args.features, args.variables, args.scaling_epochs)
@@ -172,10 +201,18 @@ def main() -> None:
     tr, va, te = split.train, split.validation, split.test
     print(f"\n2. AVP campaign: {len(log.runs)} runs, {len(log)} instances, {len(te)} on test runs")
     lo, hi = tr.bound_arrays()
-    models = {"forest": Forest().fit(tr.X, tr.Y)}
+    models = {} if args.resafe_only else {"forest": Forest().fit(tr.X, tr.Y)}
     for loss in ("mse", "resafe"):
-        net = SequenceNet(loss=loss, layout=data.layout, lower=lo, upper=hi, epochs=args.epochs)
+        options = resafe if loss == "resafe" else {}
+        net = SequenceNet(
+            loss=loss, layout=data.layout, lower=lo, upper=hi, epochs=args.epochs, **options
+        )
+        start = time.perf_counter()
         models[f"net-{loss}"] = net.fit(tr.X, tr.Y, va.X, va.Y)
+        print(f"net-{loss} trained in {time.perf_counter() - start:.0f} s {options}")
+    if args.resafe_only:
+        violations(models, split)
+        return
     latency(models, te, float(np.median(log.kpis["solve_time"])), args.repeat)
 
     forest = models["forest"]
@@ -183,15 +220,7 @@ def main() -> None:
     t_shap, _ = timed(lambda: explain(forest, te.X[1]), args.repeat)
     print(f"\n2b. SHAP of one instance, all {forest.n_outputs_} outputs: {t_shap * 1e3:.1f} ms")
 
-    y_norm = Normalizer().fit(tr.Y)
-    rows = []
-    for name, model in models.items():
-        m = trajectory_metrics(te, model.predict(te.X), y_norm)
-        rows.append([name, m.coef_mse, m.violating, m.violation_max, m.violation_mean])
-    rows.append(["NMPC itself", "", m.nmpc_violating, "", ""])
-    print(f"\n2c. test runs, {len(te)} instances: continuous-time violations on dense samples")
-    table(["model", "coef MSE", "violating", "max excess", "mean excess"], rows)
-
+    violations(models, split)
     lookahead(log, split, forest, te)
     warm_start(models[args.warm_model], args.warm_duration)
 

@@ -20,7 +20,7 @@ from exampc.learning.monitor import (
     lookahead_features,
     lookahead_forecast,
 )
-from exampc.learning.net import SequenceNet, resafe_penalty_torch
+from exampc.learning.net import SequenceNet, bound_units, resafe_penalty_torch
 from exampc.learning.warmstart import cases_from_run
 
 
@@ -124,6 +124,47 @@ def test_resafe_net_violates_on_fewer_test_instances_than_mse_net(split, y_norm,
     assert resafe.violation_max < mse.violation_max
     mean = np.tile(split.train.Y.mean(axis=0), (len(split.test), 1))
     assert resafe.coef_mse < 0.25 * trajectory_metrics(split.test, mean, y_norm).coef_mse
+
+
+def test_resafe_penalty_scaled_per_bound_and_held_inside_by_the_margin():
+    hull = torch.as_tensor(np.array(hull_matrices(LAYOUT)))
+    on_bound = np.zeros((1, 2, LAYOUT.n_sections, LAYOUT.order + 1))
+    on_bound[..., 0] = [[0.5], [6.0]]  # constant plans at the upper bounds of delta and vx
+    lower, upper = np.array([-0.5, 0.0]), np.array([0.5, 6.0])
+    unit = torch.as_tensor(bound_units(lower, upper))
+    assert np.allclose(unit.numpy(), [0.5, 3.0])
+
+    def penalty(coefs, margin=0.0, scaled=False):
+        inset = margin * unit
+        lo, hi = torch.as_tensor(lower) + inset, torch.as_tensor(upper) - inset
+        return float(
+            resafe_penalty_torch(
+                torch.as_tensor(coefs), hull, lo, hi, 0.0, unit if scaled else None
+            )[0]
+        )
+
+    assert penalty(on_bound) == 0.0
+    # with a margin of 10 % of the half width, each of the 2 variables x sections x regions
+    # exceeds by 0.1 half widths: 0.05 rad and 0.3 m/s, or 0.1 each when scaled
+    regions = LAYOUT.n_sections * LAYOUT.n_regions
+    assert np.isclose(penalty(on_bound, 0.1), regions * (0.05 + 0.3))
+    assert np.isclose(penalty(on_bound, 0.1, scaled=True), regions * 2 * 0.1)
+
+
+def test_label_free_penalty_inputs_leave_the_batches_of_the_mse_net(split):
+    """With gamma = 0 the RESAFE net with label-free inputs trains as the MSE net: same seed,
+    same batches (the label-free inputs come from a generator of their own), same loss."""
+    lo, hi = split.train.bound_arrays()
+    kw = dict(layout=LAYOUT, lower=lo, upper=hi, epochs=3, random_state=5)
+    mse = SequenceNet(loss="mse", **kw).fit(split.train.X, split.train.Y)
+    free = SequenceNet(loss="resafe", gamma=0.0, augment=1.0, noise=0.3, **kw)
+    free.fit(split.train.X, split.train.Y)
+    assert np.allclose(free.predict(split.test.X), mse.predict(split.test.X), atol=1e-5)
+    # a warm-up over all epochs starts from gamma = 0: its first epoch is the MSE net's
+    kw["epochs"] = 1
+    first = SequenceNet(loss="mse", **kw).fit(split.train.X, split.train.Y)
+    ramped = SequenceNet(loss="resafe", warmup=1.0, **kw).fit(split.train.X, split.train.Y)
+    assert np.allclose(ramped.predict(split.test.X), first.predict(split.test.X), atol=1e-5)
 
 
 def test_net_training_is_seeded_and_deterministic(split):

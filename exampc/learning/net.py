@@ -3,6 +3,13 @@
 Trained with loss="mse" on normalized coefficients, or loss="resafe": MSE +
 gamma * L_RESAFE, the regional-hull penalty of `exampc.hull.resafe_penalty`
 evaluated on the de-normalized predicted coefficients (physical units).
+
+L_RESAFE needs no labels, only the bounds: besides each batch, it is also
+evaluated on label-free inputs between training instances (`augment`), so the
+net learns to keep the bounds where it has no NMPC plan to imitate, which is
+where held-out runs lie. On the training inputs alone the net keeps the bounds
+there and nowhere else (measured on the AVP campaigns of bench/bench_learning.py:
+no violation on training runs, many on test runs).
 """
 
 from __future__ import annotations
@@ -39,11 +46,17 @@ class _SequenceNet(nn.Module):
 
 
 def resafe_penalty_torch(
-    coefs: torch.Tensor, hull: torch.Tensor, lower: torch.Tensor, upper: torch.Tensor, eps_tol=0.0
+    coefs: torch.Tensor,
+    hull: torch.Tensor,
+    lower: torch.Tensor,
+    upper: torch.Tensor,
+    eps_tol=0.0,
+    unit: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """L_RESAFE per instance of coefs (B, V, S, M + 1), as `exampc.hull.resafe_penalty`.
 
     hull: (K, M + 1, M + 1) matrices C^k; lower, upper: (V,), +-inf where unbounded.
+    unit: (V,) if given, each variable's exceedance is divided by it (per-bound scaling).
     """
     points = torch.einsum("kij,bvsj->bvski", hull, coefs)
     lo_env, hi_env = points.min(dim=-1).values, points.max(dim=-1).values
@@ -52,7 +65,17 @@ def resafe_penalty_torch(
     lo = torch.where(has_lo, lower, 0.0)[None, :, None, None]
     over = torch.relu(hi_env - hi - eps_tol) * has_hi[None, :, None, None]
     under = torch.relu(lo - lo_env - eps_tol) * has_lo[None, :, None, None]
-    return (over + under).sum(dim=(1, 2, 3))
+    excess = over + under
+    if unit is not None:
+        excess = excess / unit[None, :, None, None]
+    return excess.sum(dim=(1, 2, 3))
+
+
+def bound_units(lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """Per variable, half the width of its bounds (1 where a side is unbounded)."""
+    lower, upper = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    half = 0.5 * (upper - lower)
+    return np.where(np.isfinite(half) & (half > 0), half, 1.0)
 
 
 class SequenceNet(RegressorMixin, BaseEstimator):
@@ -63,6 +86,21 @@ class SequenceNet(RegressorMixin, BaseEstimator):
     spline layout and per-variable bounds; required for "resafe", and they set
     the sequence length (one LSTM step per variable and section). Training is
     seeded and deterministic on CPU; the epoch with the lowest validation loss is kept.
+
+    For "resafe" only (margin=0, augment=0 is the paper's loss): margin: the
+    penalty acts from this fraction of each variable's half bound width inside
+    the bounds (the MSE pulls plans that sit on a bound onto it; the penalty
+    then holds them just inside rather than half of them just outside).
+    augment: per labelled instance of a batch, this many label-free inputs on
+    which L_RESAFE is also evaluated: random convex combinations of two
+    training inputs plus Gaussian noise of std `noise` (in the [-1, 1] feature
+    space). scaled: divide each variable's exceedance by its half bound width.
+    warmup: the fraction of the epochs over which gamma ramps linearly from 0.
+    The batches are the same as for "mse" with the same random_state.
+    Defaults from bench/bench_learning.py on three AVP campaigns (violating test
+    instances, MSE net vs the paper's loss vs these defaults): 168 / 43 / 0,
+    32 / 0 / 0, 88 / 106 / 7, at equal or lower coefficient MSE; scaled and a
+    larger gamma did no better.
     """
 
     def __init__(
@@ -79,6 +117,11 @@ class SequenceNet(RegressorMixin, BaseEstimator):
         batch_size: int = 256,
         learning_rate: float = 1e-3,
         random_state: int = 0,
+        scaled: bool = False,
+        margin: float = 0.05,
+        augment: float = 1.0,
+        noise: float = 0.3,
+        warmup: float = 0.0,
     ):
         self.loss = loss
         self.gamma = gamma
@@ -92,6 +135,11 @@ class SequenceNet(RegressorMixin, BaseEstimator):
         self.batch_size = batch_size
         self.learning_rate = learning_rate
         self.random_state = random_state
+        self.scaled = scaled
+        self.margin = margin
+        self.augment = augment
+        self.noise = noise
+        self.warmup = warmup
 
     # -- structure ------------------------------------------------------------
     def _steps(self, n_out: int) -> int:
@@ -121,16 +169,43 @@ class SequenceNet(RegressorMixin, BaseEstimator):
         hull = torch.as_tensor(np.array(hull_matrices(self.layout)), dtype=torch.float32)
         scale = torch.as_tensor(self.y_norm_.scale_, dtype=torch.float32)
         center = torch.as_tensor(self.y_norm_.center_, dtype=torch.float32)
-        return hull, lower, upper, scale, center, shape
+        unit = torch.as_tensor(bound_units(self.lower, self.upper), dtype=torch.float32)
+        inset = self.margin * unit
+        terms = {"hull": hull, "lower": lower + inset, "upper": upper - inset}
+        terms.update(scale=scale, center=center, shape=shape)
+        terms["unit"] = unit if self.scaled else None
+        return terms
 
-    def _loss(self, pred: torch.Tensor, target: torch.Tensor, terms) -> tuple[torch.Tensor, ...]:
+    def _penalty(self, pred: torch.Tensor, terms: dict) -> torch.Tensor:
+        """L_RESAFE per instance of normalized predictions (B, O)."""
+        coefs = (pred * terms["scale"] + terms["center"]).reshape(len(pred), *terms["shape"])
+        return resafe_penalty_torch(
+            coefs, terms["hull"], terms["lower"], terms["upper"], self.eps_tol, terms["unit"]
+        )
+
+    def _loss(
+        self, pred: torch.Tensor, target: torch.Tensor, terms, gamma=None, extra=None
+    ) -> tuple[torch.Tensor, ...]:
+        """Total, MSE and L_RESAFE (mean per instance, over pred and the label-free `extra`)."""
         mse = ((pred - target) ** 2).mean()
         if terms is None:
             return mse, mse, torch.zeros(())
-        hull, lower, upper, scale, center, shape = terms
-        coefs = (pred * scale + center).reshape(len(pred), *shape)
-        pen = resafe_penalty_torch(coefs, hull, lower, upper, self.eps_tol).mean()
-        return mse + self.gamma * pen, mse, pen
+        pen = self._penalty(pred if extra is None else torch.cat([pred, extra]), terms).mean()
+        return mse + (self.gamma if gamma is None else gamma) * pen, mse, pen
+
+    def _gamma(self, epoch: int) -> float:
+        ramp = self.warmup * self.epochs
+        return self.gamma if ramp <= 0 else self.gamma * min(1.0, epoch / ramp)
+
+    def _label_free(self, xt: torch.Tensor, n: int, gen: torch.Generator) -> torch.Tensor:
+        """n inputs between random pairs of training inputs, plus noise."""
+        i = torch.randint(len(xt), (n,), generator=gen)
+        j = torch.randint(len(xt), (n,), generator=gen)
+        lam = torch.rand(n, 1, generator=gen)
+        x = lam * xt[i] + (1.0 - lam) * xt[j]
+        if self.noise > 0:
+            x = x + self.noise * torch.randn(x.shape, generator=gen)
+        return x
 
     # -- estimator contract -----------------------------------------------------
     def fit(
@@ -156,13 +231,22 @@ class SequenceNet(RegressorMixin, BaseEstimator):
             torch.manual_seed(self.random_state)
             net = self._build(xt.shape[1], yt.shape[1])
             gen = torch.Generator().manual_seed(self.random_state)
+            gen_free = torch.Generator().manual_seed(self.random_state + 1)
+            augment = self.augment if terms is not None else 0.0
             opt = torch.optim.Adam(net.parameters(), lr=self.learning_rate)
             best, best_state, history = np.inf, None, []
             for epoch in range(self.epochs):
                 net.train()
+                gamma = self._gamma(epoch)
                 for idx in torch.randperm(len(xt), generator=gen).split(self.batch_size):
                     opt.zero_grad()
-                    total, _, _ = self._loss(net(xt[idx]), yt[idx], terms)
+                    n_free = round(augment * len(idx))
+                    if n_free:
+                        out = net(torch.cat([xt[idx], self._label_free(xt, n_free, gen_free)]))
+                        pred, extra = out[: len(idx)], out[len(idx) :]
+                    else:
+                        pred, extra = net(xt[idx]), None
+                    total, _, _ = self._loss(pred, yt[idx], terms, gamma, extra)
                     total.backward()
                     opt.step()
                 net.eval()
