@@ -23,7 +23,7 @@ from sqlalchemy import (
     Text,
     UniqueConstraint,
 )
-from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 # SQLite only autoincrements an INTEGER PRIMARY KEY.
 BigId = BigInteger().with_variant(Integer, "sqlite")
@@ -96,6 +96,18 @@ class Instance(Base):
     extra: Mapped[bytes | None] = mapped_column(LargeBinary)
 
 
+class ModelArtifact(Base):
+    """A model's pickled estimator, megabytes for a forest, in a table of its own: kept in
+    the models row, SQLite walked its overflow pages whenever a list read the row's later
+    columns, and listing 25 models took 80 ms."""
+
+    __tablename__ = "model_artifacts"
+    model_id: Mapped[int] = mapped_column(
+        ForeignKey("models.id", ondelete="CASCADE"), primary_key=True
+    )
+    data: Mapped[bytes] = mapped_column(LargeBinary)
+
+
 class Model(Base):
     """A trained estimator; the artifact is written by the service only, never uploaded."""
 
@@ -107,8 +119,19 @@ class Model(Base):
     name: Mapped[str] = mapped_column(String(200))
     params: Mapped[dict[str, Any]]
     metrics: Mapped[dict[str, Any]]
-    artifact: Mapped[bytes | None] = mapped_column(LargeBinary)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    stored: Mapped[ModelArtifact | None] = relationship(
+        cascade="all, delete-orphan", passive_deletes=True
+    )
+
+    @property
+    def artifact(self) -> bytes | None:
+        """The pickled estimator (read from model_artifacts when asked for), or None."""
+        return None if self.stored is None else self.stored.data
+
+    @artifact.setter
+    def artifact(self, data: bytes | None) -> None:
+        self.stored = None if data is None else ModelArtifact(data=data)
 
 
 class Formula(Base):

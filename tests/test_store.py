@@ -39,7 +39,16 @@ from store.repository import (
     row_counts,
 )
 
-TABLES = {"datasets", "runs", "instances", "models", "formulas", "explanations", "jobs"}
+TABLES = {
+    "datasets",
+    "runs",
+    "instances",
+    "models",
+    "model_artifacts",
+    "formulas",
+    "explanations",
+    "jobs",
+}
 
 
 def tables(url: str) -> set[str]:
@@ -53,13 +62,49 @@ def tables(url: str) -> set[str]:
 def test_alembic_upgrades_from_empty_and_downgrades_back(empty_url):
     assert current(empty_url) is None
     upgrade(empty_url)
-    assert current(empty_url) == "0001"
+    assert current(empty_url) == "0002"
     assert TABLES | {"job_parts"} <= tables(empty_url)
     downgrade(empty_url)
     assert current(empty_url) is None
     assert tables(empty_url) <= {"alembic_version"}
     upgrade(empty_url)  # and up again, from the downgraded state
     assert TABLES <= tables(empty_url)
+
+
+def test_moving_artifacts_to_their_table_keeps_every_model_and_what_hangs_on_it(empty_url):
+    from sqlalchemy import text
+
+    upgrade(empty_url, "0001")
+    engine = create_engine(empty_url)
+    blob = bytes(range(256)) * 4096  # 1 MB, as a small forest
+    with engine.begin() as conn:
+        conn.execute(
+            text(
+                "INSERT INTO models (id, kind, name, params, metrics, artifact, created_at) "
+                "VALUES (1, 'monitor_forest', 'm', '{}', '{}', :blob, '2026-12-14'), "
+                "(2, 'domain', 'd', '{}', '{}', NULL, '2026-12-14')"
+            ),
+            {"blob": blob},
+        )
+        conn.execute(
+            text(
+                "INSERT INTO formulas (model_id, kpi, expression, metrics, created_at) "
+                "VALUES (1, 'kpi_cost', 'a + b', '{}', '2026-12-14')"
+            )
+        )
+    engine.dispose()
+    upgrade(empty_url)
+    with open_store(empty_url).read() as session:
+        from store.models import Formula, Model
+
+        assert session.get(Model, 1).artifact == blob and session.get(Model, 2).artifact is None
+        assert [f.expression for f in session.query(Formula).all()] == ["a + b"]
+    downgrade(empty_url, "0001")
+    engine = create_engine(empty_url)
+    with engine.connect() as conn:
+        back = conn.execute(text("SELECT artifact FROM models ORDER BY id")).scalars().all()
+    engine.dispose()
+    assert back == [blob, None]
 
 
 def test_a_log_stored_as_a_dataset_reads_back_exactly(store):
