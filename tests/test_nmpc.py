@@ -173,3 +173,17 @@ def test_soft_constraints_keep_a_plan_where_hard_ones_have_none():
     np.testing.assert_allclose(plans[0].coefs, plans[1].coefs, atol=1e-4)
     with pytest.raises(ProblemError, match="soft_bounds"):
         double_integrator(soft_bounds={"p": 1.0})
+
+
+def test_real_time_iteration_takes_one_step_from_the_shifted_plan():
+    rti = Nmpc(double_integrator(), solver="sqp-daqp", control_period=0.1, real_time=True)
+    full = Nmpc(double_integrator(), solver="sqp-daqp", control_period=0.1)
+    first = rti.solve([0.0, 0.0], [1.0])
+    assert first.status == SolveStatus.SOLVED and first.sqp_iter > 1  # a cold start converges
+    full.solve([0.0, 0.0], [1.0])
+    moved = decode(LAYOUT, first.coefs[:2], np.array([0.1]))[:, 0]
+    step, converged = rti.solve(moved, [1.0]), full.solve(moved, [1.0])
+    assert step.sqp_iter == 1 and not step.fallback
+    np.testing.assert_allclose(step.coefs, converged.coefs, atol=0.05)
+    with pytest.raises(ValueError, match="SQP"):
+        Nmpc(double_integrator(), solver="ipopt", real_time=True)

@@ -27,7 +27,8 @@ class Plan:
     plan shifted by one control period (fallback = True), then passed through
     the NMPC's fallback rule, if it has one.
     cost: objective of the solver's final iterate. solve_time: wall time (s).
-    rescued: the first solver failed and the rescue solver's plan is used.
+    rescued: the first attempt failed and a later one's plan is used (the full SQP
+    after a real-time iteration, or the IPOPT rescue).
     """
 
     coefs: np.ndarray
@@ -65,8 +66,8 @@ class Nmpc:
     the KPIs then cover both attempts).
     real_time: warm-started solves take one SQP iteration (real-time iteration:
     the shifted plan is close to the new solution, so one Newton step from it
-    tracks the solution as the state moves); cold starts and rescues converge.
-    An SQP solver only.
+    tracks the solution as the state moves); cold starts converge, and so does
+    the SQP when the iteration fails, before any rescue. An SQP solver only.
     fallback: coefficients -> coefficients, applied to the shifted previous plan
     after a failed solve (for example: lift the throttle); None keeps it as it is.
     """
@@ -155,22 +156,26 @@ class Nmpc:
         elif self.warm_start == "shift" and self._last is not None:
             start = self.shifted(self._last)
         else:
-            solver = self.solver
             start = tr.hold(x0)
             self._lam = np.zeros(tr.ng)
-            solver = self._bootstrap or solver
+            solver = self._bootstrap or self.solver
         lbg, ubg = tr.constraint_bounds(x0, bounds)
         par = np.concatenate([x0, params])
+        chain = [solver]
+        if solver is not self.solver and solver is self._warm:
+            chain.append(self.solver)  # a real-time iteration that fails: converge the SQP
+        if self._rescue is not None and all(self._rescue is not a for a in chain):
+            chain.append(self._rescue)
         tic = time.perf_counter()
-        res = _attempt(solver, tr.from_coefs(start), self._lam, par, lbg, ubg)
-        rescued = False
-        if (res is None or res.status not in ACCEPTED) and self._rescue not in (None, solver):
-            first = res
-            res = _attempt(self._rescue, tr.from_coefs(start), self._lam, par, lbg, ubg)
-            rescued = res is not None and res.status in ACCEPTED
-            if res is not None and first is not None:
-                res = replace(res, sqp_iter=res.sqp_iter + first.sqp_iter,
-                              qp_iter=res.qp_iter + first.qp_iter)  # fmt: skip
+        res, rescued, spent = None, False, np.zeros(2, int)
+        for k, attempt in enumerate(chain):
+            res = _attempt(attempt, tr.from_coefs(start), self._lam, par, lbg, ubg)
+            if res is not None:
+                spent += (res.sqp_iter, res.qp_iter)
+                res = replace(res, sqp_iter=int(spent[0]), qp_iter=int(spent[1]))
+                if res.status in ACCEPTED:
+                    rescued = k > 0
+                    break
         solve_time = time.perf_counter() - tic
         if res is not None and res.status in ACCEPTED:
             coefs, fallback = tr.to_coefs(res.z), False
