@@ -97,10 +97,14 @@ class SequenceNet(RegressorMixin, BaseEstimator):
     space). scaled: divide each variable's exceedance by its half bound width.
     warmup: the fraction of the epochs over which gamma ramps linearly from 0.
     The batches are the same as for "mse" with the same random_state.
-    Defaults from bench/bench_learning.py on three AVP campaigns (violating test
-    instances, MSE net vs the paper's loss vs these defaults): 168 / 43 / 0,
-    32 / 0 / 0, 88 / 106 / 7, at equal or lower coefficient MSE; scaled and a
-    larger gamma did no better.
+    Defaults chosen with bench/bench_learning.py --resafe-only, 100 epochs, on AVP
+    campaigns (scenarios x s, seed): violating test instances (coefficient MSE)
+    of the MSE net / the paper's loss (margin=0, augment=0) / these defaults:
+      8 x 10 s, 11 (the test suite's):  168 (0.227) /  43 (0.217) / 0 (0.201)
+     12 x 15 s,  0 (the bench's):        32 (0.094) /   0 (0.102) / 0 (0.098)
+     10 x 20 s,  7:                      88 (0.178) / 106 (0.163) / 7 (0.162)
+    and, not used to choose, 30 x 15 s, 0:  40 (0.029) / 0 (0.044) / 0 (0.030).
+    scaled, gamma = 10 and warmup = 0.3 did no better overall.
     """
 
     def __init__(
