@@ -104,7 +104,9 @@ class SequenceNet(RegressorMixin, BaseEstimator):
      12 x 15 s,  0 (the bench's):        32 (0.094) /   0 (0.102) / 0 (0.098)
      10 x 20 s,  7:                      88 (0.178) / 106 (0.163) / 7 (0.162)
     and, not used to choose, 30 x 15 s, 0:  40 (0.029) / 0 (0.044) / 0 (0.030).
-    scaled, gamma = 10 and warmup = 0.3 did no better overall.
+    Tried and not taken: scaled (74 and 122 on 10 x 20 s), gamma = 10 with the
+    margin and no label-free inputs (17 on 10 x 20 s, MSE 0.108 on 12 x 15 s),
+    warmup = 0.3 (MSE 0.188 on the suite's campaign, but 9 on 10 x 20 s).
     """
 
     def __init__(
