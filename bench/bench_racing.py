@@ -2,15 +2,15 @@
 
 Run: python bench/bench_racing.py [--track builtin|FILE] [--seed 0] [--laps 1]
      [--corners 10 --length 3500,5000] (the built-in track; 5 and 2000,3000: the tests')
-     [--solvers sqp-daqp] [--modes shift,rti,cold] [--cold-duration 10]
+     [--solvers sqp-daqp] [--modes shift,rti1,rti2,cold] [--cold-duration 10]
 For each solver and mode, one closed-loop run: the median and p99 of the
 per-step solve time against the 20 ms control period, the median and largest
 SQP and QP iterations, the solver statuses and IPOPT rescues, the lap time(s),
 the top speed, the closest approach of the car's side to a track edge at the
 logged steps (< 0: off track), and the wall time against the simulated time
 (goal: p99 < 20 ms, and a lap simulated faster than it is driven).
-Modes: "shift" converges the SQP from the shifted previous plan; "rti" takes
-one SQP iteration from it (real-time iteration); "cold" solves every step from
+Modes: "shift" converges the SQP from the shifted previous plan; "rtiN" takes
+N SQP iterations from it (real-time iteration); "cold" solves every step from
 the car held at its state (no previous plan; IPOPT, as full-step SQP from there
 diverges), for the first --cold-duration s of driving only, as it takes long.
 """
@@ -43,7 +43,7 @@ def main() -> None:
     parser.add_argument("--length", default="3500,5000", help="m, range of the built-in track")
     parser.add_argument("--laps", type=float, default=1.0)
     parser.add_argument("--solvers", default=racing.DEFAULT_SOLVER)
-    parser.add_argument("--modes", default="shift,rti,cold")
+    parser.add_argument("--modes", default="shift,rti1,rti2,cold")
     parser.add_argument("--cold-duration", type=float, default=10.0)
     args = parser.parse_args()
 
@@ -59,7 +59,8 @@ def main() -> None:
             tic = time.perf_counter()
             log = racing.race(
                 track, laps=args.laps, seed=args.seed, solver=solver,
-                warm_start="cold" if mode == "cold" else "shift", real_time=mode == "rti",
+                warm_start="cold" if mode == "cold" else "shift",
+                real_time=int(mode[3:] or 1) if mode.startswith("rti") else 0,
                 duration=args.cold_duration if mode == "cold" else None,
             )  # fmt: skip
             wall = time.perf_counter() - tic

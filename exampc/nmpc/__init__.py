@@ -17,7 +17,7 @@ Solvers (`SOLVERS`): "sqp-osqp", "sqp-osqp-rti", "sqp-qpoases", "sqp-daqp",
 "sqp-daqp-rti" (one SQP iteration per step), "ipopt".
 `Nmpc(..., bootstrap=True)` solves cold starts with IPOPT (full-step SQP from a
 car at rest diverges); `rescue=True` re-solves failed steps with IPOPT;
-`real_time=True` takes one SQP iteration per warm-started step (RTI);
+`real_time=n` takes n SQP iterations per warm-started step (RTI);
 `fallback=f` reshapes the shifted plan a failed solve falls back to.
 `OcpDefinition(soft_bounds={...}, path_penalty=...)` makes bounds and path
 constraints soft (exact L1 penalties on slack variables), so a plan always exists.

@@ -64,10 +64,11 @@ class Nmpc:
     rescue: when the solver fails, solve again with IPOPT from the same start
     before falling back to the shifted plan (`Plan.rescued` says it happened;
     the KPIs then cover both attempts).
-    real_time: warm-started solves take one SQP iteration (real-time iteration:
-    the shifted plan is close to the new solution, so one Newton step from it
-    tracks the solution as the state moves); cold starts converge, and so does
-    the SQP when the iteration fails, before any rescue. An SQP solver only.
+    real_time: warm-started solves take this many SQP iterations, 0 converges
+    them (real-time iteration, RTI: the shifted plan is close to the new
+    solution, so a Newton step or two from it track the solution as the state
+    moves); cold starts converge, and so does the SQP when the iterations fail,
+    before any rescue. An SQP solver only.
     fallback: coefficients -> coefficients, applied to the shifted previous plan
     after a failed solve (for example: lift the throttle); None keeps it as it is.
     """
@@ -80,7 +81,7 @@ class Nmpc:
         warm_start: str = "shift",
         bootstrap: bool = False,
         rescue: bool = False,
-        real_time: bool = False,
+        real_time: int = 0,
         fallback: Callable[[np.ndarray], np.ndarray] | None = None,
     ):
         if warm_start not in WARM_STARTS:
@@ -97,7 +98,7 @@ class Nmpc:
         self.solver.prepare(self.transcription)
         if real_time and not hasattr(self.solver, "real_time"):
             raise ValueError(f"real-time iteration needs an SQP solver, got {solver!r}")
-        self._warm = self.solver.real_time() if real_time else self.solver
+        self._warm = self.solver.real_time(int(real_time)) if real_time else self.solver
         self._ipopt = make_solver("ipopt") if (bootstrap or rescue) else None
         if self._ipopt is not None:
             self._ipopt.prepare(self.transcription)

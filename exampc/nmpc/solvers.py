@@ -260,14 +260,14 @@ class Sqp:
         self._fun = NlpFunctions(tr)
         self.qp.prepare(tr.nz - self._fun.n_eq, tr.ng - self._fun.n_eq)
 
-    def real_time(self) -> Sqp:
-        """This prepared SQP at one iteration per solve (real-time iteration, RTI).
+    def real_time(self, iterations: int = 1) -> Sqp:
+        """This prepared SQP at `iterations` per solve (real-time iteration, RTI).
 
-        Shares the NLP functions and the QP (with its hot start). The single
+        Shares the NLP functions and the QP (with its hot start). The last
         iterate is used as it is: only a breakdown or an iterate off the
         constraints by more than RTI_TOL_FEAS fails.
         """
-        rti = replace(self, max_iter=1, tol_feas=RTI_TOL_FEAS)
+        rti = replace(self, max_iter=iterations, tol_feas=RTI_TOL_FEAS)
         rti._fun = self._fun
         return rti
 

@@ -430,11 +430,11 @@ def racing_nmpc(
     tuning: RacingTuning = RacingTuning(),
     solver: str = DEFAULT_SOLVER,
     warm_start: str = "shift",
-    real_time: bool = False,
+    real_time: int = 0,
 ) -> Nmpc:
     """The racing NMPC for `track`: constant w bounds from its narrowest point.
 
-    real_time: one SQP iteration per warm-started step (see `Nmpc`).
+    real_time: SQP iterations per warm-started step, 0 to converge (see `Nmpc`).
     """
     width = (float(track.width_right.min()), float(track.width_left.min()))
     ocp = racing_ocp(car, tuning, width=width)
@@ -453,7 +453,7 @@ def race(
     tuning: RacingTuning = RacingTuning(),
     solver: str = DEFAULT_SOLVER,
     warm_start: str = "shift",
-    real_time: bool = False,
+    real_time: int = 0,
     start_speed: float = 40.0,
     noise: Noise | None = None,
     progress: Callable[[float], None] | None = None,
