@@ -162,8 +162,9 @@ def violations(models: dict, split) -> None:
         rows.append([name, m.coef_mse, m.violating, m.violation_max, m.violation_mean, *seen])
     rows.append(["NMPC itself", "", m.nmpc_violating, "", "", "", ""])
     print(f"\n2c. test runs, {len(te)} instances: continuous-time violations on dense samples")
-    header = ["model", "coef MSE", "violating", "max excess", "mean excess"]
-    table([*header, f"train of {len(tr)}", f"val of {len(va)}"], rows)
+    print(f"    (and violating instances of the {len(tr)} training, {len(va)} validation ones)")
+    header = ["model", "coef MSE", "violating", "max excess", "mean excess", "on train", "on val"]
+    table(header, rows)
 
 
 def main() -> None:
