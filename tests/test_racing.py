@@ -174,17 +174,22 @@ def assert_stays_on_track(track, log):
     assert np.all(w >= -track.right(s) + half), float(np.max(-track.right(s) + half - w))
 
 
-# The built-in default lap (4.3 km, about 60 s of driving) takes minutes to simulate here,
-# so the suite drives a short built-in circuit: same generator, seed SHORT_SEED, five
-# corners in 2 to 3 km, and the same LONG_STRAIGHT m straight to pass 300 km/h on.
-SHORT_SEED, SHORT_CORNERS, SHORT_LENGTH = 0, 5, (2000.0, 3000.0)
+# Full laps of two built-in circuits: the default one (seed 0, ten corners, 4.3 km, about
+# 60 s of driving, a minute or so to simulate on a quiet machine) and a short one (seed 0,
+# five corners in 2 to 3 km) that keeps the same LONG_STRAIGHT m straight.
+SHORT_CORNERS, SHORT_LENGTH = 5, (2000.0, 3000.0)
 
 
 @pytest.mark.slow
-def test_full_lap_of_a_short_builtin_track():
-    """A full lap of a short seeded built-in track (not the default 10-corner one, see above):
-    the plant stays on track all the way round, the lap completes, > 300 km/h on the straight."""
-    track = builtin_track(SHORT_SEED, corners=SHORT_CORNERS, length=SHORT_LENGTH)
+@pytest.mark.parametrize(
+    "corners, length",
+    [(10, (3500.0, 5000.0)), (SHORT_CORNERS, SHORT_LENGTH)],
+    ids=["default", "short"],
+)
+def test_full_lap_of_a_builtin_track(corners, length):
+    """The plant stays on track all the way round (densely checked), the lap completes,
+    and the car passes 300 km/h on the long straight."""
+    track = builtin_track(0, corners=corners, length=length)
     log = racing.race(track, laps=1.0, seed=0)
     assert log.meta["end_reasons"]["0"] == "laps completed"
     assert log.extra["progress"][-1] >= track.length
