@@ -41,6 +41,41 @@ def test_bad_campaign_requests_are_422(client):
     assert client.get("/api/v1/jobs").json()["total"] == 0
 
 
+def oval_csv(radius: float = 150.0, straight: float = 400.0, width: float = 6.0) -> str:
+    """A closed track in the public layout: two straights joined by half circles."""
+    import numpy as np
+
+    rows = ["# x_m,y_m,w_tr_right_m,w_tr_left_m"]
+    for x in np.arange(0.0, straight, 10.0):
+        rows.append(f"{x:.3f},{-radius:.3f},{width},{width}")
+    for a in np.linspace(-np.pi / 2, np.pi / 2, 48, endpoint=False):
+        rows.append(f"{straight + radius * np.cos(a):.3f},{radius * np.sin(a):.3f},{width},{width}")
+    for x in np.arange(straight, 0.0, -10.0):
+        rows.append(f"{x:.3f},{radius:.3f},{width},{width}")
+    for a in np.linspace(np.pi / 2, 3 * np.pi / 2, 48, endpoint=False):
+        rows.append(f"{radius * np.cos(a):.3f},{radius * np.sin(a):.3f},{width},{width}")
+    return "\n".join(rows) + "\n"
+
+
+def test_a_racing_campaign_takes_a_built_in_track_or_a_track_file(client):
+    def post(body):
+        return client.post("/api/v1/simulations", json=body, headers=AUTH)
+
+    builtin = post({"scenario": "racing", "count": 2, "track": "builtin:4"})
+    assert builtin.status_code == 202, builtin.text
+    assert builtin.json()["params"]["track"] == "builtin:4"
+    text = oval_csv()
+    on_file = post({"scenario": "racing", "track_csv": text, "duration": 2.0})
+    assert on_file.status_code == 202, on_file.text
+    assert on_file.json()["params"]["track_csv"] == text
+    jobs = client.get("/api/v1/jobs").json()["total"]
+    negative = text.replace("6.0,6.0\n", "6.0,-2.0\n", 1)
+    assert_error(post({"scenario": "racing", "track_csv": negative}), 422, "negative", "row")
+    assert_error(post({"scenario": "racing", "track": "monza"}), 422, "builtin:<seed>")
+    assert_error(post({"scenario": "avp", "track": "builtin"}), 422, "avp", "track")
+    assert client.get("/api/v1/jobs").json()["total"] == jobs  # nothing queued for those
+
+
 def test_jobs_are_listed_newest_first_and_filtered(client, log_file):
     dataset = upload(client, log_file)
     for _ in range(3):

@@ -199,3 +199,21 @@ def test_a_live_run_taken_over_stores_each_step_once(store, straight_run):
         steps = [i.step for i in list_instances(session, job.result["dataset_id"], limit=10_000)]
         assert sorted(steps) == list(range(STEPS))  # none twice, none lost
         assert_same_rows(read_dataset(session, job.result["dataset_id"]), straight_run)
+
+
+@pytest.mark.parametrize("empty_url", ["sqlite"], indirect=True)
+def test_a_racing_campaign_runs_on_the_track_file_it_was_given(store):
+    from test_api_jobs import oval_csv
+
+    from exampc.tracks import parse_track
+
+    text = oval_csv()
+    params = {"scenario": "racing", "n": 1, "seed": 2, "duration": 0.4, "track_csv": text}
+    job_id = submit(store, "campaign", params)
+    Worker(store, Settings(heartbeat_s=0.5), dask_workers=1).run(once=True)
+    job = get_job(store, job_id)
+    assert (job.status, job.error) == (Status.DONE, None)
+    log = campaign_log(store, job_id)
+    track = parse_track("uploaded track", text)
+    assert log.meta["track"]["length"] == pytest.approx(track.length, abs=1e-3)
+    assert len(log) == round(0.4 / 0.02)

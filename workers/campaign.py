@@ -10,6 +10,7 @@ resumed campaign runs only the scenarios not yet stored.
 from __future__ import annotations
 
 import importlib
+import inspect
 from dataclasses import dataclass, replace
 from types import ModuleType
 from typing import Any
@@ -23,7 +24,9 @@ from workers.jobs import JobContext, JobError, job_kind
 class CampaignParams:
     """scenario: module name under exampc.scenarios. n: scenarios; seed: of the sampler.
     tuning: the module's tuning name (None: its default). duration: s of closed loop
-    per scenario (None: the module's default). name: of the dataset.
+    per scenario (None: the module's default). name: of the dataset. track, track_csv:
+    where the scenarios run, for a module whose sampler takes them (racing: "builtin",
+    "builtin:<seed>", or a track file's text).
     """
 
     scenario: str = "avp"
@@ -32,6 +35,8 @@ class CampaignParams:
     tuning: str | None = None
     duration: float | None = None
     name: str | None = None
+    track: str | None = None
+    track_csv: str | None = None
 
     @classmethod
     def from_dict(cls, params: dict[str, Any]) -> CampaignParams:
@@ -39,6 +44,10 @@ class CampaignParams:
             return cls(**params)
         except TypeError as exc:
             raise JobError(f"bad campaign parameters {params}: {exc}") from exc
+
+    def sampler_options(self) -> dict[str, Any]:
+        options = {"track": self.track, "track_csv": self.track_csv}
+        return {k: v for k, v in options.items() if v is not None}
 
     def simulate_options(self) -> dict[str, Any]:
         options = {"tuning": self.tuning, "duration": self.duration}
@@ -54,6 +63,19 @@ def scenario_module(kind: str) -> ModuleType:
         if not hasattr(module, name):
             raise JobError(f"exampc.scenarios.{kind} has no {name}(); it cannot run campaigns")
     return module
+
+
+def sample(module: ModuleType, params: CampaignParams) -> list:
+    """The campaign's scenarios; JobError naming what the module refuses (a bad track)."""
+    options = params.sampler_options()
+    taken = inspect.signature(module.sample_scenarios).parameters
+    refused = sorted(set(options) - set(taken))
+    if refused:
+        raise JobError(f"{params.scenario} scenarios do not take {refused}")
+    try:
+        return module.sample_scenarios(params.n, params.seed, **options)
+    except ValueError as exc:  # TrackError is a ValueError
+        raise JobError(str(exc)) from exc
 
 
 PER_RUN_META = ("scenarios", "end_reasons")  # kept on each run row, not on the dataset
@@ -80,7 +102,7 @@ def campaign(ctx: JobContext) -> dict:
 
     params = CampaignParams.from_dict(ctx.params)
     module = scenario_module(params.scenario)
-    scenarios = module.sample_scenarios(params.n, params.seed)
+    scenarios = sample(module, params)
     ctx.set_total(len(scenarios))
     done = ctx.done_parts()
     name = params.name or f"campaign {ctx.job_id}"

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import fields, replace
 
 from fastapi import APIRouter, Depends
 
@@ -10,7 +10,7 @@ from backend.deps import StoreDep, require_write
 from backend.errors import Unprocessable
 from backend.schemas.jobs import JobOut, SimulationRequest
 from store.models import Job
-from workers.campaign import CampaignParams, scenario_module
+from workers.campaign import CampaignParams, sample, scenario_module
 from workers.jobs import JobError, submit
 
 router = APIRouter(tags=["simulations"])
@@ -27,7 +27,9 @@ def start_campaign(body: SimulationRequest, store: StoreDep):
     if refused:
         raise Unprocessable(f"the campaign runner does not take {refused} yet")
     try:
-        scenario_module(body.scenario)
+        module = scenario_module(body.scenario)
+        # one scenario drawn now: a track the sampler refuses is a 422, not a failed job
+        sample(module, replace(CampaignParams.from_dict(params), n=1))
     except JobError as exc:
         raise Unprocessable(str(exc)) from None
     job_id = submit(store, "campaign", params)

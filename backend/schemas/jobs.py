@@ -37,8 +37,11 @@ class SimulationRequest(BaseModel):
     """A closed-loop simulation campaign: `count` scenarios of `duration` s each.
 
     scenario: avp (valet parking) or racing. seed: scenarios are drawn from it.
-    tuning: the NMPC's cost tuning (avp: baseline, speed, lateral). track: the
-    racing circuit. Left out, tuning, duration and track are the scenario's defaults.
+    tuning: the NMPC's cost tuning (avp: baseline, speed, lateral). track (racing):
+    "builtin" (the built-in circuit generated from `seed`) or "builtin:<seed>";
+    track_csv (racing): the text of a track file in the public layout (x_m, y_m,
+    w_tr_right_m, w_tr_left_m per centerline point). Left out, tuning, duration and
+    track are the scenario's defaults.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -49,6 +52,7 @@ class SimulationRequest(BaseModel):
     seed: int = Field(0, ge=0, le=2**31 - 1)
     tuning: str | None = Field(None, min_length=1, max_length=100)
     track: str | None = Field(None, min_length=1, max_length=200)
+    track_csv: str | None = Field(None, min_length=1, max_length=2_000_000)
     name: str | None = Field(None, max_length=200, description="name of the new dataset")
 
     def campaign_params(self) -> dict[str, Any]:

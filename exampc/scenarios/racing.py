@@ -34,7 +34,7 @@ from exampc.logformat import ClosedLoopLog
 from exampc.nmpc import Nmpc
 from exampc.nmpc.problem import OcpDefinition, ProblemError
 from exampc.spline import SplineLayout, decode, fit
-from exampc.tracks import Track, builtin_track
+from exampc.tracks import Track, TrackError, builtin_track, parse_track
 from exampc.vehicle import CONTROLS, RACE_CAR, STATES, Plant, PlantState, VehicleParams
 from exampc.vehicle.model import SLIP_SPEED, axle_loads, pacejka, path_dynamics
 from exampc.vehicle.params import GRAVITY
@@ -496,12 +496,21 @@ def race(
 
 @dataclass(frozen=True)
 class RacingScenario:
-    """A racing run of a campaign: built-in track of `track_seed`, start drawn from `seed`."""
+    """A racing run of a campaign, its start drawn from `seed`: on the built-in track of
+    `track_seed`, or on the track file whose text is `track_csv` (public layout, named
+    `track_name`)."""
 
     id: int
     seed: int
     track_seed: int = 0
     laps: float = 1.0
+    track_csv: str | None = None
+    track_name: str = "track.csv"
+
+    def track(self) -> Track:
+        if self.track_csv is None:
+            return builtin_track(self.track_seed)
+        return parse_track(self.track_name, self.track_csv)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -511,9 +520,32 @@ class RacingScenario:
         return cls(**data)
 
 
-def sample_scenarios(n: int, seed: int) -> list[RacingScenario]:
-    """n rolling starts on the built-in track of `seed` (the campaigns' scenario sampler)."""
-    return [RacingScenario(id=i, seed=seed + i, track_seed=seed) for i in range(n)]
+def track_options(track: str | None, track_csv: str | None, seed: int) -> dict:
+    """A campaign's track request as RacingScenario fields: `track` is "builtin" (the
+    campaign seed's built-in track) or "builtin:<seed>"; `track_csv` a track file's text.
+    TrackError names what is wrong (checked here, before any run starts)."""
+    if track_csv is not None:
+        if track not in (None, "file"):
+            raise TrackError(f"give a track file or a built-in track, not both ({track!r})")
+        parse_track("the track file", track_csv)  # refuse a bad file now, with its row
+        return {"track_csv": track_csv, "track_name": "uploaded track"}
+    if track in (None, "builtin"):
+        return {"track_seed": seed}
+    name, _, value = track.partition(":")
+    if name != "builtin" or not value.strip().isdigit():
+        raise TrackError(
+            f"track {track!r}: use 'builtin', 'builtin:<seed>' or send the file as track_csv"
+        )
+    return {"track_seed": int(value)}
+
+
+def sample_scenarios(
+    n: int, seed: int, track: str | None = None, track_csv: str | None = None
+) -> list[RacingScenario]:
+    """n rolling starts (the campaigns' scenario sampler) on the track asked for
+    (`track_options`; default the built-in track of `seed`)."""
+    where = track_options(track, track_csv, seed)
+    return [RacingScenario(id=i, seed=seed + i, **where) for i in range(n)]
 
 
 def simulate(
@@ -522,5 +554,6 @@ def simulate(
     """A campaign's pure task: race the scenario (duration s at most; tuning: "default" only)."""
     if tuning not in (None, "default"):
         raise ValueError(f"racing has one tuning, 'default'; got {tuning!r}")
-    track = builtin_track(scenario.track_seed)
-    return race(track, scenario.laps, scenario.seed, duration=duration, run_id=scenario.id)
+    return race(
+        scenario.track(), scenario.laps, scenario.seed, duration=duration, run_id=scenario.id
+    )
