@@ -32,7 +32,9 @@ import scipy.sparse as sp
 from exampc.logformat import SolveStatus
 from exampc.nmpc.transcription import Transcription
 
-RTI_TOL_FEAS = 0.3  # scaled units: 0.3 of a variable's scale, e.g. 0.9 m of w
+# Scaled units: 0.05 of a variable's scale (0.15 m of w). The racing lap with two iterations
+# per step left the track by 1.2 m at 0.3 and 0.1 m at 0.1, and touched its edge at 0.05.
+RTI_TOL_FEAS = 0.05
 
 
 @dataclass(frozen=True)
