@@ -49,7 +49,7 @@ services:
 
   api:
     <<: *exampc
-    command: ["exampc", "api", "--host", "0.0.0.0", "--port", "8000"]
+    command: ["exampc", "api", "--host", "0.0.0.0", "--port", "8000", "--workers", "2"]
     ports:
       - "8000:8000"
     depends_on:

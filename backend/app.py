@@ -20,7 +20,7 @@ from backend.routers import (
     simulations,
     uploads,
 )
-from backend.served import ModelCache
+from backend.served import ModelCache, settle_heap
 from store.db import open_store
 from store.settings import Settings, get_settings
 
@@ -35,6 +35,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(_: FastAPI):
+        settle_heap()
         yield
         store.close()
 

@@ -69,10 +69,15 @@ async def require_write(settings: SettingsDep, credentials: Credentials) -> None
     _check_token(settings, credentials)
 
 
-async def require_read(settings: SettingsDep, credentials: Credentials) -> None:
-    """Reads need the token only when `api_private_reads` is set."""
+async def require_read(request: Request) -> None:
+    """Reads need the token only when `api_private_reads` is set.
+
+    One dependency on the request, not on the settings and the bearer scheme: each
+    dependency FastAPI resolves costs every read, and most deployments keep reads open.
+    The bearer scheme stays in the OpenAPI document through the writes."""
+    settings: Settings = request.app.state.settings
     if settings.api_private_reads:
-        _check_token(settings, credentials)
+        _check_token(settings, await _bearer(request))
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ in-domain indicator is the artifact of the row named by `params["domain_id"]`.
 
 from __future__ import annotations
 
+import gc
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Hashable
@@ -27,6 +28,18 @@ MAX_BATCH = 1000  # instances per prediction request
 EXPLANATIONS_KEPT = 512  # per-instance SHAP results cached per model
 BASES_KEPT = 32  # spline bases of time grids a client asked for, cached per model
 INLINE_BATCH = 16  # instances a request computes on the event loop; larger batches go to a thread
+
+
+def settle_heap() -> None:
+    """Move what is loaded (libraries, models) out of the garbage collector's sight.
+
+    A full collection walks every object of the process: with PyTorch, scikit-learn and
+    a few models loaded, that is a pause of tens of milliseconds that some request waits
+    through, the tail of the latency. What is loaded stays loaded, so it is frozen.
+    """
+    gc.unfreeze()  # what an evicted model left in reference cycles is collected first
+    gc.collect()
+    gc.freeze()
 
 
 class Lru:
@@ -178,6 +191,7 @@ class ModelCache:
             self._loaded[model_id] = served
             while len(self._loaded) > self.size:
                 self._loaded.popitem(last=False)
+        settle_heap()
         return served
 
     def _load(self, model_id: int) -> Served:

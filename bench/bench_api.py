@@ -157,7 +157,7 @@ async def drive(base: str, request: dict, clients: int, seconds: float, think: f
     latencies: list[float] = []
     failures = 0
     connections = [await Connection.open(url.host, url.port) for _ in range(clients)]
-    for connection in connections[:3]:  # warm the model cache
+    for connection in connections:  # warm every server process's model cache
         status, body = await connection.send(raw)
         if status != 200:
             raise SystemExit(f"{request['url']}: {status} {body[:300]!r}")

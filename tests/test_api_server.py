@@ -54,3 +54,40 @@ def test_exampc_api_serves_uploads_training_and_forecasts_over_http(tmp_path, lo
         printed = output()
     assert "POST /api/v1/uploads" in printed  # the access log asked for is on ...
     assert TOKEN not in printed  # ... and never shows the token
+
+
+@pytest.mark.slow
+def test_several_api_processes_share_the_port_and_stop_together(tmp_path):
+    import psutil
+
+    with served_api(tmp_path, "--workers", "2") as (base, output):
+        port = int(base.rsplit(":", 1)[1])
+        parent = next(
+            p
+            for p in psutil.process_iter(["cmdline"])
+            if f"--port {port}" in " ".join(p.info["cmdline"] or [])
+        )
+        servers = [
+            c for c in parent.children(recursive=True) if "spawn_main" in " ".join(c.cmdline())
+        ]
+        assert len(servers) == 2
+        # 16 keep-alive connections: the kernel spreads them over both processes' sockets
+        # (all on one would happen once in 30 000 runs)
+        clients = [httpx.Client(base_url=base, timeout=10) for _ in range(16)]
+        try:
+            for http in clients:
+                assert http.get("/api/v1/health").json() == {"status": "ok"}
+            for server in servers:
+                held = [
+                    c
+                    for c in server.net_connections()
+                    if c.status == "ESTABLISHED" and c.laddr.port == port
+                ]
+                assert held, f"API process {server.pid} was given no connection"
+        finally:
+            for http in clients:
+                http.close()
+        printed = output()  # SIGTERM to `exampc api`
+    assert printed.count("Started server process") == 2
+    _, alive = psutil.wait_procs(servers, timeout=20)
+    assert not alive  # no server process outlives `exampc api`

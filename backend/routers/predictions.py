@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from fastapi import APIRouter
+import orjson
+from fastapi import APIRouter, Response
 
 from backend.deps import ModelsDep, RowId
 from backend.errors import Unprocessable
@@ -21,6 +22,7 @@ from exampc.learning.monitor import lookahead_features
 from exampc.logformat import STATE_FEATURES
 
 router = APIRouter(tags=["predictions"])
+JSON = "application/json"
 
 
 async def _served(models, model_id: int, target: str) -> Served:
@@ -42,7 +44,11 @@ async def predict_plans(model_id: RowId, body: PredictionRequest, models: Models
     """The approximate NMPC's OL plan for each feature vector: coefficients, the plan decoded
     at the requested times, each variable's hull envelope, and which bounds the hulls prove."""
     served = await _served(models, model_id, "trajectory")
-    return await compute(lambda: _plans(served, body), len(body.instances))
+    payload = await compute(lambda: _plans(served, body), len(body.instances))
+    # written straight from the arrays: validating the nested lists against PredictionOut
+    # and serializing them took a tenth of the request; the tests and the schemathesis run
+    # hold the answer to the schema
+    return Response(orjson.dumps(payload, option=orjson.OPT_SERIALIZE_NUMPY), media_type=JSON)
 
 
 def _plans(served: Served, body: PredictionRequest) -> dict:
@@ -69,10 +75,10 @@ def _plans(served: Served, body: PredictionRequest) -> dict:
         certified = {v: bool(proven[i, j]) for j, v in enumerate(variables) if v in bounded}
         predictions.append(
             {
-                "coefs": {v: coefs[i, j].tolist() for j, v in enumerate(variables)},
-                "trajectories": {v: plans[i, j].tolist() for j, v in enumerate(variables)},
+                "coefs": {v: coefs[i, j] for j, v in enumerate(variables)},
+                "trajectories": {v: plans[i, j] for j, v in enumerate(variables)},
                 "envelope": {
-                    v: {"lower": lo_env[i, j].tolist(), "upper": hi_env[i, j].tolist()}
+                    v: {"lower": lo_env[i, j], "upper": hi_env[i, j]}
                     for j, v in enumerate(variables)
                 },
                 "certified": certified,
@@ -84,8 +90,8 @@ def _plans(served: Served, body: PredictionRequest) -> dict:
     return {
         "model_id": served.model_id,
         "kind": served.kind,
-        "times": times.tolist(),
-        "region_times": region_times(layout).tolist(),
+        "times": times,
+        "region_times": region_times(layout),
         "bounds": {
             v: [_finite(lo), _finite(hi)] for v, lo, hi in zip(variables, lower, upper, strict=True)
         },

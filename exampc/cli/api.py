@@ -8,7 +8,13 @@ import click
 @click.command("api")
 @click.option("--host", help="address to bind (default: EXAMPC_API_HOST, 127.0.0.1)")
 @click.option("--port", type=int, help="port (default: EXAMPC_API_PORT, 8000)")
-@click.option("--workers", type=int, default=1, show_default=True, help="server processes")
+@click.option(
+    "--workers",
+    type=click.IntRange(1, 64),
+    default=1,
+    show_default=True,
+    help="server processes, each on its own SO_REUSEPORT socket (the kernel spreads clients)",
+)
 @click.option(
     "--access-log/--no-access-log",
     default=False,
@@ -17,18 +23,9 @@ import click
 )
 def api(host: str | None, port: int | None, workers: int, access_log: bool) -> None:
     """Serve the REST API under /api/v1 (OpenAPI at /docs); the store upgrades itself first."""
-    import uvicorn
-
+    from backend.serve import serve
     from store import get_settings, open_store
 
     settings = get_settings()
     open_store(settings.url).close()  # upgrade once, before any server process starts
-    uvicorn.run(
-        "backend.app:create_app",
-        factory=True,
-        host=host or settings.api_host,
-        port=port or settings.api_port,
-        workers=workers,
-        log_level="info",
-        access_log=access_log,
-    )
+    serve(host or settings.api_host, port or settings.api_port, workers, access_log)
