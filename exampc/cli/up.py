@@ -22,6 +22,13 @@ READY_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 15.0
 
 
+def _interruptible() -> None:
+    """In a child, before exec: SIGINT back to its default, so Python turns it into
+    KeyboardInterrupt. `up` started in the background (nohup, a script, `&`) inherits
+    SIGINT ignored, and its children would ignore the SIGINT that stops them cleanly."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @dataclass
 class Services:
     """Child processes of `up`, started in order and stopped in reverse."""
@@ -38,6 +45,7 @@ class Services:
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
                 start_new_session=True,  # Ctrl-C reaches `up`, which stops them in order
+                preexec_fn=_interruptible,
             )
 
     def dead(self) -> list[str]:
