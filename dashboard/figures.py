@@ -429,18 +429,28 @@ def shap_beeswarm(
     feature_values,
     *,
     output: str,
-    max_display: int = 12,
+    max_display: int = 10,
+    max_points: int = 1500,
 ) -> go.Figure:
     """SHAP summary of one output: a row per feature (most important on top), colored by value.
 
     shap_values, feature_values: (n, F). Colors run from low (blue) to high (red)
-    feature value, scaled per feature.
+    feature value, scaled per feature. The ranking uses every instance; at most
+    max_points points are drawn (evenly spaced instances, said in the title): each
+    point is an SVG element the browser paints, and the page must load fast.
     """
     shap_values = np.asarray(shap_values, dtype=float)
     feature_values = np.asarray(feature_values, dtype=float)
     importance = np.abs(shap_values).mean(axis=0)
     order = np.argsort(-importance)[:max_display]
-    fig = _base(f"{output}: SHAP summary", height=max(300, 34 * len(order) + 110))
+    n = len(shap_values)
+    shown = max(1, max_points // max(len(order), 1))
+    title = f"{output}: SHAP summary"
+    if n > shown:
+        keep = np.linspace(0, n - 1, shown).round().astype(int)
+        shap_values, feature_values = shap_values[keep], feature_values[keep]
+        title += f" ({shown} of {n} instances drawn)"
+    fig = _base(title, height=max(300, 34 * len(order) + 110))
     xs, ys, colors, texts = [], [], [], []
     for rank, j in enumerate(order[::-1]):
         col = feature_values[:, j]

@@ -131,6 +131,18 @@ def test_beeswarm_orders_features_by_mean_absolute_shap():
     assert np.corrcoef(colors, X[:, 1])[0, 1] > 0.99
 
 
+def test_a_large_beeswarm_draws_a_subset_but_ranks_on_every_instance():
+    rng = np.random.default_rng(2)
+    X = rng.uniform(-1, 1, size=(1000, 3))
+    S = X * np.array([0.1, 2.0, 0.5])
+    S[:10, 0] = 1000.0  # only the first instances make input_a the most important
+    fig = figures.shap_beeswarm(["input_a", "input_b", "input_c"], S, X, output="cost",
+                                max_points=300)  # fmt: skip
+    assert list(fig.layout.yaxis.ticktext)[-1] == "a"  # ranked over all 1000
+    assert len(fig.data[0].x) == 300  # 100 instances x 3 rows drawn
+    assert "100 of 1000 instances drawn" in fig.layout.title.text
+
+
 def test_dependence_plots_shap_against_value_with_color():
     fig = figures.shap_dependence(
         "input_vx", [1, 2, 3], [0.1, 0.2, 0.3], output="cost", color=[3, 2, 1], color_name="w"

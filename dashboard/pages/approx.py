@@ -40,6 +40,9 @@ def layout(dataset=None, **_):
         run_options, run_id, last, marks, step = _run_choice(chosen, None)
     except ApiError:
         run_options, run_id, last, marks, step = [], None, 0, {}, 0
+    approximations = _default_approximations(models)
+    plans, status = _plans_view(step, approximations, run_id, chosen)
+    comparison, comparison_note = _compare_view(chosen)
     return html.Div(
         [
             html.H2("Approximate NMPC"),
@@ -65,7 +68,7 @@ def layout(dataset=None, **_):
                         dcc.Dropdown(
                             id="ap-models",
                             options=[{"label": model_label(m), "value": m["id"]} for m in models],
-                            value=_default_approximations(models),
+                            value=approximations,
                             multi=True,
                         ),
                     ),
@@ -81,13 +84,13 @@ def layout(dataset=None, **_):
                 ],
                 className="card",
             ),
-            html.Div(id="ap-status"),
-            html.Div([graph("ap-plans")], className="card"),
+            html.Div(status, id="ap-status"),
+            html.Div([graph("ap-plans", figure=plans)], className="card"),
             html.Div(
                 [
                     html.H3("MSE vs RESAFE on the test runs"),
-                    html.Div(id="ap-compare-note"),
-                    graph("ap-compare"),
+                    html.Div(comparison_note, id="ap-compare-note"),
+                    graph("ap-compare", figure=comparison),
                 ],
                 className="card",
             ),
@@ -142,8 +145,14 @@ def _run_choice(dataset_id, run_id):
     Input("ap-models", "value"),
     State("ap-run", "value"),
     State("ap-dataset", "value"),
+    prevent_initial_call=True,  # the layout draws the first instance
 )
 def show_plans(step, model_ids, run_id, dataset_id):
+    return _plans_view(step, model_ids, run_id, dataset_id)
+
+
+def _plans_view(step, model_ids, run_id, dataset_id):
+    """The instance's plans (NMPC and approximations) and the status above them."""
     if run_id is None:
         return figures.message_figure("Choose a dataset with OL plans and a run."), None
     client = api()
@@ -203,8 +212,14 @@ def show_plans(step, model_ids, run_id, dataset_id):
     Output("ap-compare", "figure"),
     Output("ap-compare-note", "children"),
     Input("ap-dataset", "value"),
+    prevent_initial_call=True,  # the layout draws the first comparison
 )
 def compare(dataset_id):
+    return _compare_view(dataset_id)
+
+
+def _compare_view(dataset_id):
+    """MSE vs RESAFE (and any approximation) on the test runs, and a note."""
     try:
         models = [m for m in api().models(dataset_id=dataset_id) if m["kind"].startswith("approx_")]
     except ApiError as exc:
