@@ -167,15 +167,10 @@ class ModelCache:
 
     def __init__(self, store: Store, size: int):
         self.store, self.size = store, size
-        self._loaded: OrderedDict[int, Served] = OrderedDict()
-        self._lock = threading.Lock()
+        self._loaded = Lru(size)
 
     def cached(self, model_id: int) -> Served | None:
-        with self._lock:
-            served = self._loaded.get(model_id)
-            if served is not None:
-                self._loaded.move_to_end(model_id)
-            return served
+        return self._loaded.get(model_id)
 
     async def aget(self, model_id: int) -> Served:
         """`get` for a coroutine: a hit on the loop, a load (store read, unpickling) in a thread."""
@@ -186,11 +181,8 @@ class ModelCache:
         served = self.cached(model_id)
         if served is not None:
             return served
-        served = self._load(model_id)  # outside the lock: a slow load does not stall hits
-        with self._lock:
-            self._loaded[model_id] = served
-            while len(self._loaded) > self.size:
-                self._loaded.popitem(last=False)
+        served = self._load(model_id)  # outside any lock: a slow load does not stall hits
+        self._loaded.put(model_id, served)
         settle_heap()
         return served
 
