@@ -22,7 +22,12 @@ PAGES = {
     "/": (),
     "/live": ("lm-cost", "lm-solve-time"),
     "/approx": ("ap-plans", "ap-compare"),
-    "/explanations": ("ex-left-beeswarm", "ex-right-beeswarm"),
+    "/explanations": (
+        "ex-left-beeswarm",
+        "ex-right-beeswarm",
+        "ex-left-dependence",
+        "ex-right-dependence",
+    ),
     "/formulas": ("fo-pareto", "fo-region"),
     "/upload": (),
 }

@@ -430,7 +430,7 @@ def shap_beeswarm(
     *,
     output: str,
     max_display: int = 10,
-    max_points: int = 1500,
+    max_points: int = 1000,
 ) -> go.Figure:
     """SHAP summary of one output: a row per feature (most important on top), colored by value.
 
