@@ -64,6 +64,15 @@ class Lru:
             while len(self._items) > self.size:
                 self._items.popitem(last=False)
 
+    def get_or_make(self, key: Hashable, make: Callable[[], Any]) -> Any:
+        """The value kept for key, or make()'s, then kept. make runs outside the lock (a slow
+        one does not stall the hits); two threads missing together may both make it."""
+        value = self.get(key)
+        if value is None:
+            value = make()
+            self.put(key, value)
+        return value
+
 
 async def compute(work: Callable[[], Any], instances: int) -> Any:
     """Run work on the event loop when it is small (a thread hop costs more than the work),
@@ -106,11 +115,7 @@ class Served:
     def decode(self, coefs: np.ndarray, times: np.ndarray) -> np.ndarray:
         """Plans (..., sections, M + 1) at times (s): `spline.decode` with the basis of a time
         grid kept, as clients ask for the same grid again and again. LayoutError off the horizon."""
-        key = times.tobytes()
-        basis = self.bases.get(key)
-        if basis is None:
-            basis = basis_matrix(self.layout, times)
-            self.bases.put(key, basis)
+        basis = self.bases.get_or_make(times.tobytes(), lambda: basis_matrix(self.layout, times))
         flat = coefs.reshape(*coefs.shape[:-2], -1)
         return flat @ basis.T
 
@@ -166,7 +171,7 @@ class ModelCache:
     """Up to `size` loaded models, least recently used dropped first; safe across threads."""
 
     def __init__(self, store: Store, size: int):
-        self.store, self.size = store, size
+        self.store = store
         self._loaded = Lru(size)
 
     def cached(self, model_id: int) -> Served | None:
@@ -178,13 +183,7 @@ class ModelCache:
         return served if served is not None else await run_in_threadpool(self.get, model_id)
 
     def get(self, model_id: int) -> Served:
-        served = self.cached(model_id)
-        if served is not None:
-            return served
-        served = self._load(model_id)  # outside any lock: a slow load does not stall hits
-        self._loaded.put(model_id, served)
-        settle_heap()
-        return served
+        return self._loaded.get_or_make(model_id, lambda: self._load(model_id))
 
     def _load(self, model_id: int) -> Served:
         with self.store.read() as session:
@@ -200,4 +199,6 @@ class ModelCache:
                 domain_row = session.get(Model, domain_id)
                 if domain_row is not None and domain_row.artifact is not None:
                     domain = load_model(domain_row.artifact)[0]
-            return Served(model_id, row.kind, estimator, meta, domain)
+        served = Served(model_id, row.kind, estimator, meta, domain)
+        settle_heap()  # the model's objects join what the collector no longer walks
+        return served

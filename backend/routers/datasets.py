@@ -39,24 +39,23 @@ def dataset_statistics(dataset_id: RowId, session: SessionDep):
     """Min, 1st percentile, median, 99th percentile, max and mean of every feature and KPI."""
     dataset = get_row(session, Dataset, dataset_id, "dataset")
     key = (dataset_id, dataset.n_instances)
-    cached = _statistics.get(key)
-    if cached is not None:
-        return cached
+    return _statistics.get_or_make(key, lambda: _statistics_of(session, dataset))
+
+
+def _statistics_of(session, dataset: Dataset) -> dict:
     rows = session.execute(
-        select(Instance.features, Instance.kpis).where(Instance.dataset_id == dataset_id)
+        select(Instance.features, Instance.kpis).where(Instance.dataset_id == dataset.id)
     ).all()
     if not rows:
-        raise Unprocessable(f"dataset {dataset_id} has no instances yet")
+        raise Unprocessable(f"dataset {dataset.id} has no instances yet")
     features = np.frombuffer(b"".join(r[0] for r in rows), dtype="<f8").reshape(len(rows), -1)
     kpis = np.frombuffer(b"".join(r[1] for r in rows), dtype="<f8").reshape(len(rows), -1)
-    result = {
-        "dataset_id": dataset_id,
+    return {
+        "dataset_id": dataset.id,
         "instances": len(rows),
         "features": _spreads(dataset.feature_names, features),
         "kpis": _spreads(dataset.kpi_names, kpis),
     }
-    _statistics.put(key, result)
-    return result
 
 
 def _spreads(names, values: np.ndarray) -> dict[str, dict[str, float]]:

@@ -3,6 +3,7 @@ and the global summary stored at training, per output (a coefficient or a KPI)."
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Annotated
 
 import numpy as np
@@ -37,13 +38,8 @@ def _check(served: Served, output: str | None) -> None:
         )
 
 
-def _shap(served: Served, key, x: np.ndarray) -> Explanation:
-    """SHAP of one feature vector, from the model's cache or computed (and then cached)."""
-    result = served.explanations.get(key)
-    if result is None:
-        result = explain(served.estimator, x[None, :], served.feature_names, served.output_names)
-        served.explanations.put(key, result)
-    return result
+def _shap(served: Served, x: np.ndarray) -> Explanation:
+    return explain(served.estimator, x[None, :], served.feature_names, served.output_names)
 
 
 def _answer(served: Served, result: Explanation, output: str | None, instance_id: int | None):
@@ -75,7 +71,10 @@ async def explain_features(
     _check(served, output)
     x = served.matrix([body.features])[0]
     key = ("features", x.tobytes())
-    result = served.explanations.get(key) or await run_in_threadpool(_shap, served, key, x)
+    result = served.explanations.get(key)
+    if result is None:  # SHAP in a thread, off the event loop
+        make = partial(_shap, served, x)
+        result = await run_in_threadpool(served.explanations.get_or_make, key, make)
     return _answer(served, result, output, None)
 
 
@@ -97,9 +96,12 @@ async def explain_instance(
     _check(served, output)
     key = ("instance", instance_id)
     result = served.explanations.get(key)
-    if result is None:
-        x = await run_in_threadpool(_instance_features, store, served, instance_id)
-        result = await run_in_threadpool(_shap, served, key, x)
+    if result is None:  # the store read and SHAP in one thread hop, off the event loop
+
+        def make():
+            return _shap(served, _instance_features(store, served, instance_id))
+
+        result = await run_in_threadpool(served.explanations.get_or_make, key, make)
     return _answer(served, result, output, instance_id)
 
 
