@@ -133,7 +133,13 @@ def from_points(
 def _parse_rows(name: str, text: str) -> tuple[np.ndarray, np.ndarray]:
     """Numeric table and file line numbers (1-based) of the data rows."""
     rows, lines = [], []
-    for lineno, cells in enumerate(csv.reader(io.StringIO(text)), start=1):
+    # one record per line whatever the line ends (\n, \r\n or a lone \r); a quoted cell
+    # never spans lines in this layout
+    try:
+        records = [next(csv.reader([line]), []) for line in text.splitlines()]
+    except csv.Error as err:
+        raise TrackError(f"{name}: not a CSV table ({err})") from err
+    for lineno, cells in enumerate(records, start=1):
         if not cells or all(not c.strip() for c in cells) or cells[0].lstrip().startswith("#"):
             continue
         if len(cells) != len(COLUMNS):

@@ -9,6 +9,7 @@ from exampc.tracks import (
     TrackError,
     builtin_track,
     load_track,
+    parse_track,
     track_from_arg,
 )
 
@@ -62,6 +63,24 @@ def test_header_optional_and_repeated_first_point(tmp_path):
     plain = load_track(write(tmp_path, rows, header=None))
     repeated = load_track(write(tmp_path, np.vstack([rows, rows[:1]]), name="again.csv"))
     assert repeated.length == pytest.approx(plain.length, rel=1e-6)
+
+
+def test_any_line_ending_reads_the_same(tmp_path):
+    unix = write(tmp_path, oval_rows())
+    plain = load_track(unix)
+    for ending in ("\r\n", "\r"):  # as a file and as text sent to the API (not translated)
+        other = tmp_path / "other.csv"
+        other.write_bytes(unix.read_bytes().replace(b"\n", ending.encode()))
+        assert load_track(other).length == pytest.approx(plain.length, rel=1e-12)
+        text = unix.read_text().replace("\n", ending)
+        assert parse_track("sent", text).length == pytest.approx(plain.length, rel=1e-12)
+
+
+def test_not_a_csv_table(tmp_path):
+    f = tmp_path / "track.csv"
+    f.write_text("0,0,1,1\n1," + "9" * 200_000 + ",1,1\n")
+    with pytest.raises(TrackError, match=r"track.csv: not a CSV table \(field larger than"):
+        load_track(f)
 
 
 def bad(rows, row: int, col: int, value):
