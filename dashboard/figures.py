@@ -20,7 +20,14 @@ OUT_OF_DOMAIN = "#7f7f7f"
 PLAN_COLORS = ("#1f4e79", "#e07b00", "#2e8b57", "#8e44ad")
 # The look of every figure, as plotly's default: a template set on each figure is validated
 # and deep-copied there (about 15 ms a figure); the default is applied once, when serialized.
-pio.templates.default = "plotly_white"
+# plotly_white less two browser costs: automargin measures every tick label and lays the
+# figure out again (half of a beeswarm's draw: 104 -> 55 ms), and tick labels that "hide
+# past div" are measured once more (a third of the rest). Each figure sets its margins.
+_LOOK = go.layout.Template(pio.templates["plotly_white"])
+for _axis in (_LOOK.layout.xaxis, _LOOK.layout.yaxis):
+    _axis.update(automargin=False, ticklabeloverflow="allow")
+pio.templates["exampc"] = _LOOK
+pio.templates.default = "exampc"
 
 
 def _base(title: str, height: int = 360) -> go.Figure:
@@ -46,6 +53,11 @@ def _rule(fig: go.Figure, *, x=None, y=None, line: dict, label: str | None = Non
     fig.add_shape(type="line", line=line, **span)
     if label:
         fig.add_annotation(text=label, showarrow=False, yanchor="bottom", **at)
+
+
+def _colorbar(title: str, **extra) -> dict:
+    """A colorbar whose tick labels are not measured against the figure's edge (see _LOOK)."""
+    return {"title": {"text": title}, "len": 0.6, "ticklabeloverflow": "allow", **extra}
 
 
 def message_figure(text: str, title: str = "") -> go.Figure:
@@ -194,8 +206,9 @@ def _panel_grid(titles: Sequence[str], columns: int, v_gap: float, h_gap: float 
         x0 = c * (width + h_gap)
         y1 = 1.0 - r * (height + v_gap)
         n = "" if i == 0 else str(i + 1)
-        layout[f"xaxis{n}"] = {"domain": [x0, x0 + width], "anchor": f"y{n}"}
-        layout[f"yaxis{n}"] = {"domain": [y1 - height, y1], "anchor": f"x{n}"}
+        # linear said, not guessed by the browser from the data of every trace
+        layout[f"xaxis{n}"] = {"domain": [x0, x0 + width], "anchor": f"y{n}", "type": "linear"}
+        layout[f"yaxis{n}"] = {"domain": [y1 - height, y1], "anchor": f"x{n}", "type": "linear"}
         if r == rows - 1 or i + columns >= len(titles):
             layout[f"xaxis{n}"]["title"] = {"text": "t (s)"}
         layout["annotations"].append(
@@ -278,23 +291,23 @@ def ol_trajectories(
             )
     first_bound = True
     for v, name in enumerate(variables):
-        for edge in bounds.get(name, ()):
-            if edge is not None and np.isfinite(edge):
-                traces.append(
-                    {
-                        "type": "scatter",
-                        "x": [t[0], t[-1]],
-                        "y": [float(edge)] * 2,
-                        "mode": "lines",
-                        "line": {"color": BUDGET, "dash": "dot", "width": 1},
-                        "name": "bound",
-                        "legendgroup": "bound",
-                        "showlegend": first_bound,
-                        "xaxis": refs[v][0],
-                        "yaxis": refs[v][1],
-                    }
-                )
-                first_bound = False
+        edges = [float(e) for e in bounds.get(name, ()) if e is not None and np.isfinite(e)]
+        if edges:  # a panel's bounds as one trace, lines apart (a trace each costs its draw)
+            traces.append(
+                {
+                    "type": "scatter",
+                    "x": [x for _ in edges for x in (t[0], t[-1], None)][:-1],
+                    "y": [y for e in edges for y in (e, e, None)][:-1],
+                    "mode": "lines",
+                    "line": {"color": BUDGET, "dash": "dot", "width": 1},
+                    "name": "bound",
+                    "legendgroup": "bound",
+                    "showlegend": first_bound,
+                    "xaxis": refs[v][0],
+                    "yaxis": refs[v][1],
+                }
+            )
+            first_bound = False
     layout.update(
         height=max(320, 250 * rows),
         margin={"l": 50, "r": 20, "t": 60, "b": 40},
@@ -470,12 +483,7 @@ def shap_beeswarm(
             "colorscale": "RdBu_r",
             "cmin": 0,
             "cmax": 1,
-            "colorbar": {
-                "title": {"text": "feature value"},
-                "tickvals": [0, 1],
-                "ticktext": ["low", "high"],
-                "len": 0.6,
-            },
+            "colorbar": _colorbar("feature value", tickvals=[0, 1], ticktext=["low", "high"]),
         },
         text=np.concatenate(texts) if texts else [],
         hovertemplate="%{text}<br>SHAP %{x:.3g}<extra></extra>",
@@ -502,7 +510,7 @@ def shap_dependence(
             "size": 5,
             "color": np.asarray(color, dtype=float),
             "colorscale": "RdBu_r",
-            "colorbar": {"title": {"text": _short(color_name)}, "len": 0.6},
+            "colorbar": _colorbar(_short(color_name)),
         }
     fig = _base(f"{output}: dependence on {_short(feature)}")
     fig.add_scatter(
@@ -583,7 +591,7 @@ def operating_region(
         y=y,
         z=kpi_values.T,
         colorscale="Viridis",
-        colorbar={"title": {"text": kpi}},
+        colorbar=_colorbar(kpi, len=1.0),
         name=kpi,
     )
     fig.add_contour(

@@ -86,8 +86,10 @@ def test_ol_trajectories_shade_each_hull_region_around_the_decoded_plan():
     for (t0, t1), a, b in zip(times, lo[1].ravel(), hi[1].ravel(), strict=True):
         inside = (t >= t0) & (t <= t1)
         assert np.all(plan[1, inside] >= a - 1e-9) and np.all(plan[1, inside] <= b + 1e-9)
-    bound_lines = sorted(tr.y[0] for tr in fig.data if tr.name == "bound")
-    assert bound_lines == [-0.5, 0.0, 0.5]  # infinite bounds are not drawn
+    bound_traces = [tr for tr in fig.data if tr.name == "bound"]
+    assert [tr.xaxis for tr in bound_traces] == ["x", "x2"]  # one trace a panel
+    bound_lines = sorted(y for tr in bound_traces for y in tr.y if y is not None)
+    assert bound_lines == [-0.5, -0.5, 0.0, 0.0, 0.5, 0.5]  # infinite bounds are not drawn
     plans = [tr for tr in fig.data if tr.name in ("NMPC", "forest")]
     assert len(plans) == 4
 
