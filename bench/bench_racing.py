@@ -61,6 +61,7 @@ def main() -> None:
                 track, laps=args.laps, seed=args.seed, solver=solver,
                 warm_start="cold" if mode == "cold" else "shift",
                 real_time=int(mode[3:] or 1) if mode.startswith("rti") else 0,
+                budget=float(mode[6:]) * 1e-3 if mode.startswith("budget") else None,
                 duration=args.cold_duration if mode == "cold" else None,
             )  # fmt: skip
             wall = time.perf_counter() - tic

@@ -187,3 +187,37 @@ def test_real_time_iteration_takes_one_step_from_the_shifted_plan():
     np.testing.assert_allclose(step.coefs, converged.coefs, atol=0.05)
     with pytest.raises(ValueError, match="SQP"):
         Nmpc(double_integrator(), solver="ipopt", real_time=True)
+
+
+def test_a_time_budget_cuts_the_iterations_and_skips_the_rescue():
+    def too_far(x, u, p, t):  # infeasible, as above
+        return ca.vertcat(x[0] - 10.0 * t / 2.0)
+
+    def nmpc(budget, ocp=None, rescue=False):
+        return Nmpc(
+            ocp or double_integrator(), solver="sqp-daqp", control_period=0.1, budget=budget,
+            rescue=rescue,
+        )  # fmt: skip
+
+    roomy, tight, free = nmpc(10.0), nmpc(1e-9), nmpc(None)
+    for controller in (roomy, tight, free):
+        first = controller.solve([0.0, 0.0], [1.0])
+        assert first.status == SolveStatus.SOLVED and first.sqp_iter > 1  # cold: not budgeted
+    moved = [0.05, 0.3]
+    plans = [controller.solve(moved, [1.0]) for controller in (roomy, tight, free)]
+    np.testing.assert_allclose(plans[0].coefs, plans[2].coefs, atol=1e-12)
+    assert plans[0].sqp_iter == plans[2].sqp_iter > 1
+    assert plans[1].sqp_iter == 1 and plans[1].status == SolveStatus.ITERATION_LIMIT
+    assert not plans[1].fallback
+    # A budgeted solve that fails falls back at once: no converging SQP, no IPOPT rescue.
+    budgeted = nmpc(1e-9, double_integrator(path_constraints=too_far), rescue=True)
+    rescued = nmpc(None, double_integrator(path_constraints=too_far), rescue=True)
+    for controller in (budgeted, rescued):
+        controller.solve([0.0, 0.0], [1.0])
+    late = budgeted.solve([0.0, 0.0], [1.0])
+    assert late.fallback and late.sqp_iter == 1 and not late.rescued
+    assert rescued.solve([0.0, 0.0], [1.0]).sqp_iter > 1
+    with pytest.raises(ValueError, match="SQP"):
+        Nmpc(double_integrator(), solver="ipopt", budget=0.01)
+    with pytest.raises(ValueError, match="positive"):
+        nmpc(0.0)

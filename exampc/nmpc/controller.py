@@ -69,6 +69,11 @@ class Nmpc:
     solution, so a Newton step or two from it track the solution as the state
     moves); cold starts converge, and so does the SQP when the iterations fail,
     before any rescue. An SQP solver only.
+    budget: time (s) a warm-started solve may take, as on a real-time target: the
+    SQP starts no iteration it cannot finish within it (`Sqp.within`) and a
+    solve it leaves off the constraints falls back at once, with neither the
+    converging SQP nor the rescue after it (they would not fit). Cold starts
+    are not budgeted. An SQP solver only.
     fallback: coefficients -> coefficients, applied to the shifted previous plan
     after a failed solve (for example: lift the throttle); None keeps it as it is.
     """
@@ -82,6 +87,7 @@ class Nmpc:
         bootstrap: bool = False,
         rescue: bool = False,
         real_time: int = 0,
+        budget: float | None = None,
         fallback: Callable[[np.ndarray], np.ndarray] | None = None,
     ):
         if warm_start not in WARM_STARTS:
@@ -96,9 +102,12 @@ class Nmpc:
         self.transcription = Transcription(ocp)
         self.solver = make_solver(solver)
         self.solver.prepare(self.transcription)
-        if real_time and not hasattr(self.solver, "real_time"):
+        if (real_time or budget) and not hasattr(self.solver, "real_time"):
             raise ValueError(f"real-time iteration needs an SQP solver, got {solver!r}")
         self._warm = self.solver.real_time(int(real_time)) if real_time else self.solver
+        if budget is not None:
+            self._warm = self._warm.within(budget)
+        self.budget = budget
         self._ipopt = make_solver("ipopt") if (bootstrap or rescue) else None
         if self._ipopt is not None:
             self._ipopt.prepare(self.transcription)
@@ -163,9 +172,10 @@ class Nmpc:
         lbg, ubg = tr.constraint_bounds(x0, bounds)
         par = np.concatenate([x0, params])
         chain = [solver]
-        if solver is not self.solver and solver is self._warm:
+        budgeted = self.budget is not None and solver is self._warm
+        if solver is not self.solver and solver is self._warm and not budgeted:
             chain.append(self.solver)  # a real-time iteration that fails: converge the SQP
-        if self._rescue is not None and all(self._rescue is not a for a in chain):
+        if self._rescue is not None and all(self._rescue is not a for a in chain) and not budgeted:
             chain.append(self._rescue)
         tic = time.perf_counter()
         res, rescued, spent = None, False, np.zeros(2, int)

@@ -21,6 +21,7 @@ starting primal and constraint-multiplier guesses.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 
 import casadi as ca
@@ -253,6 +254,7 @@ class Sqp:
     hessian_floor: float = 1e-4
     backtracks: int = 5
     trusted_step: float = 0.1
+    budget: float | None = None
 
     @property
     def name(self) -> str:
@@ -273,6 +275,20 @@ class Sqp:
         rti._fun = self._fun
         return rti
 
+    def within(self, budget: float) -> Sqp:
+        """This prepared SQP with a time budget (s) per solve, as a real-time controller runs it.
+
+        No iteration starts that would, at the pace of the solve's iterations so
+        far, end past the budget; the last iterate is then used as it is, failing
+        only when it is off the constraints by more than RTI_TOL_FEAS (as a
+        real-time iteration). Shares the NLP functions and the QP.
+        """
+        if not budget > 0.0:
+            raise ValueError(f"a time budget must be positive, got {budget} s")
+        timed = replace(self, budget=float(budget), tol_feas=RTI_TOL_FEAS)
+        timed._fun = self._fun
+        return timed
+
     def reset(self) -> None:
         self.qp.reset()
 
@@ -280,7 +296,13 @@ class Sqp:
         fun, ne = self._fun, self._fun.n_eq
         qp_iter, it, last = 0, 0, None
         status = SolveStatus.ITERATION_LIMIT
-        for it in range(1, self.max_iter + 1):  # noqa: B007 (the count is a KPI)
+        start = time.perf_counter()
+        for it in range(1, self.max_iter + 1):
+            if self.budget is not None and it > 1:
+                spent = time.perf_counter() - start
+                if spent * it / (it - 1) > self.budget:  # one more would end past the budget
+                    it -= 1
+                    break
             f, grad, g, jac, hess = fun.evaluate(z, par, lam)
             if not (np.all(np.isfinite(g)) and np.all(np.isfinite(hess))):
                 status = SolveStatus.FAILED

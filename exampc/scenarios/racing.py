@@ -431,17 +431,19 @@ def racing_nmpc(
     solver: str = DEFAULT_SOLVER,
     warm_start: str = "shift",
     real_time: int = 0,
+    budget: float | None = None,
 ) -> Nmpc:
     """The racing NMPC for `track`: constant w bounds from its narrowest point.
 
-    real_time: SQP iterations per warm-started step, 0 to converge (see `Nmpc`).
+    real_time: SQP iterations per warm-started step, 0 to converge; budget: time (s)
+    a warm-started solve may take (see `Nmpc`).
     """
     width = (float(track.width_right.min()), float(track.width_left.min()))
     ocp = racing_ocp(car, tuning, width=width)
     # IPOPT starts a run (cold) and rescues a failed SQP solve before the plan falls back.
     return Nmpc(
         ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True,
-        real_time=real_time, fallback=lift_throttle,
+        real_time=real_time, budget=budget, fallback=lift_throttle,
     )  # fmt: skip
 
 
@@ -454,6 +456,7 @@ def race(
     solver: str = DEFAULT_SOLVER,
     warm_start: str = "shift",
     real_time: int = 0,
+    budget: float | None = None,
     start_speed: float = 40.0,
     noise: Noise | None = None,
     progress: Callable[[float], None] | None = None,
@@ -462,7 +465,7 @@ def race(
 ) -> ClosedLoopLog:
     """Race `laps` laps of `track` from a rolling start near s = 0 (for at most duration s).
 
-    run_id: of the log's rows (default: the seed). real_time: see `racing_nmpc`.
+    run_id: of the log's rows (default: the seed). real_time, budget: see `racing_nmpc`.
 
     seed: draws the start (lateral offset within +-1 m, speed start_speed +-5
     m/s) and the plant's measurement noise, if any (`noise`; without a state
@@ -471,7 +474,7 @@ def race(
     plant_* pose columns, progress (m), and in its metadata kind "racing", the
     track drawing, the lap times (s) and the end reason.
     """
-    nmpc = racing_nmpc(track, car, tuning, solver, warm_start, real_time)
+    nmpc = racing_nmpc(track, car, tuning, solver, warm_start, real_time, budget)
     task = RacingTask(track, nmpc, car, tuning, laps, progress)
     plant = Plant(car, mismatch=RACE_MISMATCH, noise=noise, seed=seed)
     rng = np.random.default_rng(seed)
