@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import click
+import numpy as np
 from tqdm import tqdm
 
 from exampc.cli.simulate import simulate
@@ -20,11 +21,18 @@ from exampc.cli.simulate import simulate
 @click.option("--seed", default=0, show_default=True, help="Built-in track and start draw.")
 @click.option("--solver", default=None, help="NLP solver (default: the racing default).")
 @click.option(
+    "--budget",
+    type=float,
+    default=None,
+    help="Time budget per solve (ms), as on the car: no SQP iteration starts that would end "
+    "past it. Default: every solve converges (reproducible runs, for datasets).",
+)
+@click.option(
     "--out", type=click.Path(dir_okay=False, writable=True), required=True, help="Parquet file."
 )
-def racing(track_arg, laps, seed, solver, out) -> None:
+def racing(track_arg, laps, seed, solver, budget, out) -> None:
     """Autonomous racing: a lap-time NMPC on a track file or the built-in track."""
-    from exampc.nmpc import SOLVERS
+    from exampc.nmpc import ACCEPTED, SOLVERS
     from exampc.scenarios import racing as scenario
     from exampc.tracks import TrackError, track_from_arg
 
@@ -33,6 +41,10 @@ def racing(track_arg, laps, seed, solver, out) -> None:
         raise click.BadParameter(f"choose one of {sorted(SOLVERS)}", param_hint="--solver")
     if laps <= 0:
         raise click.BadParameter("must be positive", param_hint="--laps")
+    if budget is not None and not budget > 0:
+        raise click.BadParameter(
+            f"must be positive milliseconds, got {budget}", param_hint="--budget"
+        )
     try:
         track = track_from_arg(track_arg, seed)
     except TrackError as err:
@@ -43,8 +55,18 @@ def racing(track_arg, laps, seed, solver, out) -> None:
         def progress(fraction: float) -> None:
             bar.update(round(1000 * fraction) - bar.n)
 
-        log = scenario.race(track, laps=laps, seed=seed, solver=solver, progress=progress)
+        log = scenario.race(
+            track, laps=laps, seed=seed, solver=solver, progress=progress,
+            budget=None if budget is None else budget * 1e-3,
+        )  # fmt: skip
     log.write_parquet(out)
     click.echo(f"{len(log)} steps -> {out} ({log.meta['end_reasons'][str(seed)]})")
+    solve = log.kpis["solve_time"] * 1e3
+    fallbacks = int(np.sum(~np.isin(log.kpis["status"], [int(s) for s in ACCEPTED])))
+    click.echo(
+        f"solve time median {np.median(solve):.1f} ms, p99 {np.percentile(solve, 99):.1f} ms"
+        f" ({np.mean(solve > scenario.CONTROL_PERIOD * 1e3):.1%} over the"
+        f" {scenario.CONTROL_PERIOD * 1e3:g} ms period); failed solves (fallback plan) {fallbacks}"
+    )
     for i, lap in enumerate(log.meta["lap_times"], start=1):
         click.echo(f"lap {i}: {lap:.2f} s")
