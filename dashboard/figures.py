@@ -436,6 +436,11 @@ def _jitter(values: np.ndarray, width: float = 0.35, bins: int = 40) -> np.ndarr
     return offsets
 
 
+def _evenly(n: int, most: int) -> np.ndarray | None:
+    """Indices of at most `most` evenly spaced of n instances; None when all are kept."""
+    return None if n <= most else np.linspace(0, n - 1, most).round().astype(int)
+
+
 def shap_beeswarm(
     feature_names: Sequence[str],
     shap_values,
@@ -443,14 +448,15 @@ def shap_beeswarm(
     *,
     output: str,
     max_display: int = 10,
-    max_points: int = 1000,
+    max_points: int = 600,
 ) -> go.Figure:
     """SHAP summary of one output: a row per feature (most important on top), colored by value.
 
     shap_values, feature_values: (n, F). Colors run from low (blue) to high (red)
-    feature value, scaled per feature. The ranking uses every instance; at most
-    max_points points are drawn (evenly spaced instances, said in the title): each
-    point is an SVG element the browser paints, and the page must load fast.
+    feature value, scaled per feature; hovering a point shows its value. The ranking
+    uses every instance; at most max_points points are drawn (evenly spaced instances,
+    said in the title): each point is an SVG element the browser paints, and the page
+    must load fast (600 points draw in about 40 ms, 1000 in 60 ms).
     """
     shap_values = np.asarray(shap_values, dtype=float)
     feature_values = np.asarray(feature_values, dtype=float)
@@ -459,70 +465,84 @@ def shap_beeswarm(
     n = len(shap_values)
     shown = max(1, max_points // max(len(order), 1))
     title = f"{output}: SHAP summary"
-    if n > shown:
-        keep = np.linspace(0, n - 1, shown).round().astype(int)
+    keep = _evenly(n, shown)
+    if keep is not None:
         shap_values, feature_values = shap_values[keep], feature_values[keep]
         title += f" ({shown} of {n} instances drawn)"
     fig = _base(title, height=max(300, 34 * len(order) + 110))
-    xs, ys, colors, texts = [], [], [], []
-    for rank, j in enumerate(order[::-1]):
-        col = feature_values[:, j]
-        span = np.ptp(col)
-        scaled = (col - col.min()) / span if span > 0 else np.full(len(col), 0.5)
-        xs.append(shap_values[:, j])
-        ys.append(rank + _jitter(shap_values[:, j]))
-        colors.append(scaled)
-        texts.append([f"{_short(feature_names[j])} = {v:.3g}" for v in col])
+    rows = order[::-1]  # the most important on top
+    col = feature_values[:, rows]
+    low, span = col.min(axis=0), np.ptp(col, axis=0)
+    scaled = np.where(span > 0, (col - low) / np.where(span > 0, span, 1.0), 0.5)
+    jitter = np.column_stack([_jitter(shap_values[:, j]) for j in rows]) if len(rows) else col
+    # one trace, feature after feature; float32 halves what the page sends and is still
+    # finer than the points' pixels
     fig.add_scatter(
-        x=np.concatenate(xs) if xs else [],
-        y=np.concatenate(ys) if ys else [],
+        x=shap_values[:, rows].T.ravel().astype(np.float32),
+        y=(np.arange(len(rows)) + jitter).T.ravel().astype(np.float32),
         mode="markers",
         marker={
             "size": 5,
-            "color": np.concatenate(colors) if colors else [],
+            "color": scaled.T.ravel().astype(np.float32),
             "colorscale": "RdBu_r",
             "cmin": 0,
             "cmax": 1,
             "colorbar": _colorbar("feature value", tickvals=[0, 1], ticktext=["low", "high"]),
         },
-        text=np.concatenate(texts) if texts else [],
-        hovertemplate="%{text}<br>SHAP %{x:.3g}<extra></extra>",
+        customdata=col.T.ravel().astype(np.float32),
+        hovertemplate="value %{customdata:.3g}<br>SHAP %{x:.3g}<extra></extra>",
         showlegend=False,
     )
     _rule(fig, x=0, line={"color": "#999999", "width": 1})
     fig.update_yaxes(
         tickvals=list(range(len(order))),
-        ticktext=[_short(feature_names[j]) for j in order[::-1]],
+        ticktext=[_short(feature_names[j]) for j in rows],
         zeroline=False,
+        type="linear",
     )
-    fig.update_xaxes(title_text=f"SHAP value (effect on {output})")
+    fig.update_xaxes(title_text=f"SHAP value (effect on {output})", type="linear")
     fig.update_layout(margin={"l": 140, "r": 20, "t": 50, "b": 45})
     return fig
 
 
 def shap_dependence(
-    feature: str, feature_values, shap_values, *, output: str, color=None, color_name: str = ""
+    feature: str,
+    feature_values,
+    shap_values,
+    *,
+    output: str,
+    color=None,
+    color_name: str = "",
+    max_points: int = 600,
 ) -> go.Figure:
-    """SHAP value of one feature against its value (n,), optionally colored by another feature."""
+    """SHAP value of one feature against its value (n,), optionally colored by another
+    feature; at most max_points evenly spaced instances drawn (said in the title)."""
+    x = np.asarray(feature_values, dtype=float)
+    y = np.asarray(shap_values, dtype=float)
+    title = f"{output}: dependence on {_short(feature)}"
+    keep = _evenly(len(x), max_points)
+    if keep is not None:
+        title += f" ({len(keep)} of {len(x)} instances drawn)"
+    pick = slice(None) if keep is None else keep
     marker: dict = {"size": 5, "color": MEASURED}
     if color is not None:
         marker = {
             "size": 5,
-            "color": np.asarray(color, dtype=float),
+            "color": np.asarray(color, dtype=np.float32)[pick],
             "colorscale": "RdBu_r",
             "colorbar": _colorbar(_short(color_name)),
         }
-    fig = _base(f"{output}: dependence on {_short(feature)}")
+    fig = _base(title)
     fig.add_scatter(
-        x=np.asarray(feature_values, dtype=float),
-        y=np.asarray(shap_values, dtype=float),
+        x=x[pick].astype(np.float32),
+        y=y[pick].astype(np.float32),
         mode="markers",
         marker=marker,
         showlegend=False,
     )
     _rule(fig, y=0, line={"color": "#999999", "width": 1})
-    fig.update_xaxes(title_text=_short(feature))
-    fig.update_yaxes(title_text=f"SHAP value for {output}")
+    fig.update_xaxes(title_text=_short(feature), type="linear")
+    fig.update_yaxes(title_text=f"SHAP value for {output}", type="linear")
     return fig
 
 

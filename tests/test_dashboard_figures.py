@@ -131,6 +131,9 @@ def test_beeswarm_orders_features_by_mean_absolute_shap():
     # color follows the feature value within each row
     colors = np.asarray(pts.marker.color)[400:]
     assert np.corrcoef(colors, X[:, 1])[0, 1] > 0.99
+    # a point's hover shows its feature value (numbers, not a string a point)
+    np.testing.assert_allclose(np.asarray(pts.customdata)[400:], X[:, 1], rtol=1e-6)
+    assert pts.text is None and "%{customdata" in pts.hovertemplate
 
 
 def test_a_large_beeswarm_draws_a_subset_but_ranks_on_every_instance():
@@ -151,6 +154,18 @@ def test_dependence_plots_shap_against_value_with_color():
     )
     assert list(fig.data[0].x) == [1, 2, 3]
     assert list(fig.data[0].marker.color) == [3, 2, 1]
+
+
+def test_a_large_dependence_plot_draws_evenly_spaced_instances():
+    x = np.arange(1000.0)
+    fig = figures.shap_dependence(
+        "input_vx", x, 0.1 * x, output="cost", color=-x, color_name="w", max_points=250
+    )
+    drawn = fig.data[0]
+    assert len(drawn.x) == 250 and drawn.x[0] == 0.0 and drawn.x[-1] == 999.0
+    np.testing.assert_allclose(drawn.y, 0.1 * np.asarray(drawn.x), rtol=1e-6)
+    np.testing.assert_allclose(drawn.marker.color, -np.asarray(drawn.x))  # colors follow
+    assert "250 of 1000 instances drawn" in fig.layout.title.text
 
 
 def test_pareto_front_marks_the_chosen_formula_and_uses_log_loss():
