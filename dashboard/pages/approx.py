@@ -23,6 +23,7 @@ dash.register_page(__name__, path="/approx", name="Approximate NMPC", order=2)
 
 POINTS = 101  # decoded samples over the horizon
 PREFERRED = ("approx_forest", "approx_net_resafe")
+SHOWN = 4  # variables drawn first: a panel each, and each costs the browser its draw
 
 
 def layout(dataset=None, **_):
@@ -32,17 +33,17 @@ def layout(dataset=None, **_):
     except ApiError as exc:
         return html.Div([html.H2("Approximate NMPC"), failure(exc, "read datasets and models")])
     with_plans = [d for d in datasets if d["has_coefs"]]
-    trained = [m["dataset_id"] for m in models]  # newest first: the latest approximation's data
-    fallback = trained[0] if trained else (with_plans[0]["id"] if with_plans else None)
-    chosen = int(dataset) if dataset else fallback
+    chosen = int(dataset) if dataset else _default_dataset(models, with_plans)
     # the run and step chosen here, not by a callback after the page arrives: a round trip less
     try:
         run_options, run_id, last, marks, step = _run_choice(chosen, None)
+        variable_options, variables = _variable_choice(chosen)
     except ApiError:
         run_options, run_id, last, marks, step = [], None, 0, {}, 0
-    approximations = _default_approximations(models)
-    plans, status = _plans_view(step, approximations, run_id, chosen)
-    comparison, comparison_note = _compare_view(chosen)
+        variable_options, variables = [], []
+    approximations = _default_approximations(models, chosen)
+    plans, status = _plans_view(step, approximations, variables, run_id, chosen)
+    comparison, comparison_note = _compare_view(chosen, models)
     return html.Div(
         [
             html.H2("Approximate NMPC"),
@@ -72,6 +73,15 @@ def layout(dataset=None, **_):
                             multi=True,
                         ),
                     ),
+                    field(
+                        "variables",
+                        dcc.Dropdown(
+                            id="ap-variables",
+                            options=variable_options,
+                            value=variables,
+                            multi=True,
+                        ),
+                    ),
                 ],
                 className="row card",
             ),
@@ -98,10 +108,51 @@ def layout(dataset=None, **_):
     )
 
 
-def _default_approximations(models: list[dict]) -> list[int]:
-    """The newest forest and RESAFE net: the accurate one and the one that keeps the bounds."""
-    picks = [next((m["id"] for m in models if m["kind"] == k), None) for k in PREFERRED]
-    return [p for p in picks if p is not None] or [m["id"] for m in models][:2]
+def _default_dataset(models: list[dict], with_plans: list[dict]):
+    """The newest dataset with both nets (MSE vs RESAFE compared), else the newest
+    approximation's, else the first with OL plans (models come newest first)."""
+    nets = {}
+    for m in models:
+        nets.setdefault(m["dataset_id"], set()).add(m["kind"])
+    both = [d for d, kinds in nets.items() if {"approx_net_mse", "approx_net_resafe"} <= kinds]
+    trained = [m["dataset_id"] for m in models]
+    return next(iter(both + trained), with_plans[0]["id"] if with_plans else None)
+
+
+def _default_approximations(models: list[dict], dataset_id) -> list[int]:
+    """The dataset's newest forest and RESAFE net: the accurate one and the one that keeps
+    the bounds (models of another dataset may not take its features)."""
+    own = [m for m in models if m["dataset_id"] == dataset_id]
+    picks = [next((m["id"] for m in own if m["kind"] == k), None) for k in PREFERRED]
+    return [p for p in picks if p is not None] or [m["id"] for m in own][:2]
+
+
+def _variable_choice(dataset_id) -> tuple[list[str], list[str]]:
+    """The dataset's plan variables and those drawn first: the bounded ones (where the
+    approximations' bounds are kept or not), at most SHOWN, else the first SHOWN."""
+    if dataset_id is None:
+        return [], []
+    dataset = api().dataset(dataset_id)
+    variables = dataset["variables"]
+    bounded = [v for v in variables if any(b is not None for b in dataset["bounds"].get(v, ()))]
+    return variables, (bounded or variables)[:SHOWN]
+
+
+@callback(
+    Output("ap-variables", "options"),
+    Output("ap-variables", "value"),
+    Output("ap-models", "value"),
+    Input("ap-dataset", "value"),
+    prevent_initial_call=True,  # the layout makes the first choice
+)
+def choose_variables(dataset_id):
+    """A dataset's variables (the first shown) and its own approximations."""
+    try:
+        options, shown = _variable_choice(dataset_id)
+        models = [m for m in api().models() if m["kind"].startswith("approx_")]
+    except ApiError:
+        return [], [], []  # show_plans says what failed
+    return options, shown, _default_approximations(models, dataset_id)
 
 
 @callback(
@@ -143,18 +194,22 @@ def _run_choice(dataset_id, run_id):
     Output("ap-status", "children"),
     Input("ap-step", "value"),
     Input("ap-models", "value"),
+    Input("ap-variables", "value"),
     State("ap-run", "value"),
     State("ap-dataset", "value"),
     prevent_initial_call=True,  # the layout draws the first instance
 )
-def show_plans(step, model_ids, run_id, dataset_id):
-    return _plans_view(step, model_ids, run_id, dataset_id)
+def show_plans(step, model_ids, shown, run_id, dataset_id):
+    return _plans_view(step, model_ids, shown, run_id, dataset_id)
 
 
-def _plans_view(step, model_ids, run_id, dataset_id):
-    """The instance's plans (NMPC and approximations) and the status above them."""
+def _plans_view(step, model_ids, shown, run_id, dataset_id):
+    """The instance's plans (NMPC and approximations) of the variables shown, and the
+    status above them."""
     if run_id is None:
         return figures.message_figure("Choose a dataset with OL plans and a run."), None
+    if not shown:
+        return figures.message_figure("Choose the variables to draw."), None
     client = api()
     try:
         dataset = client.dataset(dataset_id)
@@ -198,8 +253,14 @@ def _plans_view(step, model_ids, run_id, dataset_id):
     bounds = {
         v: tuple(np.inf if b is None else b for b in lohi) for v, lohi in dataset["bounds"].items()
     }
+    rows = [variables.index(v) for v in variables if v in shown]  # in the dataset's order
     fig = figures.ol_trajectories(
-        t, variables, plans, region_t=region_times(layout), envelopes=envelopes, bounds=bounds
+        t,
+        [variables[k] for k in rows],
+        {source: plan[rows] for source, plan in plans.items()},
+        region_t=region_times(layout),
+        envelopes={source: (lo[rows], hi[rows]) for source, (lo, hi) in envelopes.items()},
+        bounds=bounds,
     )
     head = message(
         f"Instance #{instance['id']} at t = {instance['t']:.2f} s, horizon {layout.horizon:g} s.",
@@ -215,15 +276,17 @@ def _plans_view(step, model_ids, run_id, dataset_id):
     prevent_initial_call=True,  # the layout draws the first comparison
 )
 def compare(dataset_id):
-    return _compare_view(dataset_id)
-
-
-def _compare_view(dataset_id):
-    """MSE vs RESAFE (and any approximation) on the test runs, and a note."""
     try:
         models = [m for m in api().models(dataset_id=dataset_id) if m["kind"].startswith("approx_")]
     except ApiError as exc:
         return figures.message_figure(f"No metrics: {exc.message}"), failure(exc, "read the models")
+    return _compare_view(dataset_id, models)
+
+
+def _compare_view(dataset_id, approximations: list[dict]):
+    """MSE vs RESAFE (and any approximation) on the test runs of a dataset, and a note;
+    approximations: the approximate NMPC models (of any dataset), newest first."""
+    models = [m for m in approximations if m["dataset_id"] == dataset_id]
     metrics = {
         f"{m['kind'].removeprefix('approx_')} #{m['id']}": m["metrics"]["test"]
         for m in reversed(models)
