@@ -60,6 +60,11 @@ def layout(dataset=None, **_):
         )
     except ApiError:
         runs, run_id, budget, monitor_id, approx_id, mode = [], None, None, None, None, "replay-1"
+    # and the first second drawn with the page: the tick's round trip after it arrives was
+    # a second request and a second draw before anything showed
+    state, cost, solve_time, status, done = _advance(
+        None, "lm-tick", run_id, monitor_id, approx_id, mode, budget, chosen
+    )
     controls = html.Div(
         [
             field(
@@ -106,11 +111,14 @@ def layout(dataset=None, **_):
             html.H2("Live monitor"),
             controls,
             *notes,
-            dcc.Interval(id="lm-tick", interval=TICK_MS, disabled=True),
-            dcc.Store(id="lm-state"),
-            html.Div(id="lm-status"),
+            dcc.Interval(id="lm-tick", interval=TICK_MS, disabled=done),
+            dcc.Store(id="lm-state", data=state),
+            html.Div(status, id="lm-status"),
             html.Div(
-                [graph("lm-cost", loading=False), graph("lm-solve-time", loading=False)],
+                [
+                    graph("lm-cost", loading=False, figure=cost),
+                    graph("lm-solve-time", loading=False, figure=solve_time),
+                ],
                 className="card",
             ),
             html.Div(
@@ -284,8 +292,18 @@ def _lookahead(state: dict, monitor_id, approx_id) -> dict:
     Input("lm-budget", "value"),
     State("lm-dataset", "value"),
     State("lm-state", "data"),
+    prevent_initial_call=True,  # the layout draws the first second
 )
 def tick(_, run_id, monitor_id, approx_id, mode, budget_ms, dataset_id, state):
+    return _advance(
+        state, ctx.triggered_id, run_id, monitor_id, approx_id, mode, budget_ms, dataset_id
+    )
+
+
+def _advance(state, trigger, run_id, monitor_id, approx_id, mode, budget_ms, dataset_id):
+    """One tick: the new instances and their forecasts added to the state (a fresh one when
+    the run, monitor or mode changed), then the state, the two KPI figures, the status and
+    whether the run is complete (the ticks stop)."""
     if run_id is None:
         empty = figures.message_figure("Choose a run to monitor.")
         return (
@@ -295,7 +313,6 @@ def tick(_, run_id, monitor_id, approx_id, mode, budget_ms, dataset_id, state):
             message("No run chosen: the dataset has no runs yet.", "info"),
             True,
         )
-    trigger = ctx.triggered_id
     if not state or state.get("run") != run_id or trigger in ("lm-run", "lm-monitor", "lm-mode"):
         state = _empty_state(dataset_id, run_id)
         trigger = "lm-tick"
