@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import base64
+import binascii
+
 from dash import dcc, html
 
 from dashboard.client import ApiError
@@ -41,3 +44,11 @@ def model_label(model: dict, dataset_names: dict[int, str] | None = None) -> str
     """A model as a person picks it: its name, id and kind, and its dataset's name if known."""
     on = (dataset_names or {}).get(model.get("dataset_id"))
     return f"{model['name']} (#{model['id']}, {model['kind']})" + (f" on {on}" if on else "")
+
+
+def uploaded_bytes(contents: str | None) -> bytes:
+    """The bytes of a file dropped on a dcc.Upload (its data URL); ValueError if unreadable."""
+    try:
+        return base64.b64decode((contents or "").split(",", 1)[1], validate=True)
+    except (IndexError, binascii.Error):
+        raise ValueError("the browser could not read the file") from None

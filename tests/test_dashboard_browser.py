@@ -198,6 +198,59 @@ def test_overview_starts_a_training_as_a_job(services, page):
     assert httpx.post(f"{seeded.api_url}/jobs/{job_id}/cancel", headers=auth).status_code == 200
 
 
+def choose(driver, dropdown_id: str, text: str) -> None:
+    """Pick the option containing text in a Dash 4 dropdown (a button opening a list)."""
+    from selenium.webdriver.common.by import By
+
+    driver.find_element(By.ID, dropdown_id).click()
+    option = wait_for(
+        driver,
+        lambda d: [
+            o for o in d.find_elements(By.CSS_SELECTOR, ".dash-dropdown-option") if text in o.text
+        ],
+        f"{text!r} in the dropdown {dropdown_id}",
+    )
+    option[0].click()
+
+
+def test_overview_starts_a_racing_campaign_on_the_track_chosen(services, page):
+    import httpx
+    from selenium.webdriver.common.by import By
+
+    seeded, url, _ = services
+    page.get(url + "/")
+    wait_for(page, lambda d: "AVP baseline" in text_of(d, "#ov-datasets"), "the datasets table")
+    assert not page.find_element(By.ID, "ov-sim-track").is_displayed()  # parking: no track
+    choose(page, "ov-sim-scenario", "racing")
+    choose(page, "ov-sim-track", "track file")
+    pasted = wait_for(
+        page, lambda d: [e for e in d.find_elements(By.ID, "ov-sim-track-csv") if e.is_displayed()],
+        "the track file's field",
+    )  # fmt: skip
+    pasted[0].send_keys("# x_m,y_m,w_tr_right_m,w_tr_left_m\n0,0,5,5\n10,0,5,five\n")
+    page.find_element(By.ID, "ov-sim-start").click()
+    refused = wait_for(page, lambda d: text_of(d, "#ov-sim-result .message-error"), "the 422")
+    assert "Could not start the campaign" in refused and "row 3, column w_tr_left_m" in refused
+    shot(page, "overview-track-refused")
+    choose(page, "ov-sim-track", "of a seed")
+    seed = wait_for(
+        page, lambda d: [e for e in d.find_elements(By.ID, "ov-sim-track-seed") if e.is_enabled()],
+        "the track seed field",
+    )  # fmt: skip
+    seed[0].clear()
+    seed[0].send_keys("7")
+    page.find_element(By.ID, "ov-sim-start").click()
+    started = wait_for(page, lambda d: text_of(d, "#ov-sim-result .message-ok"), "the campaign")
+    job_id = int(started.split("#")[1].split(";")[0])
+    job = httpx.get(f"{seeded.api_url}/jobs/{job_id}").json()
+    assert job["kind"] == "campaign"
+    assert (job["params"]["scenario"], job["params"]["track"]) == ("racing", "builtin:7")
+    assert "tuning" not in job["params"]  # racing's one tuning, its default
+    # no worker runs it here: cancel it, so that later tests' worker takes only their own job
+    auth = {"Authorization": f"Bearer {TOKEN}"}
+    assert httpx.post(f"{seeded.api_url}/jobs/{job_id}/cancel", headers=auth).status_code == 200
+
+
 def test_live_monitor_grows_and_explains_a_clicked_instance(services, page):
     from selenium.common.exceptions import StaleElementReferenceException
     from selenium.webdriver.common.action_chains import ActionChains

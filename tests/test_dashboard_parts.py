@@ -103,3 +103,72 @@ def test_scene_of_a_racing_run_is_its_track_with_both_edges():
     assert scene.path["left_x"] == drawing["left_x"] and scene.obstacles == []
     fig = vehicle_on_path(scene.path, (drawing["x"][5], drawing["y"][5], 0.0))
     assert [tr.name for tr in fig.data].count("track edge") == 2
+
+
+def test_campaign_form_asks_for_the_track_a_racing_campaign_runs_on():
+    from dashboard.campaign import FILE, SEEDED, FormError, campaign_request, track_text
+
+    base = ("racing", 2, 30.0, 5, "")
+    assert campaign_request(*base) == {
+        "scenario": "racing",
+        "count": 2,
+        "duration": 30.0,
+        "seed": 5,
+    }
+    assert campaign_request(*base, track="builtin") == campaign_request(*base)
+    assert campaign_request(*base, track=SEEDED, track_seed=7)["track"] == "builtin:7"
+    csv_text = "# x_m,y_m,w_tr_right_m,w_tr_left_m\n0,0,5,5\n"
+    sent = campaign_request(*base, track=FILE, track_csv=csv_text)
+    assert sent["track_csv"] == csv_text and "track" not in sent
+    # a parking campaign takes no track, whatever the hidden racing fields hold
+    parking = campaign_request("avp", 4, 20, 0, " baseline ", track=FILE, track_csv=csv_text)
+    assert parking == {
+        "scenario": "avp",
+        "count": 4,
+        "duration": 20,
+        "seed": 0,
+        "tuning": "baseline",
+    }
+    with pytest.raises(FormError, match="Drop a track file or paste"):
+        campaign_request(*base, track=FILE, track_csv="  \n")
+    with pytest.raises(FormError, match="track seed"):
+        campaign_request(*base, track=SEEDED, track_seed=None)
+    with pytest.raises(FormError, match="number of scenarios must be above 0"):
+        campaign_request("racing", 0, 30.0, 5, "")
+    assert track_text("\ufeff# x_m\n".encode(), "t.csv") == "# x_m\n"  # a BOM is not a cell
+    with pytest.raises(FormError, match=r"t\.csv is not a text"):
+        track_text(b"\xff\xfe\x00\x81", "t.csv")
+
+
+def test_campaign_form_requests_are_what_the_api_takes(tmp_path):
+    """The form's requests against the real API: queued with their track, or a 422 naming
+    the track file's row (the message the overview shows)."""
+    from fastapi.testclient import TestClient
+
+    from backend.app import create_app
+    from dashboard.campaign import FILE, SEEDED, campaign_request
+    from dashboard.client import ApiError
+    from exampc.tracks import builtin_track
+    from store.settings import Settings
+
+    app = create_app(Settings(data_dir=tmp_path, api_token="t0ken"))
+    with TestClient(app, base_url="http://testserver/api/v1") as http:
+        client = ApiClient("http://testserver/api/v1", token="t0ken", http=http)
+        seeded = client.start_simulation(campaign_request("racing", 1, 5, 0, "", SEEDED, 3))
+        assert seeded["params"]["track"] == "builtin:3"
+        good = builtin_track(1).to_csv()
+        filed = client.start_simulation(campaign_request("racing", 1, 5, 0, "", FILE, None, good))
+        assert filed["params"]["track_csv"] == good and filed["status"] == "queued"
+        bad = "# x_m,y_m,w_tr_right_m,w_tr_left_m\n0,0,5,5\n10,0,5,five\n"
+        with pytest.raises(ApiError, match="row 3, column w_tr_left_m") as refused:
+            client.start_simulation(campaign_request("racing", 1, 5, 0, "", FILE, None, bad))
+        assert refused.value.status == 422
+
+
+def test_a_dropped_file_is_read_from_its_data_url():
+    from dashboard.components import uploaded_bytes
+
+    assert uploaded_bytes("data:text/csv;base64,eCx5Cg==") == b"x,y\n"
+    for unreadable in (None, "no comma", "data:text/csv;base64,***"):
+        with pytest.raises(ValueError, match="could not read"):
+            uploaded_bytes(unreadable)

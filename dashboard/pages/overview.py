@@ -6,8 +6,9 @@ import dash
 from dash import Input, Output, State, callback, dcc, html
 
 from dashboard.app import api
+from dashboard.campaign import FILE, SEEDED, TRACKS, FormError, campaign_request, track_text
 from dashboard.client import ApiError
-from dashboard.components import dataset_options, failure, field, message
+from dashboard.components import dataset_options, failure, field, message, uploaded_bytes
 
 dash.register_page(__name__, path="/", name="Overview", order=0)
 
@@ -57,14 +58,106 @@ def _campaign_form():
                         dcc.Input(id="ov-sim-duration", type="number", value=20, min=1),
                     ),
                     field("seed", dcc.Input(id="ov-sim-seed", type="number", value=0, min=0)),
-                    field("tuning", dcc.Input(id="ov-sim-tuning", type="text", value="baseline")),
+                    field(
+                        "tuning",
+                        dcc.Input(
+                            id="ov-sim-tuning",
+                            type="text",
+                            value="baseline",
+                            placeholder="the scenario's default",
+                        ),
+                    ),
                 ],
                 className="row",
             ),
+            html.Div(_track_fields(), id="ov-sim-racing", className="racing", hidden=True),
             html.Button("Start campaign", id="ov-sim-start", n_clicks=0),
             html.Div(id="ov-sim-result"),
         ]
     )
+
+
+def _track_fields():
+    """Where a racing campaign runs: shown when the scenario is racing."""
+    return [
+        html.Div(
+            [
+                field(
+                    "track",
+                    dcc.Dropdown(
+                        id="ov-sim-track",
+                        options=[{"label": v, "value": k} for k, v in TRACKS.items()],
+                        value="builtin",
+                        clearable=False,
+                    ),
+                ),
+                field(
+                    "track seed",
+                    dcc.Input(id="ov-sim-track-seed", type="number", value=0, min=0, disabled=True),
+                ),
+            ],
+            className="row",
+        ),
+        html.Div(
+            [
+                dcc.Upload(
+                    id="ov-sim-track-file",
+                    children=html.Div(["Drop a track CSV here, or ", html.A("choose one")]),
+                    className="upload-zone",
+                    multiple=False,
+                ),
+                field(
+                    "or paste its rows (x_m, y_m, w_tr_right_m, w_tr_left_m in m)",
+                    dcc.Textarea(
+                        id="ov-sim-track-csv",
+                        rows=4,
+                        className="track-csv",
+                        placeholder="# x_m,y_m,w_tr_right_m,w_tr_left_m\n0.0,0.0,5.0,5.0\n…",
+                    ),
+                ),
+                html.Div(id="ov-sim-track-note"),
+            ],
+            id="ov-sim-track-source",
+            hidden=True,
+        ),
+    ]
+
+
+@callback(
+    Output("ov-sim-racing", "hidden"),
+    Output("ov-sim-tuning", "value"),
+    Input("ov-sim-scenario", "value"),
+    prevent_initial_call=True,  # the layout is set for avp
+)
+def choose_scenario(scenario):
+    # racing has one tuning, its default; avp's first is the baseline
+    return scenario != "racing", "baseline" if scenario == "avp" else ""
+
+
+@callback(
+    Output("ov-sim-track-source", "hidden"),
+    Output("ov-sim-track-seed", "disabled"),
+    Input("ov-sim-track", "value"),
+    prevent_initial_call=True,  # the layout is set for the built-in track
+)
+def choose_track(track):
+    return track != FILE, track != SEEDED
+
+
+@callback(
+    Output("ov-sim-track-csv", "value"),
+    Output("ov-sim-track-note", "children"),
+    Input("ov-sim-track-file", "contents"),
+    State("ov-sim-track-file", "filename"),
+    prevent_initial_call=True,
+)
+def read_track_file(contents, filename):
+    try:
+        text = track_text(uploaded_bytes(contents), filename)
+    except (ValueError, FormError) as exc:
+        return "", message(f"{filename}: {exc}")
+    rows = sum(1 for line in text.splitlines() if line.strip())
+    return text, message(f"{filename}: {rows} lines read; the API checks it on start.", "info")
 
 
 def _training_form():
@@ -209,18 +302,19 @@ def refresh(_):
     State("ov-sim-duration", "value"),
     State("ov-sim-seed", "value"),
     State("ov-sim-tuning", "value"),
+    State("ov-sim-track", "value"),
+    State("ov-sim-track-seed", "value"),
+    State("ov-sim-track-csv", "value"),
     prevent_initial_call=True,
 )
-def start_campaign(_, scenario, count, duration, seed, tuning):
-    request = {
-        "scenario": scenario,
-        "count": count,
-        "duration": duration,
-        "seed": seed,
-        "tuning": tuning,
-    }
+def start_campaign(_, scenario, count, duration, seed, tuning, track, track_seed, track_csv):
     try:
+        request = campaign_request(
+            scenario, count, duration, seed, tuning, track, track_seed, track_csv
+        )
         job = api().start_simulation(request)
+    except FormError as exc:
+        return message(str(exc), "info")
     except ApiError as exc:
         return failure(exc, "start the campaign")
     return message(f"Campaign started as job #{job['id']}; its progress is in Jobs above.", "ok")

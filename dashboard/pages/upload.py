@@ -6,15 +6,12 @@ whole file before storing anything and names the row and column at fault.
 
 from __future__ import annotations
 
-import base64
-import binascii
-
 import dash
 from dash import Input, Output, State, callback, dcc, html
 
 from dashboard.app import api
 from dashboard.client import ApiError
-from dashboard.components import field, message
+from dashboard.components import field, message, uploaded_bytes
 
 dash.register_page(__name__, path="/upload", name="Upload", order=5)
 
@@ -70,8 +67,8 @@ def upload(contents, filename, name, ol_step, horizon):
     if not contents:
         return message("The file is empty.")
     try:
-        data = base64.b64decode(contents.split(",", 1)[1], validate=True)
-    except (IndexError, binascii.Error):
+        data = uploaded_bytes(contents)
+    except ValueError:
         return message(f"{filename} could not be read by the browser.")
     fields = {
         k: str(v)
