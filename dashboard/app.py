@@ -6,6 +6,7 @@ through `api()`, the client of the app serving the request.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import dash
@@ -27,6 +28,13 @@ def create_app(api_url: str, token: str | None = None) -> Dash:
         suppress_callback_exceptions=True,
     )
     app.server.config[CLIENT_KEY] = ApiClient(api_url, token)
+    # Plotly loaded while the first callback of a page with graphs is on the server
+    # (assets/plotly_early.js); a page says it draws graphs when it registers
+    paths = [p["relative_path"] for p in dash.page_registry.values() if p.get("graphs")]
+    app.renderer = (
+        "var renderer = new DashRenderer({request_pre: function (payload) "
+        f"{{ window.exampcLoadPlotly(payload, {json.dumps(paths)}); }}}});"
+    )
     app.layout = html.Div(
         [
             html.Header(

@@ -19,7 +19,7 @@ from dashboard.components import dataset_options, failure, field, graph, message
 from exampc.hull import envelope, region_times
 from exampc.spline import SplineLayout, decode
 
-dash.register_page(__name__, path="/approx", name="Approximate NMPC", order=2)
+dash.register_page(__name__, path="/approx", name="Approximate NMPC", order=2, graphs=True)
 
 POINTS = 101  # decoded samples over the horizon
 PREFERRED = ("approx_forest", "approx_net_resafe")

@@ -17,7 +17,7 @@ from dashboard.app import api
 from dashboard.client import ApiError
 from dashboard.components import failure, field, graph, message, model_label
 
-dash.register_page(__name__, path="/explanations", name="Explanations", order=3)
+dash.register_page(__name__, path="/explanations", name="Explanations", order=3, graphs=True)
 
 SIDES = ("left", "right")
 FORESTS = ("monitor_forest", "approx_forest")

@@ -18,7 +18,7 @@ from dashboard.app import api
 from dashboard.client import ApiError
 from dashboard.components import failure, field, graph, message, model_label
 
-dash.register_page(__name__, path="/formulas", name="Formulas", order=4)
+dash.register_page(__name__, path="/formulas", name="Formulas", order=4, graphs=True)
 
 REGION_POINTS = 61
 

@@ -19,7 +19,7 @@ from dashboard.client import ApiError
 from dashboard.components import dataset_options, failure, field, graph, message, model_label
 from dashboard.scene import scenario_of, scene_at
 
-dash.register_page(__name__, path="/live", name="Live monitor", order=1)
+dash.register_page(__name__, path="/live", name="Live monitor", order=1, graphs=True)
 
 TICK_MS = 1000
 AHEAD_S = (0.5, 1.0, 1.5, 2.0, 3.0)  # s ahead the live monitor forecasts (the lookahead)
