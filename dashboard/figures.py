@@ -30,27 +30,41 @@ pio.templates["exampc"] = _LOOK
 pio.templates.default = "exampc"
 
 
-def _base(title: str, height: int = 360) -> go.Figure:
-    fig = go.Figure()
-    fig.update_layout(
-        title={"text": title, "x": 0.01},
-        height=height,
-        margin={"l": 60, "r": 20, "t": 50, "b": 45},
-        legend={"orientation": "h", "y": -0.18},
-    )
-    return fig
+def _figure(data: list | None = None, layout: dict | None = None) -> go.Figure:
+    """A figure whose properties plotly does not validate as they are set: validation took
+    ~10 ms a figure, on every page load and every tick (a page draws two to four). The
+    figure tests build every figure validated (test_dashboard_figures.validated)."""
+    return go.Figure(data=data, layout=layout, _validate=False)
+
+
+def _base(title: str, height: int = 360, data: list | None = None, **layout) -> go.Figure:
+    """A figure of the dashboard's look; layout: more of it, or in place of the defaults."""
+    defaults = {
+        "title": {"text": title, "x": 0.01},
+        "height": height,
+        "margin": {"l": 60, "r": 20, "t": 50, "b": 45},
+        "legend": {"orientation": "h", "y": -0.18},
+    }
+    return _figure(data, {**defaults, **layout})
+
+
+def _line(*, x=None, y=None, line: dict) -> dict:
+    """A vertical (x) or horizontal (y) line across the plot, as a layout shape."""
+    if x is not None:
+        span = {"x0": x, "x1": x, "xref": "x", "y0": 0, "y1": 1, "yref": "paper"}
+    else:
+        span = {"x0": 0, "x1": 1, "xref": "paper", "y0": y, "y1": y, "yref": "y"}
+    return {"type": "line", "line": line, **span}
 
 
 def _rule(fig: go.Figure, *, x=None, y=None, line: dict, label: str | None = None) -> None:
     """A vertical (x) or horizontal (y) line across the plot, with an optional label:
     add_vline / add_hline draw the same for ~3 ms each, a shape costs a third of it."""
     if x is not None:
-        span = {"x0": x, "x1": x, "xref": "x", "y0": 0, "y1": 1, "yref": "paper"}
         at = {"x": x, "xref": "x", "y": 1, "yref": "paper", "xanchor": "left"}
     else:
-        span = {"x0": 0, "x1": 1, "xref": "paper", "y0": y, "y1": y, "yref": "y"}
         at = {"x": 0, "xref": "paper", "y": y, "yref": "y", "xanchor": "left"}
-    fig.add_shape(type="line", line=line, **span)
+    fig.add_shape(_line(x=x, y=y, line=line))
     if label:
         fig.add_annotation(text=label, showarrow=False, yanchor="bottom", **at)
 
@@ -313,7 +327,7 @@ def ol_trajectories(
         margin={"l": 50, "r": 20, "t": 60, "b": 40},
         legend={"orientation": "h", "y": 0.995, "yanchor": "top", "yref": "container"},
     )
-    return go.Figure(data=traces, layout=layout)
+    return _figure(traces, layout)
 
 
 def approximation_comparison(metrics: Mapping[str, Mapping[str, float]]) -> go.Figure:
@@ -469,7 +483,6 @@ def shap_beeswarm(
     if keep is not None:
         shap_values, feature_values = shap_values[keep], feature_values[keep]
         title += f" ({shown} of {n} instances drawn)"
-    fig = _base(title, height=max(300, 34 * len(order) + 110))
     rows = order[::-1]  # the most important on top
     col = feature_values[:, rows]
     low, span = col.min(axis=0), np.ptp(col, axis=0)
@@ -477,11 +490,12 @@ def shap_beeswarm(
     jitter = np.column_stack([_jitter(shap_values[:, j]) for j in rows]) if len(rows) else col
     # one trace, feature after feature; float32 halves what the page sends and is still
     # finer than the points' pixels
-    fig.add_scatter(
-        x=shap_values[:, rows].T.ravel().astype(np.float32),
-        y=(np.arange(len(rows)) + jitter).T.ravel().astype(np.float32),
-        mode="markers",
-        marker={
+    points = {
+        "type": "scatter",
+        "x": shap_values[:, rows].T.ravel().astype(np.float32),
+        "y": (np.arange(len(rows)) + jitter).T.ravel().astype(np.float32),
+        "mode": "markers",
+        "marker": {
             "size": 5,
             "color": scaled.T.ravel().astype(np.float32),
             "colorscale": "RdBu_r",
@@ -489,20 +503,24 @@ def shap_beeswarm(
             "cmax": 1,
             "colorbar": _colorbar("feature value", tickvals=[0, 1], ticktext=["low", "high"]),
         },
-        customdata=col.T.ravel().astype(np.float32),
-        hovertemplate="value %{customdata:.3g}<br>SHAP %{x:.3g}<extra></extra>",
-        showlegend=False,
+        "customdata": col.T.ravel().astype(np.float32),
+        "hovertemplate": "value %{customdata:.3g}<br>SHAP %{x:.3g}<extra></extra>",
+        "showlegend": False,
+    }
+    return _base(
+        title,
+        height=max(300, 34 * len(order) + 110),
+        data=[points],
+        shapes=[_line(x=0, line={"color": "#999999", "width": 1})],
+        xaxis={"title": {"text": f"SHAP value (effect on {output})"}, "type": "linear"},
+        yaxis={
+            "tickvals": list(range(len(order))),
+            "ticktext": [_short(feature_names[j]) for j in rows],
+            "zeroline": False,
+            "type": "linear",
+        },
+        margin={"l": 140, "r": 20, "t": 50, "b": 45},
     )
-    _rule(fig, x=0, line={"color": "#999999", "width": 1})
-    fig.update_yaxes(
-        tickvals=list(range(len(order))),
-        ticktext=[_short(feature_names[j]) for j in rows],
-        zeroline=False,
-        type="linear",
-    )
-    fig.update_xaxes(title_text=f"SHAP value (effect on {output})", type="linear")
-    fig.update_layout(margin={"l": 140, "r": 20, "t": 50, "b": 45})
-    return fig
 
 
 def shap_dependence(
@@ -532,18 +550,21 @@ def shap_dependence(
             "colorscale": "RdBu_r",
             "colorbar": _colorbar(_short(color_name)),
         }
-    fig = _base(title)
-    fig.add_scatter(
-        x=x[pick].astype(np.float32),
-        y=y[pick].astype(np.float32),
-        mode="markers",
-        marker=marker,
-        showlegend=False,
+    points = {
+        "type": "scatter",
+        "x": x[pick].astype(np.float32),
+        "y": y[pick].astype(np.float32),
+        "mode": "markers",
+        "marker": marker,
+        "showlegend": False,
+    }
+    return _base(
+        title,
+        data=[points],
+        shapes=[_line(y=0, line={"color": "#999999", "width": 1})],
+        xaxis={"title": {"text": _short(feature)}, "type": "linear"},
+        yaxis={"title": {"text": f"SHAP value for {output}"}, "type": "linear"},
     )
-    _rule(fig, y=0, line={"color": "#999999", "width": 1})
-    fig.update_xaxes(title_text=_short(feature), type="linear")
-    fig.update_yaxes(title_text=f"SHAP value for {output}", type="linear")
-    return fig
 
 
 # -- formulas ----------------------------------------------------------------

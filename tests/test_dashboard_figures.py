@@ -5,11 +5,28 @@ core functions), and the assertions read back what a person would see.
 """
 
 import numpy as np
+import plotly.graph_objects as go
 import pytest
 
 from dashboard import figures
 from exampc.hull import envelope, region_times
 from exampc.spline import SplineLayout, decode
+
+
+@pytest.fixture(autouse=True)
+def validated(monkeypatch):
+    """Every figure built here is validated by plotly: the dashboard skips it for speed, so
+    a misspelt property would otherwise reach the browser unseen."""
+
+    def checked(data=None, layout=None):
+        return go.Figure(data=data, layout=layout)  # raises on an unknown property
+
+    monkeypatch.setattr(figures, "_figure", checked)
+
+
+def test_figures_are_checked_here():
+    with pytest.raises(ValueError, match="colour"):
+        figures._base("t", colour="red")
 
 
 def _trace(fig, name):
