@@ -2,7 +2,11 @@
 
 The OCP maximizes progress s at the end of a 7 s horizon (3 sections of order
 4, over 0.7, 1.75 and 4.55 s; 20 ms control period) in the path frame of the
-track's centerline, with a small regularization of the control rates.
+track's centerline, with a small regularization of the control rates. Its
+dynamics are the prediction model's with the plant's tire balance on top
+(`combined_slip_dynamics`: friction ellipse over loads with longitudinal
+transfer), without which the plan turned in braking from 300 km/h as if the car
+understeered and the plant spun (the built-in tracks of seeds 1 and 2).
 Constraints through the hulls (in continuous time): w within the track width
 minus half the car and a margin, and the yaw rate within the friction limit at
 the planned speed, both region by region from what the previous plan (shifted)
@@ -36,7 +40,13 @@ from exampc.nmpc.problem import OcpDefinition, ProblemError
 from exampc.spline import SplineLayout, decode, fit
 from exampc.tracks import Track, TrackError, builtin_track, parse_track
 from exampc.vehicle import CONTROLS, RACE_CAR, STATES, Plant, PlantState, VehicleParams
-from exampc.vehicle.model import SLIP_SPEED, axle_loads, pacejka, path_dynamics
+from exampc.vehicle.model import (
+    SLIP_SPEED,
+    axle_loads,
+    longitudinal_force,
+    pacejka,
+    path_dynamics,
+)
 from exampc.vehicle.params import GRAVITY
 from exampc.vehicle.plant import Mismatch, Noise
 
@@ -155,6 +165,31 @@ def _region_extremes(plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return values.min(axis=-1), values.max(axis=-1)
 
 
+def axle_forces(car: VehicleParams, x):
+    """Longitudinal tire force (N) and load (N) of the front and rear axle, CasADi.
+
+    Rear-wheel drive, the plant's brake split, and the longitudinal load transfer
+    of the whole longitudinal force (drag included, as the plant has it) on top
+    of the static loads and downforce, none of which the prediction model has.
+    """
+    vx, t_r = x[3], x[7]
+    static_front, static_rear = axle_loads(car, vx)
+    drive = 0.5 * (t_r + ca.sqrt(t_r * t_r + 1e-6))
+    drive_force = car.power / ca.sqrt(vx * vx + (car.power / car.drive_force) ** 2) * drive
+    brake_force = car.brake_force * (t_r - drive)
+    transfer = longitudinal_force(car, vx, t_r) * car.cg_height / car.wheelbase
+    fx_f = car.brake_front * brake_force
+    fx_r = drive_force + (1.0 - car.brake_front) * brake_force
+    return fx_f, fx_r, static_front - transfer, static_rear + transfer
+
+
+def slip_angles(car: VehicleParams, x):
+    """Front and rear slip angle (rad) as the prediction model has them."""
+    vy, r, delta = x[4], x[5], x[6]
+    speed = ca.sqrt(x[3] * x[3] + SLIP_SPEED**2)
+    return delta - ca.atan((vy + car.lf * r) / speed), -ca.atan((vy - car.lr * r) / speed)
+
+
 def tire_usage(car: VehicleParams, x):
     """Friction usage of the front and rear axle (-) and their slip angles (rad).
 
@@ -163,23 +198,29 @@ def tire_usage(car: VehicleParams, x):
     rear-wheel drive: under braking into a corner the rear axle saturates first,
     which the model's lateral-only tires would not see.
     """
-    vx, vy, r, delta, t_r = x[3], x[4], x[5], x[6], x[7]
-    static_front, static_rear = axle_loads(car, vx)
-    drive = 0.5 * (t_r + ca.sqrt(t_r * t_r + 1e-6))
-    drive_force = car.power / ca.sqrt(vx * vx + (car.power / car.drive_force) ** 2) * drive
-    brake_force = car.brake_force * (t_r - drive)
-    transfer = (drive_force + brake_force) * car.cg_height / car.wheelbase
-    front, rear = static_front - transfer, static_rear + transfer
-    speed = ca.sqrt(vx * vx + SLIP_SPEED**2)
-    alpha_f = delta - ca.atan((vy + car.lf * r) / speed)
-    alpha_r = -ca.atan((vy - car.lr * r) / speed)
+    static_front, static_rear = axle_loads(car, x[3])
+    fx_f, fx_r, front, rear = axle_forces(car, x)
+    alpha_f, alpha_r = slip_angles(car, x)
     fy_f = pacejka(car.pacejka_b, car.pacejka_c, car.mu * static_front, alpha_f)
     fy_r = pacejka(car.pacejka_b, car.pacejka_c, car.mu * static_rear, alpha_r)
-    fx_f = car.brake_front * brake_force
-    fx_r = drive_force + (1.0 - car.brake_front) * brake_force
     usage_f = (fx_f**2 + fy_f**2) / (car.mu * front) ** 2
     usage_r = (fx_r**2 + fy_r**2) / (car.mu * rear) ** 2
     return usage_f, usage_r, alpha_f, alpha_r
+
+
+def combined_slip_dynamics(car: VehicleParams, x, u, kappa):
+    """The path dynamics with the plant's tire balance: lateral peak forces from the
+    friction ellipse over loads with longitudinal transfer (`axle_forces`).
+
+    Under braking the front gains load and the rear loses it and spends grip on
+    its brake share: the car the model would see as understeering at 300 km/h
+    oversteers, and a plan that turns in braking hard spins the plant.
+    """
+    fx_f, fx_r, front, rear = axle_forces(car, x)
+    floor = (0.05 * car.mu * axle_loads(car, x[3])[0]) ** 2  # the ellipse never takes it all
+    peak_f = ca.sqrt(ca.fmax((car.mu * front) ** 2 - fx_f**2, floor))
+    peak_r = ca.sqrt(ca.fmax((car.mu * rear) ** 2 - fx_r**2, floor))
+    return path_dynamics(car, x, u, kappa, peaks=(peak_f, peak_r))
 
 
 def grip_constraints(car: VehicleParams, tuning: RacingTuning, x):
@@ -229,7 +270,7 @@ def racing_ocp(
         # Curvature linearized in s about the guessed progress at this collocation point.
         k = collocation_index(float(t))
         kappa = p[n + k] + p[2 * n + k] * (x[0] - p[k])
-        return path_dynamics(car, x, u, kappa)
+        return combined_slip_dynamics(car, x, u, kappa)
 
     def stage_cost(x, u, p, t):
         steer = u[0] / car.max_steer_rate

@@ -61,16 +61,22 @@ def pacejka(b: float, c: float, peak, alpha):
     return peak * ca.sin(c * ca.atan(b * alpha))
 
 
-def body_dynamics(p: VehicleParams, x, u):
-    """d/dt of (vx, vy, r, delta, t_r) for body states x[3:8] and controls u."""
+def body_dynamics(p: VehicleParams, x, u, peaks=None):
+    """d/dt of (vx, vy, r, delta, t_r) for body states x[3:8] and controls u.
+
+    peaks: (front, rear) peak lateral tire forces (N), by default mu times the
+    axle loads of `axle_loads`; a caller with a richer tire balance passes its own.
+    """
     vx, vy, r, delta, t_r = x[3], x[4], x[5], x[6], x[7]
     steer_rate, throttle_rate = u[0], u[1]
-    fzf, fzr = axle_loads(p, vx)
+    if peaks is None:
+        fzf, fzr = axle_loads(p, vx)
+        peaks = (p.mu * fzf, p.mu * fzr)
     speed = ca.sqrt(vx * vx + SLIP_SPEED**2)
     alpha_f = delta - ca.atan((vy + p.lf * r) / speed)
     alpha_r = -ca.atan((vy - p.lr * r) / speed)
-    fyf = pacejka(p.pacejka_b, p.pacejka_c, p.mu * fzf, alpha_f)
-    fyr = pacejka(p.pacejka_b, p.pacejka_c, p.mu * fzr, alpha_r)
+    fyf = pacejka(p.pacejka_b, p.pacejka_c, peaks[0], alpha_f)
+    fyr = pacejka(p.pacejka_b, p.pacejka_c, peaks[1], alpha_r)
     fx = longitudinal_force(p, vx, t_r)
 
     dynamic = 0.5 * (1.0 + ca.tanh((vx - p.blend_speed) / p.blend_width))
@@ -86,13 +92,16 @@ def body_dynamics(p: VehicleParams, x, u):
     return ca.vertcat(vx_dot, vy_dot, r_dot, steer_rate, throttle_rate)
 
 
-def path_dynamics(p: VehicleParams, x, u, kappa):
-    """dx/dt of the 8 path-frame states for controls u at path curvature kappa (1/m)."""
+def path_dynamics(p: VehicleParams, x, u, kappa, peaks=None):
+    """dx/dt of the 8 path-frame states for controls u at path curvature kappa (1/m).
+
+    peaks: of the lateral tire forces, see `body_dynamics`.
+    """
     w, theta, vx, vy, r = x[1], x[2], x[3], x[4], x[5]
     s_dot = (vx * ca.cos(theta) - vy * ca.sin(theta)) / (1.0 - kappa * w)
     w_dot = vx * ca.sin(theta) + vy * ca.cos(theta)
     theta_dot = r - kappa * s_dot
-    return ca.vertcat(s_dot, w_dot, theta_dot, body_dynamics(p, x, u))
+    return ca.vertcat(s_dot, w_dot, theta_dot, body_dynamics(p, x, u, peaks))
 
 
 def model_function(p: VehicleParams) -> ca.Function:
