@@ -11,7 +11,6 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 import plotly.graph_objects as go
 import plotly.io as pio
-from plotly.subplots import make_subplots
 
 MEASURED = "#1f4e79"
 FORECAST = "#e07b00"
@@ -204,8 +203,16 @@ def _hull_band(region_t: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[li
     return xs, ys
 
 
-def _panel_grid(titles: Sequence[str], columns: int, v_gap: float, h_gap: float = 0.08):
-    """Layout of a grid of panels (axes and titles) and each panel's (xaxis, yaxis) names.
+def _panel_grid(
+    titles: Sequence[str],
+    columns: int,
+    v_gap: float,
+    h_gap: float = 0.08,
+    x_title: str | None = "t (s)",
+    x_type: str = "linear",
+):
+    """Layout of a grid of panels (axes and titles) and each panel's (xaxis, yaxis) names;
+    x_title under the bottom panels, x_type of every x axis (the y axes are linear).
 
     What make_subplots does, without its cost of ~25 ms a figure: the figures are
     built for every page load and every slider step.
@@ -220,11 +227,11 @@ def _panel_grid(titles: Sequence[str], columns: int, v_gap: float, h_gap: float 
         x0 = c * (width + h_gap)
         y1 = 1.0 - r * (height + v_gap)
         n = "" if i == 0 else str(i + 1)
-        # linear said, not guessed by the browser from the data of every trace
-        layout[f"xaxis{n}"] = {"domain": [x0, x0 + width], "anchor": f"y{n}", "type": "linear"}
+        # the axis types said, not guessed by the browser from the data of every trace
+        layout[f"xaxis{n}"] = {"domain": [x0, x0 + width], "anchor": f"y{n}", "type": x_type}
         layout[f"yaxis{n}"] = {"domain": [y1 - height, y1], "anchor": f"x{n}", "type": "linear"}
-        if r == rows - 1 or i + columns >= len(titles):
-            layout[f"xaxis{n}"]["title"] = {"text": "t (s)"}
+        if x_title and (r == rows - 1 or i + columns >= len(titles)):
+            layout[f"xaxis{n}"]["title"] = {"text": x_title}
         layout["annotations"].append(
             {
                 "text": title,
@@ -336,37 +343,44 @@ def approximation_comparison(metrics: Mapping[str, Mapping[str, float]]) -> go.F
     metrics: model label -> {"violating": count, "instances": count, "coef_mse": float}.
     """
     names = list(metrics)
-    fig = make_subplots(
-        rows=1,
-        cols=2,
-        subplot_titles=("instances leaving a bound (continuous time)", "coefficient MSE"),
+    layout, refs, _ = _panel_grid(
+        ("instances leaving a bound (continuous time)", "coefficient MSE"),
+        columns=2,
+        v_gap=0.0,
+        x_title=None,
+        x_type="category",
     )
     violating = [float(metrics[n].get("violating", np.nan)) for n in names]
     total = [metrics[n].get("instances") for n in names]
-    text = [
-        f"{int(v)} of {int(n)}" if n and np.isfinite(v) else f"{v:g}"
-        for v, n in zip(violating, total, strict=True)
-    ]
-    colors = [PLAN_COLORS[(i + 1) % len(PLAN_COLORS)] for i in range(len(names))]
-    fig.add_bar(
-        x=names, y=violating, text=text, marker_color=colors, showlegend=False, row=1, col=1
-    )
     mse = [float(metrics[n].get("coef_mse", np.nan)) for n in names]
-    fig.add_bar(
-        x=names,
-        y=mse,
-        text=[f"{m:.3g}" for m in mse],
-        marker_color=colors,
-        showlegend=False,
-        row=1,
-        col=2,
+    texts = (
+        [
+            f"{int(v)} of {int(n)}" if n and np.isfinite(v) else f"{v:g}"
+            for v, n in zip(violating, total, strict=True)
+        ],
+        [f"{m:.3g}" for m in mse],
     )
-    # text outside the bars, so that a count of 0 still reads "0 of n"
-    fig.update_traces(textposition="outside", cliponaxis=False)
-    fig.update_yaxes(rangemode="tozero")
-    fig.update_yaxes(range=[0, max(1.0, 1.15 * np.nanmax([0.0, *violating]))], row=1, col=1)
-    fig.update_layout(height=330, margin={"l": 50, "r": 20, "t": 50, "b": 40})
-    return fig
+    colors = [PLAN_COLORS[(i + 1) % len(PLAN_COLORS)] for i in range(len(names))]
+    bars = [
+        {
+            "type": "bar",
+            "x": names,
+            "y": values,
+            "text": text,
+            # outside the bars, so that a count of 0 still reads "0 of n"
+            "textposition": "outside",
+            "cliponaxis": False,
+            "marker": {"color": colors},
+            "showlegend": False,
+            "xaxis": x,
+            "yaxis": y,
+        }
+        for values, text, (x, y) in zip((violating, mse), texts, refs, strict=True)
+    ]
+    layout["yaxis"]["range"] = [0, max(1.0, 1.15 * np.nanmax([0.0, *violating]))]
+    layout["yaxis2"]["rangemode"] = "tozero"
+    layout.update(height=330, margin={"l": 50, "r": 20, "t": 50, "b": 40})
+    return _figure(bars, layout)
 
 
 # -- SHAP --------------------------------------------------------------------

@@ -240,6 +240,9 @@ def test_approximation_comparison_shows_counts_of_total():
     )
     assert list(fig.data[0].text) == ["80 of 400", "6 of 400"]
     assert list(fig.data[1].x) == ["net-mse", "net-resafe"]
+    assert (fig.data[0].xaxis, fig.data[1].xaxis) == ("x", "x2")  # a panel each
+    assert fig.layout.yaxis.range[0] == 0 and fig.layout.yaxis.range[1] > 80  # room for text
+    assert fig.layout.xaxis2.type == "category"
 
 
 def test_message_figure_says_why_it_is_empty():

@@ -16,18 +16,20 @@ REFRESH_MS = 2000
 
 
 def layout(**_):
+    # the tables filled with the page, not by the first refresh after it arrives
+    health, jobs, datasets, models, dataset_choice = _tables()
     return html.Div(
         [
             html.H2("Overview"),
             dcc.Interval(id="ov-tick", interval=REFRESH_MS),
-            html.Div(id="ov-health"),
-            html.Div([html.H3("Jobs"), html.Div(id="ov-jobs")], className="card"),
-            html.Div([html.H3("Datasets"), html.Div(id="ov-datasets")], className="card"),
-            html.Div([html.H3("Models"), html.Div(id="ov-models")], className="card"),
+            html.Div(health, id="ov-health"),
+            html.Div([html.H3("Jobs"), html.Div(jobs, id="ov-jobs")], className="card"),
+            html.Div([html.H3("Datasets"), html.Div(datasets, id="ov-datasets")], className="card"),
+            html.Div([html.H3("Models"), html.Div(models, id="ov-models")], className="card"),
             html.Div(
                 [
                     html.Div([html.H3("Start a simulation campaign"), _campaign_form()]),
-                    html.Div([html.H3("Start a training"), _training_form()]),
+                    html.Div([html.H3("Start a training"), _training_form(dataset_choice)]),
                 ],
                 className="card cols",
             ),
@@ -160,12 +162,12 @@ def read_track_file(contents, filename):
     return text, message(f"{filename}: {rows} lines read; the API checks it on start.", "info")
 
 
-def _training_form():
+def _training_form(dataset_choice: list[dict]):
     return html.Div(
         [
             html.Div(
                 [
-                    field("dataset", dcc.Dropdown(id="ov-train-dataset")),
+                    field("dataset", dcc.Dropdown(id="ov-train-dataset", options=dataset_choice)),
                     field(
                         "target",
                         dcc.Dropdown(
@@ -241,8 +243,14 @@ def _job_row(job: dict) -> list:
     Output("ov-models", "children"),
     Output("ov-train-dataset", "options"),
     Input("ov-tick", "n_intervals"),
+    prevent_initial_call=True,  # the layout shows the first
 )
 def refresh(_):
+    return _tables()
+
+
+def _tables():
+    """The API's health, and the jobs, datasets and models tables; the datasets to train on."""
     client = api()
     try:
         client.health()
