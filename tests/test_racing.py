@@ -174,24 +174,26 @@ def assert_stays_on_track(track, log):
     assert np.all(w >= -track.right(s) + half), float(np.max(-track.right(s) + half - w))
 
 
-# Full laps of two built-in circuits: the default one (seed 0, ten corners, 4.3 km, about
-# 60 s of driving, a minute or so to simulate on a quiet machine) and a short one (seed 0,
-# five corners in 2 to 3 km) that keeps the same LONG_STRAIGHT m straight.
+# Full laps of built-in circuits: the default one (seed 0, ten corners, 4.3 km, about 60 s
+# of driving, a minute or so to simulate on a quiet machine), a short one (seed 0, five
+# corners in 2 to 3 km) that keeps the same LONG_STRAIGHT m straight, and the default
+# one of seed 1 (4.5 km, 80 s of driving), whose straight ends in a braking zone from
+# 320 km/h into a corner that spun the car when the OCP's tires were the model's.
 SHORT_CORNERS, SHORT_LENGTH = 5, (2000.0, 3000.0)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    "corners, length",
-    [(10, (3500.0, 5000.0)), (SHORT_CORNERS, SHORT_LENGTH)],
-    ids=["default", "short"],
+    "seed, corners, length",
+    [(0, 10, (3500.0, 5000.0)), (0, SHORT_CORNERS, SHORT_LENGTH), (1, 10, (3500.0, 5000.0))],
+    ids=["default", "short", "seed1"],
 )
-def test_full_lap_of_a_builtin_track(corners, length):
+def test_full_lap_of_a_builtin_track(seed, corners, length):
     """The plant stays on track all the way round (densely checked), the lap completes,
     and the car passes 300 km/h on the long straight."""
-    track = builtin_track(0, corners=corners, length=length)
-    log = racing.race(track, laps=1.0, seed=0)
-    assert log.meta["end_reasons"]["0"] == "laps completed"
+    track = builtin_track(seed, corners=corners, length=length)
+    log = racing.race(track, laps=1.0, seed=seed)
+    assert log.meta["end_reasons"][str(seed)] == "laps completed"
     assert log.extra["progress"][-1] >= track.length
     assert len(log.meta["lap_times"]) == 1
     assert_stays_on_track(track, log)
