@@ -40,13 +40,7 @@ from exampc.nmpc.problem import OcpDefinition, ProblemError
 from exampc.spline import SplineLayout, decode, fit
 from exampc.tracks import Track, TrackError, builtin_track, parse_track
 from exampc.vehicle import CONTROLS, RACE_CAR, STATES, Plant, PlantState, VehicleParams
-from exampc.vehicle.model import (
-    SLIP_SPEED,
-    axle_loads,
-    longitudinal_force,
-    pacejka,
-    path_dynamics,
-)
+from exampc.vehicle.model import SLIP_SPEED, axle_loads, pacejka, path_dynamics
 from exampc.vehicle.params import GRAVITY
 from exampc.vehicle.plant import Mismatch, Noise
 
@@ -169,15 +163,16 @@ def axle_forces(car: VehicleParams, x):
     """Longitudinal tire force (N) and load (N) of the front and rear axle, CasADi.
 
     Rear-wheel drive, the plant's brake split, and the longitudinal load transfer
-    of the whole longitudinal force (drag included, as the plant has it) on top
-    of the static loads and downforce, none of which the prediction model has.
+    of drive, brake and drag (as the plant has it; the model's longitudinal force
+    with its fades made the OCP's second derivatives twice as slow to evaluate) on
+    top of the static loads and downforce, none of which the prediction model has.
     """
     vx, t_r = x[3], x[7]
     static_front, static_rear = axle_loads(car, vx)
     drive = 0.5 * (t_r + ca.sqrt(t_r * t_r + 1e-6))
     drive_force = car.power / ca.sqrt(vx * vx + (car.power / car.drive_force) ** 2) * drive
     brake_force = car.brake_force * (t_r - drive)
-    transfer = longitudinal_force(car, vx, t_r) * car.cg_height / car.wheelbase
+    transfer = (drive_force + brake_force - car.drag * vx * vx) * car.cg_height / car.wheelbase
     fx_f = car.brake_front * brake_force
     fx_r = drive_force + (1.0 - car.brake_front) * brake_force
     return fx_f, fx_r, static_front - transfer, static_rear + transfer
