@@ -15,6 +15,7 @@ from numpy.polynomial import legendre as npleg
 from exampc.hull import dense_violation
 from exampc.logformat import SolveStatus
 from exampc.nmpc import ACCEPTED, SOLVERS, Nmpc, OcpDefinition, ProblemError, Transcription
+from exampc.nmpc.controller import PATIENCE
 from exampc.spline import SplineLayout, decode, fit
 
 LAYOUT = SplineLayout(horizon=2.0, sections=3, order=4, regions=2)
@@ -189,7 +190,7 @@ def test_real_time_iteration_takes_one_step_from_the_shifted_plan():
         Nmpc(double_integrator(), solver="ipopt", real_time=True)
 
 
-def test_a_time_budget_cuts_the_iterations_and_skips_the_rescue():
+def test_a_time_budget_cuts_the_iterations_and_skips_the_rescue_a_while():
     def too_far(x, u, p, t):  # infeasible, as above
         return ca.vertcat(x[0] - 10.0 * t / 2.0)
 
@@ -214,9 +215,12 @@ def test_a_time_budget_cuts_the_iterations_and_skips_the_rescue():
     rescued = nmpc(None, double_integrator(path_constraints=too_far), rescue=True)
     for controller in (budgeted, rescued):
         controller.solve([0.0, 0.0], [1.0])
-    late = budgeted.solve([0.0, 0.0], [1.0])
-    assert late.fallback and late.sqp_iter == 1 and not late.rescued
+    # The cold start fell back too: PATIENCE - 1 budgeted fallbacks follow.
+    late = [budgeted.solve([0.0, 0.0], [1.0]) for _ in range(PATIENCE - 1)]
+    assert all(p.fallback and p.sqp_iter == 1 and not p.rescued for p in late)
     assert rescued.solve([0.0, 0.0], [1.0]).sqp_iter > 1
+    # After PATIENCE fallbacks in a row the full chain runs, over the budget.
+    assert budgeted.solve([0.0, 0.0], [1.0]).sqp_iter > 1
     with pytest.raises(ValueError, match="SQP"):
         Nmpc(double_integrator(), solver="ipopt", budget=0.01)
     with pytest.raises(ValueError, match="positive"):

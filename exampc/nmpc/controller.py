@@ -15,6 +15,7 @@ from exampc.nmpc.transcription import RegionBounds, Transcription
 from exampc.spline import decode
 
 ACCEPTED = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
+PATIENCE = 5  # budgeted solves in a row that may fall back before one runs over the budget
 WARM_STARTS = ("shift", "cold")
 
 
@@ -72,8 +73,10 @@ class Nmpc:
     budget: time (s) a warm-started solve may take, as on a real-time target: the
     SQP starts no iteration it cannot finish within it (`Sqp.within`) and a
     solve it leaves off the constraints falls back at once, with neither the
-    converging SQP nor the rescue after it (they would not fit). Cold starts
-    are not budgeted. An SQP solver only.
+    converging SQP nor the rescue after it (they would not fit), unless the
+    PATIENCE solves before it fell back too: then the full chain runs, over
+    the budget, rather than let the plan drift further from the car. Cold
+    starts are not budgeted. An SQP solver only.
     fallback: coefficients -> coefficients, applied to the shifted previous plan
     after a failed solve (for example: lift the throttle); None keeps it as it is.
     """
@@ -129,6 +132,7 @@ class Nmpc:
         """Forget the previous plan and multipliers (a new run)."""
         self._last: np.ndarray | None = None
         self._lam = np.zeros(self.transcription.ng)
+        self._failed = 0  # solves in a row that fell back
         self.solver.reset()
 
     def shifted(self, coefs: np.ndarray) -> np.ndarray:
@@ -172,7 +176,7 @@ class Nmpc:
         lbg, ubg = tr.constraint_bounds(x0, bounds)
         par = np.concatenate([x0, params])
         chain = [solver]
-        budgeted = self.budget is not None and solver is self._warm
+        budgeted = self.budget is not None and solver is self._warm and self._failed < PATIENCE
         if solver is not self.solver and solver is self._warm and not budgeted:
             chain.append(self.solver)  # a real-time iteration that fails: converge the SQP
         if self._rescue is not None and all(self._rescue is not a for a in chain) and not budgeted:
@@ -198,6 +202,7 @@ class Nmpc:
                 coefs = self.fallback(coefs)
             self._lam = np.zeros(tr.ng)
         self._last = coefs
+        self._failed = self._failed + 1 if fallback else 0
         if res is None:
             return Plan(coefs, SolveStatus.FAILED, np.nan, solve_time, 0, 0, True)
         return Plan(
