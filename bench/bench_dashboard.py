@@ -6,7 +6,8 @@ Run against a dashboard on a seeded store, e.g. one started by
     python bench/bench_dashboard.py http://127.0.0.1:PORT [--repeat 5]
 
 Headless Debian Chromium loads each page `repeat` times; prints the median and
-the largest wall time (s) until all the page's graphs hold data. Goal: well under 1 s.
+the largest wall time (s) until all the page's graphs hold data and its content is
+shown (the overview's tables, the upload field). Goal: well under 1 s.
 """
 
 from __future__ import annotations
@@ -31,10 +32,14 @@ PAGES = {
     "/formulas": ("fo-pareto", "fo-region"),
     "/upload": (),
 }
+# page -> an element that holds the page's content once shown (pages without graphs: the
+# app's shell alone is there before the page's first callback answers)
+CONTENT = {"/": "#ov-datasets table, #ov-datasets .message", "/upload": "#up-file"}
 READY = """
-const ids = arguments[0];
+const ids = arguments[0], content = arguments[1];
 if (!document.querySelector('#_pages_content')) return false;
 if (document.querySelector('._dash-loading, [data-dash-is-loading="true"]')) return false;
+if (content && !document.querySelector(content)) return false;
 return ids.every(id => {
   const el = document.querySelector(`#${id} .js-plotly-plot`);
   return el && el._fullData && el._fullData.some(t => (t.x || t.y || []).length > 0);
@@ -56,14 +61,16 @@ def browser():
     return webdriver.Chrome(service=Service("/usr/bin/chromedriver"), options=options)
 
 
-def load_time(driver, url: str, graphs: tuple[str, ...], timeout: float = 30.0) -> float:
+def load_time(
+    driver, url: str, graphs: tuple[str, ...], content: str | None = None, timeout: float = 30.0
+) -> float:
     start = time.perf_counter()
     driver.get(url)
     while time.perf_counter() - start < timeout:
-        if driver.execute_script(READY, list(graphs)):
+        if driver.execute_script(READY, list(graphs), content):
             return time.perf_counter() - start
         time.sleep(0.01)
-    raise TimeoutError(f"{url} did not draw {graphs} within {timeout} s")
+    raise TimeoutError(f"{url} did not draw {graphs or content} within {timeout} s")
 
 
 def main() -> None:
@@ -75,7 +82,8 @@ def main() -> None:
     try:
         load_time(driver, args.url + "/", ())  # warm the browser cache of Dash's scripts
         for path, graphs in PAGES.items():
-            runs = [load_time(driver, args.url + path, graphs) for _ in range(args.repeat)]
+            content = CONTENT.get(path)
+            runs = [load_time(driver, args.url + path, graphs, content) for _ in range(args.repeat)]
             print(f"{path:14s} median {np.median(runs):.3f} s   max {max(runs):.3f} s")
     finally:
         driver.quit()
