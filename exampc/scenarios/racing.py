@@ -74,9 +74,8 @@ class RacingTuning:
     braking from 300 km/h (0.5 m put the car off by 0.1 m on the built-in lap).
     progress: weight of -s(T) / (T v_max) (-). steer_rate, throttle_rate: weights
     of the squared control rates normalized by their limits, averaged over the
-    horizon (-); the steering one damps the weave the plant (whose rear goes
-    light under braking, which the model does not see) falls into when braking
-    from 300 km/h. grip: share of the model's friction the ellipse may use (-).
+    horizon (-); the steering one damps the weave of the plant at 300 km/h.
+    grip: share of the model's friction the ellipse may use (-).
     max_slip: largest front and rear slip angle (rad): 0.08 keeps the tires short
     of their peak (0.17 rad), a margin for the plant's weaker, load-sensitive tires.
     max_yaw_rate: (rad/s); at speed the lateral acceleration
