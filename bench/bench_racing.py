@@ -1,9 +1,10 @@
 """Racing benchmark: per-step solve time and iterations over a lap, warm vs cold start.
 
-Run: python bench/bench_racing.py [--track builtin|FILE] [--seed 0] [--laps 1]
+Run: python bench/bench_racing.py [--track builtin|FILE] [--seed 0[,1,...]] [--laps 1]
      [--corners 10 --length 3500,5000] (the built-in track; 5 and 2000,3000: the tests')
      [--solvers sqp-daqp] [--modes shift,rti1,rti2,cold] [--cold-duration 10]
-For each solver and mode, one closed-loop run: the median and p99 of the
+For each seed (of the built-in track and of the start), solver and mode, one
+closed-loop run: the median and p99 of the
 per-step solve time against the 20 ms control period, the median and largest
 SQP and QP iterations, the solver statuses and IPOPT rescues, the lap time(s),
 the top speed, the closest approach of the car's side to a track edge at the
@@ -38,7 +39,7 @@ def edge_clearance(track, log) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--track", default="builtin")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", default="0", help="one or several, comma-separated")
     parser.add_argument("--corners", type=int, default=10, help="of the built-in track")
     parser.add_argument("--length", default="3500,5000", help="m, range of the built-in track")
     parser.add_argument("--laps", type=float, default=1.0)
@@ -47,9 +48,15 @@ def main() -> None:
     parser.add_argument("--cold-duration", type=float, default=10.0)
     args = parser.parse_args()
 
+    for seed in (int(v) for v in args.seed.split(",")):
+        run(args, seed)
+
+
+def run(args: argparse.Namespace, seed: int) -> None:
+    """The runs of one seed: every solver in every mode."""
     if args.track == "builtin":
         low, high = (float(v) for v in args.length.split(","))
-        track = builtin_track(args.seed, corners=args.corners, length=(low, high))
+        track = builtin_track(seed, corners=args.corners, length=(low, high))
     else:
         track = load_track(args.track)
     period = racing.CONTROL_PERIOD * 1e3
@@ -58,7 +65,7 @@ def main() -> None:
         for mode in args.modes.split(","):
             tic = time.perf_counter()
             log = racing.race(
-                track, laps=args.laps, seed=args.seed, solver=solver,
+                track, laps=args.laps, seed=seed, solver=solver,
                 warm_start="cold" if mode == "cold" else "shift",
                 real_time=int(mode[3:] or 1) if mode.startswith("rti") else 0,
                 budget=float(mode[6:]) * 1e-3 if mode.startswith("budget") else None,
@@ -83,7 +90,7 @@ def main() -> None:
                 f" ({driven / wall:.2f}x real time); laps: {laps};"
                 f" top speed {log.extra['plant_vx'].max() * 3.6:.0f} km/h;"
                 f" edge clearance {edge_clearance(track, log):.2f} m;"
-                f" end: {log.meta['end_reasons'][str(args.seed)]}"
+                f" end: {log.meta['end_reasons'][str(seed)]}"
             )
 
 
