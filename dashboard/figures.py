@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+import plotly.colors as pc
 import plotly.graph_objects as go
 import plotly.io as pio
 
@@ -17,6 +18,9 @@ FORECAST = "#e07b00"
 BUDGET = "#c0392b"
 OUT_OF_DOMAIN = "#7f7f7f"
 PLAN_COLORS = ("#1f4e79", "#e07b00", "#2e8b57", "#8e44ad")
+# a feature's value, low (blue) to high (red); as stops, since plotly.js knows no "RdBu_r"
+# (plotly's validation resolved the name, and the figures skip it: see _figure)
+LOW_HIGH = pc.get_colorscale("RdBu_r")
 # The look of every figure, as plotly's default: a template set on each figure is validated
 # and deep-copied there (about 15 ms a figure); the default is applied once, when serialized.
 # plotly_white less two browser costs: automargin measures every tick label and lays the
@@ -36,10 +40,16 @@ def _figure(data: list | None = None, layout: dict | None = None) -> go.Figure:
     return go.Figure(data=data, layout=layout, _validate=False)
 
 
-def _base(title: str, height: int = 360, data: list | None = None, **layout) -> go.Figure:
+def _base(
+    title: str, height: int = 360, data: list | None = None, subtitle: str = "", **layout
+) -> go.Figure:
     """A figure of the dashboard's look; layout: more of it, or in place of the defaults."""
     defaults = {
-        "title": {"text": title, "x": 0.01},
+        "title": {
+            "text": title,
+            "x": 0.01,
+            **({"subtitle": {"text": subtitle}} if subtitle else {}),
+        },
         "height": height,
         "margin": {"l": 60, "r": 20, "t": 50, "b": 45},
         "legend": {"orientation": "h", "y": -0.18},
@@ -476,15 +486,16 @@ def shap_beeswarm(
     *,
     output: str,
     max_display: int = 10,
-    max_points: int = 600,
+    max_points: int = 400,
 ) -> go.Figure:
     """SHAP summary of one output: a row per feature (most important on top), colored by value.
 
     shap_values, feature_values: (n, F). Colors run from low (blue) to high (red)
-    feature value, scaled per feature; hovering a point shows its value. The ranking
-    uses every instance; at most max_points points are drawn (evenly spaced instances,
-    said in the title): each point is an SVG element the browser paints, and the page
-    must load fast (600 points draw in about 40 ms, 1000 in 60 ms).
+    feature value, scaled per feature (said under the title, a colorbar's draw spared);
+    hovering a point shows its value. The ranking uses every instance; at most
+    max_points points are drawn (evenly spaced instances, said in the title): each point
+    is an SVG element the browser paints, and the page must load fast (in the page, two
+    beeswarms of 600 points took ~100 ms longer than of 300).
     """
     shap_values = np.asarray(shap_values, dtype=float)
     feature_values = np.asarray(feature_values, dtype=float)
@@ -512,10 +523,9 @@ def shap_beeswarm(
         "marker": {
             "size": 5,
             "color": scaled.T.ravel().astype(np.float32),
-            "colorscale": "RdBu_r",
+            "colorscale": LOW_HIGH,
             "cmin": 0,
             "cmax": 1,
-            "colorbar": _colorbar("feature value", tickvals=[0, 1], ticktext=["low", "high"]),
         },
         "customdata": col.T.ravel().astype(np.float32),
         "hovertemplate": "value %{customdata:.3g}<br>SHAP %{x:.3g}<extra></extra>",
@@ -525,6 +535,7 @@ def shap_beeswarm(
         title,
         height=max(300, 34 * len(order) + 110),
         data=[points],
+        subtitle="colour: the feature's value, blue low, red high",
         shapes=[_line(x=0, line={"color": "#999999", "width": 1})],
         xaxis={"title": {"text": f"SHAP value (effect on {output})"}, "type": "linear"},
         yaxis={
@@ -533,7 +544,7 @@ def shap_beeswarm(
             "zeroline": False,
             "type": "linear",
         },
-        margin={"l": 140, "r": 20, "t": 50, "b": 45},
+        margin={"l": 140, "r": 20, "t": 64, "b": 45},
     )
 
 
@@ -561,7 +572,7 @@ def shap_dependence(
         marker = {
             "size": 5,
             "color": np.asarray(color, dtype=np.float32)[pick],
-            "colorscale": "RdBu_r",
+            "colorscale": LOW_HIGH,
             "colorbar": _colorbar(_short(color_name)),
         }
     points = {

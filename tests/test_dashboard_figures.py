@@ -12,6 +12,40 @@ from dashboard import figures
 from exampc.hull import envelope, region_times
 from exampc.spline import SplineLayout, decode
 
+UNVALIDATED = figures._figure  # what the dashboard sends, before the fixture below
+
+
+def test_what_the_browser_gets_is_what_plotly_would_validate(monkeypatch):
+    """Unvalidated figures send what validation would have made of them: no name only
+    plotly.py knows (a reversed colorscale, say) reaches plotly.js."""
+    import json
+
+    monkeypatch.setattr(figures, "_figure", UNVALIDATED)  # as the dashboard builds them
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(50, 3))
+    built = [
+        figures.shap_beeswarm(["input_a", "input_b", "input_c"], X, X, output="cost"),
+        figures.shap_dependence("input_a", X[:, 0], X[:, 1], output="cost", color=X[:, 2]),
+        figures.approximation_comparison({"net-mse": {"violating": 1, "instances": 9}}),
+    ]
+    grid = X[:6, 0].reshape(2, 3)
+    axes = {"a": [0.0, 1.0], "b": [0.0, 1.0, 2.0]}
+    built.append(figures.operating_region(axes, grid, grid > 0, kpi="cost", budget=0.5))
+    t = np.linspace(0.0, 1.0, 5)
+    built += [
+        figures.kpi_timeseries(t, t, t + 0.1, kpi="cost", budget=0.5, in_domain=t < 0.5,
+                               lookahead_t=t + 1, lookahead=t, instance_ids=np.arange(5)),
+        figures.shap_waterfall(["input_a", "input_b"], [0.1, -0.2], 1.0, [3.0, 4.0], output="c"),
+        figures.pareto_front([1, 3], [0.1, 0.01], kpi="cost", chosen=1),
+        figures.vehicle_on_path({"x": [0, 1], "y": [0, 0]}, (0.0, 0.0, 0.1),
+                                obstacles=[{"x": 1, "y": 1, "r": 0.5}]),
+        figures.ol_trajectories(t, ["vx"], {"NMPC": t[None]}, bounds={"vx": (0.0, 1.0)}),
+        figures.message_figure("nothing"),
+    ]  # fmt: skip
+    for fig in built:
+        sent = json.loads(fig.to_json())
+        assert sent == json.loads(go.Figure(fig.to_plotly_json()).to_json())
+
 
 @pytest.fixture(autouse=True)
 def validated(monkeypatch):
@@ -138,10 +172,13 @@ def test_beeswarm_orders_features_by_mean_absolute_shap():
     rng = np.random.default_rng(1)
     X = rng.uniform(-1, 1, size=(200, 3))
     S = X * np.array([0.1, 2.0, 0.5])
-    fig = figures.shap_beeswarm(["input_a", "input_b", "input_c"], S, X, output="cost")
+    fig = figures.shap_beeswarm(
+        ["input_a", "input_b", "input_c"], S, X, output="cost", max_points=600
+    )
     assert list(fig.layout.yaxis.ticktext) == ["a", "c", "b"]  # bottom to top
     pts = fig.data[0]
     assert len(pts.x) == 600
+    assert "blue low, red high" in fig.layout.title.subtitle.text  # the colour key
     # points of a feature stay on its row (jitter below half a row)
     row_of_b = np.asarray(pts.y)[400:]
     assert np.all(np.abs(row_of_b - 2) < 0.5)
