@@ -14,7 +14,7 @@ from numpy.polynomial import legendre as npleg
 
 from exampc.hull import dense_violation
 from exampc.logformat import SolveStatus
-from exampc.nmpc import ACCEPTED, SOLVERS, Nmpc, OcpDefinition, ProblemError, Transcription
+from exampc.nmpc import ACCEPTED, SOLVERS, Nmpc, OcpDefinition, ProblemError, Transcription, solvers
 from exampc.nmpc.controller import PATIENCE
 from exampc.spline import SplineLayout, decode, fit
 
@@ -225,3 +225,23 @@ def test_a_time_budget_cuts_the_iterations_and_skips_the_rescue_a_while():
         Nmpc(double_integrator(), solver="ipopt", budget=0.01)
     with pytest.raises(ValueError, match="positive"):
         nmpc(0.0)
+
+
+def test_a_failed_budgeted_solve_hands_out_the_fallback_and_keeps_its_iterate(monkeypatch):
+    # Any violation fails a budgeted solve here, so one SQP step on the nonlinear v^2 <= 0.3
+    # leaves an iterate that is close (under CARRY_VIOLATION) but not accepted.
+    monkeypatch.setattr(solvers, "RTI_TOL_FEAS", 0.0)
+
+    def slow(x, u, p, t):
+        return ca.vertcat(0.3 - x[1] ** 2)
+
+    nmpc = Nmpc(
+        double_integrator(path_constraints=slow), solver="sqp-daqp", control_period=0.1,
+        budget=1e-9,
+    )  # fmt: skip
+    first = nmpc.solve([0.0, 0.0], [1.0])
+    assert not first.fallback
+    plan = nmpc.solve([0.1, 0.6], [1.0])  # from 0.6 m/s, beyond 0.55: the step is not exact
+    assert plan.fallback and plan.sqp_iter == 1
+    np.testing.assert_allclose(plan.coefs, nmpc.shifted(first.coefs), atol=1e-12)
+    assert not np.allclose(nmpc.previous, plan.coefs, atol=1e-6)  # the iterate, kept

@@ -15,6 +15,7 @@ from exampc.nmpc.transcription import RegionBounds, Transcription
 from exampc.spline import decode
 
 ACCEPTED = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
+CARRY_VIOLATION = 1.0  # scaled units: a failed budgeted iterate closer than this is kept
 PATIENCE = 5  # budgeted solves in a row that may fall back before one runs over the budget
 WARM_STARTS = ("shift", "cold")
 
@@ -75,8 +76,12 @@ class Nmpc:
     solve it leaves off the constraints falls back at once, with neither the
     converging SQP nor the rescue after it (they would not fit), unless the
     PATIENCE solves before it fell back too: then the full chain runs, over
-    the budget, rather than let the plan drift further from the car. Cold
-    starts are not budgeted. An SQP solver only.
+    the budget, rather than let the plan drift further from the car. After a
+    fallback the next solve starts from the last iterate and its multipliers
+    when it is off the constraints by less than CARRY_VIOLATION (the plan
+    handed out is still the fallback): the SQP goes on converging over the
+    steps, where from the fallback plan with its multipliers reset it was seen
+    to diverge. Cold starts are not budgeted. An SQP solver only.
     fallback: coefficients -> coefficients, applied to the shifted previous plan
     after a failed solve (for example: lift the throttle); None keeps it as it is.
     """
@@ -143,7 +148,8 @@ class Nmpc:
 
     @property
     def previous(self) -> np.ndarray | None:
-        """The last plan's coefficients (variables, sections, order + 1), None after reset."""
+        """The coefficients (variables, sections, order + 1) the next solve starts from,
+        shifted: the last plan, or a budgeted solve's unfinished iterate; None after reset."""
         return self._last
 
     def solve(
@@ -203,6 +209,9 @@ class Nmpc:
             self._lam = np.zeros(tr.ng)
         self._last = coefs
         self._failed = self._failed + 1 if fallback else 0
+        if fallback and self.budget is not None and res is not None:
+            if np.all(np.isfinite(res.z)) and res.violation < CARRY_VIOLATION:
+                self._last, self._lam = tr.to_coefs(res.z), res.lam
         if res is None:
             return Plan(coefs, SolveStatus.FAILED, np.nan, solve_time, 0, 0, True)
         return Plan(
