@@ -40,7 +40,7 @@ from exampc.nmpc.problem import OcpDefinition, ProblemError
 from exampc.spline import SplineLayout, decode, fit
 from exampc.tracks import Track, TrackError, builtin_track, parse_track
 from exampc.vehicle import CONTROLS, RACE_CAR, STATES, Plant, PlantState, VehicleParams
-from exampc.vehicle.model import SLIP_SPEED, axle_loads, pacejka, path_dynamics
+from exampc.vehicle.model import SLIP_SPEED, axle_loads, pacejka, path_dynamics, smooth_pos
 from exampc.vehicle.params import GRAVITY
 from exampc.vehicle.plant import Mismatch, Noise
 
@@ -168,7 +168,7 @@ def axle_forces(car: VehicleParams, x):
     """
     vx, t_r = x[3], x[7]
     static_front, static_rear = axle_loads(car, vx)
-    drive = 0.5 * (t_r + ca.sqrt(t_r * t_r + 1e-6))
+    drive = smooth_pos(t_r)  # as the model blends drive and brake (a sharper kink slows the SQP)
     drive_force = car.power / ca.sqrt(vx * vx + (car.power / car.drive_force) ** 2) * drive
     brake_force = car.brake_force * (t_r - drive)
     transfer = (drive_force + brake_force - car.drag * vx * vx) * car.cg_height / car.wheelbase
