@@ -559,7 +559,8 @@ def shap_dependence(
     max_points: int = 600,
 ) -> go.Figure:
     """SHAP value of one feature against its value (n,), optionally colored by another
-    feature; at most max_points evenly spaced instances drawn (said in the title)."""
+    feature (its range said under the title: a colorbar took the browser ~10 ms to draw);
+    at most max_points evenly spaced instances drawn (said in the title)."""
     x = np.asarray(feature_values, dtype=float)
     y = np.asarray(shap_values, dtype=float)
     title = f"{output}: dependence on {_short(feature)}"
@@ -568,13 +569,13 @@ def shap_dependence(
         title += f" ({len(keep)} of {len(x)} instances drawn)"
     pick = slice(None) if keep is None else keep
     marker: dict = {"size": 5, "color": MEASURED}
+    key = ""
     if color is not None:
-        marker = {
-            "size": 5,
-            "color": np.asarray(color, dtype=np.float32)[pick],
-            "colorscale": LOW_HIGH,
-            "colorbar": _colorbar(_short(color_name)),
-        }
+        shade = np.asarray(color, dtype=np.float32)[pick]
+        marker = {"size": 5, "color": shade, "colorscale": LOW_HIGH}
+        if len(shade):
+            low, high = float(np.nanmin(shade)), float(np.nanmax(shade))
+            key = f"colour: {_short(color_name)}, blue {low:.3g} to red {high:.3g}"
     points = {
         "type": "scatter",
         "x": x[pick].astype(np.float32),
@@ -586,9 +587,11 @@ def shap_dependence(
     return _base(
         title,
         data=[points],
+        subtitle=key,
         shapes=[_line(y=0, line={"color": "#999999", "width": 1})],
         xaxis={"title": {"text": _short(feature)}, "type": "linear"},
         yaxis={"title": {"text": f"SHAP value for {output}"}, "type": "linear"},
+        margin={"l": 60, "r": 20, "t": 64, "b": 45},
     )
 
 

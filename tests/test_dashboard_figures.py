@@ -208,6 +208,7 @@ def test_dependence_plots_shap_against_value_with_color():
     )
     assert list(fig.data[0].x) == [1, 2, 3]
     assert list(fig.data[0].marker.color) == [3, 2, 1]
+    assert fig.layout.title.subtitle.text == "colour: w, blue 1 to red 3"  # the colour key
 
 
 def test_a_large_dependence_plot_draws_evenly_spaced_instances():
