@@ -2,7 +2,7 @@
 
 Run: python bench/bench_racing.py [--track builtin|FILE] [--seed 0[,1,...]] [--laps 1]
      [--corners 10 --length 3500,5000] (the built-in track; 5 and 2000,3000: the tests')
-     [--solvers sqp-daqp] [--modes shift,rti1,rti2,cold] [--cold-duration 10]
+     [--solvers sqp-daqp] [--modes budget15,shift,rti1,rti2,cold] [--cold-duration 10]
 For each seed (of the built-in track and of the start), solver and mode, one
 closed-loop run: the median and p99 of the
 per-step solve time against the 20 ms control period, the median and largest
@@ -10,8 +10,10 @@ SQP and QP iterations, the solver statuses and IPOPT rescues, the lap time(s),
 the top speed, the closest approach of the car's side to a track edge at the
 logged steps (< 0: off track), and the wall time against the simulated time
 (goal: p99 < 20 ms, and a lap simulated faster than it is driven).
-Modes: "shift" converges the SQP from the shifted previous plan; "rtiN" takes
-N SQP iterations from it (real-time iteration); "cold" solves every step from
+Modes: "shift" converges the SQP from the shifted previous plan; "budgetN"
+gives each warm-started solve N ms, as on the car (`Nmpc(budget=...)`: the SQP
+starts no iteration it cannot finish in time); "rtiN" takes N SQP iterations
+from it (real-time iteration); "cold" solves every step from
 the car held at its state (no previous plan; IPOPT, as full-step SQP from there
 diverges), for the first --cold-duration s of driving only, as it takes long.
 """
@@ -44,7 +46,7 @@ def main() -> None:
     parser.add_argument("--length", default="3500,5000", help="m, range of the built-in track")
     parser.add_argument("--laps", type=float, default=1.0)
     parser.add_argument("--solvers", default=racing.DEFAULT_SOLVER)
-    parser.add_argument("--modes", default="shift,rti1,rti2,cold")
+    parser.add_argument("--modes", default="budget15,shift,cold")
     parser.add_argument("--cold-duration", type=float, default=10.0)
     args = parser.parse_args()
 

@@ -278,8 +278,8 @@ class Sqp:
     def within(self, budget: float) -> Sqp:
         """This prepared SQP with a time budget (s) per solve, as a real-time controller runs it.
 
-        No iteration starts that would, at the pace of the solve's iterations so
-        far, end past the budget; the last iterate is then used as it is, failing
+        No iteration starts that would end past the budget if it took as long as
+        the slowest of the solve so far; the last iterate is then used as it is, failing
         only when it is off the constraints by more than RTI_TOL_FEAS (as a
         real-time iteration). Shares the NLP functions and the QP.
         """
@@ -296,11 +296,13 @@ class Sqp:
         fun, ne = self._fun, self._fun.n_eq
         qp_iter, it, last = 0, 0, None
         status = SolveStatus.ITERATION_LIMIT
-        start = time.perf_counter()
+        start = last_start = time.perf_counter()
+        slowest = 0.0  # s, the longest iteration of this solve so far
         for it in range(1, self.max_iter + 1):
             if self.budget is not None and it > 1:
-                spent = time.perf_counter() - start
-                if spent * it / (it - 1) > self.budget:  # one more would end past the budget
+                now = time.perf_counter()
+                slowest, last_start = max(slowest, now - last_start), now
+                if now - start + slowest > self.budget:  # one more might end past the budget
                     it -= 1
                     break
             f, grad, g, jac, hess = fun.evaluate(z, par, lam)
