@@ -16,7 +16,7 @@ from exampc.spline import decode
 
 ACCEPTED = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
 CARRY_VIOLATION = 1.0  # scaled units: a failed budgeted iterate closer than this is kept
-PATIENCE = 5  # budgeted solves in a row that may fall back before one runs over the budget
+PATIENCE = 12  # budgeted solves in a row that may fall back before one runs over the budget
 WARM_STARTS = ("shift", "cold")
 
 
