@@ -40,7 +40,14 @@ from exampc.nmpc.problem import OcpDefinition, ProblemError
 from exampc.spline import SplineLayout, decode, fit
 from exampc.tracks import Track, TrackError, builtin_track, parse_track
 from exampc.vehicle import CONTROLS, RACE_CAR, STATES, Plant, PlantState, VehicleParams
-from exampc.vehicle.model import SLIP_SPEED, axle_loads, pacejka, path_dynamics, smooth_pos
+from exampc.vehicle.model import (
+    axle_loads,
+    drive_limit,
+    pacejka,
+    path_dynamics,
+    slip_angles,
+    smooth_pos,
+)
 from exampc.vehicle.params import GRAVITY
 from exampc.vehicle.plant import Mismatch, Noise
 
@@ -169,19 +176,12 @@ def axle_forces(car: VehicleParams, x):
     vx, t_r = x[3], x[7]
     static_front, static_rear = axle_loads(car, vx)
     drive = smooth_pos(t_r)  # as the model blends drive and brake (a sharper kink slows the SQP)
-    drive_force = car.power / ca.sqrt(vx * vx + (car.power / car.drive_force) ** 2) * drive
+    drive_force = drive_limit(car, vx) * drive
     brake_force = car.brake_force * (t_r - drive)
     transfer = (drive_force + brake_force - car.drag * vx * vx) * car.cg_height / car.wheelbase
     fx_f = car.brake_front * brake_force
     fx_r = drive_force + (1.0 - car.brake_front) * brake_force
     return fx_f, fx_r, static_front - transfer, static_rear + transfer
-
-
-def slip_angles(car: VehicleParams, x):
-    """Front and rear slip angle (rad) as the prediction model has them."""
-    vy, r, delta = x[4], x[5], x[6]
-    speed = ca.sqrt(x[3] * x[3] + SLIP_SPEED**2)
-    return delta - ca.atan((vy + car.lf * r) / speed), -ca.atan((vy - car.lr * r) / speed)
 
 
 def tire_usage(car: VehicleParams, x):

@@ -61,6 +61,13 @@ def pacejka(b: float, c: float, peak, alpha):
     return peak * ca.sin(c * ca.atan(b * alpha))
 
 
+def slip_angles(p: VehicleParams, x):
+    """Front and rear slip angle (rad) of the path-frame state x."""
+    vy, r, delta = x[4], x[5], x[6]
+    speed = ca.sqrt(x[3] * x[3] + SLIP_SPEED**2)
+    return delta - ca.atan((vy + p.lf * r) / speed), -ca.atan((vy - p.lr * r) / speed)
+
+
 def body_dynamics(p: VehicleParams, x, u, peaks=None):
     """d/dt of (vx, vy, r, delta, t_r) for body states x[3:8] and controls u.
 
@@ -72,9 +79,7 @@ def body_dynamics(p: VehicleParams, x, u, peaks=None):
     if peaks is None:
         fzf, fzr = axle_loads(p, vx)
         peaks = (p.mu * fzf, p.mu * fzr)
-    speed = ca.sqrt(vx * vx + SLIP_SPEED**2)
-    alpha_f = delta - ca.atan((vy + p.lf * r) / speed)
-    alpha_r = -ca.atan((vy - p.lr * r) / speed)
+    alpha_f, alpha_r = slip_angles(p, x)
     fyf = pacejka(p.pacejka_b, p.pacejka_c, peaks[0], alpha_f)
     fyr = pacejka(p.pacejka_b, p.pacejka_c, peaks[1], alpha_r)
     fx = longitudinal_force(p, vx, t_r)
