@@ -252,3 +252,16 @@ def test_trajectory_dataset_drops_failed_solves_and_kpi_dataset_keeps_them(log):
     assert len(from_log(failed, target="kpi")) == len(log)
     with pytest.raises(DatasetError, match="no instance"):
         from_log(replace(log, kpis={**log.kpis, "status": np.full(len(log), 3)}))
+
+
+def test_skill_is_one_minus_the_ratio_to_the_mean_predictors_error():
+    from exampc.learning.metrics import skill
+
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=(200, 3))
+    mean = y[:100].mean(axis=0)
+    mse_mean = np.mean((y[100:] - mean) ** 2, axis=0)
+    assert np.allclose(skill(mse_mean, mse_mean), 0.0)  # the mean itself: no skill
+    assert np.allclose(skill(np.zeros(3), mse_mean), 1.0)  # exact: full skill
+    assert np.all(skill(4 * mse_mean, mse_mean) < 0)  # worse than the mean: negative
+    assert skill(0.0, 0.0) == 1.0 and skill(0.1, 0.0) == -np.inf

@@ -11,6 +11,24 @@ from exampc.learning.dataset import Dataset, Normalizer
 from exampc.spline import decode
 
 
+def skill(mse: np.ndarray | float, mse_mean: np.ndarray | float) -> np.ndarray | float:
+    """Skill against the mean predictor, 1 - MSE / MSE(mean), elementwise.
+
+    mse_mean is the error of predicting the training runs' mean on the same
+    instances. 1 is perfect, 0 is no better than that constant, < 0 is worse. An
+    output the mean predicts exactly (mse_mean 0) has skill 1 if it is matched
+    exactly and -inf otherwise.
+    """
+    mse, mse_mean = np.asarray(mse, dtype=float), np.asarray(mse_mean, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(
+            mse_mean > 0,
+            1.0 - mse / np.where(mse_mean > 0, mse_mean, 1.0),
+            np.where(mse > 0, -np.inf, 1.0),
+        )
+    return float(out) if out.ndim == 0 else out
+
+
 @dataclass(frozen=True)
 class TrajectoryMetrics:
     """How close predicted OL plans are to the NMPC's, and whether they keep the bounds.
