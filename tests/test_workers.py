@@ -180,14 +180,26 @@ def test_a_live_run_reaches_the_store_while_it_runs(store, straight_run):
         assert_same_rows(read_dataset(session, job.result["dataset_id"]), straight_run)
 
 
-def test_a_live_run_taken_over_stores_each_step_once(store, straight_run):
-    job_id = submit(store, "live", {**LIVE, "realtime": False, "flush_s": 0.0})
+def test_a_live_run_taken_over_stores_each_step_once(store):
+    # 4 s paced to the wall clock, flushed twice a second: the first worker is still
+    # stepping when it is taken over, and each flush renews its lease, so the job is
+    # made stale and claimed between two flushes.
+    duration = 4.0
+    params = {**LIVE, "duration": duration, "realtime": True, "flush_s": 0.5}
+    job_id = submit(store, "live", params)
     first = Worker(store, Settings(heartbeat_s=60), worker_id="first")
     thread = threading.Thread(target=first.run_one)
     thread.start()
     wait_for(lambda: get_job(store, job_id).done >= 3, 120, "the first steps")
-    make_stale(store, job_id)
-    taken = claim(store, "second", stale_after_s=5)
+
+    def take_over():
+        # A flush in between renews the lease (and PostgreSQL's SKIP LOCKED passes the row
+        # over while it is written): then try again.
+        assert get_job(store, job_id).status == Status.RUNNING, "the job ended before takeover"
+        make_stale(store, job_id)
+        return claim(store, "second", stale_after_s=5)
+
+    taken = wait_for(take_over, 30, "the stale job to be claimable")
     assert taken.job_id == job_id
     # The first worker finds its job taken at its next write and stops; only then does the
     # second start (two workers in one process would share the process's NMPC).
@@ -195,10 +207,12 @@ def test_a_live_run_taken_over_stores_each_step_once(store, straight_run):
     Worker(store, Settings(heartbeat_s=0.5), worker_id="second").run_job(taken)
     job = get_job(store, job_id)
     assert (job.status, job.worker_id, job.attempts) == (Status.DONE, "second", 2)
+    scenario = avp.sample_scenarios(CAMPAIGN["n"], CAMPAIGN["seed"])[LIVE["index"]]
+    direct = avp.simulate(scenario, duration=duration)
     with store.read() as session:
         steps = [i.step for i in list_instances(session, job.result["dataset_id"], limit=10_000)]
-        assert sorted(steps) == list(range(STEPS))  # none twice, none lost
-        assert_same_rows(read_dataset(session, job.result["dataset_id"]), straight_run)
+        assert sorted(steps) == list(range(len(direct)))  # none twice, none lost
+        assert_same_rows(read_dataset(session, job.result["dataset_id"]), direct)
 
 
 @pytest.mark.parametrize("empty_url", ["sqlite"], indirect=True)
