@@ -3,38 +3,49 @@ and SYNTHETIC closed-loop logs (smooth polynomial OL plans, not an NMPC's). Impo
 `empty_url_fixture` and `store_fixture` to use the `empty_url` and `store` fixtures.
 
 PostgreSQL tests run on a uniquely named database created through the server's
-`test` database and dropped afterwards, so that test runs side by side do not meet.
+`test` database and dropped afterwards, so that test runs side by side do not meet. The
+server is EXAMPC_TEST_POSTGRES (default: 127.0.0.1:5432, user postgres); where none
+answers the tests skip, and fail in CI (tests/fixtures_services.py).
 """
 
 from __future__ import annotations
 
+import os
 import uuid
 from contextlib import contextmanager
 
 import numpy as np
 import pytest
+from fixtures_services import require
 from sqlalchemy import create_engine, text
 
 from exampc.logformat import ClosedLoopLog
 from exampc.spline import SplineLayout, fit
 from store import open_store
 
-PG_SERVER = "postgresql+psycopg://postgres@127.0.0.1:5432"
+PG_SERVER = os.environ.get("EXAMPC_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432")
 LAYOUT = SplineLayout(horizon=2.0, sections=2, order=3, regions=2)
 VARIABLES = ("w", "vx")
 FEATURES = ("input_vx", "input_w", "input_theta")
 OL_STEP = 0.05  # s
 
 
-def postgres_answers() -> bool:
+def postgres_problem() -> str | None:
+    """Why the PostgreSQL server cannot serve the tests, or None when it answers."""
+    engine = create_engine(f"{PG_SERVER}/test", connect_args={"connect_timeout": 2})
     try:
-        engine = create_engine(f"{PG_SERVER}/test", connect_args={"connect_timeout": 2})
         with engine.connect():
-            pass
+            return None
+    except Exception as exc:  # any failure to connect is the reason to report
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return f"no server answers at {PG_SERVER}/test ({first})"
+    finally:
         engine.dispose()
-        return True
-    except Exception:
-        return False
+
+
+def require_postgres() -> None:
+    """Skip (fail in CI) unless the PostgreSQL server answers."""
+    require("PostgreSQL", postgres_problem())
 
 
 @contextmanager
@@ -61,8 +72,7 @@ def empty_url_fixture(request, tmp_path):
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path / 'exampc.db'}"
         return
-    if not postgres_answers():
-        pytest.skip("no PostgreSQL server answers on 127.0.0.1:5432")
+    require_postgres()
     with temporary_postgres() as url:
         yield url
 

@@ -12,13 +12,16 @@ from pathlib import Path
 
 import pytest
 import yaml
+from fixtures_services import require
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = shutil.which("docker-compose")
-pytestmark = pytest.mark.skipif(
-    COMPOSE is None,
-    reason="docker-compose is not installed (the README's test command installs it)",
-)
+
+
+@pytest.fixture(autouse=True)
+def _compose_installed():
+    missing = "not installed (the README's test command installs it)"
+    require("docker-compose", None if COMPOSE else missing)
 
 
 def config(**env: str) -> subprocess.CompletedProcess:

@@ -26,19 +26,21 @@ from fixtures_dashboard import (
     stop,
     wait_http,
 )
+from fixtures_services import require
 
-pytestmark = [
-    pytest.mark.browser,
-    pytest.mark.slow,
-    pytest.mark.skipif(
-        not (Path(CHROMIUM).exists() and Path(CHROMEDRIVER).exists()),
-        reason="needs Debian's chromium and chromium-driver",
-    ),
-]
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 SCREENSHOTS = Path(__file__).parent / "screenshots"
 WAIT_S = 30.0
 WIDTH, HEIGHT = 1500, 1100  # px, the browser window
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _chromium_installed():
+    """Checked before the module's services start (autouse fixtures of a scope come first)."""
+    missing = " or ".join(p for p in (CHROMIUM, CHROMEDRIVER) if not Path(p).exists())
+    fix = "apt-get install chromium chromium-driver"
+    require("Chromium", f"no {missing}; {fix}" if missing else None)
 
 
 @pytest.fixture(scope="module")

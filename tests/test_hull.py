@@ -55,9 +55,17 @@ def test_end_points_are_the_first_and_last_hull_points(order, regions):
 
 def test_hull_of_a_constant_is_the_constant():
     # partition of unity: alpha = (c, 0, ..., 0) maps to hull points all equal to c
-    for c in hull_matrices(SplineLayout(horizon=1.0, sections=1, order=5, regions=3)):
+    layout = SplineLayout(horizon=1.0, sections=2, order=5, regions=3)
+    for c in hull_matrices(layout):
         np.testing.assert_allclose(c[:, 0], 1.0, atol=1e-13)
-        np.testing.assert_allclose(c[:, 1:].sum(axis=0) * 0, 0)
+    level = RNG.normal(size=(40, layout.n_sections))
+    coefs = np.zeros((*level.shape, layout.order + 1))
+    coefs[..., 0] = level
+    points = hull_points(layout, coefs)  # (40, sections, regions, M + 1)
+    assert points.shape == (*level.shape, layout.regions, layout.order + 1)
+    np.testing.assert_allclose(
+        points, np.broadcast_to(level[..., None, None], points.shape), atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("order", [3, 4, 6])

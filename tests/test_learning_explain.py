@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import time
+from itertools import pairwise
 
 import numpy as np
 import pytest
@@ -104,8 +105,11 @@ def test_symbolic_backend_recovers_a_known_formula_up_to_constants(formula_model
 def test_symbolic_pareto_front_trades_complexity_for_loss(formula_model):
     front = formula_model.pareto_
     assert len(front) >= 2
-    assert [f.complexity for f in front] == sorted(f.complexity for f in front)
-    assert front[0].loss >= min(f.loss for f in front)
+    complexity = [f.complexity for f in front]
+    loss = [f.loss for f in front]
+    # a Pareto front: every step up in complexity buys a strictly lower loss
+    assert all(a < b for a, b in pairwise(complexity)), complexity
+    assert all(a > b for a, b in pairwise(loss)), loss
     assert formula_model.formula_ in front
 
 
