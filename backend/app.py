@@ -9,6 +9,7 @@ from fastapi import Depends, FastAPI
 
 from backend import errors
 from backend.deps import require_read
+from backend.limits import JsonBodyLimit
 from backend.routers import (
     datasets,
     explanations,
@@ -47,8 +48,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.store = store
-    app.state.models = ModelCache(store, settings.model_cache_size)
+    app.state.models = ModelCache(store, settings.model_cache_size, settings.explanations_kept)
     errors.install(app)
+    app.add_middleware(JsonBodyLimit, limit=settings.json_max_bytes)
     app.include_router(health.router, prefix=API_PREFIX)
     # each resource mounted on the app itself: a router nested in a router is matched level
     # by level on every request, which cost a few tenths of a millisecond per request

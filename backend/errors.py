@@ -120,6 +120,7 @@ ERROR_RESPONSES = {
         (401, "no bearer token"),
         (403, "wrong bearer token, or writes disabled"),
         (404, "unknown id"),
+        (413, "request body over the size limit"),
         (422, "bad request body or parameters"),
     )
 }

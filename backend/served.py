@@ -25,7 +25,6 @@ from store.db import Store
 from store.models import Model
 
 MAX_BATCH = 1000  # instances per prediction request
-EXPLANATIONS_KEPT = 512  # per-instance SHAP results cached per model
 BASES_KEPT = 32  # spline bases of time grids a client asked for, cached per model
 INLINE_BATCH = 16  # instances a request computes on the event loop; larger batches go to a thread
 
@@ -49,6 +48,13 @@ class Lru:
         self.size = size
         self._items: OrderedDict[Hashable, Any] = OrderedDict()
         self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __contains__(self, key: Hashable) -> bool:
+        """Whether key is kept, without counting as a use."""
+        return key in self._items
 
     def get(self, key: Hashable) -> Any | None:
         with self._lock:
@@ -82,15 +88,25 @@ async def compute(work: Callable[[], Any], instances: int) -> Any:
 
 @dataclass
 class Served:
-    """A loaded model: the estimator, its metadata (names, layout, bounds) and its domain."""
+    """A loaded model: the estimator, its metadata (names, layout, bounds) and its domain.
+
+    Its SHAP results are kept in two LRUs of `explanations_kept` each: posted feature
+    vectors (anyone can post new ones) apart from stored instances, so that a stream of
+    posted vectors evicts only its own kind."""
 
     model_id: int
     kind: str
     estimator: Any
     meta: dict[str, Any]
     domain: DomainIndicator | None
-    explanations: Lru = field(default_factory=lambda: Lru(EXPLANATIONS_KEPT), repr=False)
+    explanations_kept: int
+    posted: Lru = field(init=False, repr=False)
+    instances: Lru = field(init=False, repr=False)
     bases: Lru = field(default_factory=lambda: Lru(BASES_KEPT), repr=False)
+
+    def __post_init__(self):
+        self.posted = Lru(self.explanations_kept)
+        self.instances = Lru(self.explanations_kept)
 
     @property
     def target(self) -> str:
@@ -168,10 +184,12 @@ class Served:
 
 
 class ModelCache:
-    """Up to `size` loaded models, least recently used dropped first; safe across threads."""
+    """Up to `size` loaded models, least recently used dropped first; safe across threads.
+    Each keeps up to `explanations_kept` SHAP results of each kind (see `Served`)."""
 
-    def __init__(self, store: Store, size: int):
+    def __init__(self, store: Store, size: int, explanations_kept: int):
         self.store = store
+        self.explanations_kept = explanations_kept
         self._loaded = Lru(size)
 
     def cached(self, model_id: int) -> Served | None:
@@ -199,6 +217,6 @@ class ModelCache:
                 domain_row = session.get(Model, domain_id)
                 if domain_row is not None and domain_row.artifact is not None:
                     domain = load_model(domain_row.artifact)[0]
-        served = Served(model_id, row.kind, estimator, meta, domain)
+        served = Served(model_id, row.kind, estimator, meta, domain, self.explanations_kept)
         settle_heap()  # the model's objects join what the collector no longer walks
         return served

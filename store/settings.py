@@ -25,6 +25,12 @@ class Settings(BaseSettings):
     cancel) need; with none set, writes are refused. api_private_reads: reads
     need the token too. upload_max_bytes: largest log file an upload may carry.
     model_cache_size: trained models kept loaded in the API process.
+
+    Request limits of the API (beyond them: 422 or 413, naming the limit):
+    max_instance_times: instances x times one prediction or lookahead request may ask
+    for. json_max_bytes: largest JSON request body (bytes). explanations_kept: SHAP
+    results each loaded model keeps, least recently used evicted first, for posted
+    feature vectors and, apart from them, for stored instances.
     """
 
     model_config = SettingsConfigDict(env_prefix="EXAMPC_", env_file=".env", extra="ignore")
@@ -41,6 +47,9 @@ class Settings(BaseSettings):
     api_private_reads: bool = False
     upload_max_bytes: int = 64 * 1024 * 1024
     model_cache_size: int = 32
+    max_instance_times: int = 100_000
+    json_max_bytes: int = 4 * 1024 * 1024  # a simulation's track_csv may carry 2 MB
+    explanations_kept: int = 512
 
     @model_validator(mode="after")
     def _token_from_file(self) -> Settings:

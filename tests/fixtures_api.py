@@ -27,6 +27,14 @@ from store.settings import Settings
 
 TOKEN = "test-token-5d1c"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
+# POST endpoints that compute an answer and write nothing: open to readers like the GETs
+COMPUTE_PATHS = (
+    "/api/v1/models/{model_id}/predictions",
+    "/api/v1/models/{model_id}/forecasts",
+    "/api/v1/models/{model_id}/lookahead",
+    "/api/v1/models/{model_id}/explanations",
+    "/api/v1/formulas/{formula_id}/region",
+)
 
 
 def api_settings(data_dir: Path, **extra) -> Settings:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 from fixtures_api import (
     AUTH,
     log_file_fixture,  # noqa: F401
@@ -11,6 +12,7 @@ from fixtures_api import (
 )
 from test_api_datasets import assert_error
 
+from backend.app import create_app
 from exampc.hull import certify
 from exampc.ingest import read_log
 from exampc.learning.serialize import load_model
@@ -172,7 +174,7 @@ def test_a_repeated_explanation_is_served_from_the_models_cache(trained, log):
     url = f"/api/v1/models/{trained.monitor_id}/explanations/instances/{instance['id']}"
     first = c.get(url).json()
     served = c.app.state.models.cached(trained.monitor_id)
-    assert served.explanations.get(("instance", instance["id"])) is not None
+    assert served.instances.get(instance["id"]) is not None
     again = c.get(url, params={"output": "kpi_cost"}).json()
     assert again["outputs"] == [first["outputs"][0]] and again["features"] == first["features"]
 
@@ -302,3 +304,32 @@ def test_training_requests_are_checked_before_queueing(trained):
     )
     assert_error(c.post("/api/v1/models", json={**base, "target": "kpi"}, headers=AUTH), 422)
     assert c.get("/api/v1/jobs").json()["total"] == jobs_before
+
+
+def test_posted_vectors_evict_their_least_recently_used_explanation_only(trained, log):
+    kept = 3
+    settings = trained.settings.model_copy(update={"explanations_kept": kept})
+    with TestClient(create_app(settings)) as c:
+        base = f"/api/v1/models/{trained.monitor_id}/explanations"
+        run = c.get(f"/api/v1/datasets/{trained.dataset_id}/runs").json()["items"][0]
+        instance = c.get(
+            f"/api/v1/datasets/{trained.dataset_id}/runs/{run['id']}/instances",
+            params={"limit": 1},
+        ).json()["items"][0]
+        assert c.get(f"{base}/instances/{instance['id']}").status_code == 200
+        vectors = [named(log, row) for row in range(kept + 2)]
+        served = c.app.state.models.cached(trained.monitor_id)
+        keys = [served.matrix([v])[0].tobytes() for v in vectors]
+        assert len(set(keys)) == len(keys)
+        answers = []
+        for v in vectors[:kept]:
+            answers.append(c.post(base, json={"features": v}).json())
+        assert c.post(base, json={"features": vectors[0]}).json() == answers[0]  # a use
+        for v in vectors[kept:]:
+            assert c.post(base, json={"features": v}).status_code == 200
+        # the two least recently used (vectors 1 and 2) made room for vectors 3 and 4
+        assert len(served.posted) == kept
+        assert [k in served.posted for k in keys] == [True, False, False, True, True]
+        assert instance["id"] in served.instances  # stored instances are kept apart
+        # an evicted vector is explained again, to the same values
+        assert c.post(base, json={"features": vectors[1]}).json() == answers[1]

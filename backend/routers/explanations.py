@@ -70,11 +70,11 @@ async def explain_features(
     served = await models.aget(model_id)
     _check(served, output)
     x = served.matrix([body.features])[0]
-    key = ("features", x.tobytes())
-    result = served.explanations.get(key)
+    key = x.tobytes()
+    result = served.posted.get(key)
     if result is None:  # SHAP in a thread, off the event loop
         make = partial(_shap, served, x)
-        result = await run_in_threadpool(served.explanations.get_or_make, key, make)
+        result = await run_in_threadpool(served.posted.get_or_make, key, make)
     return _answer(served, result, output, None)
 
 
@@ -94,14 +94,13 @@ async def explain_instance(
     Stored instances do not change, so a repeated request is one lookup in the model's cache."""
     served = await models.aget(model_id)
     _check(served, output)
-    key = ("instance", instance_id)
-    result = served.explanations.get(key)
+    result = served.instances.get(instance_id)
     if result is None:  # the store read and SHAP in one thread hop, off the event loop
 
         def make():
             return _shap(served, _instance_features(store, served, instance_id))
 
-        result = await run_in_threadpool(served.explanations.get_or_make, key, make)
+        result = await run_in_threadpool(served.instances.get_or_make, instance_id, make)
     return _answer(served, result, output, instance_id)
 
 

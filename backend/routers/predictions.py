@@ -6,7 +6,7 @@ import numpy as np
 import orjson
 from fastapi import APIRouter, Response
 
-from backend.deps import ModelsDep, RowId
+from backend.deps import ModelsDep, RowId, SettingsDep
 from backend.errors import Unprocessable
 from backend.schemas.models import (
     ForecastOut,
@@ -35,14 +35,29 @@ async def _served(models, model_id: int, target: str) -> Served:
     return served
 
 
+def _check_size(settings, instances: int, times: int) -> None:
+    """422 for a request asking more instances x times than `max_instance_times`."""
+    asked, cap = instances * times, settings.max_instance_times
+    if asked > cap:
+        raise Unprocessable(
+            f"{instances} instances x {times} times = {asked} values; one request may ask "
+            f"for at most {cap} (EXAMPC_MAX_INSTANCE_TIMES): send fewer per request"
+        )
+
+
 def _finite(value: float) -> float | None:
     return float(value) if np.isfinite(value) else None
 
 
 @router.post("/models/{model_id}/predictions", response_model=PredictionOut)
-async def predict_plans(model_id: RowId, body: PredictionRequest, models: ModelsDep):
+async def predict_plans(
+    model_id: RowId, body: PredictionRequest, models: ModelsDep, settings: SettingsDep
+):
     """The approximate NMPC's OL plan for each feature vector: coefficients, the plan decoded
-    at the requested times, each variable's hull envelope, and which bounds the hulls prove."""
+    at the requested times, each variable's hull envelope, and which bounds the hulls prove.
+    At most `max_instance_times` instances x times per request (422 beyond)."""
+    times = len(body.times) if body.times is not None else body.points
+    _check_size(settings, len(body.instances), times)
     served = await _served(models, model_id, "trajectory")
     payload = await compute(lambda: _plans(served, body), len(body.instances))
     # written straight from the arrays: validating the nested lists against PredictionOut
@@ -126,9 +141,13 @@ def _forecasts(served: Served, body: ForecastRequest) -> dict:
 
 
 @router.post("/models/{model_id}/lookahead", response_model=LookaheadOut)
-async def lookahead(model_id: RowId, body: LookaheadRequest, models: ModelsDep):
+async def lookahead(
+    model_id: RowId, body: LookaheadRequest, models: ModelsDep, settings: SettingsDep
+):
     """A KPI monitor's forecasts of the coming seconds: fed the features the NMPC would see
-    along the approximate NMPC's plan (states moved with the plan, scenario parameters held)."""
+    along the approximate NMPC's plan (states moved with the plan, scenario parameters held).
+    At most `max_instance_times` instances x times per request (422 beyond)."""
+    _check_size(settings, len(body.instances), len(body.times))
     monitor = await _served(models, model_id, "kpi")
     approx = await _served(models, body.approx_id, "trajectory")
     if monitor.feature_names != approx.feature_names:
