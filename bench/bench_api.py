@@ -7,8 +7,10 @@ job kind, starts `exampc api` on a free loopback port, and drives three requests
 from --clients concurrent clients (asyncio, one keep-alive HTTP/1.1 connection
 each, closed loop: each sends its next request when the last one is answered,
 optionally after --think s) for --seconds each: a prediction (one feature vector:
-plan, decoded trajectories, hulls, certificate, domain), a KPI forecast, and a
-per-instance SHAP explanation of a stored instance. Prints requests/s, p50/p99
+plan, decoded trajectories, hulls, certificate, domain), a KPI forecast, and SHAP
+explanations, cached (a stored instance, answered from the model's cache after the
+warm-up) and uncached (a posted feature vector that differs in every request, so each
+one runs SHAP). Prints requests/s, p50/p99
 latency and the server's CPU time per request (all its processes; the one figure
 the machine's load does not move much). Goal: p99 < 50 ms at 32 clients.
 """
@@ -149,16 +151,37 @@ def server_cpu(process: subprocess.Popen) -> float:
     return total
 
 
+def varied(features: dict[str, float]):
+    """Feature vectors that differ in every call (the first feature moved by 1e-9 x k), so
+    that no answer can come from a cache."""
+    name, calls = next(iter(features)), iter(range(1, 2**62))
+
+    def vector() -> dict[str, float]:
+        return {**features, name: features[name] + 1e-9 * next(calls)}
+
+    return vector
+
+
+def request_maker(host: str, port: int, request: dict):
+    """() -> the raw bytes of the next request: the same each time, or built anew for a
+    request whose `vary` (a function of no argument) gives its JSON body."""
+    if "vary" not in request:
+        raw = raw_request(host, port, **request)
+        return lambda: raw
+    fixed = {k: v for k, v in request.items() if k != "vary"}
+    return lambda: raw_request(host, port, **fixed, json=request["vary"]())
+
+
 async def drive(base: str, request: dict, clients: int, seconds: float, think: float):
     """Closed-loop load from `clients` concurrent clients, each on its own keep-alive
     connection; latencies (s), the elapsed time and the failed requests."""
     url = httpx.URL(base)
-    raw = raw_request(url.host, url.port, **request)
+    make = request_maker(url.host, url.port, request)
     latencies: list[float] = []
     failures = 0
     connections = [await Connection.open(url.host, url.port) for _ in range(clients)]
     for connection in connections:  # warm every server process's model cache
-        status, body = await connection.send(raw)
+        status, body = await connection.send(make())
         if status != 200:
             raise SystemExit(f"{request['url']}: {status} {body[:300]!r}")
     stop = time.perf_counter() + seconds
@@ -167,7 +190,7 @@ async def drive(base: str, request: dict, clients: int, seconds: float, think: f
         nonlocal failures
         while time.perf_counter() < stop:
             start = time.perf_counter()
-            status, _ = await connection.send(raw)
+            status, _ = await connection.send(make())
             latencies.append(time.perf_counter() - start)
             failures += status != 200
             if think:
@@ -179,6 +202,32 @@ async def drive(base: str, request: dict, clients: int, seconds: float, think: f
     for connection in connections:
         connection.close()
     return np.array(latencies), elapsed, failures
+
+
+def compute_requests(approx_id: int, monitor_id: int, instance_id: int, x: dict) -> dict:
+    """The requests measured, by name: method, url, and a JSON body or its `vary`."""
+    vector = varied(x)
+    return {
+        "prediction": {
+            "method": "POST",
+            "url": f"/api/v1/models/{approx_id}/predictions",
+            "json": {"instances": [x], "points": 51},
+        },
+        "KPI forecast": {
+            "method": "POST",
+            "url": f"/api/v1/models/{monitor_id}/forecasts",
+            "json": {"instances": [x]},
+        },
+        "SHAP cached": {
+            "method": "GET",
+            "url": f"/api/v1/models/{monitor_id}/explanations/instances/{instance_id}",
+        },
+        "SHAP uncached": {
+            "method": "POST",
+            "url": f"/api/v1/models/{monitor_id}/explanations",
+            "vary": lambda: {"features": vector()},
+        },
+    }
 
 
 def main() -> None:
@@ -199,22 +248,7 @@ def main() -> None:
         approx_id, monitor_id, instance_id, x = build_store(
             data_dir, args.log, args.scenarios, args.duration
         )
-        requests = {
-            "prediction": {
-                "method": "POST",
-                "url": f"/api/v1/models/{approx_id}/predictions",
-                "json": {"instances": [x], "points": 51},
-            },
-            "KPI forecast": {
-                "method": "POST",
-                "url": f"/api/v1/models/{monitor_id}/forecasts",
-                "json": {"instances": [x]},
-            },
-            "explanation": {
-                "method": "GET",
-                "url": f"/api/v1/models/{monitor_id}/explanations/instances/{instance_id}",
-            },
-        }
+        requests = compute_requests(approx_id, monitor_id, instance_id, x)
         process, base = start_server(data_dir, args.workers)
         try:
             print(

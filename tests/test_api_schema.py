@@ -87,6 +87,7 @@ def _bodies(trained, log) -> dict[str, list[dict]]:
             {
                 "budget": float(log.kpis["solve_time"].mean()),
                 "ranges": {log.feature_names[0]: [float(low), float(high)]},
+                "held": {k: v for k, v in x[0].items() if k != log.feature_names[0]},
                 "points": 9,
             }
         ],
