@@ -19,7 +19,6 @@ from fixtures_api import (
     COMPUTE_PATHS,
     TOKEN,
     api_settings,
-    client_fixture,  # noqa: F401
     log_file_fixture,  # noqa: F401
     run_jobs,
     upload,
@@ -56,6 +55,13 @@ def _assert_refused(client, method: str, path: str) -> None:
     # with the token the request gets past the check (to a 404, 422 or an answer)
     right = client.request(method, path, headers=AUTH)
     assert right.status_code not in (401, 403), (method, path, right.text)
+
+
+@pytest.fixture(scope="module", name="client")
+def client_fixture(tmp_path_factory):
+    """The API on one store for the module: nothing here depends on what another test wrote."""
+    with TestClient(create_app(api_settings(tmp_path_factory.mktemp("store")))) as client:
+        yield client
 
 
 @pytest.fixture(name="private")
