@@ -27,7 +27,7 @@ from fixtures_store import (
     make_stale,
     store_fixture,  # noqa: F401
 )
-from sqlalchemy import create_engine, func, make_url, select, text
+from sqlalchemy import create_engine, event, func, make_url, select, text
 from test_workers import CAMPAIGN, STEPS, start_worker, stored_runs, wait_for
 
 from store.models import Dataset, Instance, JobPart, Model, Run
@@ -137,6 +137,30 @@ def test_a_job_goes_on_after_its_postgres_connections_are_terminated(store):
         thread.join(240)
         worker.close()
         admin.dispose()
+    _assert_trained_once(store, job_id)
+
+
+@pytest.mark.postgres
+@pytest.mark.parametrize("empty_url", ["postgresql"], indirect=True)
+def test_a_write_whose_connection_is_terminated_is_made_again(store):
+    """The connection dies inside the transaction that stores the first model."""
+    job_id = submit(store, "train", {"dataset_id": _dataset(store), **TRAIN})
+    admin = create_engine(f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT")
+    terminated = []
+
+    def terminate_once(conn, cursor, statement, *_):
+        if not terminated and statement.startswith("INSERT INTO job_parts"):
+            terminated.append(conn.connection.dbapi_connection.info.backend_pid)
+            with admin.connect() as c:
+                c.execute(text("SELECT pg_terminate_backend(:pid)"), {"pid": terminated[0]})
+
+    event.listen(store.engine, "before_cursor_execute", terminate_once)
+    try:
+        Worker(store, SETTINGS).run(once=True)
+    finally:
+        event.remove(store.engine, "before_cursor_execute", terminate_once)
+        admin.dispose()
+    assert len(terminated) == 1
     _assert_trained_once(store, job_id)
 
 

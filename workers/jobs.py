@@ -5,21 +5,46 @@ than the stale limit. Every write a holder makes is guarded by the lease, so a
 worker that lost its job (it stalled and another took over) cannot write twice.
 A finished part (a scenario of a campaign) is stored in the same transaction as
 its `job_parts` row, so a resumed job skips exactly the parts already stored.
+A write whose database connection drops (a PostgreSQL restart, a terminated
+backend) was rolled back with it and is made again on a new connection.
 """
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import timedelta
 from enum import StrEnum
-from typing import Any
+from typing import Any, TypeVar
 
 from sqlalchemy import and_, or_, select, update
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from store.db import Store
 from store.models import Job, JobPart, utcnow
+
+log = logging.getLogger(__name__)
+RECONNECTS = 3  # times a write is made again after its connection dropped
+T = TypeVar("T")
+
+
+def reconnecting(write: Callable[[], T]) -> T:
+    """write(), made again on a new connection when the database dropped the one it had.
+
+    The dropped transaction was rolled back with its connection. Dropped while it
+    committed, it may have been stored: then making it again breaks a unique row (a
+    job part) and raises, so nothing is stored twice.
+    """
+    for _ in range(RECONNECTS):
+        try:
+            return write()
+        except DBAPIError as exc:
+            if not exc.connection_invalidated:
+                raise
+            log.warning("the database dropped the connection of a write; making it again")
+    return write()  # the last attempt's failure is the caller's
 
 
 class Status(StrEnum):
@@ -55,8 +80,12 @@ class JobContext:
 
     def set_total(self, total: int) -> None:
         """Declare how many parts the job has."""
-        with self.store.write() as session:
-            self._guard(session, total=total)
+
+        def write() -> None:
+            with self.store.write() as session:
+                self._guard(session, total=total)
+
+        reconnecting(write)
 
     def done_parts(self) -> dict[int, dict[str, Any]]:
         """Parts already finished (by any worker): part -> its result."""
@@ -75,15 +104,20 @@ class JobContext:
 
         fn may update job_result (a dict kept on the job, e.g. the dataset id); done
         grows by advance. Raises JobLost, writing nothing, if the job was taken over.
+        fn is called again if the connection dropped (see `reconnecting`).
         """
-        with self.store.write() as session:
-            job = self._locked(session)
-            job_result = dict(job.result)
-            out = fn(session, job_result)
-            job.result = job_result
-            job.done += advance
-            job.heartbeat_at = utcnow()
-        return out
+
+        def write() -> Any:
+            with self.store.write() as session:
+                job = self._locked(session)
+                job_result = dict(job.result)
+                out = fn(session, job_result)
+                job.result = job_result
+                job.done += advance
+                job.heartbeat_at = utcnow()
+            return out
+
+        return reconnecting(write)
 
     def record_part(
         self, part: int, write: Callable[[Session, dict[str, Any]], dict[str, Any]]
@@ -190,10 +224,14 @@ def heartbeat(ctx: JobContext) -> None:
 
 def finish(ctx: JobContext, status: Status, result: dict[str, Any] | None, error: str | None):
     """Close the job as done or failed (only while this worker holds it)."""
-    with ctx.store.write() as session:
-        job = ctx._locked(session)
-        job.status, job.error, job.finished_at = status, error, utcnow()
-        if result:
-            job.result = {**job.result, **result}
-        if status == Status.DONE and job.total is not None:
-            job.done = max(job.done, job.total)
+
+    def write() -> None:
+        with ctx.store.write() as session:
+            job = ctx._locked(session)
+            job.status, job.error, job.finished_at = status, error, utcnow()
+            if result:
+                job.result = {**job.result, **result}
+            if status == Status.DONE and job.total is not None:
+                job.done = max(job.done, job.total)
+
+    reconnecting(write)
