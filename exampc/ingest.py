@@ -33,7 +33,17 @@ from exampc.logformat import (
     SAMPLE_PREFIX,
     ClosedLoopLog,
 )
-from exampc.spline import LayoutError, SplineLayout, fit
+from exampc.spline import (
+    DEFAULT_ORDER,
+    DEFAULT_REGIONS,
+    DEFAULT_SECTIONS,
+    LayoutError,
+    SplineLayout,
+    fit,
+    fit_steps,
+    samples_per_section,
+    supported_layout,
+)
 
 DEFAULT_OL_STEP = 0.02  # s, the paper's control period
 DEFAULT_MAX_BYTES = 256 * 1024 * 1024
@@ -368,8 +378,189 @@ def _coefficients(table, names, meta, filename):
     return layout, tuple(variables), np.ascontiguousarray(np.moveaxis(columns, -1, 0))
 
 
+@dataclass(frozen=True)
+class Sampling:
+    """How one variable's OL plan is sampled: n values at `times` (s from the plan's
+    start); held: each value holds over [times[k], times[k+1]] (the last up to T_H),
+    a zero-order hold, rather than being a point of the trajectory."""
+
+    variable: str
+    times: np.ndarray
+    held: bool
+    step: float | None  # s, where the times are evenly spaced from 0
+
+    @property
+    def n(self) -> int:
+        return len(self.times)
+
+    def describe(self) -> str:
+        spacing = f"{self.step:g} s apart" if self.step else "at the stated times"
+        return f"{self.variable}: {self.n} {'held values' if self.held else 'samples'} {spacing}"
+
+
+def _sampling(variables, counts, meta, filename) -> list[Sampling]:
+    """Each variable's sample times and hold from ol_step, ol_steps, ol_times and held.
+
+    held defaults to the variables with one sample fewer than the most, on the same
+    step: the controls of multiple shooting and of most collocation tools (N values,
+    one per interval) beside the states (N + 1, t = 0 ... T_H)."""
+    step = meta["ol_step"]
+    steps = _per_variable(meta, "ol_steps", variables, filename)
+    times = _per_variable(meta, "ol_times", variables, filename)
+    own_step = {v: _positive(steps.get(v, step), f"ol_steps of {v}", filename) for v in variables}
+    if "held" in meta:
+        held = meta["held"] or []
+        if not isinstance(held, list) or sorted(set(held) - set(variables)):
+            raise LogError(filename, f"held must list variables of {list(variables)}, got {held!r}")
+        held = set(held)
+    else:
+        most = max(counts.values())
+        held = {
+            v
+            for v in variables
+            if v not in times
+            and counts[v] == most - 1
+            and any(counts[w] == most and own_step[w] == own_step[v] for w in variables)
+        }
+    out = []
+    for v in variables:
+        if v in times:
+            t = np.asarray(times[v], dtype=float)
+            if t.ndim != 1 or t.size != counts[v] or not np.isfinite(t).all():
+                raise LogError(
+                    filename,
+                    f"ol_times of {v} must be {counts[v]} numbers (s), one per "
+                    f"{SAMPLE_PREFIX}{v}_<k> column, got {times[v]!r}",
+                )
+            if (np.diff(t) <= 0).any() or t[0] < 0:
+                raise LogError(filename, f"ol_times of {v} must increase from t >= 0 s")
+            out.append(Sampling(v, t, v in held, None))
+        else:
+            out.append(Sampling(v, np.arange(counts[v]) * own_step[v], v in held, own_step[v]))
+    return out
+
+
+def _positive(value, what: str, filename: str) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = float("nan")
+    if not (np.isfinite(number) and number > 0):
+        raise LogError(filename, f"{what} must be a positive number of seconds, got {value!r}")
+    return number
+
+
+def _per_variable(meta, key: str, variables, filename) -> dict[str, Any]:
+    value = meta.get(key) or {}
+    if not isinstance(value, dict):
+        raise LogError(filename, f"{key} must be a JSON object, variable -> value; got {value!r}")
+    unknown = sorted(set(value) - set(variables))
+    if unknown:
+        raise LogError(
+            filename, f"{key} names {unknown[0]!r}, which is not one of {list(variables)}"
+        )
+    return value
+
+
+def _horizon(sampling: list[Sampling]) -> float:
+    """T_H when none is given: N x step of a held variable (its intervals end there); else
+    the samples' count x step (an NMPC that logs 0 ... T_H - step); else the last stated time."""
+    for rule in (lambda s: s.held and s.step, lambda s: s.step):
+        for s in sampling:
+            if rule(s):
+                return s.n * s.step
+    return max(float(s.times[-1]) for s in sampling)
+
+
+def _check_span(s: Sampling, horizon: float, filename: str) -> None:
+    """Held values' intervals must end at T_H; points must reach T_H - step or T_H."""
+    tol = 1e-6 * horizon
+    last = float(s.times[-1])
+    if s.held:
+        ok = last < horizon - tol and (s.step is None or abs(s.n * s.step - horizon) <= tol)
+        ok = ok and abs(s.times[0]) <= tol
+        spans = f"hold over {s.n * s.step:g} s" if s.step else f"start at {s.times[0]:g} s"
+    elif s.step:
+        ok = any(abs(last + d - horizon) <= tol for d in (0.0, s.step))
+        spans = f"end at {last:g} s"
+    else:
+        ok = last <= horizon + tol
+        spans = f"end at {last:g} s"
+    if not ok:
+        raise LogError(
+            filename,
+            f"{s.describe()} {spans}, which does not fit the horizon {horizon:g} s; "
+            "check ol_step, ol_steps, ol_times, held and horizon",
+        )
+
+
+def _fit_layout(spec: dict[str, Any], sampling: list[Sampling], filename: str):
+    """The layout given, or (where sections or order is not) the one the samples support,
+    with the reason; a given layout that cannot fit is refused with one that can."""
+    points = [s for s in sampling if not s.held]
+    grids = [s.times for s in points]
+    given = {k: spec[k] for k in ("sections", "order") if k in spec}
+    regions = spec.get("regions", DEFAULT_REGIONS)
+    if len(given) == 2:
+        layout = _layout(spec, filename)
+        short = [(s, samples_per_section(layout, s.times)) for s in points]
+        short = [(s, c) for s, c in short if c.min() < layout.order + 1]
+        if not short:
+            return layout, None
+        s, counts = short[0]
+        worst = int(np.argmin(counts))
+        raise LogError(
+            filename,
+            f"{s.describe()} leave {counts[worst]} in section {worst}; order {layout.order} "
+            f"needs at least {layout.order + 1} per section. {_suggestion(spec, grids, s)}",
+        )
+    horizon = _layout(spec, filename).horizon
+    try:
+        chosen = supported_layout(
+            horizon, grids, _sections_spec(given.get("sections")), given.get("order"), regions
+        )
+    except LayoutError as exc:
+        raise LogError(filename, f"bad spline layout {spec}: {exc}") from exc
+    if chosen is None:
+        raise LogError(
+            filename,
+            f"no layout fits {points[0].describe() if points else 'the samples'} "
+            f"with {given or 'any sections and order'}; log more samples per plan",
+        )
+    default = SplineLayout(horizon, DEFAULT_SECTIONS, DEFAULT_ORDER, regions)
+    sparse = [s.describe() for s in points]
+    if (chosen.n_sections, chosen.order) == (default.n_sections, default.order):
+        why = "the default: every section holds enough samples"
+    else:
+        why = (
+            f"the most coefficients ({chosen.n_coef} per variable) within {DEFAULT_SECTIONS} "
+            f"sections of order {DEFAULT_ORDER} that leave every section at least one sample "
+            f"more than order + 1 ({'; '.join(sparse)} over {horizon:g} s)"
+        )
+    return chosen, f"sections={chosen.sections}, order={chosen.order}: {why}"
+
+
+def _sections_spec(value):
+    return None if value is None else (value if isinstance(value, int) else tuple(value))
+
+
+def _suggestion(spec, grids, s: Sampling) -> str:
+    horizon = float(spec["horizon"])
+    regions = spec.get("regions", DEFAULT_REGIONS)
+    fitting = supported_layout(horizon, grids, regions=regions)
+    if fitting is None:
+        return "No layout fits; log more samples per plan."
+    return f"{s.n} samples: try sections={fitting.sections}, order={fitting.order}"
+
+
 def _samples(table, names, meta, filename):
-    """OL plan given as ol_<var>_<k> samples, fitted into splines: (layout, variables, coefs)."""
+    """OL plan given as ol_<var>_<k> samples, fitted into splines: (layout, variables, coefs).
+
+    Points are fitted by least squares on their times, held values (a zero-order hold)
+    by least squares in continuous time against the step function they make; the
+    sections are joined continuously either way. meta gains each variable's sampling,
+    the fit's worst RMS error per variable and, where it was chosen, why the layout.
+    """
     groups = _grouped(names, _SAMPLE)
     variables = _variable_order(list(groups), meta)
     counts = {var: len(groups[var]) for var in variables}
@@ -378,45 +569,45 @@ def _samples(table, names, meta, filename):
         if got != list(range(len(got))):
             missing = sorted(set(range(max(got) + 1)) - set(got))[0]
             raise LogError(filename, f"column {SAMPLE_PREFIX}{var}_{missing} is missing")
-    n_samples = counts[variables[0]]
-    for var in variables[1:]:
-        if counts[var] != n_samples:
-            raise LogError(
-                filename,
-                f"ragged trajectories: {var} has {counts[var]} samples, {variables[0]} has "
-                f"{n_samples}; every OL trajectory needs the same number",
-                column=f"{SAMPLE_PREFIX}{var}_{min(counts[var], n_samples)}",
-            )
-    step = float(meta.get("ol_step", DEFAULT_OL_STEP))
-    spec = {"horizon": n_samples * step, **meta["layout"]}
-    layout = _layout(spec, filename)
-    # An NMPC logs 0, step, ..., T_H - step; a grid that also holds T_H is accepted.
-    if not any(
-        abs(k * step - layout.horizon) <= 1e-6 * layout.horizon for k in (n_samples, n_samples - 1)
-    ):
-        raise LogError(
-            filename,
-            f"{n_samples} samples {step:g} s apart do not span the horizon {layout.horizon:g} s; "
-            "check --ol-step and --horizon",
-        )
-    grid = np.arange(n_samples) * step
-    columns = np.empty((len(variables), n_samples, table.num_rows))
-    for v, var in enumerate(variables):
-        for k in range(n_samples):
-            name = f"{SAMPLE_PREFIX}{var}_{k}"
-            columns[v, k] = _numeric_sample(table, name, filename, n_samples)
-    samples = np.moveaxis(columns, -1, 0)  # (rows, variables, samples), fitted chunk by chunk
+    meta["ol_step"] = _positive(meta.get("ol_step", DEFAULT_OL_STEP), "ol_step", filename)
+    sampling = _sampling(variables, counts, meta, filename)
+    spec = {"horizon": _horizon(sampling), **meta["layout"]}
+    horizon = _layout(spec, filename).horizon
+    for s in sampling:
+        _check_span(s, horizon, filename)
+    layout, reason = _fit_layout(spec, sampling, filename)
     coefs = np.empty((table.num_rows, len(variables), layout.n_sections, layout.order + 1))
     worst = np.zeros(len(variables))
-    try:
-        for start in range(0, table.num_rows, FIT_CHUNK_ROWS):
-            part = fit(layout, grid, samples[start : start + FIT_CHUNK_ROWS], continuity=0)
-            coefs[start : start + FIT_CHUNK_ROWS] = part.coefs
-            worst = np.maximum(worst, part.residual.max(axis=0))
-    except LayoutError as exc:
-        raise LogError(filename, f"the samples cannot be fitted: {exc}") from exc
-    meta["ol_step"] = step
+    for v, s in enumerate(sampling):
+        values = np.column_stack(
+            [_numeric_sample(table, f"{SAMPLE_PREFIX}{s.variable}_{k}", filename, s.n)
+             for k in range(s.n)]
+        )  # fmt: skip
+        try:
+            for start in range(0, table.num_rows, FIT_CHUNK_ROWS):
+                part = values[start : start + FIT_CHUNK_ROWS]
+                if s.held:
+                    done = fit_steps(layout, np.append(s.times, horizon), part, continuity=0)
+                else:
+                    done = fit(layout, s.times, part, continuity=0)
+                coefs[start : start + FIT_CHUNK_ROWS, v] = done.coefs
+                worst[v] = max(worst[v], float(done.residual.max()))
+        except LayoutError as exc:
+            raise LogError(
+                filename, f"the samples of {s.variable} cannot be fitted: {exc}"
+            ) from exc
+    meta.pop("ol_steps", None), meta.pop("ol_times", None), meta.pop("held", None)
+    meta["ol_sampling"] = {
+        s.variable: {
+            "samples": s.n,
+            "held": s.held,
+            **({"step": s.step} if s.step else {"times": s.times.tolist()}),
+        }
+        for s in sampling
+    }
     meta["fit_rms_max"] = dict(zip(variables, worst.tolist(), strict=True))
+    if reason:
+        meta["layout_choice"] = reason
     return layout, tuple(variables), coefs
 
 

@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 from numpy.polynomial import legendre as npleg
 
+DEFAULT_SECTIONS, DEFAULT_ORDER, DEFAULT_REGIONS = 3, 4, 2  # the paper's layout
+
 
 class LayoutError(ValueError):
     """A spline layout, a time grid or a coefficient array that does not fit."""
@@ -46,9 +48,9 @@ class SplineLayout:
     """
 
     horizon: float
-    sections: int | tuple[float, ...] = 3
-    order: int = 4
-    regions: int | tuple[float, ...] = 2
+    sections: int | tuple[float, ...] = DEFAULT_SECTIONS
+    order: int = DEFAULT_ORDER
+    regions: int | tuple[float, ...] = DEFAULT_REGIONS
     section_breaks: tuple[float, ...] = field(init=False, repr=False)
     region_breaks: tuple[float, ...] = field(init=False, repr=False)
 
@@ -104,9 +106,9 @@ class SplineLayout:
         try:
             return cls(
                 horizon=float(data["horizon"]),
-                sections=spec(data.get("sections", 3)),
-                order=int(data.get("order", 4)),
-                regions=spec(data.get("regions", 2)),
+                sections=spec(data.get("sections", DEFAULT_SECTIONS)),
+                order=int(data.get("order", DEFAULT_ORDER)),
+                regions=spec(data.get("regions", DEFAULT_REGIONS)),
             )
         except KeyError as exc:
             raise LayoutError(f"layout needs the key {exc.args[0]!r}") from exc
@@ -211,17 +213,30 @@ class Fit:
     residual: np.ndarray  # (...,) RMS of samples - fit, in the samples' units
 
 
+def samples_per_section(layout: SplineLayout, t: np.ndarray) -> np.ndarray:
+    """How many of the sample times t (s) fall in each section, shape (N_S,)."""
+    sec, _ = layout.locate(np.asarray(t, dtype=float))
+    return np.bincount(sec, minlength=layout.n_sections)
+
+
+def _joined(layout: SplineLayout, continuity: int | None) -> np.ndarray:
+    """Basis Z of the coefficients whose sections join (alpha = Z @ z), (n_coef, r)."""
+    if continuity not in (None, 0, 1):
+        raise LayoutError(f"continuity must be None, 0 or 1, got {continuity}")
+    if continuity is None or layout.n_sections == 1:
+        return np.eye(layout.n_coef)
+    _, s, vt = np.linalg.svd(continuity_matrix(layout, continuity))
+    rank = int((s > 1e-12 * s.max()).sum())
+    return vt[rank:].T  # the null space of the continuity rows
+
+
 def fit_operator(layout: SplineLayout, t: np.ndarray, continuity: int | None = 0) -> np.ndarray:
     """Linear map G (n_coef x len(t)) from samples on grid t to least-squares coefficients.
 
     continuity: None (sections free), 0 (joined in value) or 1 (value and rate),
     imposed exactly through a null-space parametrization.
     """
-    if continuity not in (None, 0, 1):
-        raise LayoutError(f"continuity must be None, 0 or 1, got {continuity}")
-    a = basis_matrix(layout, t)
-    sec, _ = layout.locate(t)
-    counts = np.bincount(sec, minlength=layout.n_sections)
+    counts = samples_per_section(layout, t)
     m1 = layout.order + 1
     if counts.min() < m1:
         worst = int(np.argmin(counts))
@@ -229,13 +244,42 @@ def fit_operator(layout: SplineLayout, t: np.ndarray, continuity: int | None = 0
             f"section {worst} holds {counts[worst]} samples; order {layout.order} needs at "
             f"least {m1} per section"
         )
-    if continuity is None or layout.n_sections == 1:
-        return np.linalg.pinv(a)
-    e = continuity_matrix(layout, continuity)
-    _, s, vt = np.linalg.svd(e)
-    rank = int((s > 1e-12 * s.max()).sum())
-    null = vt[rank:].T  # alpha = null @ z satisfies E alpha = 0
-    return null @ np.linalg.pinv(a @ null)
+    null = _joined(layout, continuity)
+    return null @ np.linalg.pinv(basis_matrix(layout, t) @ null)
+
+
+def step_fit_operator(
+    layout: SplineLayout, edges: np.ndarray, continuity: int | None = 0
+) -> np.ndarray:
+    """Least squares in continuous time of a spline against a piecewise-constant signal.
+
+    The signal holds value u_k on [edges[k], edges[k+1]] (s); edges run from 0 to
+    T_H. Minimizing the integral of (x(t) - u(t))^2 dt is exact with the Legendre
+    Gram matrix (diagonal per section: h / (2j + 1)) and the integrals of each basis
+    polynomial over each interval (by its antiderivative), so no sampling grid is
+    chosen and the jumps weigh what they hold. Returns G (n_coef x N): coefs = G @ u.
+    """
+    edges = np.asarray(edges, dtype=float)
+    tol = 1e-9 * layout.horizon
+    if edges.ndim != 1 or edges.size < 2 or (np.diff(edges) <= 0).any():
+        raise LayoutError(f"interval edges must increase, got {edges}")
+    if abs(edges[0]) > tol or abs(edges[-1] - layout.horizon) > tol:
+        raise LayoutError(
+            f"held values must cover [0, {layout.horizon:g}] s, got [{edges[0]:g}, {edges[-1]:g}]"
+        )
+    m1, bounds = layout.order + 1, layout.section_times
+    h = np.diff(bounds)
+    antiderivative = npleg.legint(np.eye(m1), axis=0)  # (M + 2, M + 1)
+    moments = np.zeros((layout.n_coef, edges.size - 1))
+    for i in range(layout.n_sections):
+        lo = np.clip(edges[:-1], bounds[i], bounds[i + 1])
+        hi = np.clip(edges[1:], bounds[i], bounds[i + 1])
+        tau = [2.0 * (v - bounds[i]) / h[i] - 1.0 for v in (lo, hi)]
+        prim = [npleg.legvander(v, m1) @ antiderivative for v in tau]  # (N, M + 1)
+        moments[i * m1 : (i + 1) * m1] = (0.5 * h[i] * (prim[1] - prim[0])).T
+    gram = np.diag(np.repeat(h, m1) / np.tile(2.0 * np.arange(m1) + 1.0, layout.n_sections))
+    null = _joined(layout, continuity)
+    return null @ np.linalg.solve(null.T @ gram @ null, null.T @ moments)
 
 
 def fit(
@@ -254,6 +298,64 @@ def fit(
     residual = np.sqrt(np.mean(err**2, axis=1))
     shape = (*lead, layout.n_sections, layout.order + 1)
     return Fit(coefs=coefs.reshape(shape), residual=residual.reshape(lead))
+
+
+def fit_steps(
+    layout: SplineLayout, edges: np.ndarray, values: np.ndarray, continuity: int | None = 0
+) -> Fit:
+    """Spline nearest (in continuous-time least squares) to values (..., N) held over the
+    intervals [edges[k], edges[k+1]] (s), a zero-order hold; the residual is the RMS over
+    the horizon of the spline minus the held signal, in the values' units."""
+    values = np.asarray(values, dtype=float)
+    edges = np.asarray(edges, dtype=float)
+    if values.shape[-1:] != (edges.size - 1,):
+        raise LayoutError(
+            f"held values end in {values.shape[-1:]} intervals but the edges make {edges.size - 1}"
+        )
+    g = step_fit_operator(layout, edges, continuity)
+    lead = values.shape[:-1]
+    flat = values.reshape(-1, edges.size - 1)
+    coefs = flat @ g.T
+    # (x - u)^2 is a polynomial of degree 2M on each piece between an edge and a section
+    # boundary: Gauss-Legendre with M + 1 nodes per piece integrates it exactly.
+    cuts = np.union1d(edges, layout.section_times)
+    nodes, weights = npleg.leggauss(layout.order + 1)
+    mid, half = (cuts[1:] + cuts[:-1]) / 2, np.diff(cuts) / 2
+    t = (mid[:, None] + half[:, None] * nodes).ravel()
+    w = (half[:, None] * weights).ravel()
+    interval = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, edges.size - 2)
+    error = coefs @ basis_matrix(layout, t).T - flat[:, interval]
+    residual = np.sqrt((error**2) @ w / layout.horizon)
+    shape = (*lead, layout.n_sections, layout.order + 1)
+    return Fit(coefs=coefs.reshape(shape), residual=residual.reshape(lead))
+
+
+def supported_layout(
+    horizon: float,
+    grids: list[np.ndarray],
+    sections: int | None = None,
+    order: int | None = None,
+    regions: int | tuple[float, ...] = DEFAULT_REGIONS,
+) -> SplineLayout | None:
+    """The layout with the most coefficients, within the default's sections and order,
+    that every grid of sample times (s) supports, or None if none does.
+
+    A section must hold at least order + 2 samples (a least-squares fit, not an
+    interpolation that follows every wiggle); only where nothing meets that, order +
+    1. Ties go to fewer sections. sections or order, where given, are kept.
+    """
+    candidates = [
+        SplineLayout(horizon, s, m, regions)
+        for s in ([sections] if sections else range(1, DEFAULT_SECTIONS + 1))
+        for m in ([order] if order is not None else range(DEFAULT_ORDER + 1))
+    ]
+    candidates.sort(key=lambda c: (-c.n_coef, c.n_sections))
+    for spare in (1, 0):
+        for layout in candidates:
+            need = layout.order + 1 + spare
+            if all(samples_per_section(layout, t).min() >= need for t in grids):
+                return layout
+    return None
 
 
 # -- naming and the dimensionality report ------------------------------------

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from sqlalchemy import create_engine, text
 
+from exampc.ingest import DEFAULT_OL_STEP
 from exampc.logformat import ClosedLoopLog
 from exampc.spline import SplineLayout, fit
 from store import open_store
@@ -197,9 +198,14 @@ def _bad_uploads():
             "a.csv, row 12, column 't': time 1 s does not increase within run 0",
         ),
         (
-            "ragged trajectories (a variable short)",
-            lambda p: _csv(p / "a.csv", sampled.drop(columns=[f"ol_vx_{n_samples - 1}"])),
-            f"ragged trajectories: vx has {n_samples - 1} samples, w has {n_samples}",
+            "a variable's samples short of the horizon",
+            lambda p: _csv(
+                p / "a.csv",
+                sampled.drop(columns=[f"ol_vx_{n_samples - 1}", f"ol_vx_{n_samples - 2}"]),
+            ),
+            f"a.csv: vx: {n_samples - 2} samples {DEFAULT_OL_STEP:g} s apart end at "
+            f"{(n_samples - 3) * DEFAULT_OL_STEP:g} s, which does not fit the horizon "
+            f"{n_samples * DEFAULT_OL_STEP:g} s",
         ),
         (
             "ragged trajectories (a row short)",

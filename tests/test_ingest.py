@@ -130,3 +130,97 @@ def test_json_lines_with_text_in_a_number_name_the_row(tmp_path):
     frame.to_json(tmp_path / "log.jsonl", orient="records", lines=True)
     with pytest.raises(LogError, match=r"log.jsonl, row 5, column 'input_w': holds text 'left'"):
         read_log(tmp_path / "log.jsonl", Overrides(horizon=2.0))
+
+
+def shooting_frame(rows: int = 6, n: int = 10, step: float = 0.1, seed: int = 1):
+    """SYNTHETIC log in the multiple-shooting layout: states p, v at k = 0..N (cubic in
+    time), control a at k = 0..N-1 held over each interval."""
+    import pandas as pd
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(n + 1) * step
+    frame = {"t": np.arange(rows) * step, "input_p": rng.normal(size=rows)}
+    frame |= {"kpi_cost": rng.random(rows), "kpi_solve_time": rng.random(rows) * 1e-2}
+    cubic = rng.normal(size=(rows, 2, 4))
+    for v, var in enumerate(("p", "v")):
+        values = sum(cubic[:, v, j, None] * t**j for j in range(4))
+        frame |= {f"ol_{var}_{k}": values[:, k] for k in range(n + 1)}
+    held = rng.normal(size=(rows, n))
+    frame |= {f"ol_a_{k}": held[:, k] for k in range(n)}
+    return pd.DataFrame(frame), held
+
+
+def test_states_at_n_plus_1_and_held_controls_at_n_with_a_chosen_layout(tmp_path):
+    from exampc.spline import fit_steps
+
+    frame, held = shooting_frame()
+    frame.to_csv(tmp_path / "ms.csv", index=False)
+    back = read_log(tmp_path / "ms.csv", Overrides(ol_step=0.1))
+    # the horizon is N intervals; the default 3 sections of order 4 do not fit 11 samples
+    assert (back.layout.horizon, back.layout.sections, back.layout.order) == (1.0, 2, 3)
+    assert back.meta["layout_choice"].startswith("sections=2, order=3: the most coefficients")
+    sampling = back.meta["ol_sampling"]
+    assert sampling["a"] == {"samples": 10, "held": True, "step": 0.1}
+    assert sampling["p"] == {"samples": 11, "held": False, "step": 0.1}
+    # states are cubic: recovered exactly; the control is the step function's projection
+    t = np.linspace(0, 1, 11)
+    p = back.coefs[:, back.variables.index("p")]
+    np.testing.assert_allclose(decode(back.layout, p, t), frame.filter(like="ol_p_"), atol=1e-9)
+    step_fit = fit_steps(back.layout, t, held)
+    np.testing.assert_allclose(back.coefs[:, back.variables.index("a")], step_fit.coefs)
+    assert back.meta["fit_rms_max"]["a"] == pytest.approx(step_fit.residual.max())
+    assert back.meta["fit_rms_max"]["a"] > 0.1  # jumps a polynomial cannot follow, reported
+    assert back.meta["fit_rms_max"]["p"] < 1e-9
+
+
+def test_a_layout_that_cannot_fit_is_refused_with_one_that_can(tmp_path):
+    frame, _ = shooting_frame()
+    frame.drop(columns=["ol_p_10", "ol_v_10"]).to_csv(tmp_path / "ms.csv", index=False)
+    with pytest.raises(LogError) as refused:
+        read_log(tmp_path / "ms.csv", Overrides(ol_step=0.1, sections=3, order=4))
+    message = str(refused.value)
+    assert "p: 10 samples 0.1 s apart leave 3 in section 1; order 4 needs at least 5" in message
+    assert message.endswith("10 samples: try sections=2, order=3")
+    # the suggestion is taken
+    back = read_log(tmp_path / "ms.csv", Overrides(ol_step=0.1, sections=2, order=3))
+    assert "layout_choice" not in back.meta
+
+
+def test_per_variable_steps_and_times_and_sampled_controls(tmp_path):
+    frame, _ = shooting_frame()
+    meta = {
+        "ol_step": 0.1,
+        "held": [],  # the controls are points of the trajectory, not held
+        "ol_steps": {"a": 0.2},
+        "ol_times": {"v": (np.linspace(0, 1, 11) ** 2).tolist()},  # denser early on
+        "layout": {"horizon": 1.0, "sections": 1, "order": 3},
+    }
+    (tmp_path / "ms.csv.json").write_text(json.dumps(meta))
+    frame = frame.drop(columns=[f"ol_a_{k}" for k in range(6, 10)])  # a: 0, 0.2, ..., 1 s
+    frame.to_csv(tmp_path / "ms.csv", index=False)
+    back = read_log(tmp_path / "ms.csv")
+    assert back.layout.horizon == 1.0
+    assert back.meta["ol_sampling"]["a"] == {"samples": 6, "held": False, "step": 0.2}
+    assert back.meta["ol_sampling"]["v"]["times"][2] == pytest.approx(0.04)
+    for key in ("ol_steps", "ol_times", "held"):
+        assert key not in back.meta  # said once, in ol_sampling
+    from exampc.spline import fit
+
+    points = fit(back.layout, np.linspace(0, 1, 6), frame.filter(like="ol_a_").to_numpy())
+    np.testing.assert_allclose(back.coefs[:, back.variables.index("a")], points.coefs)
+    meta["ol_times"] = {"v": [0.0, 0.5]}
+    (tmp_path / "ms.csv.json").write_text(json.dumps(meta))
+    with pytest.raises(LogError, match=r"ol_times of v must be 11 numbers \(s\)"):
+        read_log(tmp_path / "ms.csv")
+    meta["ol_times"], meta["held"] = {}, ["speed"]
+    (tmp_path / "ms.csv.json").write_text(json.dumps(meta))
+    with pytest.raises(LogError, match=r"held must list variables of \['p', 'v', 'a'\]"):
+        read_log(tmp_path / "ms.csv")
+
+
+def test_a_row_short_within_one_variable_is_still_refused_with_the_row(tmp_path):
+    frame, _ = shooting_frame()
+    frame.loc[3, "ol_a_9"] = np.nan
+    frame.to_csv(tmp_path / "ms.csv", index=False)
+    with pytest.raises(LogError, match=r"ms.csv, row 4, column 'ol_a_9': is empty: ragged"):
+        read_log(tmp_path / "ms.csv", Overrides(ol_step=0.1))

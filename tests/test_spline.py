@@ -143,3 +143,46 @@ def test_times_outside_the_horizon_are_refused():
     layout = SplineLayout(horizon=7.0)
     with pytest.raises(LayoutError, match=r"times must lie in \[0, 7"):
         decode(layout, np.zeros((1, 3, 5)), np.array([7.5]))
+
+
+def test_a_held_signal_is_fitted_exactly_in_continuous_time():
+    from exampc.spline import fit_steps
+
+    layout = SplineLayout(horizon=1.0, sections=2, order=3)
+    edges = np.linspace(0.0, 1.0, 11)
+    held = np.random.default_rng(4).normal(size=(3, 10))
+    exact = fit_steps(layout, edges, held)
+    # the same least squares on a dense grid of the step function converges to it
+    t = (np.arange(100_000) + 0.5) / 100_000
+    dense = fit(layout, t, held[:, np.minimum((t * 10).astype(int), 9)])
+    np.testing.assert_allclose(exact.coefs, dense.coefs, atol=1e-4)
+    np.testing.assert_allclose(exact.residual, dense.residual, rtol=1e-3)
+    joints = layout.section_times[1:-1]
+    np.testing.assert_allclose(
+        decode(layout, exact.coefs, joints - 1e-12), decode(layout, exact.coefs, joints + 1e-12)
+    )
+    # a value held all along is a polynomial: fitted without error
+    constant = fit_steps(layout, edges, np.full(10, 2.5))
+    np.testing.assert_allclose(decode(layout, constant.coefs, t[::997]), 2.5)
+    assert constant.residual < 1e-12
+
+
+def test_held_values_must_cover_the_horizon():
+    from exampc.spline import fit_steps
+
+    layout = SplineLayout(horizon=1.0, sections=2, order=3)
+    with pytest.raises(LayoutError, match=r"cover \[0, 1\] s"):
+        fit_steps(layout, np.linspace(0.0, 0.9, 10), np.ones(9))
+
+
+def test_the_supported_layout_leaves_a_sample_to_spare_per_section():
+    from exampc.spline import samples_per_section, supported_layout
+
+    ten = np.arange(10) * 0.1  # 0 ... 0.9 s of a 1 s horizon
+    chosen = supported_layout(1.0, [ten])
+    assert (chosen.sections, chosen.order) == (2, 3)
+    assert samples_per_section(chosen, ten).min() >= chosen.order + 2
+    long = np.arange(350) * 0.02  # the paper's 7 s at 20 ms: the default fits
+    assert (supported_layout(7.0, [long]).sections, supported_layout(7.0, [long]).order) == (3, 4)
+    assert supported_layout(1.0, [ten], sections=1).order == 4  # a given part is kept
+    assert supported_layout(1.0, [np.array([0.0])]).n_coef == 1  # one sample: a constant
