@@ -76,8 +76,10 @@ class LogError(ValueError):
 class Overrides:
     """Metadata given beside the upload (command-line options, form fields); None = not given.
 
-    ol_step: s between OL samples. horizon: T_H in s. sections, order, regions:
-    the spline layout. bounds: variable -> (lower, upper) for the hull checks.
+    ol_step: s between OL samples. ol_steps: variable -> its own step (s).
+    ol_times: variable -> its sample times (s). held: the variables held over each
+    interval (zero-order hold). horizon: T_H in s. sections, order, regions: the
+    spline layout. bounds: variable -> (lower, upper) for the hull checks.
     """
 
     ol_step: float | None = None
@@ -86,28 +88,55 @@ class Overrides:
     order: int | None = None
     regions: int | None = None
     bounds: dict[str, tuple[float, float]] | None = None
+    ol_steps: dict[str, float] | None = None
+    ol_times: dict[str, list[float]] | None = None
+    held: list[str] | None = None
 
     def as_metadata(self) -> dict[str, Any]:
         layout = {k: getattr(self, k) for k in ("horizon", "sections", "order", "regions")}
         meta: dict[str, Any] = {"layout": {k: v for k, v in layout.items() if v is not None}}
-        if self.ol_step is not None:
-            meta["ol_step"] = self.ol_step
+        for key in ("ol_step", "ol_steps", "ol_times", "held"):
+            if getattr(self, key) is not None:
+                meta[key] = getattr(self, key)
         if self.bounds:
             meta["bounds"] = {k: list(v) for k, v in self.bounds.items()}
         return meta
 
 
-def read_log(
-    path: str | Path, overrides: Overrides | None = None, max_bytes: int = DEFAULT_MAX_BYTES
-) -> ClosedLoopLog:
-    """Read and validate the log file at path (and its sidecar `<path>.json`, if any)."""
+MAX_NAME = 200  # characters of a file or dataset name
+
+
+def check_name(name: str, what: str, file: str) -> str:
+    """A file or dataset name as given, refused if it holds a path or control characters
+    (quotes, SQL-like text and any unicode letters are kept as they are)."""
+    if not name.strip():
+        raise LogError(file, f"the {what} is empty")
+    if len(name) > MAX_NAME:
+        raise LogError(file, f"the {what} has {len(name)} characters; at most {MAX_NAME}")
+    if any(ord(c) < 32 or ord(c) == 127 for c in name):
+        raise LogError(file, f"the {what} {name!r} holds control characters")
+    if what == "file name" and ("/" in name or "\\" in name or name in (".", "..")):
+        raise LogError(file, f"the file name {name!r} holds a path; send the file's own name")
+    return name
+
+
+def read_file(path: str | Path, max_bytes: int = DEFAULT_MAX_BYTES) -> tuple[bytes, bytes | None]:
+    """The bytes of the log file at path and of its sidecar `<path>.json` (None if none)."""
     path = Path(path)
     size = path.stat().st_size
     if size > max_bytes:
         raise LogError(path.name, f"the file has {size} bytes; the limit is {max_bytes}")
     sidecar_path = path.with_name(path.name + ".json")
     sidecar = sidecar_path.read_bytes() if sidecar_path.exists() else None
-    return read_log_bytes(path.read_bytes(), path.name, sidecar, overrides, max_bytes)
+    return path.read_bytes(), sidecar
+
+
+def read_log(
+    path: str | Path, overrides: Overrides | None = None, max_bytes: int = DEFAULT_MAX_BYTES
+) -> ClosedLoopLog:
+    """Read and validate the log file at path (and its sidecar `<path>.json`, if any)."""
+    data, sidecar = read_file(path, max_bytes)
+    return read_log_bytes(data, Path(path).name, sidecar, overrides, max_bytes)
 
 
 def read_log_bytes(
@@ -118,6 +147,7 @@ def read_log_bytes(
     max_bytes: int = DEFAULT_MAX_BYTES,
 ) -> ClosedLoopLog:
     """Read and validate an upload given as bytes; filename picks the format by its suffix."""
+    filename = check_name(filename, "file name", "upload")
     if len(data) > max_bytes:
         raise LogError(filename, f"the file has {len(data)} bytes; the limit is {max_bytes}")
     if not data.strip():

@@ -14,7 +14,7 @@ import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from exampc.ingest import Overrides, read_log
+from exampc.ingest import Overrides, check_name, read_file, read_log_bytes
 from exampc.logformat import ClosedLoopLog
 from exampc.spline import SplineLayout
 from store.db import Store
@@ -73,6 +73,48 @@ def _unblob(rows: list[bytes | None], width: int) -> np.ndarray:
 
 
 # -- writing -----------------------------------------------------------------
+@dataclass(frozen=True)
+class Upload:
+    """A log validated whole, ready to be stored as a dataset named `name` from `source`."""
+
+    log: ClosedLoopLog
+    name: str
+    source: str
+
+    def store(self, session: Session) -> int:
+        """Add it as a new dataset in session's transaction; returns the dataset id."""
+        return add_dataset(session, self.log, self.name, self.source)
+
+
+def validate_upload(
+    data: bytes,
+    filename: str,
+    overrides: Overrides | None = None,
+    name: str | None = None,
+    sidecar: bytes | None = None,
+    max_bytes: int | None = None,
+) -> Upload:
+    """The one validation of every way in (the API's upload, `exampc ingest`, the ingest
+    job): the file name, the dataset name (default: the file's stem) and the whole log.
+    A refusal raises exampc.ingest.LogError naming the file, row and column."""
+    limit = max_bytes or get_settings().upload_max_bytes
+    log = read_log_bytes(data, filename, sidecar, overrides, limit)
+    name = check_name(name, "dataset name", filename) if name else Path(filename).stem
+    return Upload(log, name, filename)
+
+
+def validate_file(
+    path: str | Path,
+    overrides: Overrides | None = None,
+    name: str | None = None,
+    max_bytes: int | None = None,
+) -> Upload:
+    """validate_upload of the file at path and its sidecar `<path>.json`."""
+    limit = max_bytes or get_settings().upload_max_bytes
+    data, sidecar = read_file(path, limit)
+    return validate_upload(data, Path(path).name, overrides, name, sidecar, limit)
+
+
 def ingest_file(
     store: Store,
     path: str | Path,
@@ -84,10 +126,9 @@ def ingest_file(
 
     A refused file raises exampc.ingest.LogError and leaves the store unchanged.
     """
-    path = Path(path)
-    log = read_log(path, overrides, max_bytes or get_settings().upload_max_bytes)
+    upload = validate_file(path, overrides, name, max_bytes)
     with store.write() as session:
-        return add_dataset(session, log, name or path.stem, path.name)
+        return upload.store(session)
 
 
 def create_dataset(session: Session, log: ClosedLoopLog, name: str, source: str) -> Dataset:

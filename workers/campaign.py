@@ -66,7 +66,13 @@ def scenario_module(kind: str) -> ModuleType:
 
 
 def sample(module: ModuleType, params: CampaignParams) -> list:
-    """The campaign's scenarios; JobError naming what the module refuses (a bad track)."""
+    """The campaign's scenarios; JobError naming what the module refuses (a bad track, a
+    tuning not among the module's TUNINGS)."""
+    tunings = getattr(module, "TUNINGS", None)
+    if params.tuning is not None and tunings is not None and params.tuning not in tunings:
+        raise JobError(
+            f"tuning: {params.scenario} has no tuning {params.tuning!r}; one of {sorted(tunings)}"
+        )
     options = params.sampler_options()
     taken = inspect.signature(module.sample_scenarios).parameters
     refused = sorted(set(options) - set(taken))

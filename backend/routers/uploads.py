@@ -1,4 +1,5 @@
-"""Upload of an operational log (multipart) -> a new dataset, validated like `exampc ingest`.
+"""Upload of an operational log (multipart) -> a new dataset, validated like `exampc ingest`
+(both go through store.repository.validate_upload).
 
 The body is counted while it streams in: past the limit the upload stops with
 413 before the rest is read. Form fields override the file's own metadata.
@@ -8,7 +9,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import AsyncIterator
-from pathlib import Path
 
 from fastapi import APIRouter, Depends, Request
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -19,9 +19,9 @@ from starlette.formparsers import MultiPartException, MultiPartParser
 from backend.deps import SettingsDep, StoreDep, require_write
 from backend.errors import ErrorBody, PayloadTooLarge, Unprocessable
 from backend.schemas.datasets import DatasetOut
-from exampc.ingest import Overrides, read_log_bytes
+from exampc.ingest import Overrides
 from store.models import Dataset
-from store.repository import add_dataset
+from store.repository import validate_upload
 
 router = APIRouter(tags=["uploads"])
 FORM_OVERHEAD = 64 * 1024  # bytes of multipart framing and form fields allowed beyond the file
@@ -39,6 +39,13 @@ class UploadOptions(BaseModel):
     order: int | None = Field(None, ge=0, le=30)
     regions: int | None = Field(None, ge=1, le=100)
     bounds: str | None = Field(None, max_length=10_000, description='e.g. {"vx": [0, 6]}')
+    ol_steps: str | None = Field(None, max_length=10_000, description='s per variable: {"u": 0.1}')
+    ol_times: str | None = Field(
+        None, max_length=100_000, description='sample times (s) per variable: {"x": [0, 0.1]}'
+    )
+    held: str | None = Field(
+        None, max_length=10_000, description='variables held over each interval: ["u"]; [] none'
+    )
 
     def overrides(self) -> Overrides:
         return Overrides(
@@ -47,20 +54,28 @@ class UploadOptions(BaseModel):
             sections=self.sections,
             order=self.order,
             regions=self.regions,
-            bounds=_bounds(self.bounds),
+            bounds=_json("bounds", self.bounds, '{"vx": [0, 6]}', _pairs),
+            ol_steps=_json("ol_steps", self.ol_steps, '{"u": 0.1}', dict),
+            ol_times=_json("ol_times", self.ol_times, '{"x": [0, 0.05, 0.2]}', dict),
+            held=_json("held", self.held, '["u"]', list),
         )
 
 
-def _bounds(text: str | None) -> dict[str, tuple[float, float]] | None:
-    if not text:
+def _pairs(value) -> dict[str, tuple[float, float]]:
+    return {str(k): (float(lo), float(hi)) for k, (lo, hi) in value.items()}
+
+
+def _json(field: str, text: str | None, example: str, shape):
+    """A JSON form field in the shape wanted; the values themselves are checked at ingest."""
+    if text is None or text == "":
         return None
     try:
         value = json.loads(text)
-        return {str(k): (float(lo), float(hi)) for k, (lo, hi) in value.items()}
+        if not isinstance(value, dict if shape in (dict, _pairs) else list):
+            raise TypeError(field)
+        return shape(value)
     except (ValueError, TypeError, AttributeError):
-        raise Unprocessable(
-            f'bounds must be a JSON object such as {{"vx": [0, 6]}}, got {text[:80]!r}'
-        ) from None
+        raise Unprocessable(f"{field} must be JSON such as {example}, got {text[:80]!r}") from None
 
 
 def _request_body() -> dict:
@@ -100,12 +115,17 @@ async def upload_log(request: Request, store: StoreDep, settings: SettingsDep):
     try:
         form = await MultiPartParser(request.headers, stream, max_files=1, max_fields=20).parse()
     except MultiPartException as exc:
+        if "Too many files" in exc.message:
+            raise Unprocessable("send one log file per upload, in field 'file'") from None
         raise Unprocessable(f"the multipart body cannot be read: {exc.message}") from None
     try:
         upload = form.get("file")
         if not isinstance(upload, UploadFile):
             raise Unprocessable("the form needs the log file in field 'file'")
         fields = {k: v for k, v in form.multi_items() if k != "file"}
+        repeated = sorted({k for k, _ in form.multi_items() if len(form.getlist(k)) > 1})
+        if repeated:
+            raise Unprocessable(f"the form field {repeated[0]!r} is given more than once")
         try:
             options = UploadOptions.model_validate(fields)
         except ValidationError as exc:
@@ -114,15 +134,15 @@ async def upload_log(request: Request, store: StoreDep, settings: SettingsDep):
         data = await upload.read()
         if len(data) > limit:
             raise PayloadTooLarge(f"the file has {len(data)} bytes; the limit is {limit}")
-        filename = Path(upload.filename or "upload").name
+        filename = upload.filename or "upload"  # as sent: a path in it is refused, not cut
         return await run_in_threadpool(_store_log, store, data, filename, options, limit)
     finally:
         await form.close()
 
 
 def _store_log(store, data: bytes, filename: str, options: UploadOptions, limit: int):
-    log = read_log_bytes(data, filename, None, options.overrides(), max_bytes=limit)
+    upload = validate_upload(data, filename, options.overrides(), options.name, max_bytes=limit)
     with store.write() as session:
-        dataset_id = add_dataset(session, log, options.name or Path(filename).stem, filename)
+        dataset_id = upload.store(session)
     with store.read() as session:
         return DatasetOut.model_validate(session.get(Dataset, dataset_id))

@@ -17,6 +17,14 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
         raise click.BadParameter(f"{text!r} is not VAR=LO:HI (e.g. w=-1.5:1.5)") from None
 
 
+def _step(text: str) -> tuple[str, float]:
+    try:
+        var, step = text.split("=", 1)
+        return var.strip(), float(step)
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not VAR=S (e.g. u=0.1)") from None
+
+
 @click.command()
 @click.argument("file", type=click.Path(exists=True, dir_okay=False))
 @click.option("--ol-step", type=float, help="s between OL samples (default 0.02)")
@@ -25,8 +33,10 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
 @click.option("--order", type=int, help="Legendre order M (default 4)")
 @click.option("--regions", type=int, help="hull regions per section (default 2)")
 @click.option("--bound", "bounds", multiple=True, help="VAR=LO:HI, repeatable")
+@click.option("--ol-steps", "steps", multiple=True, help="VAR=S, a variable's own step; repeatable")
+@click.option("--held", multiple=True, help="VAR held over each interval (zero-order hold)")
 @click.option("--name", help="dataset name (default: the file's stem)")
-def ingest(file, ol_step, horizon, sections, order, regions, bounds, name) -> None:
+def ingest(file, ol_step, horizon, sections, order, regions, bounds, steps, held, name) -> None:
     """Validate the operational log FILE and store it as a dataset; prints the dataset id."""
     from exampc.ingest import LogError, Overrides
     from store import open_store
@@ -39,6 +49,8 @@ def ingest(file, ol_step, horizon, sections, order, regions, bounds, name) -> No
         order=order,
         regions=regions,
         bounds=dict(_bound(b) for b in bounds) or None,
+        ol_steps=dict(_step(s) for s in steps) or None,
+        held=list(held) or None,
     )
     store = open_store()
     try:
