@@ -169,7 +169,8 @@ def _read_table(data: bytes, filename: str, kind: str):
         import pyarrow.parquet as pq
 
         try:
-            table = pq.read_table(io.BytesIO(data))
+            # pages written with a CRC (as write_parquet does) are checked against it
+            table = pq.read_table(io.BytesIO(data), page_checksum_verification=True)
         except (pa.ArrowException, OSError) as exc:
             raise LogError(filename, f"not a readable Parquet file ({exc})") from exc
         raw = (table.schema.metadata or {}).get(METADATA_KEY.encode())
@@ -228,8 +229,6 @@ def _raise_on_ragged_row(text: str, filename: str) -> None:
 def _jsonl_as_text(text: str, filename: str):
     """JSON lines that Arrow could not type (e.g. text in a number), as text columns,
     so that validation names the faulty row and column."""
-    import pyarrow as pa
-
     records = []
     for row, line in enumerate(text.splitlines(), start=1):
         if line.strip():
@@ -240,9 +239,28 @@ def _jsonl_as_text(text: str, filename: str):
             if not isinstance(record, dict):
                 raise LogError(filename, "is not a JSON object", row)
             records.append(record)
+    return _text_table(records)
+
+
+def _text_table(records: list[dict[str, Any]]):
+    """Records as a table of text columns (None where a record lacks the key)."""
+    import pyarrow as pa
+
     names = list(dict.fromkeys(k for record in records for k in record))
     cells = {n: [None if r.get(n) is None else str(r[n]) for r in records] for n in names}
     return pa.table({n: pa.array(v, type=pa.string()) for n, v in cells.items()})
+
+
+def read_records(
+    records: list[dict[str, Any]], source: str, metadata: dict[str, Any] | None = None
+) -> ClosedLoopLog:
+    """Rows given as JSON objects (e.g. appended to a live run) validated exactly as the rows
+    of an uploaded file: the same columns, the same refusals naming source, row (1 = the
+    first record) and column. metadata: as a dataset's (layout, variables, bounds, ...)."""
+    bad = next((i for i, r in enumerate(records, start=1) if not isinstance(r, dict)), None)
+    if bad is not None:
+        raise LogError(source, "is not a JSON object", bad)
+    return _to_log(_text_table(records), source, _merge(metadata or {}))
 
 
 def _json_object(raw: bytes | str, filename: str, what: str) -> dict[str, Any]:

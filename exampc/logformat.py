@@ -108,14 +108,15 @@ class ClosedLoopLog:
         return pd.DataFrame(cols)
 
     def write_parquet(self, path) -> None:
-        """Write the upload format: rows plus metadata in Parquet's key-value metadata."""
+        """Write the upload format: rows plus metadata in Parquet's key-value metadata, each
+        page with its CRC so that corrupted bytes are found when the file is read."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 
         table = pa.Table.from_pandas(self.to_frame(), preserve_index=False)
         meta = dict(table.schema.metadata or {})
         meta[METADATA_KEY.encode()] = json.dumps(self.metadata()).encode()
-        pq.write_table(table.replace_schema_metadata(meta), path)
+        pq.write_table(table.replace_schema_metadata(meta), path, write_page_checksum=True)
 
     @staticmethod
     def concat(logs: list[ClosedLoopLog]) -> ClosedLoopLog:

@@ -224,3 +224,18 @@ def test_a_row_short_within_one_variable_is_still_refused_with_the_row(tmp_path)
     frame.to_csv(tmp_path / "ms.csv", index=False)
     with pytest.raises(LogError, match=r"ms.csv, row 4, column 'ol_a_9': is empty: ragged"):
         read_log(tmp_path / "ms.csv", Overrides(ol_step=0.1))
+
+
+def test_records_are_validated_as_the_rows_of_a_file():
+    from exampc.ingest import read_records
+
+    log = make_log(n_runs=1, steps=4)
+    records = log.to_frame().to_dict(orient="records")
+    back = read_records(records, "append", log.metadata())
+    np.testing.assert_allclose(back.coefs, log.coefs, rtol=1e-15)
+    assert back.layout == log.layout and back.bounds == log.bounds
+    records[2]["input_w"] = "left"
+    with pytest.raises(LogError, match=r"append, row 3, column 'input_w': holds text 'left'"):
+        read_records(records, "append", log.metadata())
+    with pytest.raises(LogError, match=r"append, row 1: is not a JSON object"):
+        read_records([[1, 2]], "append")
