@@ -32,6 +32,7 @@ from exampc.logformat import (
     REQUIRED_KPIS,
     SAMPLE_PREFIX,
     ClosedLoopLog,
+    control_period,
 )
 from exampc.spline import (
     DEFAULT_ORDER,
@@ -741,6 +742,8 @@ def _to_log(table, filename: str, meta: dict[str, Any]) -> ClosedLoopLog:
     }
     bounds = _bounds(meta, variables, filename)
     rest = {k: v for k, v in meta.items() if k not in ("layout", "variables", "bounds")}
+    if "control_period" not in rest and (period := control_period(run, t)) is not None:
+        rest["control_period"] = period  # s, the default solve-time budget
     return ClosedLoopLog(
         run=run,
         t=t,

@@ -39,6 +39,15 @@ STATE_FEATURES: dict[str, tuple[str, float]] = {
 }
 
 
+def control_period(run: np.ndarray, t: np.ndarray) -> float | None:
+    """The median step of t (s) between consecutive rows of the same run: the control
+    period a log shows; None where no run has two rows."""
+    _, inverse = np.unique(run, return_inverse=True)
+    order = np.argsort(inverse, kind="stable")  # each run's rows together, in their order
+    steps = np.diff(t[order])[inverse[order][1:] == inverse[order][:-1]]
+    return float(np.median(steps)) if steps.size else None
+
+
 class SolveStatus(IntEnum):
     """Codes of the `kpi_status` column."""
 

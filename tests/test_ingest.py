@@ -27,7 +27,8 @@ def test_parquet_round_trip_keeps_every_array_and_the_metadata(tmp_path):
     log.write_parquet(tmp_path / "log.parquet")
     back = read_log(tmp_path / "log.parquet")
     assert_same_log(log, back)
-    assert back.meta == {"kind": "synthetic"}
+    # the control period, the median step of t, added where the log does not state it
+    assert back.meta == {"kind": "synthetic", "control_period": pytest.approx(0.1)}
 
 
 def test_csv_with_sidecar_metadata_reads_the_same_log(tmp_path):
@@ -239,3 +240,12 @@ def test_records_are_validated_as_the_rows_of_a_file():
         read_records(records, "append", log.metadata())
     with pytest.raises(LogError, match=r"append, row 1: is not a JSON object"):
         read_records([[1, 2]], "append")
+
+
+def test_the_control_period_is_the_median_step_of_t_within_runs():
+    from exampc.logformat import control_period
+
+    run = np.array([0, 1, 0, 1, 0, 1, 0])  # two runs, rows interleaved
+    t = np.array([0.0, 5.0, 0.2, 5.2, 0.4, 5.2 + 0.9, 0.6])
+    assert control_period(run, t) == pytest.approx(0.2)  # the 0.9 s gap is one step of five
+    assert control_period(np.array([0, 1]), np.array([0.0, 0.0])) is None

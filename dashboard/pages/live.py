@@ -22,7 +22,7 @@ from dashboard.scene import scenario_of, scene_at
 dash.register_page(__name__, path="/live", name="Live monitor", order=1, graphs=True)
 
 TICK_MS = 1000
-AHEAD_S = (0.5, 1.0, 1.5, 2.0, 3.0)  # s ahead the live monitor forecasts (the lookahead)
+AHEAD_POINTS = 5  # times ahead the lookahead forecasts, evenly spread over the plan's horizon
 MODES = {
     "live": "follow as it arrives",
     "replay-1": "replay x1",
@@ -268,14 +268,30 @@ def _append(state: dict, new: list[dict], monitor_id):
     return note
 
 
+def lookahead_times(horizon: float, points: int = AHEAD_POINTS) -> list[float]:
+    """Times ahead (s) to forecast: `points` evenly spaced in (0, horizon], the approximate
+    NMPC's horizon, the only span its plans cover."""
+    return [horizon * (k + 1) / points for k in range(points)]
+
+
+def _ahead_s(state: dict, approx_id) -> list[float]:
+    """The lookahead's times for the approximation chosen, from its dataset's layout (kept)."""
+    if state.get("ahead_for") != approx_id:
+        dataset_id = api().model(approx_id)["dataset_id"]
+        state["ahead_s"] = lookahead_times(api().dataset(dataset_id)["layout"]["horizon"])
+        state["ahead_for"] = approx_id
+    return state["ahead_s"]
+
+
 def _lookahead(state: dict, monitor_id, approx_id) -> dict:
     """KPI forecasts of the coming seconds from the last instance, by KPI (absolute t, values)."""
     if not (monitor_id and approx_id and state["features"]):
         return {}
-    ahead = api().lookahead(monitor_id, approx_id, [state["features"]], AHEAD_S)[0]
+    times = _ahead_s(state, approx_id)
+    ahead = api().lookahead(monitor_id, approx_id, [state["features"]], times)[0]
     by_kpi = {_kpi(n): v for n, v in ahead["kpis"].items()}
     t_now = state["t"][-1]
-    return {name: ([t_now + s for s in AHEAD_S], by_kpi.get(name)) for name, *_ in KPIS}
+    return {name: ([t_now + s for s in times], by_kpi.get(name)) for name, *_ in KPIS}
 
 
 @callback(
