@@ -45,7 +45,7 @@ def control_period(run: np.ndarray, t: np.ndarray) -> float | None:
     _, inverse = np.unique(run, return_inverse=True)
     order = np.argsort(inverse, kind="stable")  # each run's rows together, in their order
     steps = np.diff(t[order])[inverse[order][1:] == inverse[order][:-1]]
-    return float(np.median(steps)) if steps.size else None
+    return float(np.round(np.median(steps), 12)) if steps.size else None  # 0.1, not 0.1000..09
 
 
 class SolveStatus(IntEnum):

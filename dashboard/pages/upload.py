@@ -94,6 +94,7 @@ def upload(contents, filename, name, ol_step, horizon):
                 f"KPIs {', '.join(dataset['kpi_names'])}.",
                 "ok",
             ),
+            *_plan_notes(dataset),
             dcc.Link(
                 f"Open dataset #{dataset['id']} in the live monitor",
                 href=f"/live?dataset={dataset['id']}",
@@ -101,3 +102,25 @@ def upload(contents, filename, name, ol_step, horizon):
         ],
         id="up-accepted",
     )
+
+
+def _plan_notes(dataset: dict) -> list:
+    """What became of the OL plan: the layout (chosen, and why, where none was given) and the
+    worst RMS error of each variable's fit (a held control: against its step function)."""
+    if not dataset["has_coefs"]:
+        return []
+    layout, meta = dataset["layout"], dataset.get("meta") or {}
+    notes = [
+        f"OL plans of {', '.join(dataset['variables'])} over {layout['horizon']:g} s as "
+        f"{layout['sections']} sections of order {layout['order']}"
+        + (f" (chosen: {meta['layout_choice']})." if meta.get("layout_choice") else ".")
+    ]
+    sampling, errors = meta.get("ol_sampling") or {}, meta.get("fit_rms_max") or {}
+    if errors:
+        held = {var for var, how in sampling.items() if how.get("held")}
+        fits = ", ".join(
+            f"{var} {err:.3g}{' (held: against its step function)' if var in held else ''}"
+            for var, err in errors.items()
+        )
+        notes.append(f"Fit error, RMS of the worst row: {fits}.")
+    return [html.P(note, className="up-plan") for note in notes]
