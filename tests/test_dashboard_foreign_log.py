@@ -12,8 +12,8 @@ from fixtures_dashboard import TOKEN, launch_dashboard, run_jobs, start_api, sto
 from fixtures_shooting import simulate_runs
 from test_dashboard_browser import (  # noqa: F401  (browser and page are fixtures)
     browser,
-    page,
     graph_with,
+    page,
     pytestmark,
     shot,
     text_of,
@@ -48,7 +48,7 @@ def assert_no_error_box(driver, where: str) -> None:
     assert not shown, f"{where}: {shown}"
 
 
-def test_a_non_vehicle_log_is_uploaded_trained_and_shown_on_every_page(cart, page):
+def test_a_non_vehicle_log_is_uploaded_trained_and_shown_on_every_page(cart, page):  # noqa: F811
     from selenium.webdriver.common.by import By
 
     api_url, url, log, data_dir = cart
