@@ -249,3 +249,36 @@ def test_the_control_period_is_the_median_step_of_t_within_runs():
     t = np.array([0.0, 5.0, 0.2, 5.2, 0.4, 5.2 + 0.9, 0.6])
     assert control_period(run, t) == pytest.approx(0.2)  # the 0.9 s gap is one step of five
     assert control_period(np.array([0, 1]), np.array([0.0, 0.0])) is None
+
+
+def test_cli_and_api_validate_alike(tmp_path, monkeypatch):
+    """`exampc ingest` and the API's upload refuse and accept the same files (one path)."""
+    from click.testing import CliRunner
+    from fastapi.testclient import TestClient
+    from fixtures_api import AUTH, api_settings
+
+    from backend.app import create_app
+    from exampc.cli import main
+
+    monkeypatch.setenv("EXAMPC_DATA_DIR", str(tmp_path))
+    frame, _ = shooting_frame()
+    frame.to_csv(tmp_path / "ms.csv", index=False)
+    runner = CliRunner()
+    refused = runner.invoke(main, ["ingest", str(tmp_path / "ms.csv"), "--ol-step", "0.1",
+                                   "--sections", "3", "--order", "4"])  # fmt: skip
+    assert refused.exit_code == 2
+    with TestClient(create_app(api_settings(tmp_path))) as client:
+        answer = client.post(
+            "/api/v1/uploads",
+            files={"file": ("ms.csv", (tmp_path / "ms.csv").read_bytes())},
+            data={"ol_step": "0.1", "sections": "3", "order": "4"},
+            headers=AUTH,
+        )
+        assert answer.status_code == 422
+        assert f"refused: {answer.json()['error']['message']}" in refused.output
+        cli = runner.invoke(main, ["ingest", str(tmp_path / "ms.csv"), "--ol-step", "0.1",
+                                   "--held", "a", "--ol-steps", "a=0.1"])  # fmt: skip
+        assert cli.exit_code == 0, cli.output
+        stored = client.get(f"/api/v1/datasets/{int(cli.output)}").json()
+        assert stored["meta"]["ol_sampling"]["a"] == {"samples": 10, "held": True, "step": 0.1}
+        assert stored["layout"]["sections"] == 2 and "layout_choice" in stored["meta"]
