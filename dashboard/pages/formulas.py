@@ -109,6 +109,16 @@ def layout(**_):
     )
 
 
+def budget_slider(kpi: str, percentiles: list[float], control_period: float | None):
+    """The budget slider's (low, first value, high) in the KPI's units: a solve time starts
+    at the log's control period (s; the range widened to hold it), any other KPI at its
+    median; the range is the KPI's 1st to 99th percentile."""
+    low, mid, high = percentiles
+    if kpi == "solve_time" and control_period:
+        return min(low, control_period), control_period, max(high, control_period)
+    return low, mid, high
+
+
 def _spread(model: dict) -> dict:
     """Feature ranges and medians, and KPI percentiles, over the model's dataset."""
     kpi = model["params"]["output_names"][0].removeprefix("kpi_")
@@ -116,8 +126,10 @@ def _spread(model: dict) -> dict:
     names = model["params"]["feature_names"]
     features = stats["features"]
     spread = stats["kpis"][kpi]
+    period = (api().dataset(model["dataset_id"]).get("meta") or {}).get("control_period")
     return {
         "kpi": kpi,
+        "control_period": period,
         "names": names,
         "low": {n: features[n]["min"] for n in names},
         "high": {n: features[n]["max"] for n in names},
@@ -173,7 +185,9 @@ def _model_view(model_id):
         mathjax=True,
     )
     used = [n for n in spread["names"] if re.search(rf"\b{re.escape(n)}\b", formula["expression"])]
-    low, mid, high = spread["kpi_percentiles"]
+    low, mid, high = budget_slider(
+        spread["kpi"], spread["kpi_percentiles"], spread["control_period"]
+    )
     context = {**spread, "formula_id": formula["id"]}
     return (
         pareto,

@@ -1,0 +1,37 @@
+"""The pages' choices follow the dataset and its models, not the vehicle demos: the
+lookahead's times and the solve-time budgets (pure functions of the pages)."""
+
+from __future__ import annotations
+
+import itertools
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def pages():
+    """The page modules, importable once a Dash app exists (register_page needs one)."""
+    from dashboard.app import create_app
+
+    create_app("http://127.0.0.1:9/api/v1")
+    from dashboard.pages import formulas, live
+
+    return live, formulas
+
+
+@pytest.mark.parametrize("horizon", [1.0, 4.0, 7.0, 0.35])
+def test_the_lookahead_asks_for_times_within_the_plans_horizon(pages, horizon):
+    live, _ = pages
+    times = live.lookahead_times(horizon)
+    assert len(times) == live.AHEAD_POINTS
+    assert 0 < times[0] and times[-1] == pytest.approx(horizon)
+    assert all(b > a for a, b in itertools.pairwise(times))  # what the API takes
+
+
+def test_a_solve_time_budget_starts_at_the_control_period(pages):
+    _, formulas = pages
+    # the cart's 0.1 s period, above every solve: the range widens to hold it
+    assert formulas.budget_slider("solve_time", [0.002, 0.004, 0.03], 0.1) == (0.002, 0.1, 0.1)
+    assert formulas.budget_slider("solve_time", [0.01, 0.02, 0.08], 0.05) == (0.01, 0.05, 0.08)
+    assert formulas.budget_slider("solve_time", [0.01, 0.02, 0.08], None) == (0.01, 0.02, 0.08)
+    assert formulas.budget_slider("cost", [1.0, 2.0, 9.0], 0.05) == (1.0, 2.0, 9.0)  # a median
