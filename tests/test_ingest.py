@@ -282,3 +282,25 @@ def test_cli_and_api_validate_alike(tmp_path, monkeypatch):
         stored = client.get(f"/api/v1/datasets/{int(cli.output)}").json()
         assert stored["meta"]["ol_sampling"]["a"] == {"samples": 10, "held": True, "step": 0.1}
         assert stored["layout"]["sections"] == 2 and "layout_choice" in stored["meta"]
+
+
+def test_held_values_at_stated_times_hold_until_the_next(tmp_path):
+    from exampc.spline import fit_steps
+
+    frame, held = shooting_frame()
+    starts = [0.0, 0.05, 0.1, 0.2, 0.3, 0.45, 0.6, 0.7, 0.8, 0.9]  # s, uneven intervals
+    meta = {"ol_step": 0.1, "held": ["a"], "ol_times": {"a": starts}}
+    (tmp_path / "ms.csv.json").write_text(json.dumps(meta))
+    frame.to_csv(tmp_path / "ms.csv", index=False)
+    back = read_log(tmp_path / "ms.csv")
+    assert back.layout.horizon == pytest.approx(1.1)  # states' 11 samples x 0.1 s: no held step
+    meta["layout"] = {"horizon": 1.0}
+    (tmp_path / "ms.csv.json").write_text(json.dumps(meta))
+    back = read_log(tmp_path / "ms.csv")
+    expected = fit_steps(back.layout, [*starts, 1.0], held)
+    np.testing.assert_allclose(back.coefs[:, back.variables.index("a")], expected.coefs)
+    assert back.meta["ol_sampling"]["a"] == {"samples": 10, "held": True, "times": starts}
+    meta["ol_times"] = {"a": [0.02, *starts[1:]]}  # a hold must start with the plan
+    (tmp_path / "ms.csv.json").write_text(json.dumps(meta))
+    with pytest.raises(LogError, match=r"a: 10 held values at the stated times start at 0.02 s"):
+        read_log(tmp_path / "ms.csv")
