@@ -576,15 +576,13 @@ def _fit_layout(spec: dict[str, Any], sampling: list[Sampling], filename: str):
             f"no layout fits {points[0].describe() if points else 'the samples'} "
             f"with {given or 'any sections and order'}; log more samples per plan",
         )
-    default = SplineLayout(horizon, DEFAULT_SECTIONS, DEFAULT_ORDER, regions)
-    sparse = [s.describe() for s in points]
-    if (chosen.n_sections, chosen.order) == (default.n_sections, default.order):
+    if (chosen.sections, chosen.order) == (DEFAULT_SECTIONS, DEFAULT_ORDER):
         why = "the default: every section holds enough samples"
     else:
         why = (
             f"the most coefficients ({chosen.n_coef} per variable) within {DEFAULT_SECTIONS} "
             f"sections of order {DEFAULT_ORDER} that leave every section at least one sample "
-            f"more than order + 1 ({'; '.join(sparse)} over {horizon:g} s)"
+            f"more than order + 1 ({'; '.join(s.describe() for s in points)} over {horizon:g} s)"
         )
     return chosen, f"sections={chosen.sections}, order={chosen.order}: {why}"
 
@@ -642,10 +640,9 @@ def _samples(table, names, meta, filename):
                 coefs[start : start + FIT_CHUNK_ROWS, v] = done.coefs
                 worst[v] = max(worst[v], float(done.residual.max()))
         except LayoutError as exc:
-            raise LogError(
-                filename, f"the samples of {s.variable} cannot be fitted: {exc}"
-            ) from exc
-    meta.pop("ol_steps", None), meta.pop("ol_times", None), meta.pop("held", None)
+            raise LogError(filename, f"{s.describe()} cannot be fitted: {exc}") from exc
+    for key in ("ol_steps", "ol_times", "held"):  # said once, in ol_sampling
+        meta.pop(key, None)
     meta["ol_sampling"] = {
         s.variable: {
             "samples": s.n,
