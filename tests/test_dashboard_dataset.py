@@ -35,3 +35,19 @@ def test_a_solve_time_budget_starts_at_the_control_period(pages):
     assert formulas.budget_slider("solve_time", [0.01, 0.02, 0.08], 0.05) == (0.01, 0.05, 0.08)
     assert formulas.budget_slider("solve_time", [0.01, 0.02, 0.08], None) == (0.01, 0.02, 0.08)
     assert formulas.budget_slider("cost", [1.0, 2.0, 9.0], 0.05) == (1.0, 2.0, 9.0)  # a median
+
+
+def test_the_approximate_nmpc_page_says_how_the_log_gave_its_plans(pages):
+    from dashboard.pages import approx
+
+    meta = {
+        "ol_sampling": {
+            "p": {"samples": 11, "held": False, "step": 0.1},
+            "a": {"samples": 10, "held": True, "step": 0.1},
+        },
+        "fit_rms_max": {"p": 0.0006, "a": 0.244},
+    }
+    held, fit = approx.sampling_notes(meta)
+    assert held.startswith("a: held over each interval in the log")
+    assert fit == "Fit of the logged samples, RMS of the worst row: p 0.0006, a 0.244."
+    assert approx.sampling_notes({"kind": "avp"}) == []  # plans given as coefficients

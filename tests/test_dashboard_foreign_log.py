@@ -87,7 +87,8 @@ def test_a_non_vehicle_log_is_uploaded_trained_and_shown_on_every_page(cart, pag
     plans = graph_with(page, "ap-plans", "NMPC", 50)
     assert any(name.startswith("forest #") for name in plans)
     assert_no_error_box(page, "approximate NMPC")
-    assert "horizon 1 s" in text_of(page, "body")
+    status = text_of(page, "body")
+    assert "horizon 1 s" in status and "a: held over each interval in the log" in status
     shot(page, "cart-approx")
 
     page.get(url + "/explanations")

@@ -263,10 +263,28 @@ def _plans_view(step, model_ids, shown, run_id, dataset_id):
         bounds=bounds,
     )
     head = message(
-        f"Instance #{instance['id']} at t = {instance['t']:.2f} s, horizon {layout.horizon:g} s.",
+        f"Instance #{instance['id']} at t = {instance['t']:.2f} s, horizon {layout.horizon:g} s."
+        + "".join(f" {note}" for note in sampling_notes(dataset.get("meta") or {})),
         "info",
     )
     return fig, html.Div([head, *notes])
+
+
+def sampling_notes(meta: dict) -> list[str]:
+    """How the log gave its plans, where it gave samples (ol_*): the variables held over
+    each interval, drawn as their spline fit, and each variable's worst fit error."""
+    sampling, errors = meta.get("ol_sampling") or {}, meta.get("fit_rms_max") or {}
+    held = [v for v, how in sampling.items() if how.get("held")]
+    notes = []
+    if held:
+        notes.append(
+            f"{', '.join(held)}: held over each interval in the log (a zero-order hold), "
+            "drawn as the spline nearest its steps."
+        )
+    if errors:
+        worst = ", ".join(f"{v} {e:.3g}" for v, e in errors.items())
+        notes.append(f"Fit of the logged samples, RMS of the worst row: {worst}.")
+    return notes
 
 
 @callback(
