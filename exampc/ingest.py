@@ -32,8 +32,19 @@ from exampc.logformat import (
     REQUIRED_KPIS,
     SAMPLE_PREFIX,
     ClosedLoopLog,
+    control_period,
 )
-from exampc.spline import LayoutError, SplineLayout, fit
+from exampc.spline import (
+    DEFAULT_ORDER,
+    DEFAULT_REGIONS,
+    DEFAULT_SECTIONS,
+    LayoutError,
+    SplineLayout,
+    fit,
+    fit_steps,
+    samples_per_section,
+    supported_layout,
+)
 
 DEFAULT_OL_STEP = 0.02  # s, the paper's control period
 DEFAULT_MAX_BYTES = 256 * 1024 * 1024
@@ -66,8 +77,10 @@ class LogError(ValueError):
 class Overrides:
     """Metadata given beside the upload (command-line options, form fields); None = not given.
 
-    ol_step: s between OL samples. horizon: T_H in s. sections, order, regions:
-    the spline layout. bounds: variable -> (lower, upper) for the hull checks.
+    ol_step: s between OL samples. ol_steps: variable -> its own step (s).
+    ol_times: variable -> its sample times (s). held: the variables held over each
+    interval (zero-order hold). horizon: T_H in s. sections, order, regions: the
+    spline layout. bounds: variable -> (lower, upper) for the hull checks.
     """
 
     ol_step: float | None = None
@@ -76,28 +89,55 @@ class Overrides:
     order: int | None = None
     regions: int | None = None
     bounds: dict[str, tuple[float, float]] | None = None
+    ol_steps: dict[str, float] | None = None
+    ol_times: dict[str, list[float]] | None = None
+    held: list[str] | None = None
 
     def as_metadata(self) -> dict[str, Any]:
         layout = {k: getattr(self, k) for k in ("horizon", "sections", "order", "regions")}
         meta: dict[str, Any] = {"layout": {k: v for k, v in layout.items() if v is not None}}
-        if self.ol_step is not None:
-            meta["ol_step"] = self.ol_step
+        for key in ("ol_step", "ol_steps", "ol_times", "held"):
+            if getattr(self, key) is not None:
+                meta[key] = getattr(self, key)
         if self.bounds:
             meta["bounds"] = {k: list(v) for k, v in self.bounds.items()}
         return meta
 
 
-def read_log(
-    path: str | Path, overrides: Overrides | None = None, max_bytes: int = DEFAULT_MAX_BYTES
-) -> ClosedLoopLog:
-    """Read and validate the log file at path (and its sidecar `<path>.json`, if any)."""
+MAX_NAME = 200  # characters of a file or dataset name
+
+
+def check_name(name: str, what: str, file: str) -> str:
+    """A file or dataset name as given, refused if it holds a path or control characters
+    (quotes, SQL-like text and any unicode letters are kept as they are)."""
+    if not name.strip():
+        raise LogError(file, f"the {what} is empty")
+    if len(name) > MAX_NAME:
+        raise LogError(file, f"the {what} has {len(name)} characters; at most {MAX_NAME}")
+    if any(ord(c) < 32 or ord(c) == 127 for c in name):
+        raise LogError(file, f"the {what} {name!r} holds control characters")
+    if what == "file name" and ("/" in name or "\\" in name or name in (".", "..")):
+        raise LogError(file, f"the file name {name!r} holds a path; send the file's own name")
+    return name
+
+
+def read_file(path: str | Path, max_bytes: int = DEFAULT_MAX_BYTES) -> tuple[bytes, bytes | None]:
+    """The bytes of the log file at path and of its sidecar `<path>.json` (None if none)."""
     path = Path(path)
     size = path.stat().st_size
     if size > max_bytes:
         raise LogError(path.name, f"the file has {size} bytes; the limit is {max_bytes}")
     sidecar_path = path.with_name(path.name + ".json")
     sidecar = sidecar_path.read_bytes() if sidecar_path.exists() else None
-    return read_log_bytes(path.read_bytes(), path.name, sidecar, overrides, max_bytes)
+    return path.read_bytes(), sidecar
+
+
+def read_log(
+    path: str | Path, overrides: Overrides | None = None, max_bytes: int = DEFAULT_MAX_BYTES
+) -> ClosedLoopLog:
+    """Read and validate the log file at path (and its sidecar `<path>.json`, if any)."""
+    data, sidecar = read_file(path, max_bytes)
+    return read_log_bytes(data, Path(path).name, sidecar, overrides, max_bytes)
 
 
 def read_log_bytes(
@@ -108,6 +148,7 @@ def read_log_bytes(
     max_bytes: int = DEFAULT_MAX_BYTES,
 ) -> ClosedLoopLog:
     """Read and validate an upload given as bytes; filename picks the format by its suffix."""
+    filename = check_name(filename, "file name", "upload")
     if len(data) > max_bytes:
         raise LogError(filename, f"the file has {len(data)} bytes; the limit is {max_bytes}")
     if not data.strip():
@@ -129,7 +170,8 @@ def _read_table(data: bytes, filename: str, kind: str):
         import pyarrow.parquet as pq
 
         try:
-            table = pq.read_table(io.BytesIO(data))
+            # pages written with a CRC (as write_parquet does) are checked against it
+            table = pq.read_table(io.BytesIO(data), page_checksum_verification=True)
         except (pa.ArrowException, OSError) as exc:
             raise LogError(filename, f"not a readable Parquet file ({exc})") from exc
         raw = (table.schema.metadata or {}).get(METADATA_KEY.encode())
@@ -188,8 +230,6 @@ def _raise_on_ragged_row(text: str, filename: str) -> None:
 def _jsonl_as_text(text: str, filename: str):
     """JSON lines that Arrow could not type (e.g. text in a number), as text columns,
     so that validation names the faulty row and column."""
-    import pyarrow as pa
-
     records = []
     for row, line in enumerate(text.splitlines(), start=1):
         if line.strip():
@@ -200,9 +240,28 @@ def _jsonl_as_text(text: str, filename: str):
             if not isinstance(record, dict):
                 raise LogError(filename, "is not a JSON object", row)
             records.append(record)
+    return _text_table(records)
+
+
+def _text_table(records: list[dict[str, Any]]):
+    """Records as a table of text columns (None where a record lacks the key)."""
+    import pyarrow as pa
+
     names = list(dict.fromkeys(k for record in records for k in record))
     cells = {n: [None if r.get(n) is None else str(r[n]) for r in records] for n in names}
     return pa.table({n: pa.array(v, type=pa.string()) for n, v in cells.items()})
+
+
+def read_records(
+    records: list[dict[str, Any]], source: str, metadata: dict[str, Any] | None = None
+) -> ClosedLoopLog:
+    """Rows given as JSON objects (e.g. appended to a live run) validated exactly as the rows
+    of an uploaded file: the same columns, the same refusals naming source, row (1 = the
+    first record) and column. metadata: as a dataset's (layout, variables, bounds, ...)."""
+    bad = next((i for i, r in enumerate(records, start=1) if not isinstance(r, dict)), None)
+    if bad is not None:
+        raise LogError(source, "is not a JSON object", bad)
+    return _to_log(_text_table(records), source, _merge(metadata or {}))
 
 
 def _json_object(raw: bytes | str, filename: str, what: str) -> dict[str, Any]:
@@ -368,8 +427,187 @@ def _coefficients(table, names, meta, filename):
     return layout, tuple(variables), np.ascontiguousarray(np.moveaxis(columns, -1, 0))
 
 
+@dataclass(frozen=True)
+class Sampling:
+    """How one variable's OL plan is sampled: n values at `times` (s from the plan's
+    start); held: each value holds over [times[k], times[k+1]] (the last up to T_H),
+    a zero-order hold, rather than being a point of the trajectory."""
+
+    variable: str
+    times: np.ndarray
+    held: bool
+    step: float | None  # s, where the times are evenly spaced from 0
+
+    @property
+    def n(self) -> int:
+        return len(self.times)
+
+    def describe(self) -> str:
+        spacing = f"{self.step:g} s apart" if self.step else "at the stated times"
+        return f"{self.variable}: {self.n} {'held values' if self.held else 'samples'} {spacing}"
+
+
+def _sampling(variables, counts, meta, filename) -> list[Sampling]:
+    """Each variable's sample times and hold from ol_step, ol_steps, ol_times and held.
+
+    held defaults to the variables with one sample fewer than the most, on the same
+    step: the controls of multiple shooting and of most collocation tools (N values,
+    one per interval) beside the states (N + 1, t = 0 ... T_H)."""
+    step = meta["ol_step"]
+    steps = _per_variable(meta, "ol_steps", variables, filename)
+    times = _per_variable(meta, "ol_times", variables, filename)
+    own_step = {v: _positive(steps.get(v, step), f"ol_steps of {v}", filename) for v in variables}
+    if "held" in meta:
+        held = meta["held"] or []
+        if not isinstance(held, list) or sorted(set(held) - set(variables)):
+            raise LogError(filename, f"held must list variables of {list(variables)}, got {held!r}")
+        held = set(held)
+    else:
+        most = max(counts.values())
+        held = {
+            v
+            for v in variables
+            if v not in times
+            and counts[v] == most - 1
+            and any(counts[w] == most and own_step[w] == own_step[v] for w in variables)
+        }
+    out = []
+    for v in variables:
+        if v in times:
+            t = np.asarray(times[v], dtype=float)
+            if t.ndim != 1 or t.size != counts[v] or not np.isfinite(t).all():
+                raise LogError(
+                    filename,
+                    f"ol_times of {v} must be {counts[v]} numbers (s), one per "
+                    f"{SAMPLE_PREFIX}{v}_<k> column, got {times[v]!r}",
+                )
+            if (np.diff(t) <= 0).any() or t[0] < 0:
+                raise LogError(filename, f"ol_times of {v} must increase from t >= 0 s")
+            out.append(Sampling(v, t, v in held, None))
+        else:
+            out.append(Sampling(v, np.arange(counts[v]) * own_step[v], v in held, own_step[v]))
+    return out
+
+
+def _positive(value, what: str, filename: str) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        number = float("nan")
+    if not (np.isfinite(number) and number > 0):
+        raise LogError(filename, f"{what} must be a positive number of seconds, got {value!r}")
+    return number
+
+
+def _per_variable(meta, key: str, variables, filename) -> dict[str, Any]:
+    value = meta.get(key) or {}
+    if not isinstance(value, dict):
+        raise LogError(filename, f"{key} must be a JSON object, variable -> value; got {value!r}")
+    unknown = sorted(set(value) - set(variables))
+    if unknown:
+        raise LogError(
+            filename, f"{key} names {unknown[0]!r}, which is not one of {list(variables)}"
+        )
+    return value
+
+
+def _horizon(sampling: list[Sampling]) -> float:
+    """T_H when none is given: N x step of a held variable (its intervals end there); else
+    the samples' count x step (an NMPC that logs 0 ... T_H - step); else the last stated time."""
+    for rule in (lambda s: s.held and s.step, lambda s: s.step):
+        for s in sampling:
+            if rule(s):
+                return s.n * s.step
+    return max(float(s.times[-1]) for s in sampling)
+
+
+def _check_span(s: Sampling, horizon: float, filename: str) -> None:
+    """Held values' intervals must end at T_H; points must reach T_H - step or T_H."""
+    tol = 1e-6 * horizon
+    last = float(s.times[-1])
+    if s.held:
+        ok = last < horizon - tol and (s.step is None or abs(s.n * s.step - horizon) <= tol)
+        ok = ok and abs(s.times[0]) <= tol
+        spans = f"hold over {s.n * s.step:g} s" if s.step else f"start at {s.times[0]:g} s"
+    elif s.step:
+        ok = any(abs(last + d - horizon) <= tol for d in (0.0, s.step))
+        spans = f"end at {last:g} s"
+    else:
+        ok = last <= horizon + tol
+        spans = f"end at {last:g} s"
+    if not ok:
+        raise LogError(
+            filename,
+            f"{s.describe()} {spans}, which does not fit the horizon {horizon:g} s; "
+            "check ol_step, ol_steps, ol_times, held and horizon",
+        )
+
+
+def _fit_layout(spec: dict[str, Any], sampling: list[Sampling], filename: str):
+    """The layout given, or (where sections or order is not) the one the samples support,
+    with the reason; a given layout that cannot fit is refused with one that can."""
+    points = [s for s in sampling if not s.held]
+    grids = [s.times for s in points]
+    given = {k: spec[k] for k in ("sections", "order") if k in spec}
+    regions = spec.get("regions", DEFAULT_REGIONS)
+    if len(given) == 2:
+        layout = _layout(spec, filename)
+        short = [(s, samples_per_section(layout, s.times)) for s in points]
+        short = [(s, c) for s, c in short if c.min() < layout.order + 1]
+        if not short:
+            return layout, None
+        s, counts = short[0]
+        worst = int(np.argmin(counts))
+        raise LogError(
+            filename,
+            f"{s.describe()} leave {counts[worst]} in section {worst}; order {layout.order} "
+            f"needs at least {layout.order + 1} per section. {_suggestion(spec, grids, s)}",
+        )
+    horizon = _layout(spec, filename).horizon
+    try:
+        chosen = supported_layout(
+            horizon, grids, _sections_spec(given.get("sections")), given.get("order"), regions
+        )
+    except LayoutError as exc:
+        raise LogError(filename, f"bad spline layout {spec}: {exc}") from exc
+    if chosen is None:
+        raise LogError(
+            filename,
+            f"no layout fits {points[0].describe() if points else 'the samples'} "
+            f"with {given or 'any sections and order'}; log more samples per plan",
+        )
+    if (chosen.sections, chosen.order) == (DEFAULT_SECTIONS, DEFAULT_ORDER):
+        why = "the default: every section holds enough samples"
+    else:
+        why = (
+            f"the most coefficients ({chosen.n_coef} per variable) within {DEFAULT_SECTIONS} "
+            f"sections of order {DEFAULT_ORDER} that leave every section at least one sample "
+            f"more than order + 1 ({'; '.join(s.describe() for s in points)} over {horizon:g} s)"
+        )
+    return chosen, f"sections={chosen.sections}, order={chosen.order}: {why}"
+
+
+def _sections_spec(value):
+    return None if value is None else (value if isinstance(value, int) else tuple(value))
+
+
+def _suggestion(spec, grids, s: Sampling) -> str:
+    horizon = float(spec["horizon"])
+    regions = spec.get("regions", DEFAULT_REGIONS)
+    fitting = supported_layout(horizon, grids, regions=regions)
+    if fitting is None:
+        return "No layout fits; log more samples per plan."
+    return f"{s.n} samples: try sections={fitting.sections}, order={fitting.order}"
+
+
 def _samples(table, names, meta, filename):
-    """OL plan given as ol_<var>_<k> samples, fitted into splines: (layout, variables, coefs)."""
+    """OL plan given as ol_<var>_<k> samples, fitted into splines: (layout, variables, coefs).
+
+    Points are fitted by least squares on their times, held values (a zero-order hold)
+    by least squares in continuous time against the step function they make; the
+    sections are joined continuously either way. meta gains each variable's sampling,
+    the fit's worst RMS error per variable and, where it was chosen, why the layout.
+    """
     groups = _grouped(names, _SAMPLE)
     variables = _variable_order(list(groups), meta)
     counts = {var: len(groups[var]) for var in variables}
@@ -378,45 +616,44 @@ def _samples(table, names, meta, filename):
         if got != list(range(len(got))):
             missing = sorted(set(range(max(got) + 1)) - set(got))[0]
             raise LogError(filename, f"column {SAMPLE_PREFIX}{var}_{missing} is missing")
-    n_samples = counts[variables[0]]
-    for var in variables[1:]:
-        if counts[var] != n_samples:
-            raise LogError(
-                filename,
-                f"ragged trajectories: {var} has {counts[var]} samples, {variables[0]} has "
-                f"{n_samples}; every OL trajectory needs the same number",
-                column=f"{SAMPLE_PREFIX}{var}_{min(counts[var], n_samples)}",
-            )
-    step = float(meta.get("ol_step", DEFAULT_OL_STEP))
-    spec = {"horizon": n_samples * step, **meta["layout"]}
-    layout = _layout(spec, filename)
-    # An NMPC logs 0, step, ..., T_H - step; a grid that also holds T_H is accepted.
-    if not any(
-        abs(k * step - layout.horizon) <= 1e-6 * layout.horizon for k in (n_samples, n_samples - 1)
-    ):
-        raise LogError(
-            filename,
-            f"{n_samples} samples {step:g} s apart do not span the horizon {layout.horizon:g} s; "
-            "check --ol-step and --horizon",
-        )
-    grid = np.arange(n_samples) * step
-    columns = np.empty((len(variables), n_samples, table.num_rows))
-    for v, var in enumerate(variables):
-        for k in range(n_samples):
-            name = f"{SAMPLE_PREFIX}{var}_{k}"
-            columns[v, k] = _numeric_sample(table, name, filename, n_samples)
-    samples = np.moveaxis(columns, -1, 0)  # (rows, variables, samples), fitted chunk by chunk
+    meta["ol_step"] = _positive(meta.get("ol_step", DEFAULT_OL_STEP), "ol_step", filename)
+    sampling = _sampling(variables, counts, meta, filename)
+    spec = {"horizon": _horizon(sampling), **meta["layout"]}
+    horizon = _layout(spec, filename).horizon
+    for s in sampling:
+        _check_span(s, horizon, filename)
+    layout, reason = _fit_layout(spec, sampling, filename)
     coefs = np.empty((table.num_rows, len(variables), layout.n_sections, layout.order + 1))
     worst = np.zeros(len(variables))
-    try:
-        for start in range(0, table.num_rows, FIT_CHUNK_ROWS):
-            part = fit(layout, grid, samples[start : start + FIT_CHUNK_ROWS], continuity=0)
-            coefs[start : start + FIT_CHUNK_ROWS] = part.coefs
-            worst = np.maximum(worst, part.residual.max(axis=0))
-    except LayoutError as exc:
-        raise LogError(filename, f"the samples cannot be fitted: {exc}") from exc
-    meta["ol_step"] = step
+    for v, s in enumerate(sampling):
+        values = np.column_stack(
+            [_numeric_sample(table, f"{SAMPLE_PREFIX}{s.variable}_{k}", filename, s.n)
+             for k in range(s.n)]
+        )  # fmt: skip
+        try:
+            for start in range(0, table.num_rows, FIT_CHUNK_ROWS):
+                part = values[start : start + FIT_CHUNK_ROWS]
+                if s.held:
+                    done = fit_steps(layout, np.append(s.times, horizon), part, continuity=0)
+                else:
+                    done = fit(layout, s.times, part, continuity=0)
+                coefs[start : start + FIT_CHUNK_ROWS, v] = done.coefs
+                worst[v] = max(worst[v], float(done.residual.max()))
+        except LayoutError as exc:
+            raise LogError(filename, f"{s.describe()} cannot be fitted: {exc}") from exc
+    for key in ("ol_steps", "ol_times", "held"):  # said once, in ol_sampling
+        meta.pop(key, None)
+    meta["ol_sampling"] = {
+        s.variable: {
+            "samples": s.n,
+            "held": s.held,
+            **({"step": s.step} if s.step else {"times": s.times.tolist()}),
+        }
+        for s in sampling
+    }
     meta["fit_rms_max"] = dict(zip(variables, worst.tolist(), strict=True))
+    if reason:
+        meta["layout_choice"] = reason
     return layout, tuple(variables), coefs
 
 
@@ -502,6 +739,8 @@ def _to_log(table, filename: str, meta: dict[str, Any]) -> ClosedLoopLog:
     }
     bounds = _bounds(meta, variables, filename)
     rest = {k: v for k, v in meta.items() if k not in ("layout", "variables", "bounds")}
+    if "control_period" not in rest and (period := control_period(run, t)) is not None:
+        rest["control_period"] = period  # s, the default solve-time budget
     return ClosedLoopLog(
         run=run,
         t=t,

@@ -39,6 +39,15 @@ STATE_FEATURES: dict[str, tuple[str, float]] = {
 }
 
 
+def control_period(run: np.ndarray, t: np.ndarray) -> float | None:
+    """The median step of t (s) between consecutive rows of the same run: the control
+    period a log shows; None where no run has two rows."""
+    _, inverse = np.unique(run, return_inverse=True)
+    order = np.argsort(inverse, kind="stable")  # each run's rows together, in their order
+    steps = np.diff(t[order])[inverse[order][1:] == inverse[order][:-1]]
+    return float(np.round(np.median(steps), 12)) if steps.size else None  # 0.1, not 0.1000..09
+
+
 class SolveStatus(IntEnum):
     """Codes of the `kpi_status` column."""
 
@@ -108,14 +117,15 @@ class ClosedLoopLog:
         return pd.DataFrame(cols)
 
     def write_parquet(self, path) -> None:
-        """Write the upload format: rows plus metadata in Parquet's key-value metadata."""
+        """Write the upload format: rows plus metadata in Parquet's key-value metadata, each
+        page with its CRC so that corrupted bytes are found when the file is read."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 
         table = pa.Table.from_pandas(self.to_frame(), preserve_index=False)
         meta = dict(table.schema.metadata or {})
         meta[METADATA_KEY.encode()] = json.dumps(self.metadata()).encode()
-        pq.write_table(table.replace_schema_metadata(meta), path)
+        pq.write_table(table.replace_schema_metadata(meta), path, write_page_checksum=True)
 
     @staticmethod
     def concat(logs: list[ClosedLoopLog]) -> ClosedLoopLog:
