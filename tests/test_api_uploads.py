@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-import pytest
 from fixtures_api import AUTH, client_fixture, log_file_fixture, upload  # noqa: F401
 from test_api_datasets import assert_error
 from test_ingest import shooting_frame
