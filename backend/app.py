@@ -9,12 +9,14 @@ from fastapi import Depends, FastAPI
 
 from backend import errors
 from backend.deps import require_read
+from backend.live import LiveRuns
 from backend.routers import (
     datasets,
     explanations,
     formulas,
     health,
     jobs,
+    live,
     models,
     predictions,
     simulations,
@@ -25,7 +27,17 @@ from store.db import open_store
 from store.settings import Settings, get_settings
 
 API_PREFIX = "/api/v1"
-RESOURCES = (datasets, uploads, simulations, jobs, models, predictions, explanations, formulas)
+RESOURCES = (
+    datasets,
+    live,
+    uploads,
+    simulations,
+    jobs,
+    models,
+    predictions,
+    explanations,
+    formulas,
+)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -48,6 +60,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.store = store
     app.state.models = ModelCache(store, settings.model_cache_size)
+    app.state.live = LiveRuns(store, app.state.models)
     errors.install(app)
     app.include_router(health.router, prefix=API_PREFIX)
     # each resource mounted on the app itself: a router nested in a router is matched level

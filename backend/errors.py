@@ -18,7 +18,7 @@ from exampc.ingest import LogError
 from exampc.learning.dataset import DatasetError
 from exampc.learning.explain import ExplainError
 from exampc.spline import LayoutError
-from store.repository import StoreError
+from store.repository import RowsDoNotFit, SequenceConflict, StoreError
 
 log = logging.getLogger("exampc.api")
 
@@ -69,6 +69,8 @@ def error_response(status: int, message: str, headers: dict | None = None) -> JS
 # Exceptions of the core and the store whose message is meant for the user.
 USER_ERRORS: dict[type[Exception], int] = {
     StoreError: 404,
+    RowsDoNotFit: 422,
+    SequenceConflict: 409,
     LogError: 422,
     DatasetError: 422,
     ExplainError: 422,

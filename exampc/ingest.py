@@ -18,7 +18,7 @@ import csv
 import io
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,7 @@ from exampc.logformat import (
     SAMPLE_PREFIX,
     ClosedLoopLog,
 )
-from exampc.spline import LayoutError, SplineLayout, fit
+from exampc.spline import LayoutError, SplineLayout, coef_names, fit
 
 DEFAULT_OL_STEP = 0.02  # s, the paper's control period
 DEFAULT_MAX_BYTES = 256 * 1024 * 1024
@@ -515,3 +515,96 @@ def _to_log(table, filename: str, meta: dict[str, Any]) -> ClosedLoopLog:
         extra=extra,
         meta=rest,
     )
+
+
+def read_records(
+    records: list[dict[str, Any]], source: str, meta: dict[str, Any] | None = None
+) -> ClosedLoopLog:
+    """Rows given as records (column -> number or None, in the upload's column names),
+    validated as the rows of a file are: a fault raises LogError naming source, the row
+    (1-based) and the column. meta: what a sidecar carries (layout, variables, ol_step, bounds).
+    """
+    import pyarrow as pa
+
+    if not records:
+        raise LogError(source, "holds no rows of data")
+    names = list(dict.fromkeys(k for record in records for k in record))
+    table = pa.table({n: pa.array([r.get(n) for r in records], type=pa.float64()) for n in names})
+    return _to_log(table, source, _merge(meta or {}))
+
+
+class RecordReader:
+    """`read_records` for batch after batch of records with the same columns (a live run's
+    appends), at a cost per cell rather than per column.
+
+    The first batch of a set of columns goes through the whole validation, which gives the
+    places of features, KPIs, coefficients and extra columns. A later batch with the same
+    columns is filled straight into those places when every cell is finite and time
+    increases, as the whole validation would then pass it unchanged; any other batch goes
+    through the whole validation again, which names the row and column at fault.
+    """
+
+    def __init__(self, source: str, meta: dict[str, Any] | None = None) -> None:
+        self.source, self.meta = source, meta or {}
+        self._places: dict[tuple[str, ...], _Places] = {}
+
+    def read(self, records: list[dict[str, Any]]) -> ClosedLoopLog:
+        columns = tuple(records[0]) if records else ()
+        places = self._places.get(columns)
+        if places is not None and all(len(r) == len(columns) for r in records):
+            try:
+                cells = np.array([[r[c] for c in columns] for r in records], dtype=float)
+            except (KeyError, TypeError, ValueError):
+                cells = None
+            if cells is not None and np.isfinite(cells).all():
+                log = places.fill(cells)
+                if len(log) == 1 or (np.diff(log.t) > 0).all():
+                    return log
+        log = read_records(records, self.source, self.meta)
+        if log.coefs is not None or not any(_SAMPLE.match(c) for c in columns):
+            # sampled plans are fitted, not copied: they always take the whole way
+            self._places[columns] = _Places.of(columns, log)
+        return log
+
+
+@dataclass(frozen=True)
+class _Places:
+    """Where a validated log's arrays sit among the columns of its records."""
+
+    log: ClosedLoopLog  # the validated log the places were taken from (its names, layout, meta)
+    t: int
+    features: list[int]
+    kpis: dict[str, int]
+    coefs: list[int] | None
+    extra: dict[str, int]
+
+    @classmethod
+    def of(cls, columns: tuple[str, ...], log: ClosedLoopLog) -> _Places:
+        at = {c: i for i, c in enumerate(columns)}
+        coefs = None
+        if log.coefs is not None:
+            coefs = [at[name] for name in coef_names(log.layout, log.variables)]
+        return cls(
+            log,
+            at["t"],
+            [at[f] for f in log.feature_names],
+            {k: at[KPI_PREFIX + k] for k in log.kpis},
+            coefs,
+            {k: at[k] for k in log.extra},
+        )
+
+    def fill(self, cells: np.ndarray) -> ClosedLoopLog:
+        n, head = len(cells), self.log
+        coefs = None
+        if self.coefs is not None:
+            coefs = cells[:, self.coefs].reshape(n, *head.coefs.shape[1:])
+        return replace(
+            head,
+            run=np.zeros(n, dtype=np.int64),
+            t=cells[:, self.t],
+            features=cells[:, self.features],
+            kpis={k: cells[:, j] for k, j in self.kpis.items()},
+            coefs=coefs,
+            extra={k: cells[:, j] for k, j in self.extra.items()},
+            meta=dict(head.meta),
+        )

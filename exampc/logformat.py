@@ -39,6 +39,13 @@ STATE_FEATURES: dict[str, tuple[str, float]] = {
 }
 
 
+def moved_features(
+    feature_names: tuple[str, ...], variables: tuple[str, ...]
+) -> dict[str, tuple[str, float]]:
+    """The STATE_FEATURES among feature_names whose variable is planned: what moves along a plan."""
+    return {f: m for f, m in STATE_FEATURES.items() if f in feature_names and m[0] in variables}
+
+
 class SolveStatus(IntEnum):
     """Codes of the `kpi_status` column."""
 

@@ -72,6 +72,23 @@ class Run(Base):
     n_instances: Mapped[int] = mapped_column(default=0)
     t_end: Mapped[float | None] = mapped_column(Float)
     created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    # how a streamed run is watched: monitor_id, approx_id, budget (s), webhook_url, tolerance
+    options: Mapped[dict[str, Any] | None]
+
+
+class Alert(Base):
+    """A warning raised on an instance of a live run, once per instance and kind."""
+
+    __tablename__ = "alerts"
+    __table_args__ = (UniqueConstraint("run_id", "step", "kind"),)
+    id: Mapped[int] = mapped_column(primary_key=True)
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"))
+    step: Mapped[int]  # the instance's sequence number (for a forecast: the solve to come)
+    t: Mapped[float] = mapped_column(Float)  # s
+    kind: Mapped[str] = mapped_column(String(50))  # deadline | out_of_domain | kpi_far
+    message: Mapped[str] = mapped_column(Text)
+    detail: Mapped[dict[str, Any]]
+    created_at: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
 
 
 class Instance(Base):

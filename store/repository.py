@@ -14,11 +14,11 @@ import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from exampc.ingest import Overrides, read_log
-from exampc.logformat import ClosedLoopLog
-from exampc.spline import SplineLayout
+from exampc.ingest import LogError, Overrides, RecordReader, read_log, read_records
+from exampc.logformat import KPI_PREFIX, ClosedLoopLog
+from exampc.spline import SplineLayout, coef_names
 from store.db import Store
-from store.models import Dataset, Instance, Run
+from store.models import Alert, Dataset, Instance, Model, Run
 from store.settings import get_settings
 
 INSERT_CHUNK = 5000  # instances per INSERT batch
@@ -26,6 +26,14 @@ INSERT_CHUNK = 5000  # instances per INSERT batch
 
 class StoreError(LookupError):
     """A dataset, run or instance that does not exist or does not fit."""
+
+
+class RowsDoNotFit(StoreError):
+    """Rows whose columns or plan layout are not their dataset's."""
+
+
+class SequenceConflict(StoreError):
+    """An append whose sequence numbers do not follow what its run holds, or a finished run."""
 
 
 @dataclass(frozen=True)
@@ -158,7 +166,7 @@ def append_instances(session: Session, run_id: int, log: ClosedLoopLog) -> int:
     dataset = session.get(Dataset, run.dataset_id)
     want, got = DatasetSchema.of_row(dataset), DatasetSchema.of(log)
     if want != got:
-        raise StoreError(f"the log does not fit dataset {dataset.id}: it has {got}, not {want}")
+        raise RowsDoNotFit(f"the log does not fit dataset {dataset.id}: it has {got}, not {want}")
     if len(log) == 0:
         return 0
     if run.t_end is not None and log.t[0] <= run.t_end:
@@ -189,11 +197,6 @@ def append_instances(session: Session, run_id: int, log: ClosedLoopLog) -> int:
     run.t_end = float(log.t[-1])
     dataset.n_instances += n
     return n
-
-
-def finish_run(session: Session, run_id: int) -> None:
-    """Mark a live run as complete."""
-    session.get(Run, run_id).live = False
 
 
 def _select(log: ClosedLoopLog, rows: np.ndarray) -> ClosedLoopLog:
@@ -328,3 +331,206 @@ def row_counts(session: Session) -> dict[str, int]:
         model.__tablename__: session.scalar(select(func.count()).select_from(model))
         for model in (Dataset, Run, Instance)
     }
+
+
+# -- live runs: a user's controller streaming its instances ---------------------
+DECLARED = "declared"  # the source of a dataset declared by its schema, not uploaded
+
+
+def declare_dataset(
+    session: Session,
+    name: str,
+    features: list[str],
+    kpis: list[str],
+    variables: list[str],
+    layout: dict,
+    extra: list[str] = (),
+    bounds: dict[str, list[float]] | None = None,
+    meta: dict | None = None,
+) -> tuple[Dataset, bool]:
+    """A new empty dataset declared by its schema, for live runs to stream into (created
+    True), or the declared dataset of that name and the same schema (created False: a
+    client declaring again joins it).
+
+    The schema is checked as the header of an upload is (feature and KPI names, the
+    layout, bounds naming variables): a log with one row of zeros in those columns must
+    read; the first fault raises LogError naming the column. kpis: without kpi_.
+    """
+    columns = ["t", *features, *(KPI_PREFIX + k for k in kpis), *extra]
+    if variables:
+        columns += coef_names(SplineLayout.from_dict(layout), variables)
+    duplicated = sorted({c for c in columns if columns.count(c) > 1})
+    if duplicated:
+        raise LogError(f"dataset {name!r}", "the column is named twice", column=duplicated[0])
+    sidecar = {"layout": layout, "variables": list(variables), "bounds": bounds or {}}
+    log = read_records([dict.fromkeys(columns, 0.0)], f"dataset {name!r}", sidecar)
+    log.meta = dict(meta or {})
+    declared = select(Dataset).where(Dataset.source == DECLARED, Dataset.name == name)
+    for row in session.scalars(declared.order_by(Dataset.id)):
+        same = (row.bounds, row.meta) == ({k: list(v) for k, v in log.bounds.items()}, log.meta)
+        if same and DatasetSchema.of_row(row) == DatasetSchema.of(log):
+            return row, False
+    return create_dataset(session, log, name, DECLARED), True
+
+
+def dataset_columns(dataset: Dataset) -> set[str]:
+    """The upload columns of a dataset's rows other than its plan (coef_* or ol_*)."""
+    kpis = (KPI_PREFIX + k for k in dataset.kpi_names)
+    return {"t", *dataset.feature_names, *kpis, *dataset.extra_names}
+
+
+def live_rows(dataset: Dataset, records: list[dict], first_seq: int, reader: RecordReader):
+    """Records appended to a live run of dataset, validated as upload rows; LogError names
+    the sequence number (the row of the batch) and the column at fault."""
+    wanted = dataset_columns(dataset)
+    try:
+        for row, record in enumerate(records, start=1):
+            plan = {c for c in record if c not in wanted and c.startswith(("coef_", "ol_"))}
+            given = set(record) - plan
+            if given != wanted:
+                missing, unknown = sorted(wanted - given), sorted(given - wanted)
+                if missing:
+                    raise LogError("instances", "the column is missing", row, missing[0])
+                raise LogError(
+                    "instances", f"not a column of dataset {dataset.id}", row, unknown[0]
+                )
+        return reader.read(records)
+    except LogError as exc:
+        seq = "" if exc.row is None else f"seq {first_seq + exc.row - 1} (row {exc.row}), "
+        column = f"column {exc.column!r}: " if exc.column else ""
+        raise LogError("instances", f"{seq}{column}{exc.problem}") from None
+
+
+def reader_meta(dataset: Dataset) -> dict:
+    """What a sidecar would say of a dataset's rows: its layout, variables, OL step, bounds."""
+    meta = {"layout": dataset.layout, "variables": dataset.variables, "bounds": dataset.bounds}
+    if "ol_step" in dataset.meta:
+        meta["ol_step"] = dataset.meta["ol_step"]
+    return meta
+
+
+def open_live_run(session: Session, dataset_id: int, label: str, options: dict) -> tuple[Run, bool]:
+    """The live run `label` of a dataset, opened now with options (created True), or the
+    one already open under that label (a client joining again; created False)."""
+    get_dataset(session, dataset_id)
+    run = session.scalar(select(Run).where(Run.dataset_id == dataset_id, Run.label == label))
+    if run is not None:
+        if not run.live:
+            raise SequenceConflict(f"run {label!r} of dataset {dataset_id} is finished")
+        return run, False
+    run = Run(dataset_id=dataset_id, label=label, live=True, n_instances=0, options=options)
+    session.add(run)
+    session.flush()
+    session.get(Dataset, dataset_id).n_runs += 1
+    return run, True
+
+
+@dataclass(frozen=True)
+class Appended:
+    """What an append stored: new rows, rows already stored (resent), the next sequence number."""
+
+    stored: int
+    duplicates: int
+    next_seq: int
+
+
+def append_live(session: Session, run_id: int, first_seq: int, log: ClosedLoopLog) -> Appended:
+    """Append log's rows as sequence numbers first_seq, first_seq + 1, ... of a live run.
+
+    Rows whose number the run holds already are a resend: checked to be the same (t and
+    features) and skipped. A gap, a different resend or a finished run raises
+    SequenceConflict and stores nothing; (run, step) is unique in the store besides.
+    """
+    run = session.scalar(select(Run).where(Run.id == run_id).with_for_update())
+    if run is None:
+        raise StoreError(f"run {run_id} does not exist")
+    if not run.live:
+        raise SequenceConflict(f"run {run_id} is finished; open a new run to append")
+    held = run.n_instances
+    if first_seq > held:
+        raise SequenceConflict(
+            f"seq {first_seq} would leave a gap: run {run_id} holds seq 0 to {held - 1}; "
+            f"send seq {held} next"
+        )
+    resent = min(held - first_seq, len(log))
+    if resent:
+        stored = session.execute(
+            select(Instance.step, Instance.t, Instance.features)
+            .where(Instance.run_id == run_id, Instance.step >= first_seq)
+            .where(Instance.step < first_seq + resent)
+            .order_by(Instance.step)
+        ).all()
+        for i, (step, t, features) in enumerate(stored):
+            if t != log.t[i] or features != _blob(log.features[i]):
+                raise SequenceConflict(
+                    f"seq {step} of run {run_id} is stored with t={t:g} s and other values; "
+                    f"the resend has t={log.t[i]:g} s"
+                )
+    new = _select(log, np.arange(resent, len(log)))
+    if len(new) and run.t_end is not None and new.t[0] <= run.t_end:
+        raise LogError(
+            "instances",
+            f"seq {first_seq + resent} (row {resent + 1}), column 't': time {new.t[0]:g} s "
+            f"does not increase; run {run_id} is at t={run.t_end:g} s",
+        )
+    append_instances(session, run_id, new)
+    return Appended(len(log) - resent, resent, run.n_instances)
+
+
+def add_alerts(session: Session, run_id: int, alerts: list[dict]) -> list[dict]:
+    """Store alerts ({step, t, kind, message, detail}) of a run, skipping those it holds
+    (same step and kind); returns the new ones."""
+    if not alerts:
+        return []
+    steps = {a["step"] for a in alerts}
+    held = set(
+        session.execute(
+            select(Alert.step, Alert.kind).where(Alert.run_id == run_id, Alert.step.in_(steps))
+        ).all()
+    )
+    new = [a for a in alerts if (a["step"], a["kind"]) not in held]
+    session.add_all(Alert(run_id=run_id, **a) for a in new)
+    return new
+
+
+def list_alerts(session: Session, run_id: int, after_step: int | None = None) -> list[Alert]:
+    query = select(Alert).where(Alert.run_id == run_id)
+    if after_step is not None:
+        query = query.where(Alert.step > after_step)
+    return list(session.scalars(query.order_by(Alert.step, Alert.id)))
+
+
+def finish_run(session: Session, run_id: int, end_reason: str | None = None) -> Run:
+    """Mark a live run as complete: it takes no more appends."""
+    run = session.get(Run, run_id)
+    if run is None:
+        raise StoreError(f"run {run_id} does not exist")
+    run.live, run.end_reason = False, end_reason or run.end_reason
+    return run
+
+
+def newest_model(session: Session, dataset_id: int, kind: str) -> Model | None:
+    """The newest model of kind trained on a dataset, or None."""
+    query = select(Model).where(Model.dataset_id == dataset_id, Model.kind == kind)
+    return session.scalar(query.order_by(Model.id.desc()).limit(1))
+
+
+PERIOD_SAMPLE = 2000  # instances the control period of a dataset is measured on
+
+
+def control_period(session: Session, dataset: Dataset) -> float | None:
+    """The dataset's control period (s): its metadata's, else the median step of t within
+    its runs (over its first instances); None for a dataset without two steps in a run."""
+    if dataset.meta.get("control_period"):
+        return float(dataset.meta["control_period"])
+    rows = session.execute(
+        select(Instance.run_id, Instance.t)
+        .where(Instance.dataset_id == dataset.id)
+        .order_by(Instance.id)
+        .limit(PERIOD_SAMPLE)
+    ).all()
+    if len(rows) < 2:
+        return None
+    run, t = (np.array(c) for c in zip(*rows, strict=True))
+    steps = np.diff(t)[run[1:] == run[:-1]]
+    return float(np.median(steps)) if len(steps) else None

@@ -19,7 +19,7 @@ from backend.schemas.models import (
 from backend.served import Served, compute
 from exampc.hull import envelope, region_times
 from exampc.learning.monitor import lookahead_features
-from exampc.logformat import STATE_FEATURES
+from exampc.logformat import moved_features
 
 router = APIRouter(tags=["predictions"])
 JSON = "application/json"
@@ -148,7 +148,7 @@ async def lookahead(model_id: RowId, body: LookaheadRequest, models: ModelsDep):
 
 def _lookahead(monitor: Served, approx: Served, body: LookaheadRequest, times) -> dict:
     names, variables = monitor.feature_names, approx.variables
-    moved = {f: m for f, m in STATE_FEATURES.items() if f in names and m[0] in variables}
+    moved = moved_features(names, variables)
     X = monitor.matrix(body.instances)
     coefs = approx.predict(X).reshape(len(X), len(variables), approx.layout.n_sections, -1)
     ahead = lookahead_features(X, coefs, approx.layout, variables, names, moved, times)

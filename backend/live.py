@@ -1,0 +1,257 @@
+"""The monitor in the loop: what the service expects of a live run's next solve, and the
+alerts it raises, from the run's KPI monitor and approximate NMPC.
+
+The next solve will see the last features with the NMPC's states moved along the last
+plan by one control period (scenario parameters held); the monitor forecasts it from
+those. Each instance appended is also checked against the forecast its own features give.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass, field
+from typing import Any
+from uuid import uuid4
+
+import httpx
+import numpy as np
+from sqlalchemy.orm import Session
+
+from backend.errors import ApiError, Unprocessable
+from backend.served import Lru, ModelCache, Served
+from exampc.ingest import RecordReader
+from exampc.learning.monitor import lookahead_features
+from exampc.logformat import KPI_PREFIX, ClosedLoopLog, moved_features
+from store.db import Store
+from store.models import Dataset, Model, Run
+from store.repository import StoreError, control_period, newest_model, reader_meta
+
+log = logging.getLogger("exampc.api")
+
+FAR_RMSE = 3.0  # a measured KPI this many of the monitor's test RMSEs from its forecast is far
+OVER_BUDGET = 0.5  # probability of a solve over budget that is a predicted deadline miss
+WEBHOOK_TIMEOUT_S = 5.0
+MONITOR_KIND, APPROX_KIND = "monitor_forest", "approx_forest"  # the defaults of a live run
+
+
+@dataclass(frozen=True)
+class Watch:
+    """How a live run is watched (kept as the run's options). monitor_id, approx_id: models
+    (None: no forecast, no plan). budget, period: solve-time budget and control period (s).
+    tolerance: KPI -> the largest |measured - forecast| not alerted, in the KPI's units."""
+
+    monitor_id: int | None = None
+    approx_id: int | None = None
+    budget: float | None = None
+    period: float | None = None
+    tolerance: dict[str, float] = field(default_factory=dict)
+    webhook_url: str | None = None
+
+    @classmethod
+    def of(cls, options: dict[str, Any] | None) -> Watch:
+        return cls(**(options or {}))
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def new_label() -> str:
+    return f"live-{uuid4().hex[:12]}"
+
+
+def watch_for(session: Session, dataset: Dataset, request) -> Watch:
+    """The Watch of a run opened on dataset with a LiveRunRequest: the models asked for (or
+    the newest forests trained on the dataset), each checked to take the dataset's features."""
+    monitor = _model(session, dataset, request.monitor_id, MONITOR_KIND, "monitor_")
+    approx = _model(session, dataset, request.approx_id, APPROX_KIND, "approx_")
+    period = control_period(session, dataset)
+    tolerance = {}
+    if monitor is not None:
+        rmse = (monitor.metrics.get("test") or {}).get("rmse") or {}
+        tolerance = {k.removeprefix(KPI_PREFIX): FAR_RMSE * float(v) for k, v in rmse.items()}
+    return Watch(
+        monitor_id=None if monitor is None else monitor.id,
+        approx_id=None if approx is None else approx.id,
+        budget=request.budget or period,
+        period=period,
+        tolerance=tolerance,
+        webhook_url=None if request.webhook_url is None else str(request.webhook_url),
+    )
+
+
+def _model(session, dataset: Dataset, model_id, default_kind: str, prefix: str) -> Model | None:
+    if model_id is None:
+        return newest_model(session, dataset.id, default_kind)
+    model = session.get(Model, model_id)
+    if model is None:
+        raise StoreError(f"model {model_id} does not exist")
+    if not model.kind.startswith(prefix):
+        raise Unprocessable(f"model {model_id} is a {model.kind} model, not a {prefix}* one")
+    takes = list((model.params or {}).get("feature_names") or [])
+    if takes != list(dataset.feature_names):
+        raise Unprocessable(
+            f"model {model_id} takes {takes}; dataset {dataset.id} has {dataset.feature_names}"
+        )
+    return model
+
+
+@dataclass(frozen=True)
+class Watched:
+    """A live run as its appends need it: its dataset row (detached), watch and row reader."""
+
+    dataset: Dataset
+    run_id: int
+    watch: Watch
+    reader: RecordReader
+
+
+class LiveRuns:
+    """Per live run, what every append reuses (a run's dataset and options never change)."""
+
+    def __init__(self, store: Store, models: ModelCache, size: int = 256):
+        self.store, self.models = store, models
+        self._runs = Lru(size)
+
+    def get(self, dataset_id: int, run_id: int) -> Watched:
+        return self._runs.get_or_make((dataset_id, run_id), lambda: self._load(dataset_id, run_id))
+
+    def _load(self, dataset_id: int, run_id: int) -> Watched:
+        with self.store.read() as session:
+            run = session.get(Run, run_id)
+            if run is None or run.dataset_id != dataset_id:
+                raise StoreError(f"run {run_id} of dataset {dataset_id} does not exist")
+            dataset = session.get(Dataset, dataset_id)
+            reader = RecordReader("instances", reader_meta(dataset))
+            return Watched(dataset, run_id, Watch.of(run.options), reader)
+
+    def served(self, model_id: int | None) -> Served | None:
+        """A model of a watch, or None when it is gone (the instances are stored all the same)."""
+        if model_id is None:
+            return None
+        try:
+            return self.models.get(model_id)
+        except ApiError as exc:
+            log.warning("live run model %s unavailable: %s", model_id, exc.message)
+            return None
+
+
+def expect(
+    watch: Watch,
+    monitor: Served | None,
+    approx: Served | None,
+    rows: ClosedLoopLog,
+    first_seq: int,
+) -> tuple[dict, list[dict]]:
+    """What is expected of the solve after rows (an ExpectedOut; the plan when approx is
+    given) and the alerts rows raise ({step, t, kind, message, detail})."""
+    names, variables = rows.feature_names, rows.variables
+    moved = moved_features(names, variables) if rows.coefs is not None and watch.period else {}
+    x_next = rows.features[-1:]
+    if moved:
+        plan = rows.coefs[-1:]
+        x_next = lookahead_features(
+            x_next, plan, rows.layout, variables, names, moved, [watch.period]
+        )[:, 0]
+    seq = first_seq + len(rows)
+    t_next = float(rows.t[-1] + watch.period) if watch.period else None
+    expected = {
+        "seq": seq,
+        "t": t_next,
+        "monitor_id": None if monitor is None else monitor.model_id,
+        "approx_id": None if approx is None else approx.model_id,
+        "kpis": None,
+        "budget": watch.budget,
+        "over_budget_probability": None,
+        "in_domain": None,
+        "domain_ratio": None,
+        "moved": sorted(moved),
+        "plan": None,
+    }
+    alerts: list[dict] = []
+    if monitor is not None:
+        forecast = monitor.predict(np.vstack([rows.features, x_next]))
+        kpis = [o.removeprefix(KPI_PREFIX) for o in monitor.output_names]
+        alerts += _far(watch, rows, first_seq, kpis, forecast[:-1])
+        expected["kpis"] = dict(zip(kpis, forecast[-1].tolist(), strict=True))
+        in_domain, ratio = monitor.in_domain(x_next)
+        if np.isfinite(ratio[0]):  # NaN: the monitor has no domain indicator
+            expected["in_domain"], expected["domain_ratio"] = bool(in_domain[0]), float(ratio[0])
+        over = getattr(monitor.estimator, "over_budget_probability", None)
+        if over is not None and watch.budget:
+            expected["over_budget_probability"] = float(np.ravel(over(x_next, watch.budget))[0])
+        alerts += _ahead(expected, t_next if t_next is not None else float(rows.t[-1]))
+    if approx is not None:
+        coefs = approx.predict(x_next).reshape(len(approx.variables), approx.layout.n_sections, -1)
+        expected["plan"] = {v: coefs[j].tolist() for j, v in enumerate(approx.variables)}
+    return expected, alerts
+
+
+def _far(watch: Watch, rows: ClosedLoopLog, first_seq: int, kpis, forecast) -> list[dict]:
+    """kpi_far alerts: measured KPIs further from the forecast of their own features than the
+    watch's tolerance."""
+    alerts = []
+    for j, kpi in enumerate(kpis):
+        tolerance = watch.tolerance.get(kpi)
+        if tolerance is None or kpi not in rows.kpis:
+            continue
+        error = rows.kpis[kpi] - forecast[:, j]
+        for i in np.flatnonzero(np.abs(error) > tolerance):
+            measured, expected = float(rows.kpis[kpi][i]), float(forecast[i, j])
+            alerts.append(
+                {
+                    "step": first_seq + int(i),
+                    "t": float(rows.t[i]),
+                    "kind": "kpi_far",
+                    "message": f"{kpi} {measured:.4g} is far from its forecast {expected:.4g} "
+                    f"(more than {FAR_RMSE:g} test RMSE, {tolerance:.3g})",
+                    "detail": {
+                        "kpi": kpi,
+                        "measured": measured,
+                        "forecast": expected,
+                        "tolerance": tolerance,
+                    },
+                }
+            )
+    return alerts
+
+
+def _ahead(expected: dict, t: float) -> list[dict]:
+    """deadline and out_of_domain alerts on the next solve."""
+    alerts, seq, budget = [], expected["seq"], expected["budget"]
+    solve_time = (expected["kpis"] or {}).get("solve_time")
+    p = expected["over_budget_probability"]
+    late = p >= OVER_BUDGET if p is not None else (budget and solve_time and solve_time > budget)
+    if late:
+        took = f", {1000 * solve_time:.3g} ms" if solve_time is not None else ""
+        chance = f", probability {p:.2f}" if p is not None else ""
+        alerts.append(
+            {
+                "step": seq,
+                "t": t,
+                "kind": "deadline",
+                "message": f"the next solve is forecast over its budget of {1000 * budget:.3g} "
+                f"ms{took}{chance}",
+                "detail": {"solve_time": solve_time, "budget": budget, "probability": p},
+            }
+        )
+    if expected["in_domain"] is False:
+        alerts.append(
+            {
+                "step": seq,
+                "t": t,
+                "kind": "out_of_domain",
+                "message": "the next solve's features are outside the monitor's training "
+                f"domain ({expected['domain_ratio']:.2f} x its distance threshold): "
+                "its forecast is not to be trusted",
+                "detail": {"domain_ratio": expected["domain_ratio"]},
+            }
+        )
+    return alerts
+
+
+def post_alerts(url: str, payload: dict) -> None:
+    """POST alerts to a run's webhook; a webhook that fails is logged, never retried."""
+    try:
+        httpx.post(url, json=payload, timeout=WEBHOOK_TIMEOUT_S).raise_for_status()
+    except httpx.HTTPError as exc:
+        log.warning("webhook %s failed: %s", url, exc)

@@ -1,0 +1,166 @@
+"""Live runs of a user's own controller: declare a dataset by its schema, open a run on it,
+append instances as they are solved; each append answers with what is expected of the
+next solve. Appends are idempotent by sequence number."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, BackgroundTasks, Depends, Query, Request, Response
+
+from backend.deps import RowId, SessionDep, StoreDep, require_write
+from backend.errors import ErrorBody
+from backend.live import LiveRuns, expect, new_label, post_alerts, watch_for
+from backend.queries import get_row, get_run
+from backend.schemas.datasets import DatasetOut
+from backend.schemas.live import (
+    AlertOut,
+    AppendOut,
+    AppendRequest,
+    DatasetDeclaration,
+    LiveRunOut,
+    LiveRunRequest,
+)
+from store.models import Dataset, Run
+from store.repository import (
+    add_alerts,
+    append_live,
+    declare_dataset,
+    finish_run,
+    get_dataset,
+    list_alerts,
+    live_rows,
+    open_live_run,
+)
+
+router = APIRouter(tags=["live"])
+CONFLICT = {409: {"model": ErrorBody, "description": "the sequence numbers do not follow"}}
+WRITE = [Depends(require_write)]
+
+
+async def get_live(request: Request) -> LiveRuns:
+    return request.app.state.live
+
+
+LiveDep = Annotated[LiveRuns, Depends(get_live)]
+
+
+@router.post(
+    "/datasets",
+    status_code=201,
+    response_model=DatasetOut,
+    dependencies=WRITE,
+    responses={200: {"model": DatasetOut, "description": "the same declaration made before"}},
+)
+def declare(body: DatasetDeclaration, store: StoreDep, response: Response):
+    """A new empty dataset declared by its schema, for live runs (201; 422 names the
+    column at fault), or the declared dataset of that name and schema (200)."""
+    extra = {} if body.control_period is None else {"control_period": body.control_period}
+    layout = body.layout.model_dump(exclude_none=True)
+    bounds = {k: list(v) for k, v in body.bounds.items()}
+    with store.write() as session:
+        dataset, created = declare_dataset(
+            session,
+            body.name,
+            body.features,
+            body.kpis,
+            body.variables,
+            layout,
+            body.extra,
+            bounds,
+            extra,
+        )
+        if not created:
+            response.status_code = 200
+        return DatasetOut.model_validate(dataset)
+
+
+@router.post(
+    "/datasets/{dataset_id}/runs",
+    status_code=201,
+    response_model=LiveRunOut,
+    dependencies=WRITE,
+    responses={200: {"model": LiveRunOut, "description": "joined the live run of that label"}},
+)
+def open_run(dataset_id: RowId, body: LiveRunRequest, store: StoreDep, response: Response):
+    """Open a live run on a dataset (201), or join the live run of that label (200)."""
+    with store.write() as session:
+        dataset = get_dataset(session, dataset_id)
+        watch = watch_for(session, dataset, body)
+        label = body.label or new_label()
+        run, created = open_live_run(session, dataset_id, label, watch.to_dict())
+        if not created:
+            response.status_code = 200
+        return _live_run(run)
+
+
+@router.post(
+    "/datasets/{dataset_id}/runs/{run_id}/instances",
+    response_model=AppendOut,
+    dependencies=WRITE,
+    responses=CONFLICT,
+)
+def append(
+    dataset_id: RowId,
+    run_id: RowId,
+    body: AppendRequest,
+    store: StoreDep,
+    live: LiveDep,
+    background: BackgroundTasks,
+):
+    """Append instances to a live run: validated as upload rows (422 names the seq and the
+    column, nothing stored), the ones already held skipped; answers what the service
+    expects of the next solve and the alerts raised."""
+    watched = live.get(dataset_id, run_id)
+    rows = live_rows(watched.dataset, body.rows, body.first_seq, watched.reader)
+    watch = watched.watch
+    monitor = live.served(watch.monitor_id)
+    approx = live.served(watch.approx_id) if body.plan else None
+    expected, alerts = expect(watch, monitor, approx, rows, body.first_seq)
+    with store.write() as session:
+        appended = append_live(session, run_id, body.first_seq, rows)
+        new = add_alerts(session, run_id, alerts)
+    if new and watch.webhook_url:
+        payload = {"dataset_id": dataset_id, "run_id": run_id, "alerts": new}
+        background.add_task(post_alerts, watch.webhook_url, payload)
+    return {
+        "run_id": run_id,
+        "stored": appended.stored,
+        "duplicates": appended.duplicates,
+        "next_seq": appended.next_seq,
+        "expected": expected,
+        "alerts": alerts,
+    }
+
+
+@router.post(
+    "/datasets/{dataset_id}/runs/{run_id}/finish", response_model=LiveRunOut, dependencies=WRITE
+)
+def finish(
+    dataset_id: RowId,
+    run_id: RowId,
+    store: StoreDep,
+    end_reason: Annotated[str | None, Query(max_length=200, description="why it ended")] = None,
+):
+    """Close a live run: it takes no more appends."""
+    with store.write() as session:
+        get_run(session, dataset_id, run_id)
+        return _live_run(finish_run(session, run_id, end_reason))
+
+
+@router.get("/datasets/{dataset_id}/runs/{run_id}/alerts", response_model=list[AlertOut])
+def alerts(
+    dataset_id: RowId,
+    run_id: RowId,
+    session: SessionDep,
+    after_seq: Annotated[int | None, Query(ge=-1, le=2**62, description="seq > after_seq")] = None,
+):
+    """The alerts of a run in seq order; poll with after_seq = the last seq seen."""
+    get_row(session, Dataset, dataset_id, "dataset")
+    get_run(session, dataset_id, run_id)
+    return list_alerts(session, run_id, after_seq)
+
+
+def _live_run(run: Run) -> LiveRunOut:
+    fields = {k: getattr(run, k) for k in LiveRunOut.model_fields if k != "next_seq"}
+    return LiveRunOut.model_validate({**fields, "next_seq": run.n_instances})
