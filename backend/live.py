@@ -187,29 +187,35 @@ def expect(
 
 
 def _far(watch: Watch, rows: ClosedLoopLog, first_seq: int, kpis, forecast) -> list[dict]:
-    """kpi_far alerts: measured KPIs further from the forecast of their own features than the
-    watch's tolerance."""
+    """kpi_far alerts, one per instance: the measured KPIs further from the forecast of the
+    instance's own features than the watch's tolerance."""
+    checked = [
+        (j, k, watch.tolerance[k])
+        for j, k in enumerate(kpis)
+        if k in watch.tolerance and k in rows.kpis
+    ]
     alerts = []
-    for j, kpi in enumerate(kpis):
-        tolerance = watch.tolerance.get(kpi)
-        if tolerance is None or kpi not in rows.kpis:
-            continue
-        error = rows.kpis[kpi] - forecast[:, j]
-        for i in np.flatnonzero(np.abs(error) > tolerance):
-            measured, expected = float(rows.kpis[kpi][i]), float(forecast[i, j])
+    for i in range(len(rows)):
+        far = {
+            k: {
+                "measured": float(rows.kpis[k][i]),
+                "forecast": float(forecast[i, j]),
+                "tolerance": tol,
+            }
+            for j, k, tol in checked
+            if abs(rows.kpis[k][i] - forecast[i, j]) > tol
+        }
+        if far:
+            said = ", ".join(
+                f"{k} {v['measured']:.4g} (forecast {v['forecast']:.4g})" for k, v in far.items()
+            )
             alerts.append(
                 {
-                    "step": first_seq + int(i),
+                    "step": first_seq + i,
                     "t": float(rows.t[i]),
                     "kind": "kpi_far",
-                    "message": f"{kpi} {measured:.4g} is far from its forecast {expected:.4g} "
-                    f"(more than {FAR_RMSE:g} test RMSE, {tolerance:.3g})",
-                    "detail": {
-                        "kpi": kpi,
-                        "measured": measured,
-                        "forecast": expected,
-                        "tolerance": tolerance,
-                    },
+                    "message": f"far from the forecast (over {FAR_RMSE:g} test RMSE): {said}",
+                    "detail": far,
                 }
             )
     return alerts

@@ -121,7 +121,8 @@ def append(
         appended = append_live(session, run_id, body.first_seq, rows)
         new = add_alerts(session, run_id, alerts)
     if new and watch.webhook_url:
-        payload = {"dataset_id": dataset_id, "run_id": run_id, "alerts": new}
+        posted = [AlertOut.model_validate(a).model_dump() for a in new]
+        payload = {"dataset_id": dataset_id, "run_id": run_id, "alerts": posted}
         background.add_task(post_alerts, watch.webhook_url, payload)
     return {
         "run_id": run_id,
