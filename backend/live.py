@@ -19,12 +19,11 @@ from sqlalchemy.orm import Session
 
 from backend.errors import ApiError, Unprocessable
 from backend.served import Lru, ModelCache, Served
-from exampc.ingest import RecordReader
 from exampc.learning.monitor import lookahead_features
 from exampc.logformat import KPI_PREFIX, ClosedLoopLog, moved_features
 from store.db import Store
 from store.models import Dataset, Model, Run
-from store.repository import StoreError, control_period, newest_model, reader_meta
+from store.repository import LiveRows, StoreError, control_period, newest_model
 
 log = logging.getLogger("exampc.api")
 
@@ -97,12 +96,11 @@ def _model(session, dataset: Dataset, model_id, default_kind: str, prefix: str) 
 
 @dataclass(frozen=True)
 class Watched:
-    """A live run as its appends need it: its dataset row (detached), watch and row reader."""
+    """A live run as its appends need it: its dataset's row reader, and its watch."""
 
-    dataset: Dataset
+    rows: LiveRows
     run_id: int
     watch: Watch
-    reader: RecordReader
 
 
 class LiveRuns:
@@ -120,9 +118,8 @@ class LiveRuns:
             run = session.get(Run, run_id)
             if run is None or run.dataset_id != dataset_id:
                 raise StoreError(f"run {run_id} of dataset {dataset_id} does not exist")
-            dataset = session.get(Dataset, dataset_id)
-            reader = RecordReader("instances", reader_meta(dataset))
-            return Watched(dataset, run_id, Watch.of(run.options), reader)
+            rows = LiveRows(session.get(Dataset, dataset_id))
+            return Watched(rows, run_id, Watch.of(run.options))
 
     def served(self, model_id: int | None) -> Served | None:
         """A model of a watch, or None when it is gone (the instances are stored all the same)."""

@@ -7,7 +7,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Connection, Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -55,9 +55,8 @@ class Store:
 
     def __post_init__(self) -> None:
         self._readers = sessionmaker(self.engine, expire_on_commit=False)
-        self._writers = sessionmaker(
-            self.engine.execution_options(**{_WRITE: True}), expire_on_commit=False
-        )
+        self._writing = self.engine.execution_options(**{_WRITE: True})
+        self._writers = sessionmaker(self._writing, expire_on_commit=False)
 
     @contextmanager
     def read(self) -> Iterator[Session]:
@@ -70,6 +69,14 @@ class Store:
         """A session whose work is committed as one transaction on leaving, or rolled back."""
         with self._writers() as session, session.begin():
             yield session
+
+    @contextmanager
+    def append(self) -> Iterator[Connection]:
+        """A Core connection whose work is committed as one write transaction, or rolled
+        back: for the write of every control step of a live run, which the ORM's session
+        and unit of work made ten times slower than the statements themselves."""
+        with self._writing.begin() as connection:
+            yield connection
 
     def close(self) -> None:
         self.engine.dispose()

@@ -11,14 +11,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import Connection, bindparam, func, select
 from sqlalchemy.orm import Session
 
 from exampc.ingest import LogError, Overrides, RecordReader, read_log, read_records
 from exampc.logformat import KPI_PREFIX, ClosedLoopLog
 from exampc.spline import SplineLayout, coef_names
 from store.db import Store
-from store.models import Alert, Dataset, Instance, Model, Run
+from store.models import Alert, Dataset, Instance, Model, Run, utcnow
 from store.settings import get_settings
 
 INSERT_CHUNK = 5000  # instances per INSERT batch
@@ -171,14 +171,31 @@ def append_instances(session: Session, run_id: int, log: ClosedLoopLog) -> int:
         return 0
     if run.t_end is not None and log.t[0] <= run.t_end:
         raise StoreError(f"run {run_id} ends at t={run.t_end} s; appended rows must come later")
+    _insert(session, dataset.id, run_id, run.n_instances, log, want)
+    run.n_instances += len(log)
+    run.t_end = float(log.t[-1])
+    dataset.n_instances += len(log)
+    return len(log)
+
+
+def _insert(
+    session: Session | Connection,
+    dataset_id: int,
+    run_id: int,
+    first: int,
+    log: ClosedLoopLog,
+    schema: DatasetSchema,
+) -> None:
+    """INSERT log's rows as steps first, first + 1, ... of a run (the caller counts them)."""
     n = len(log)
-    kpis = np.column_stack([log.kpis[k] for k in want.kpi_names])
+    kpis = np.column_stack([log.kpis[k] for k in schema.kpi_names])
     coefs = None if log.coefs is None else log.coefs.reshape(n, -1)
-    extra = np.column_stack([log.extra[k] for k in want.extra_names]) if want.extra_names else None
-    first = run.n_instances
+    extra = (
+        np.column_stack([log.extra[k] for k in schema.extra_names]) if schema.extra_names else None
+    )
     rows = [
         {
-            "dataset_id": dataset.id,
+            "dataset_id": dataset_id,
             "run_id": run_id,
             "step": first + i,
             "t": float(log.t[i]),
@@ -193,10 +210,6 @@ def append_instances(session: Session, run_id: int, log: ClosedLoopLog) -> int:
     ]
     for start in range(0, n, INSERT_CHUNK):
         session.execute(Instance.__table__.insert(), rows[start : start + INSERT_CHUNK])
-    run.n_instances += n
-    run.t_end = float(log.t[-1])
-    dataset.n_instances += n
-    return n
 
 
 def _select(log: ClosedLoopLog, rows: np.ndarray) -> ClosedLoopLog:
@@ -373,40 +386,76 @@ def declare_dataset(
     return create_dataset(session, log, name, DECLARED), True
 
 
-def dataset_columns(dataset: Dataset) -> set[str]:
-    """The upload columns of a dataset's rows other than its plan (coef_* or ol_*)."""
-    kpis = (KPI_PREFIX + k for k in dataset.kpi_names)
-    return {"t", *dataset.feature_names, *kpis, *dataset.extra_names}
+KEY_ORDERS_KEPT = 64  # column orders of records a LiveRows remembers as checked
 
 
-def live_rows(dataset: Dataset, records: list[dict], first_seq: int, reader: RecordReader):
-    """Records appended to a live run of dataset, validated as upload rows; LogError names
-    the sequence number (the row of the batch) and the column at fault."""
-    wanted = dataset_columns(dataset)
-    try:
+class LiveRows:
+    """Reads the records appended to a dataset's live runs as upload rows (`RecordReader`),
+    in the dataset's columns: t, its features, kpi_*, its extra columns, and its plan
+    (coef_* or ol_* columns, read by name). Built once per dataset, kept by the API."""
+
+    def __init__(self, dataset: Dataset) -> None:
+        self.dataset_id = dataset.id
+        self.schema = DatasetSchema.of_row(dataset)
+        kpis = [KPI_PREFIX + k for k in dataset.kpi_names]
+        self.columns = ("t", *dataset.feature_names, *kpis, *dataset.extra_names)
+        self.wanted = frozenset(self.columns)
+        meta = {"layout": dataset.layout, "variables": dataset.variables, "bounds": dataset.bounds}
+        if "ol_step" in dataset.meta:
+            meta["ol_step"] = dataset.meta["ol_step"]
+        self.reader = RecordReader("instances", meta)
+        self._checked: set[tuple[str, ...]] = set()  # column orders found to be the dataset's
+
+    def read(self, records: list[dict], first_seq: int) -> ClosedLoopLog:
+        """The records as a log of the dataset's schema; LogError names the sequence number
+        (first_seq + the row of the batch) and the column at fault."""
+        try:
+            return self._read(records)
+        except LogError as exc:
+            seq = "" if exc.row is None else f"seq {first_seq + exc.row - 1} (row {exc.row}), "
+            column = f"column {exc.column!r}: " if exc.column else ""
+            raise LogError("instances", f"{seq}{column}{exc.problem}") from None
+
+    def _read(self, records: list[dict]) -> ClosedLoopLog:
+        ordered = []
         for row, record in enumerate(records, start=1):
-            plan = {c for c in record if c not in wanted and c.startswith(("coef_", "ol_"))}
-            given = set(record) - plan
-            if given != wanted:
-                missing, unknown = sorted(wanted - given), sorted(given - wanted)
-                if missing:
-                    raise LogError("instances", "the column is missing", row, missing[0])
-                raise LogError(
-                    "instances", f"not a column of dataset {dataset.id}", row, unknown[0]
-                )
-        return reader.read(records)
-    except LogError as exc:
-        seq = "" if exc.row is None else f"seq {first_seq + exc.row - 1} (row {exc.row}), "
-        column = f"column {exc.column!r}: " if exc.column else ""
-        raise LogError("instances", f"{seq}{column}{exc.problem}") from None
+            keys = tuple(record)
+            if keys not in self._checked:
+                record = self._ordered(record, row)
+                if tuple(record) == keys and len(self._checked) < KEY_ORDERS_KEPT:
+                    self._checked.add(keys)
+            ordered.append(record)
+        log = self.reader.read(ordered)
+        got = DatasetSchema.of(log)
+        if got != self.schema:
+            raise LogError("instances", self._misfit(got))
+        return log
 
+    def _ordered(self, record: dict, row: int) -> dict:
+        """The record with the dataset's columns first, in its order (the order of a log's
+        features and KPIs is its schema's), after checking it has them all and no other."""
+        plan = {c for c in record if c not in self.wanted and c.startswith(("coef_", "ol_"))}
+        given = set(record) - plan
+        if given != self.wanted:
+            missing, unknown = sorted(self.wanted - given), sorted(given - self.wanted)
+            if missing:
+                raise LogError("instances", "the column is missing", row, missing[0])
+            raise LogError(
+                "instances", f"not a column of dataset {self.dataset_id}", row, unknown[0]
+            )
+        return {**{c: record[c] for c in self.columns}, **{c: record[c] for c in plan}}
 
-def reader_meta(dataset: Dataset) -> dict:
-    """What a sidecar would say of a dataset's rows: its layout, variables, OL step, bounds."""
-    meta = {"layout": dataset.layout, "variables": dataset.variables, "bounds": dataset.bounds}
-    if "ol_step" in dataset.meta:
-        meta["ol_step"] = dataset.meta["ol_step"]
-    return meta
+    def _misfit(self, got: DatasetSchema) -> str:
+        want = self.schema
+        if want.has_coefs and not got.has_coefs:
+            variables = list(want.variables)
+            return f"the plan is missing: dataset {self.dataset_id} has plans of {variables}"
+        if got.has_coefs and not want.has_coefs:
+            return f"dataset {self.dataset_id} holds no plans; leave out the coef_* / ol_* columns"
+        return (
+            f"the plan does not fit dataset {self.dataset_id}: variables {list(got.variables)} "
+            f"on {got.layout.to_dict()}, not {list(want.variables)} on {want.layout.to_dict()}"
+        )
 
 
 def open_live_run(session: Session, dataset_id: int, label: str, options: dict) -> tuple[Run, bool]:
@@ -434,62 +483,91 @@ class Appended:
     next_seq: int
 
 
-def append_live(session: Session, run_id: int, first_seq: int, log: ClosedLoopLog) -> Appended:
-    """Append log's rows as sequence numbers first_seq, first_seq + 1, ... of a live run.
+_runs, _datasets, _instances, _alerts = (m.__table__ for m in (Run, Dataset, Instance, Alert))
+# built once: constructing a statement cost more than running it
+_HELD = (
+    select(_runs.c.dataset_id, _runs.c.live, _runs.c.n_instances, _runs.c.t_end)
+    .where(_runs.c.id == bindparam("run"))
+    .with_for_update()
+)
+_RESENT = (
+    select(_instances.c.step, _instances.c.t, _instances.c.features)
+    .where(_instances.c.run_id == bindparam("run"))
+    .where(_instances.c.step.between(bindparam("first"), bindparam("last")))
+    .order_by(_instances.c.step)
+)
+_GROW_RUN = (
+    _runs.update()
+    .where(_runs.c.id == bindparam("run"))
+    .values(n_instances=_runs.c.n_instances + bindparam("n"), t_end=bindparam("end"))
+)
+_GROW_DATASET = (
+    _datasets.update()
+    .where(_datasets.c.id == bindparam("dataset"))
+    .values(n_instances=_datasets.c.n_instances + bindparam("n"))
+)
+_HELD_ALERTS = select(_alerts.c.step, _alerts.c.kind).where(
+    _alerts.c.run_id == bindparam("run"), _alerts.c.step.in_(bindparam("steps", expanding=True))
+)
+
+
+def append_live(
+    connection: Connection, run_id: int, first_seq: int, log: ClosedLoopLog, rows: LiveRows
+) -> Appended:
+    """Append log's rows (read by rows, the LiveRows of the run's dataset) as sequence
+    numbers first_seq, first_seq + 1, ... of a live run, in `Store.append`'s transaction.
 
     Rows whose number the run holds already are a resend: checked to be the same (t and
     features) and skipped. A gap, a different resend or a finished run raises
     SequenceConflict and stores nothing; (run, step) is unique in the store besides.
     """
-    run = session.scalar(select(Run).where(Run.id == run_id).with_for_update())
-    if run is None:
-        raise StoreError(f"run {run_id} does not exist")
-    if not run.live:
+    held = connection.execute(_HELD, {"run": run_id}).one_or_none()
+    if held is None or held.dataset_id != rows.dataset_id:
+        raise StoreError(f"run {run_id} of dataset {rows.dataset_id} does not exist")
+    if not held.live:
         raise SequenceConflict(f"run {run_id} is finished; open a new run to append")
-    held = run.n_instances
-    if first_seq > held:
+    if first_seq > held.n_instances:
         raise SequenceConflict(
-            f"seq {first_seq} would leave a gap: run {run_id} holds seq 0 to {held - 1}; "
-            f"send seq {held} next"
+            f"seq {first_seq} would leave a gap: run {run_id} holds seq 0 to "
+            f"{held.n_instances - 1}; send seq {held.n_instances} next"
         )
-    resent = min(held - first_seq, len(log))
+    resent = min(held.n_instances - first_seq, len(log))
     if resent:
-        stored = session.execute(
-            select(Instance.step, Instance.t, Instance.features)
-            .where(Instance.run_id == run_id, Instance.step >= first_seq)
-            .where(Instance.step < first_seq + resent)
-            .order_by(Instance.step)
-        ).all()
-        for i, (step, t, features) in enumerate(stored):
+        bounds = {"run": run_id, "first": first_seq, "last": first_seq + resent - 1}
+        for i, (step, t, features) in enumerate(connection.execute(_RESENT, bounds)):
             if t != log.t[i] or features != _blob(log.features[i]):
                 raise SequenceConflict(
                     f"seq {step} of run {run_id} is stored with t={t:g} s and other values; "
                     f"the resend has t={log.t[i]:g} s"
                 )
     new = _select(log, np.arange(resent, len(log)))
-    if len(new) and run.t_end is not None and new.t[0] <= run.t_end:
+    n = len(new)
+    if n and held.t_end is not None and new.t[0] <= held.t_end:
         raise LogError(
             "instances",
             f"seq {first_seq + resent} (row {resent + 1}), column 't': time {new.t[0]:g} s "
-            f"does not increase; run {run_id} is at t={run.t_end:g} s",
+            f"does not increase; run {run_id} is at t={held.t_end:g} s",
         )
-    append_instances(session, run_id, new)
-    return Appended(len(log) - resent, resent, run.n_instances)
+    if n:
+        _insert(connection, rows.dataset_id, run_id, held.n_instances, new, rows.schema)
+        connection.execute(_GROW_RUN, {"run": run_id, "n": n, "end": float(new.t[-1])})
+        connection.execute(_GROW_DATASET, {"dataset": rows.dataset_id, "n": n})
+    return Appended(n, resent, held.n_instances + n)
 
 
-def add_alerts(session: Session, run_id: int, alerts: list[dict]) -> list[dict]:
+def add_alerts(connection: Connection, run_id: int, alerts: list[dict]) -> list[dict]:
     """Store alerts ({step, t, kind, message, detail}) of a run, skipping those it holds
     (same step and kind); returns the new ones."""
     if not alerts:
         return []
-    steps = {a["step"] for a in alerts}
-    held = set(
-        session.execute(
-            select(Alert.step, Alert.kind).where(Alert.run_id == run_id, Alert.step.in_(steps))
-        ).all()
-    )
+    steps = sorted({a["step"] for a in alerts})
+    held = set(connection.execute(_HELD_ALERTS, {"run": run_id, "steps": steps}).all())
     new = [a for a in alerts if (a["step"], a["kind"]) not in held]
-    session.add_all(Alert(run_id=run_id, **a) for a in new)
+    if new:
+        created = utcnow()
+        connection.execute(
+            _alerts.insert(), [{**a, "run_id": run_id, "created_at": created} for a in new]
+        )
     return new
 
 

@@ -19,12 +19,22 @@ from fixtures_api import (
     train_via_api,
     upload,
 )
+from fixtures_store import empty_url_fixture, store_fixture  # noqa: F401
 
 from backend.app import create_app
 from exampc.client import LiveRun, LiveRunError
 from exampc.ingest import RecordReader, read_log, read_records
 from exampc.learning.monitor import lookahead_features
 from exampc.logformat import ClosedLoopLog, moved_features
+from store.models import Dataset, Run
+from store.repository import (
+    LiveRows,
+    SequenceConflict,
+    append_live,
+    declare_dataset,
+    open_live_run,
+    read_dataset,
+)
 
 DECLARATION = {
     "name": "pendulum",
@@ -105,6 +115,30 @@ def test_appends_are_stored_once_by_sequence_number(pendulum):
     assert finished.json()["live"] is False and finished.json()["n_instances"] == 3
     late = c.post(path, json={"first_seq": 3, "rows": [pendulum_row(3)]}, headers=AUTH)
     assert "is finished" in error_of(late, 409)
+
+
+def test_the_store_appends_each_sequence_number_once(store):
+    """On SQLite and PostgreSQL: resends skipped, a gap refused, the instances read back."""
+    declared = {k: DECLARATION[k] for k in ("features", "kpis", "variables", "layout")}
+    with store.write() as session:
+        dataset, _ = declare_dataset(session, "pendulum", **declared)
+        run, _ = open_live_run(session, dataset.id, "a", {})
+        rows = LiveRows(dataset)
+    ids = dataset.id, run.id
+    for first, ks in ((0, [0, 1]), (1, [1, 2, 3]), (0, [0])):
+        log = rows.read([pendulum_row(k) for k in ks], first)
+        with store.append() as connection:
+            append_live(connection, run.id, first, log, rows)
+    with pytest.raises(SequenceConflict, match="send seq 4 next"), store.append() as connection:
+        append_live(connection, run.id, 6, rows.read([pendulum_row(6)], 6), rows)
+    with store.read() as session:
+        log = read_dataset(session, ids[0])
+        assert session.get(Dataset, ids[0]).n_instances == session.get(Run, ids[1]).n_instances == 4
+    assert np.array_equal(log.t, [pendulum_row(k)["t"] for k in range(4)])
+    assert log.features[3].tolist() == [
+        pendulum_row(3)["input_angle"],
+        pendulum_row(3)["input_rate"],
+    ]
 
 
 @pytest.mark.parametrize(

@@ -62,8 +62,8 @@ def tables(url: str) -> set[str]:
 def test_alembic_upgrades_from_empty_and_downgrades_back(empty_url):
     assert current(empty_url) is None
     upgrade(empty_url)
-    assert current(empty_url) == "0002"
-    assert TABLES | {"job_parts"} <= tables(empty_url)
+    assert current(empty_url) == "0003"
+    assert TABLES | {"job_parts", "alerts"} <= tables(empty_url)
     downgrade(empty_url)
     assert current(empty_url) is None
     assert tables(empty_url) <= {"alembic_version"}

@@ -29,7 +29,6 @@ from store.repository import (
     finish_run,
     get_dataset,
     list_alerts,
-    live_rows,
     open_live_run,
 )
 
@@ -112,14 +111,14 @@ def append(
     column, nothing stored), the ones already held skipped; answers what the service
     expects of the next solve and the alerts raised."""
     watched = live.get(dataset_id, run_id)
-    rows = live_rows(watched.dataset, body.rows, body.first_seq, watched.reader)
+    rows = watched.rows.read(body.rows, body.first_seq)
     watch = watched.watch
     monitor = live.served(watch.monitor_id)
     approx = live.served(watch.approx_id) if body.plan else None
     expected, alerts = expect(watch, monitor, approx, rows, body.first_seq)
-    with store.write() as session:
-        appended = append_live(session, run_id, body.first_seq, rows)
-        new = add_alerts(session, run_id, alerts)
+    with store.append() as connection:
+        appended = append_live(connection, run_id, body.first_seq, rows, watched.rows)
+        new = add_alerts(connection, run_id, alerts)
     if new and watch.webhook_url:
         posted = [AlertOut.model_validate(a).model_dump() for a in new]
         payload = {"dataset_id": dataset_id, "run_id": run_id, "alerts": posted}
