@@ -110,6 +110,14 @@ class LiveRuns:
         self.store, self.models = store, models
         self._runs = Lru(size)
 
+    def ready(self, dataset_id: int, run_id: int, with_plan: bool) -> bool:
+        """Whether the run and the models its append needs are loaded (no store read)."""
+        watched = self._runs.get((dataset_id, run_id))
+        if watched is None:
+            return False
+        needed = [watched.watch.monitor_id, watched.watch.approx_id if with_plan else None]
+        return all(self.models.cached(m) is not None for m in needed if m is not None)
+
     def get(self, dataset_id: int, run_id: int) -> Watched:
         return self._runs.get_or_make((dataset_id, run_id), lambda: self._load(dataset_id, run_id))
 

@@ -4,9 +4,11 @@ next solve. Appends are idempotent by sequence number."""
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Annotated
 
 from fastapi import APIRouter, BackgroundTasks, Depends, Query, Request, Response
+from starlette.concurrency import run_in_threadpool
 
 from backend.deps import RowId, SessionDep, StoreDep, require_write
 from backend.errors import ErrorBody
@@ -21,6 +23,7 @@ from backend.schemas.live import (
     LiveRunOut,
     LiveRunRequest,
 )
+from backend.served import INLINE_BATCH
 from store.models import Dataset, Run
 from store.repository import (
     add_alerts,
@@ -99,7 +102,7 @@ def open_run(dataset_id: RowId, body: LiveRunRequest, store: StoreDep, response:
     dependencies=WRITE,
     responses=CONFLICT,
 )
-def append(
+async def append(
     dataset_id: RowId,
     run_id: RowId,
     body: AppendRequest,
@@ -110,6 +113,15 @@ def append(
     """Append instances to a live run: validated as upload rows (422 names the seq and the
     column, nothing stored), the ones already held skipped; answers what the service
     expects of the next solve and the alerts raised."""
+    work = partial(_append, dataset_id, run_id, body, store, live, background)
+    # one instance of a run whose models are loaded is done on the event loop: the hop to a
+    # thread cost more than the work (validation, forecast, one short write transaction)
+    if len(body.rows) <= INLINE_BATCH and live.ready(dataset_id, run_id, body.plan):
+        return work()
+    return await run_in_threadpool(work)
+
+
+def _append(dataset_id, run_id, body: AppendRequest, store, live: LiveRuns, background) -> dict:
     watched = live.get(dataset_id, run_id)
     rows = watched.rows.read(body.rows, body.first_seq)
     watch = watched.watch
