@@ -5,7 +5,11 @@ the monitor's answer for the next solve and its alerts, a webhook on a real HTTP
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, HTTPServer
 
 import numpy as np
@@ -13,9 +17,11 @@ import pytest
 from fastapi.testclient import TestClient
 from fixtures_api import (
     AUTH,
+    TOKEN,
     api_settings,
     client_fixture,  # noqa: F401
     log_file_fixture,  # noqa: F401
+    run_jobs,
     train_via_api,
     upload,
 )
@@ -26,6 +32,7 @@ from exampc.client import LiveRun, LiveRunError
 from exampc.ingest import RecordReader, read_log, read_records
 from exampc.learning.monitor import lookahead_features
 from exampc.logformat import ClosedLoopLog, moved_features
+from store.db import open_store
 from store.models import Dataset, Run
 from store.repository import (
     LiveRows,
@@ -247,7 +254,7 @@ def log_rows(log: ClosedLoopLog, rows) -> list[dict]:
 
 def test_each_append_answers_the_monitors_expectation_of_the_next_solve(watched):
     c, dataset_id, approx_id, monitor_id, log = watched
-    run = LiveRun("", "test-token-5d1c", dataset_id, label="avp", http=c)
+    run = LiveRun("", TOKEN, dataset_id, label="avp", http=c)
     assert run.run["options"]["monitor_id"] == monitor_id  # the dataset's newest forests
     first = np.flatnonzero(log.run == log.runs[0])
     answers = [run.send_rows(log_rows(log, [i]), with_plan=True) for i in first[:3]]
@@ -296,9 +303,7 @@ def test_alerts_are_raised_stored_once_and_posted_to_the_webhook(watched):
     threading.Thread(target=server.serve_forever, daemon=True).start()
     try:
         url = f"http://127.0.0.1:{server.server_port}/hook"
-        run = LiveRun(
-            "", "test-token-5d1c", dataset_id, budget=1e-6, webhook_url=url, label="alerts", http=c
-        )
+        run = LiveRun("", TOKEN, dataset_id, budget=1e-6, webhook_url=url, label="alerts", http=c)
         rows = log_rows(log, [0, 1])
         rows[1]["kpi_cost"] = 1e6  # far from any forecast
         far = {**rows[1], "t": rows[1]["t"] + 0.01, "input_vx": 1e4}
@@ -328,7 +333,67 @@ def test_alerts_are_raised_stored_once_and_posted_to_the_webhook(watched):
 
 def test_the_client_gives_up_with_the_apis_refusal(watched):
     c, dataset_id, *_ = watched
-    run = LiveRun("", "test-token-5d1c", dataset_id, label="refused", http=c)
+    run = LiveRun("", TOKEN, dataset_id, label="refused", http=c)
     with pytest.raises(LiveRunError, match="the column is missing") as refused:
         run.send({"input_vx": 1.0}, kpis={"cost": 1.0, "solve_time": 0.01}, t=0.0)
     assert refused.value.status == 422
+
+
+# -- live simulations started from the API and the CLI -----------------------
+def test_a_live_simulation_is_started_from_the_api(client):
+    body = {"scenario": "avp", "live": True, "realtime": False, "duration": 0.3, "seed": 2}
+    refused = client.post("/api/v1/simulations", json=body)
+    assert refused.status_code == 401
+    job = client.post("/api/v1/simulations", json=body, headers=AUTH)
+    assert job.status_code == 202, job.text
+    assert job.json()["kind"] == "live"
+    assert job.json()["params"] == {
+        "scenario": "avp",
+        "seed": 2,
+        "duration": 0.3,
+        "realtime": False,
+    }
+    for wrong, problem in (({"count": 2}, "not count 2"), ({"track": "builtin"}, "['track']")):
+        response = client.post("/api/v1/simulations", json={**body, **wrong}, headers=AUTH)
+        assert problem in error_of(response, 422)
+    assert client.get("/api/v1/jobs").json()["total"] == 1
+
+
+def test_exampc_simulate_avp_live_follows_the_job_a_worker_runs(tmp_path):
+    env = {**os.environ, "EXAMPC_DATA_DIR": str(tmp_path), "EXAMPC_API_TOKEN": TOKEN}
+    command = [sys.executable, "-m", "exampc", "simulate", "avp", "--live", "--fast"]
+    cli = subprocess.Popen(
+        [*command, "--duration", "0.3", "--seed", "1"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        store = open_store(api_settings(tmp_path).url)
+        while not store_jobs(store):
+            assert cli.poll() is None, cli.communicate()
+            time.sleep(0.2)
+        run_jobs(api_settings(tmp_path))
+        out, err = cli.communicate(timeout=120)
+        assert cli.returncode == 0, err
+        (job,) = store_jobs(store)
+        assert (job.kind, job.status, job.params["realtime"]) == ("live", "done", False)
+        assert out.splitlines()[0] == str(job.id) and "live page" in err
+        with store.read() as session:
+            run = session.get(Run, job.result["run_id"])
+            assert (run.n_instances, run.live) == (6, False)  # 0.3 s at 50 ms, then closed
+        store.close()
+    finally:
+        if cli.poll() is None:
+            cli.kill()
+            cli.communicate()
+
+
+def store_jobs(store) -> list:
+    from sqlalchemy import select
+
+    from store.models import Job
+
+    with store.read() as session:
+        return list(session.scalars(select(Job)))

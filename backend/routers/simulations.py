@@ -12,6 +12,7 @@ from backend.schemas.jobs import JobOut, SimulationRequest
 from store.models import Job
 from workers.campaign import CampaignParams, sample, scenario_module
 from workers.jobs import JobError, submit
+from workers.live import LiveParams
 
 router = APIRouter(tags=["simulations"])
 ACCEPTED = {f.name for f in fields(CampaignParams)}
@@ -21,7 +22,10 @@ ACCEPTED = {f.name for f in fields(CampaignParams)}
     "/simulations", status_code=202, response_model=JobOut, dependencies=[Depends(require_write)]
 )
 def start_campaign(body: SimulationRequest, store: StoreDep):
-    """Queue a campaign job; follow it at /jobs/{id}; its result names the new dataset."""
+    """Queue a campaign job, or with `live` a live job; follow it at /jobs/{id}; its result
+    names the new dataset (and a live job's run, as soon as its first instances are stored)."""
+    if body.live:
+        return _start_live(body, store)
     params = body.campaign_params()
     refused = sorted(set(params) - ACCEPTED)
     if refused:
@@ -33,5 +37,21 @@ def start_campaign(body: SimulationRequest, store: StoreDep):
     except JobError as exc:
         raise Unprocessable(str(exc)) from None
     job_id = submit(store, "campaign", params)
+    with store.read() as session:
+        return JobOut.model_validate(session.get(Job, job_id))
+
+
+def _start_live(body: SimulationRequest, store):
+    given = sorted(k for k in ("track", "track_csv") if getattr(body, k) is not None)
+    if body.count != 1 or given:
+        what = f"count {body.count}" if body.count != 1 else f"{given}"
+        raise Unprocessable(f"a live simulation runs one scenario of a built-in track, not {what}")
+    params = body.live_params()
+    try:
+        scenario_module(body.scenario)
+        LiveParams.from_dict(params)
+    except JobError as exc:
+        raise Unprocessable(str(exc)) from None
+    job_id = submit(store, "live", params)
     with store.read() as session:
         return JobOut.model_validate(session.get(Job, job_id))

@@ -34,7 +34,9 @@ class JobOut(BaseModel):
 
 
 class SimulationRequest(BaseModel):
-    """A closed-loop simulation campaign: `count` scenarios of `duration` s each.
+    """A closed-loop simulation campaign: `count` scenarios of `duration` s each; or, with
+    `live`, one scenario run as a live job whose instances reach the store about every
+    second (paced to the wall clock when `realtime`), for the live page to follow.
 
     scenario: avp (valet parking) or racing. seed: scenarios are drawn from it.
     tuning: the NMPC's cost tuning (avp: baseline, speed, lateral). track (racing):
@@ -54,10 +56,19 @@ class SimulationRequest(BaseModel):
     track: str | None = Field(None, min_length=1, max_length=200)
     track_csv: str | None = Field(None, min_length=1, max_length=2_000_000)
     name: str | None = Field(None, max_length=200, description="name of the new dataset")
+    live: bool = Field(False, description="one scenario whose instances are stored as it runs")
+    realtime: bool = Field(True, description="live: paced to the wall clock")
 
     def campaign_params(self) -> dict[str, Any]:
         """The parameters of a `campaign` job (workers.campaign.CampaignParams)."""
-        params = {**self.model_dump(exclude={"count"}), "n": self.count}
+        params = {**self.model_dump(exclude={"count", "live", "realtime"}), "n": self.count}
+        return {k: v for k, v in params.items() if v is not None}
+
+    def live_params(self) -> dict[str, Any]:
+        """The parameters of a `live` job (workers.live.LiveParams): scenario `seed`'s first."""
+        params = self.model_dump(
+            include={"scenario", "seed", "tuning", "duration", "realtime", "name"}
+        )
         return {k: v for k, v in params.items() if v is not None}
 
 

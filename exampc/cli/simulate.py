@@ -43,11 +43,36 @@ def simulate() -> None:
     is_flag=True,
     help="Submit as a campaign job to the store (run by `exampc worker`) and follow it.",
 )
-def avp(n, duration, seed, tuning, solver, out, to_store) -> None:
+@click.option(
+    "--live",
+    is_flag=True,
+    help="Run one scenario as a live job (`exampc worker` runs it): its instances reach the "
+    "store as it runs, for the dashboard's live page to follow.",
+)
+@click.option(
+    "--realtime/--fast",
+    default=True,
+    show_default=True,
+    help="--live: pace the closed loop to the wall clock, or run it as fast as it goes.",
+)
+@click.pass_context
+def avp(ctx, n, duration, seed, tuning, solver, out, to_store, live, realtime) -> None:
     """Automated valet parking: randomized parking-lot scenarios in closed loop."""
     from exampc.nmpc import SOLVERS
     from exampc.scenarios import avp as scenarios
 
+    if live:
+        from click.core import ParameterSource
+
+        from exampc.cli.store import submit_campaign
+
+        if solver or out or to_store:
+            raise click.BadParameter("--live takes neither --solver, --out nor --store")
+        if ctx.get_parameter_source("n") != ParameterSource.DEFAULT and n != 1:
+            raise click.BadParameter("a live run simulates one scenario", param_hint="--scenarios")
+        params = {"scenario": "avp", "seed": seed, "tuning": tuning, "duration": duration}
+        click.echo("follow it on the dashboard's live page (the run is marked live)", err=True)
+        return submit_campaign({**params, "realtime": realtime}, follow=True, kind="live")
     if to_store:
         from exampc.cli.store import submit_campaign
 

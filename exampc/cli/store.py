@@ -105,13 +105,14 @@ def campaign(kind, n, seed, tuning, duration, name, follow) -> None:
     submit_campaign({**params, "name": name}, follow)
 
 
-def submit_campaign(params: dict, follow: bool) -> None:
-    """Queue a campaign job (None parameters take the defaults), print its id, maybe follow it."""
+def submit_campaign(params: dict, follow: bool, kind: str = "campaign") -> None:
+    """Queue a simulation job, a campaign or (kind "live") a live run, with None parameters
+    taking the defaults; print its id, maybe follow it."""
     from store import open_store
     from workers.jobs import Status, submit
 
     store = open_store()
-    job_id = submit(store, "campaign", {k: v for k, v in params.items() if v is not None})
+    job_id = submit(store, kind, {k: v for k, v in params.items() if v is not None})
     store.close()
     click.echo(job_id)
     if follow and follow_job(job_id) != Status.DONE:
