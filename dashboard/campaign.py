@@ -69,3 +69,10 @@ def track_text(content: bytes, filename: str) -> str:
         return content.decode("utf-8-sig")
     except UnicodeDecodeError:
         raise FormError(f"{filename} is not a text (CSV) file.") from None
+
+
+def live_request(scenario: str, duration, seed, tuning: str | None) -> dict:
+    """The request body of a live simulation: one scenario of `seed` (on its built-in track
+    for racing), paced to the wall clock, its instances stored as it runs."""
+    request = campaign_request(scenario, 1, duration, seed, tuning)
+    return {**request, "live": True, "realtime": True}

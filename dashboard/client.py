@@ -163,6 +163,11 @@ class ApiClient:
         body = {"approx_id": approx_id, "instances": instances, "times": list(times)}
         return self._post(f"/models/{model_id}/lookahead", body)["lookaheads"]
 
+    def alerts(self, dataset_id: int, run_id: int, after_seq: int | None = None) -> list[dict]:
+        """Alerts raised on a live run (seq, t in s, kind, message), after seq after_seq."""
+        path = f"/datasets/{dataset_id}/runs/{run_id}/alerts"
+        return self._get(path, after_seq=after_seq)
+
     def explain_instance(self, model_id: int, instance_id: int) -> dict:
         return self._get(f"/models/{model_id}/explanations/instances/{instance_id}")
 

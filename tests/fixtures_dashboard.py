@@ -155,12 +155,16 @@ def start_live_run(data_dir: Path, duration: float) -> tuple[int, subprocess.Pop
         job_id = submit(store, "live", {**params, "name": "AVP live"})
     finally:
         store.close()
+    return job_id, start_worker(data_dir)
+
+
+def start_worker(data_dir: Path) -> subprocess.Popen:
+    """An `exampc worker --once` process on the store: it runs the queued jobs and exits."""
     args = [sys.executable, "-m", "exampc", "worker", "--once", "--dask-workers", "1"]
     env = service_env(data_dir)
-    worker = subprocess.Popen(
+    return subprocess.Popen(
         args, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
-    return job_id, worker
 
 
 def seed(api_url: str, data_dir: Path) -> Seeded:

@@ -22,7 +22,7 @@ from fixtures_dashboard import (
     launch_dashboard,
     seed,
     start_api,
-    start_live_run,
+    start_worker,
     stop,
     wait_http,
 )
@@ -289,20 +289,25 @@ def test_live_monitor_grows_and_explains_a_clicked_instance(services, page):
     shot(page, "live-monitor-explanation")
 
 
-def test_live_monitor_follows_a_run_being_simulated(services, page):
+def test_live_monitor_follows_a_run_started_from_the_overview(services, page):
     import httpx
+    from selenium.webdriver.common.by import By
 
     seeded, url, _ = services
-    job_id, worker = start_live_run(seeded.data_dir, duration=10.0)
+    page.get(url + "/")
+    duration = wait_for(page, lambda d: d.find_elements(By.ID, "ov-sim-duration"), "the form")[0]
+    duration.clear()
+    duration.send_keys("10")
+    page.find_element(By.ID, "ov-live-start").click()
+    link = wait_for(page, lambda d: d.find_elements(By.ID, "ov-live-link"), "the live run's link")
+    job_id = int(link[0].get_attribute("href").split("job=")[1])
+    job = httpx.get(f"{seeded.api_url}/jobs/{job_id}").json()
+    assert (job["kind"], job["params"]["realtime"], job["params"]["duration"]) == ("live", True, 10)
+    worker = start_worker(seeded.data_dir)
     try:
-        job = wait_for(
-            page,
-            lambda _: httpx.get(f"{seeded.api_url}/jobs/{job_id}").json()["result"] or None,
-            "the live run's first rows in the store",
-            timeout=60.0,
-        )
-        page.get(f"{url}/live?dataset={job['dataset_id']}")
+        link[0].click()  # the page waits for the job's first instances, then follows its run
         wait_for(page, lambda d: "following" in text_of(d, "#lm-status"), "following the live run")
+        assert "dataset=" in page.current_url
         first = graph_with(page, "lm-solve-time", "measured", 1)["measured"]
         later = graph_with(page, "lm-solve-time", "measured", first + 20)["measured"]
         shot(page, "live-monitor-following")
@@ -404,3 +409,38 @@ def test_pages_say_so_when_the_api_is_down(services, page):
         shown = wait_for(page, lambda d: text_of(d, ".message-error"), f"the error on {path}")
         assert "does not answer" in shown
     shot(page, "api-down")
+
+
+def test_live_monitor_lists_and_marks_a_streamed_runs_alerts(services, page):
+    import httpx
+
+    from exampc.client import LiveRun
+    from exampc.ingest import read_log
+
+    seeded, url, _ = services
+    log = read_log(seeded.files["baseline"])
+    schema = httpx.get(f"{seeded.api_url}/datasets/{seeded.datasets['baseline']}").json()
+    declaration = {
+        "name": "AVP streamed",
+        "features": schema["feature_names"],
+        "kpis": schema["kpi_names"],
+        "variables": schema["variables"],
+        "layout": schema["layout"],
+        "extra": schema["extra_names"],
+    }
+    base = seeded.api_url.removesuffix("/api/v1")
+    monitor = seeded.models["monitor"]
+    run = LiveRun(base, TOKEN, declaration, monitor_id=monitor, budget=1e-6)
+    rows = log.to_frame().drop(columns=["run"]).iloc[:5].to_dict("records")
+    try:
+        answers = [run.send_rows([row]) for row in rows]
+        raised = [a for answer in answers for a in answer["alerts"]]
+        assert {a["kind"] for a in raised} >= {"deadline"}  # a budget of 1 us: every solve late
+        page.get(f"{url}/live?dataset={run.dataset['id']}")
+        listed = wait_for(page, lambda d: text_of(d, "#lm-alert-list"), "the list of alerts")
+        assert f"Alerts ({len(raised)})" in listed and "over its budget" in listed
+        marked = graph_with(page, "lm-solve-time", "alert", 1)["alert"]
+        assert marked == sum(a["kind"] in ("deadline", "out_of_domain") for a in raised)
+        shot(page, "live-monitor-alerts")
+    finally:
+        run.finish()

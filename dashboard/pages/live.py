@@ -37,7 +37,14 @@ def _kpi(name: str) -> str:
     return name.removeprefix("kpi_")
 
 
-def layout(dataset=None, **_):
+def layout(dataset=None, job=None, **_):
+    if job and not dataset:  # a live job started from the overview: its dataset, once it has one
+        try:
+            dataset = (api().job(int(job)).get("result") or {}).get("dataset_id")
+        except (ApiError, ValueError) as exc:
+            return html.Div([html.H2("Live monitor"), failure(exc, f"read job {job}")])
+        if dataset is None:
+            return _waiting(int(job))
     try:
         datasets = api().datasets()
         models = api().models()
@@ -138,6 +145,41 @@ def layout(dataset=None, **_):
     )
 
 
+def _waiting(job_id: int):
+    """The page of a live job whose first instances are not stored yet; it reloads itself on
+    the job's dataset as soon as there is one."""
+    return html.Div(
+        [
+            html.H2("Live monitor"),
+            message(f"Live job #{job_id}: waiting for its first instances…", "info"),
+            html.Div(id="lm-wait-status"),
+            dcc.Interval(id="lm-wait", interval=TICK_MS),
+            dcc.Store(id="lm-job", data=job_id),
+            dcc.Location(id="lm-go", refresh=True),
+        ]
+    )
+
+
+@callback(
+    Output("lm-go", "href"),
+    Output("lm-wait-status", "children"),
+    Input("lm-wait", "n_intervals"),
+    State("lm-job", "data"),
+    prevent_initial_call=True,
+)
+def wait_for_job(_, job_id):
+    try:
+        job = api().job(job_id)
+    except ApiError as exc:
+        return no_update, failure(exc, f"read job {job_id}")
+    dataset_id = (job.get("result") or {}).get("dataset_id")
+    if dataset_id is not None:
+        return f"/live?dataset={dataset_id}", no_update
+    if job["status"] in ("failed", "cancelled"):
+        return no_update, message(f"Job #{job_id} {job['status']}: {job.get('error')}")
+    return no_update, message(f"Job #{job_id} is {job['status']}.", "info")
+
+
 @callback(
     Output("lm-run", "options"),
     Output("lm-run", "value"),
@@ -219,6 +261,7 @@ def _empty_state(dataset_id, run_id) -> dict:
         "in_domain": [],
         "features": None,
         "pose": {k: [] for k in POSE},
+        "alerts": [],  # raised on the run by the API (a streamed run's appends)
     }
     for name, *_ in KPIS:
         state[name] = []
@@ -324,6 +367,7 @@ def _advance(state, trigger, run_id, monitor_id, approx_id, mode, budget_ms, dat
             shown = figures.message_figure(f"No data: {exc.message}")
             return state, shown, shown, failure(exc, "read the run's instances"), False
         notes.append(_append(state, new, monitor_id))
+        notes.append(_alerts(state))
     try:
         ahead = _lookahead(state, monitor_id, approx_id)
     except ApiError as exc:
@@ -343,7 +387,58 @@ def _advance(state, trigger, run_id, monitor_id, approx_id, mode, budget_ms, dat
         for name, title, unit, scale in KPIS
     ]
     status = _status(state, mode)
-    return state, *figs, html.Div([status, *notes]), bool(state["done"])
+    listed = _alert_list(state.get("alerts", []))
+    return state, *figs, html.Div([status, *notes, listed]), bool(state["done"])
+
+
+ALERTS_LISTED = 10  # the newest alerts the page lists
+ALERT_KPIS = {"deadline": ("solve_time",), "out_of_domain": ("cost", "solve_time")}
+
+
+def _alerts(state: dict):
+    """Add the alerts raised on the run since the last one seen; a message if that failed."""
+    alerts = state.setdefault("alerts", [])
+    seen = alerts[-1]["seq"] if alerts else None
+    try:
+        alerts += api().alerts(state["dataset"], state["run"], after_seq=seen)
+    except ApiError as exc:
+        return failure(exc, "read the run's alerts")
+    return None
+
+
+def _alert_list(alerts: list[dict]):
+    if not alerts:
+        return html.Div(id="lm-alert-list")
+    newest = alerts[-ALERTS_LISTED:][::-1]
+    items = [
+        html.Li(f"seq {a['seq']}, t = {a['t']:.2f} s, {a['kind']}: {a['message']}") for a in newest
+    ]
+    return html.Div(
+        [html.H3(f"Alerts ({len(alerts)})"), html.Ul(items)], id="lm-alert-list", className="card"
+    )
+
+
+def _alert_markers(fig, state: dict, name: str, scale: float) -> None:
+    """Mark the alerts that concern KPI name on its figure, at the instance nearest in time."""
+    mine = [
+        a
+        for a in state.get("alerts", [])
+        if name in ALERT_KPIS.get(a["kind"], ()) or name in (a.get("detail") or {})
+    ]
+    if not mine or not state["t"]:
+        return
+    t = np.asarray(state["t"], dtype=float)
+    at = np.clip(np.searchsorted(t, [a["t"] for a in mine]), 0, len(t) - 1)
+    measured = np.asarray(state[name], dtype=float) * scale
+    fig.add_scatter(
+        x=t[at],
+        y=measured[at],
+        mode="markers",
+        name="alert",
+        marker={"symbol": "x", "size": 12, "color": "#d62728"},
+        hovertext=[a["message"] for a in mine],
+        hoverinfo="text",
+    )
 
 
 def _kpi_figure(state, name, title, unit, scale, budget, ahead):
@@ -351,7 +446,7 @@ def _kpi_figure(state, name, title, unit, scale, budget, ahead):
         return figures.message_figure("No instances yet: waiting for the run's first solve.", title)
     forecast = state["f_" + name]
     has_forecast = any(v is not None for v in forecast)
-    return figures.kpi_timeseries(
+    fig = figures.kpi_timeseries(
         state["t"],
         np.array(state[name], dtype=float),
         np.array(forecast, dtype=float) if has_forecast else None,
@@ -364,6 +459,8 @@ def _kpi_figure(state, name, title, unit, scale, budget, ahead):
         lookahead=ahead[1] if ahead else None,
         instance_ids=state["id"],
     )
+    _alert_markers(fig, state, name, scale)
+    return fig
 
 
 def _status(state, mode) -> html.Div:

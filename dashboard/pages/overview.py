@@ -6,7 +6,15 @@ import dash
 from dash import Input, Output, State, callback, dcc, html
 
 from dashboard.app import api
-from dashboard.campaign import FILE, SEEDED, TRACKS, FormError, campaign_request, track_text
+from dashboard.campaign import (
+    FILE,
+    SEEDED,
+    TRACKS,
+    FormError,
+    campaign_request,
+    live_request,
+    track_text,
+)
 from dashboard.client import ApiError
 from dashboard.components import dataset_options, failure, field, message, uploaded_bytes
 
@@ -73,7 +81,15 @@ def _campaign_form():
                 className="row",
             ),
             html.Div(_track_fields(), id="ov-sim-racing", className="racing", hidden=True),
-            html.Button("Start campaign", id="ov-sim-start", n_clicks=0),
+            html.Div(
+                [
+                    html.Button("Start campaign", id="ov-sim-start", n_clicks=0),
+                    html.Button(
+                        "Start live run (1 scenario, real time)", id="ov-live-start", n_clicks=0
+                    ),
+                ],
+                className="row",
+            ),
             html.Div(id="ov-sim-result"),
         ]
     )
@@ -326,6 +342,31 @@ def start_campaign(_, scenario, count, duration, seed, tuning, track, track_seed
     except ApiError as exc:
         return failure(exc, "start the campaign")
     return message(f"Campaign started as job #{job['id']}; its progress is in Jobs above.", "ok")
+
+
+@callback(
+    Output("ov-sim-result", "children", allow_duplicate=True),
+    Input("ov-live-start", "n_clicks"),
+    State("ov-sim-scenario", "value"),
+    State("ov-sim-duration", "value"),
+    State("ov-sim-seed", "value"),
+    State("ov-sim-tuning", "value"),
+    prevent_initial_call=True,
+)
+def start_live(_, scenario, duration, seed, tuning):
+    """One scenario simulated in real time as a live job; the link follows it on the live page."""
+    try:
+        job = api().start_simulation(live_request(scenario, duration, seed, tuning))
+    except FormError as exc:
+        return message(str(exc), "info")
+    except ApiError as exc:
+        return failure(exc, "start the live run")
+    return html.Div(
+        [
+            message(f"Live run started as job #{job['id']}.", "ok"),
+            dcc.Link("Watch it on the live page", id="ov-live-link", href=f"/live?job={job['id']}"),
+        ]
+    )
 
 
 @callback(
