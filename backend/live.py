@@ -173,22 +173,36 @@ def expect(
         "plan": None,
     }
     alerts: list[dict] = []
-    if monitor is not None:
-        forecast = monitor.predict(np.vstack([rows.features, x_next]))
+    forecast = _forecast(monitor, np.vstack([rows.features, x_next]))
+    if forecast is not None:
         kpis = [o.removeprefix(KPI_PREFIX) for o in monitor.output_names]
         alerts += _far(watch, rows, first_seq, kpis, forecast[:-1])
         expected["kpis"] = dict(zip(kpis, forecast[-1].tolist(), strict=True))
         in_domain, ratio = monitor.in_domain(x_next)
-        if np.isfinite(ratio[0]):  # NaN: the monitor has no domain indicator
-            expected["in_domain"], expected["domain_ratio"] = bool(in_domain[0]), float(ratio[0])
+        if not np.isnan(ratio[0]):  # NaN: the monitor has no domain indicator
+            expected["in_domain"] = bool(in_domain[0])
+            expected["domain_ratio"] = float(ratio[0]) if np.isfinite(ratio[0]) else None
         over = getattr(monitor.estimator, "over_budget_probability", None)
         if over is not None and watch.budget:
-            expected["over_budget_probability"] = float(np.ravel(over(x_next, watch.budget))[0])
+            p = float(np.ravel(over(x_next, watch.budget))[0])
+            expected["over_budget_probability"] = p if np.isfinite(p) else None
         alerts += _ahead(expected, t_next if t_next is not None else float(rows.t[-1]))
     if approx is not None:
         coefs = approx.predict(x_next).reshape(len(approx.variables), approx.layout.n_sections, -1)
         expected["plan"] = {v: coefs[j].tolist() for j, v in enumerate(approx.variables)}
     return expected, alerts
+
+
+def _forecast(monitor: Served | None, X: np.ndarray) -> np.ndarray | None:
+    """The monitor's KPIs for X, or None without one or when it gives no finite forecast
+    (the instances are stored all the same; the answer says no forecast)."""
+    if monitor is None:
+        return None
+    try:
+        return monitor.predict(X)
+    except ApiError as exc:
+        log.info("live forecast of model %s refused: %s", monitor.model_id, exc.message)
+        return None
 
 
 def _far(watch: Watch, rows: ClosedLoopLog, first_seq: int, kpis, forecast) -> list[dict]:
@@ -252,8 +266,8 @@ def _ahead(expected: dict, t: float) -> list[dict]:
                 "t": t,
                 "kind": "out_of_domain",
                 "message": "the next solve's features are outside the monitor's training "
-                f"domain ({expected['domain_ratio']:.2f} x its distance threshold): "
-                "its forecast is not to be trusted",
+                f"domain ({expected['domain_ratio'] or float('inf'):.2f} x its distance "
+                "threshold): its forecast is not to be trusted",
                 "detail": {"domain_ratio": expected["domain_ratio"]},
             }
         )

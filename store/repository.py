@@ -348,6 +348,7 @@ def row_counts(session: Session) -> dict[str, int]:
 
 # -- live runs: a user's controller streaming its instances ---------------------
 DECLARED = "declared"  # the source of a dataset declared by its schema, not uploaded
+MAX_DECLARED_COLUMNS = 20_000  # columns of a declared dataset's rows, its plan's included
 
 
 def declare_dataset(
@@ -372,6 +373,12 @@ def declare_dataset(
     columns = ["t", *features, *(KPI_PREFIX + k for k in kpis), *extra]
     if variables:
         columns += coef_names(SplineLayout.from_dict(layout), variables)
+    if len(columns) > MAX_DECLARED_COLUMNS:
+        raise LogError(
+            f"dataset {name!r}",
+            f"{len(columns)} columns (with the plan's coefficients); at most "
+            f"{MAX_DECLARED_COLUMNS} are taken",
+        )
     duplicated = sorted({c for c in columns if columns.count(c) > 1})
     if duplicated:
         raise LogError(f"dataset {name!r}", "the column is named twice", column=duplicated[0])

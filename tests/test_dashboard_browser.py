@@ -306,7 +306,8 @@ def test_live_monitor_follows_a_run_started_from_the_overview(services, page):
     worker = start_worker(seeded.data_dir)
     try:
         link[0].click()  # the page waits for the job's first instances, then follows its run
-        wait_for(page, lambda d: "following" in text_of(d, "#lm-status"), "following the live run")
+        following = lambda d: "following" in text_of(d, "#lm-status")  # noqa: E731
+        wait_for(page, following, "following the live run", timeout=120.0)  # a worker starting
         assert "dataset=" in page.current_url
         first = graph_with(page, "lm-solve-time", "measured", 1)["measured"]
         later = graph_with(page, "lm-solve-time", "measured", first + 20)["measured"]

@@ -8,11 +8,12 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field, HttpUrl
 
 from backend.schemas.common import UtcTime
+from store.repository import MAX_DECLARED_COLUMNS as MAX_COLUMNS
 
 Name = Annotated[str, Field(min_length=1, max_length=200)]
 RowId = Annotated[int, Field(ge=1, le=2**62)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
 MAX_ROWS = 1000  # instances per append
-MAX_COLUMNS = 20_000  # columns of a declared dataset or of an appended row
 
 
 class LayoutIn(BaseModel):
@@ -42,7 +43,7 @@ class DatasetDeclaration(BaseModel):
     variables: list[Name] = Field([], max_length=100)
     layout: LayoutIn
     extra: list[Name] = Field([], max_length=MAX_COLUMNS)
-    bounds: dict[Name, tuple[float, float]] = Field({}, max_length=100)
+    bounds: dict[Name, tuple[Finite, Finite]] = Field({}, max_length=100)
     control_period: float | None = Field(None, gt=0, le=3600, description="s")
 
 
