@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session
 
 from backend.errors import ApiError, Unprocessable
 from backend.served import Lru, ModelCache, Served
+from exampc.learning import monitor as learning_monitor
 from exampc.learning.monitor import lookahead_features
 from exampc.logformat import KPI_PREFIX, ClosedLoopLog, moved_features
 from store.db import Store
@@ -167,6 +168,7 @@ def expect(
         "kpis": None,
         "budget": watch.budget,
         "over_budget_probability": None,
+        "probability_budget": None,
         "in_domain": None,
         "domain_ratio": None,
         "moved": sorted(moved),
@@ -182,15 +184,25 @@ def expect(
         if not np.isnan(ratio[0]):  # NaN: the monitor has no domain indicator
             expected["in_domain"] = bool(in_domain[0])
             expected["domain_ratio"] = float(ratio[0]) if np.isfinite(ratio[0]) else None
-        over = getattr(monitor.estimator, "over_budget_probability", None)
-        if over is not None and watch.budget:
-            p = float(np.ravel(over(x_next, watch.budget))[0])
-            expected["over_budget_probability"] = p if np.isfinite(p) else None
+        chance = _over_budget(monitor, x_next)
+        if chance is not None:
+            expected["over_budget_probability"], expected["probability_budget"] = chance
         alerts += _ahead(expected, t_next if t_next is not None else float(rows.t[-1]))
     if approx is not None:
         coefs = approx.predict(x_next).reshape(len(approx.variables), approx.layout.n_sections, -1)
         expected["plan"] = {v: coefs[j].tolist() for j, v in enumerate(approx.variables)}
     return expected, alerts
+
+
+def _over_budget(monitor: Served, X: np.ndarray) -> tuple[float, float] | None:
+    """The chance that the solve of X[0] misses the monitor's own budget, and that budget (s),
+    from the monitor's over-budget classifier; None where it has none (or where the
+    learning package has no such estimate yet: it is being added beside the monitors)."""
+    chance = getattr(learning_monitor, "over_budget_probability", None)
+    p = None if chance is None else chance(monitor.estimator, X)
+    if p is None or not np.isfinite(p[0]):
+        return None
+    return float(p[0]), float(monitor.estimator.over_budget_.budget_)
 
 
 def _forecast(monitor: Served | None, X: np.ndarray) -> np.ndarray | None:
@@ -245,18 +257,25 @@ def _ahead(expected: dict, t: float) -> list[dict]:
     alerts, seq, budget = [], expected["seq"], expected["budget"]
     solve_time = (expected["kpis"] or {}).get("solve_time")
     p = expected["over_budget_probability"]
-    late = p >= OVER_BUDGET if p is not None else (budget and solve_time and solve_time > budget)
-    if late:
+    forecast_late = budget is not None and solve_time is not None and solve_time > budget
+    if forecast_late or (p is not None and p >= OVER_BUDGET):
         took = f", {1000 * solve_time:.3g} ms" if solve_time is not None else ""
-        chance = f", probability {p:.2f}" if p is not None else ""
+        chance = ""
+        if p is not None:
+            chance = f", probability {p:.2f} of over {1000 * expected['probability_budget']:.3g} ms"
         alerts.append(
             {
                 "step": seq,
                 "t": t,
                 "kind": "deadline",
-                "message": f"the next solve is forecast over its budget of {1000 * budget:.3g} "
-                f"ms{took}{chance}",
-                "detail": {"solve_time": solve_time, "budget": budget, "probability": p},
+                "message": f"the next solve is forecast over its budget of "
+                f"{1000 * (budget or expected['probability_budget']):.3g} ms{took}{chance}",
+                "detail": {
+                    "solve_time": solve_time,
+                    "budget": budget,
+                    "probability": p,
+                    "probability_budget": expected["probability_budget"],
+                },
             }
         )
     if expected["in_domain"] is False:

@@ -283,7 +283,12 @@ def test_each_append_answers_the_monitors_expectation_of_the_next_solve(watched)
     assert expected["in_domain"] == want["in_domain"]
     plan = c.post(f"/api/v1/models/{approx_id}/predictions", json={"instances": [features]})
     assert expected["plan"] == pytest.approx(plan.json()["predictions"][0]["coefs"])
-    assert expected["over_budget_probability"] is None  # no such estimate in this monitor
+    # the forecast endpoint's own chance of a solve over the monitor's budget (none on a
+    # monitor without an over-budget classifier)
+    chance = want.get("over_budget_probability")
+    assert expected["over_budget_probability"] == (
+        None if chance is None else pytest.approx(chance)
+    )
 
 
 def test_alerts_are_raised_stored_once_and_posted_to_the_webhook(watched):

@@ -113,8 +113,10 @@ class ExpectedOut(BaseModel):
     """What the service expects of the next solve (sequence number seq, at time t in s), from
     the features it will see (the last ones, states moved along the last plan by one control
     period; `moved` names those features). kpis: the monitor's forecast (null without a
-    monitor); over_budget_probability: of the solve time exceeding budget (s), null when the
-    monitor has no such estimate; plan: the approximate NMPC's coefficients when asked."""
+    monitor); budget: the run's solve-time budget (s); over_budget_probability: the chance
+    that the solve takes longer than probability_budget (s, the monitor's own budget, fixed
+    when it was trained), null when the monitor has no such estimate; plan: the approximate
+    NMPC's coefficients when asked."""
 
     seq: int
     t: float | None
@@ -123,6 +125,7 @@ class ExpectedOut(BaseModel):
     kpis: dict[str, float] | None
     budget: float | None
     over_budget_probability: float | None
+    probability_budget: float | None
     in_domain: bool | None
     domain_ratio: float | None
     moved: list[str]
