@@ -402,3 +402,19 @@ def store_jobs(store) -> list:
 
     with store.read() as session:
         return list(session.scalars(select(Job)))
+
+
+def test_the_overview_asks_for_one_scenario_in_real_time():
+    from dashboard.campaign import FormError, live_request
+
+    assert live_request("avp", 10, 3, " speed ") == {
+        "scenario": "avp",
+        "count": 1,
+        "duration": 10,
+        "seed": 3,
+        "tuning": "speed",
+        "live": True,
+        "realtime": True,
+    }
+    with pytest.raises(FormError, match="duration"):
+        live_request("avp", None, 0, None)
