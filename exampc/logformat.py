@@ -48,6 +48,13 @@ def control_period(run: np.ndarray, t: np.ndarray) -> float | None:
     return float(np.round(np.median(steps), 12)) if steps.size else None  # 0.1, not 0.1000..09
 
 
+def moved_features(
+    feature_names: tuple[str, ...], variables: tuple[str, ...]
+) -> dict[str, tuple[str, float]]:
+    """The STATE_FEATURES among feature_names whose variable is planned: what moves along a plan."""
+    return {f: m for f, m in STATE_FEATURES.items() if f in feature_names and m[0] in variables}
+
+
 class SolveStatus(IntEnum):
     """Codes of the `kpi_status` column."""
 
