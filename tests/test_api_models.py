@@ -13,6 +13,8 @@ from test_api_datasets import assert_error
 
 from exampc.hull import certify
 from exampc.ingest import read_log
+from exampc.learning.dataset import DEFAULT_KPIS
+from exampc.learning.metrics import LOG_KPIS
 from exampc.learning.serialize import load_model
 from exampc.spline import decode
 from store.db import open_store
@@ -96,12 +98,14 @@ def test_forecast_is_the_monitors_prediction(trained, log):
     rows = [5, 150]
     body = {"instances": [named(log, r) for r in rows]}
     out = trained.client.post(f"/api/v1/models/{trained.monitor_id}/forecasts", json=body).json()
-    expected = estimator(trained, trained.monitor_id).predict(log.features[rows])
-    got = [
-        [f["kpis"][k] for k in ("kpi_cost", "kpi_solve_time", "kpi_sqp_iter")]
-        for f in out["forecasts"]
-    ]
+    monitor = estimator(trained, trained.monitor_id)
+    expected = monitor.predict(log.features[rows])
+    got = [[f["kpis"][k] for k in monitor.output_names] for f in out["forecasts"]]
     assert np.allclose(got, expected)
+    # solve time is among the outputs: the chance of missing the control period comes along
+    assert out["budget"] == pytest.approx(np.median(np.diff(log.t[log.run == log.run[0]])))
+    chances = [f["over_budget_probability"] for f in out["forecasts"]]
+    assert np.allclose(chances, monitor.over_budget_.predict_proba(log.features[rows])[:, 1])
     symbolic = trained.client.post(
         f"/api/v1/models/{trained.symbolic_id}/forecasts", json=body
     ).json()
@@ -110,6 +114,9 @@ def test_forecast_is_the_monitors_prediction(trained, log):
         [f["kpis"]["kpi_solve_time"] for f in symbolic["forecasts"]],
         formula.predict(log.features[rows]),
     )
+    clipped = [f["inputs_clipped"] for f in symbolic["forecasts"]]
+    assert clipped == formula.out_of_range(log.features[rows]).tolist()
+    assert (symbolic["rejected"] is not None) is formula.rejected_
 
 
 def test_prediction_errors(trained, log):
@@ -191,12 +198,16 @@ def test_instance_explanation_adds_up_to_the_prediction(trained, log):
         json={"features": instance["features"]},
     ).json()
     assert by_id["outputs"] == by_vector["outputs"] and by_id["instance_id"] == instance["id"]
-    forecast = estimator(trained, trained.monitor_id).predict(
-        np.array([list(instance["features"].values())])
-    )[0]
+    monitor = estimator(trained, trained.monitor_id)
+    x = np.array([list(instance["features"].values())])
+    # solve time and iterations are learned, and explained, as log(kpi + s)
+    learned = monitor.y_norm_.inverse_transform(monitor.predict_normalized(x))[0]
     for j, out in enumerate(by_id["outputs"]):
         assert out["base_value"] + sum(out["shap"].values()) == pytest.approx(out["prediction"])
-        assert out["prediction"] == pytest.approx(forecast[j])
+        assert out["prediction"] == pytest.approx(learned[j])
+        assert out["space"] == ("log" if out["output"] in LOG_KPIS else "units")
+    logged = monitor.logged_
+    assert np.allclose(np.exp(learned[logged]) - monitor.shift_, monitor.predict(x)[0, logged])
     one = c.get(
         f"/api/v1/models/{trained.approx_id}/explanations/instances/{instance['id']}",
         params={"output": "coef_delta_0_0"},
@@ -208,11 +219,8 @@ def test_global_explanations_rank_features_per_output(trained, log):
     c = trained.client
     url = f"/api/v1/models/{trained.monitor_id}/explanations/global"
     summary = c.get(url).json()
-    assert summary["total"] == 3 and [s["output"] for s in summary["items"]] == [
-        "kpi_cost",
-        "kpi_solve_time",
-        "kpi_sqp_iter",
-    ]
+    kpis = [f"kpi_{k}" for k in DEFAULT_KPIS if k in log.kpis]
+    assert [s["output"] for s in summary["items"]] == kpis and summary["total"] == len(kpis)
     cost = summary["items"][0]
     shares = [i["share"] for i in cost["importance"]]
     means = [i["mean_abs_shap"] for i in cost["importance"]]
@@ -268,6 +276,9 @@ def test_operating_region_of_a_formula(trained, log):
     assert region["axes"]["input_refv_error"] == pytest.approx(axis.tolist())
     assert region["kpi_values"] == pytest.approx(kpi.tolist())
     assert region["within"] == (kpi <= budget).tolist()
+    # the formula is served inside its training range: clipped there, flagged beyond
+    assert region["out_of_domain"] == model.out_of_range(X).tolist()
+    assert region["rejected"] is model.rejected_
     url = f"/api/v1/formulas/{chosen['id']}/region"
     assert_error(c.post(url, json={**body, "held": {}}), 422, "held")
     assert_error(c.post(url, json={**body, "ranges": {"input_refv_error": [3, -3]}}), 422, "low")

@@ -87,7 +87,7 @@ def test_forest_size_is_bounded(split):
 def test_forest_kpi_monitor_is_accurate_on_test_runs(log):
     s = split_by_run(from_log(log, target="kpi"), seed=0)
     monitor = Forest().fit(s.train.X, s.train.Y)
-    result = kpi_metrics(s.test, monitor.predict(s.test.X), Normalizer().fit(s.train.Y))
+    result = kpi_metrics(s.test, monitor.predict(s.test.X), Normalizer().fit(s.train.Y), s.train.Y)
     assert max(result.normalized_mse.values()) < 0.02
 
 

@@ -48,7 +48,17 @@ def train_job(ctx: JobContext) -> dict:
     for part, group in enumerate(groups):
         if part in done:
             continue
-        result = train(log, p["target"], p["algo"], group, p["seed"], p["epochs"], p["trees"])
+        result = train(
+            log,
+            p["target"],
+            p["algo"],
+            group,
+            p["seed"],
+            p["epochs"],
+            p["trees"],
+            previous_kpis=p.get("previous_kpis", False),
+            budget=p.get("budget"),
+        )
         ctx.record_part(
             part, lambda session, job_result, r=result: _store(session, ctx, r, job_result)
         )
@@ -127,6 +137,7 @@ def _add_global_explanations(session: Session, model_id: int, result: TrainResul
                 for f, value in shap.importance(output)
             ],
             "feature_names": list(shap.feature_names),
+            "space": "log" if output in shap.log_outputs else "units",
             "beeswarm": {k: v.tolist() for k, v in shap.beeswarm(output).items()},
         }
         session.add(
@@ -135,14 +146,17 @@ def _add_global_explanations(session: Session, model_id: int, result: TrainResul
 
 
 def _add_formulas(session: Session, model_id: int, result: TrainResult) -> None:
-    """The Pareto front, simplest first; the chosen formula carries its test RMSE."""
+    """The Pareto front, simplest first, with validation MSEs; the chosen formula carries its
+    test RMSE and whether it is rejected (no better than the training mean on validation)."""
     model, kpi = result.model, result.metadata["output_names"][0]
     test_rmse = result.metrics["rmse"].get(kpi)
     for formula in model.pareto_:
         chosen = formula is model.formula_
         metrics = {"loss": formula.loss, "latex": formula.latex, "chosen": chosen}
+        metrics["validation_mse"] = formula.validation_mse
         if chosen:
             metrics["test_rmse"] = test_rmse
+            metrics["rejected"] = model.rejected_
         session.add(
             Formula(
                 model_id=model_id,

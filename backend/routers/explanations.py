@@ -56,6 +56,7 @@ def _answer(served: Served, result: Explanation, output: str | None, instance_id
                 "base_value": float(result.base_values[j]),
                 "prediction": float(result.prediction[0, j]),
                 "shap": dict(zip(features, values[:, j].tolist(), strict=True)),
+                "space": "log" if names[j] in result.log_outputs else "units",
             }
             for j in wanted
         ],

@@ -6,7 +6,6 @@ from __future__ import annotations
 from typing import Annotated
 
 import numpy as np
-import sympy
 from fastapi import APIRouter, Query
 from sqlalchemy import select
 
@@ -16,6 +15,7 @@ from backend.queries import get_row, page
 from backend.schemas.common import Page
 from backend.schemas.models import FormulaOut, RegionOut, RegionRequest
 from exampc.learning.region import operating_region
+from exampc.learning.symbolic import formula_function, parse_formula
 from store.models import Formula, Model
 
 router = APIRouter(tags=["formulas"])
@@ -33,6 +33,8 @@ def formula_values(row: Formula) -> dict:
         "loss": metrics.get("loss"),
         "chosen": bool(metrics.get("chosen", False)),
         "test_rmse": metrics.get("test_rmse"),
+        "validation_mse": metrics.get("validation_mse"),
+        "rejected": bool(metrics.get("rejected", False)),
     }
 
 
@@ -62,19 +64,24 @@ def read_formula(formula_id: RowId, session: SessionDep):
 def formula_region(formula_id: RowId, body: RegionRequest, session: SessionDep):
     """Grid the chosen features over their ranges, others held: where is kpi <= budget?"""
     formula = get_row(session, Formula, formula_id, "formula")
-    names = tuple(session.get(Model, formula.model_id).params["feature_names"])
+    model = session.get(Model, formula.model_id)
+    names = tuple(model.params["feature_names"])
     for feature, (low, high) in body.ranges.items():
         if not low < high:
             raise Unprocessable(f"range of {feature!r} needs low < high, got [{low}, {high}]")
     # The expression was written by the service's own training job, never by a user.
-    expression = sympy.sympify(formula.expression, locals={n: sympy.Symbol(n) for n in names})
-    function = sympy.lambdify([sympy.Symbol(n) for n in names], expression, "numpy")
-
-    def predict(X: np.ndarray) -> np.ndarray:
-        return np.broadcast_to(np.asarray(function(*X.T), dtype=float), (len(X),))
+    expression = parse_formula(formula.expression, names)
+    # served inside the training range (models trained before it was kept: unclipped)
+    trained = ((model.metrics or {}).get("test") or {}).get("feature_range")
+    lower = upper = None
+    if trained is not None:
+        lower, upper = (np.array([trained[n][i] for n in names]) for i in (0, 1))
+    predict = formula_function(expression, names, lower, upper)
 
     try:
-        region = operating_region(predict, names, body.budget, body.ranges, body.held, body.points)
+        region = operating_region(
+            predict, names, body.budget, body.ranges, body.held, body.points, lower, upper
+        )
     except ValueError as exc:
         raise Unprocessable(str(exc)) from None
     if not all(np.isfinite(axis).all() for axis in region.axes.values()):
@@ -88,4 +95,6 @@ def formula_region(formula_id: RowId, body: RegionRequest, session: SessionDep):
         "within": region.within.tolist(),
         "fraction_within": region.fraction_within,
         "held": region.held,
+        "out_of_domain": region.out_of_domain.tolist(),
+        "rejected": bool((formula.metrics or {}).get("rejected", False)),
     }

@@ -47,6 +47,8 @@ def check_training(dataset: Dataset, body: TrainRequest) -> None:
             raise Unprocessable("symbolic regression learns KPIs: use target 'kpi'")
         if not dataset.has_coefs:
             raise Unprocessable(f"dataset {dataset.id} holds no OL coefficients to learn")
+        if body.previous_kpis:
+            raise Unprocessable("previous-step KPIs are features of KPI monitors: target 'kpi'")
     elif body.algo.startswith("net"):
         raise Unprocessable("the nets learn OL plans: use target 'trajectory' or algo 'forest'")
     missing = [k for k in body.kpis or () if k not in dataset.kpi_names]

@@ -18,7 +18,7 @@ from backend.schemas.models import (
 )
 from backend.served import Served, compute
 from exampc.hull import envelope, region_times
-from exampc.learning.monitor import lookahead_features
+from exampc.learning.monitor import lookahead_features, over_budget_probability
 from exampc.logformat import STATE_FEATURES
 
 router = APIRouter(tags=["predictions"])
@@ -110,15 +110,21 @@ def _forecasts(served: Served, body: ForecastRequest) -> dict:
     X = served.matrix(body.instances)
     Y = served.predict(X)
     in_domain, ratio = served.in_domain(X)
-    names = served.output_names
+    names, model = served.output_names, served.estimator
+    chance = over_budget_probability(model, X)
+    clipped = model.out_of_range(X) if hasattr(model, "out_of_range") else np.zeros(len(X), bool)
     return {
         "model_id": served.model_id,
         "kind": served.kind,
+        "budget": None if chance is None else model.over_budget_.budget_,
+        "rejected": served.meta.get("metrics", {}).get("rejection"),
         "forecasts": [
             {
                 "kpis": dict(zip(names, Y[i].tolist(), strict=True)),
-                "in_domain": bool(in_domain[i]),
+                "in_domain": bool(in_domain[i] and not clipped[i]),
                 "domain_ratio": _finite(ratio[i]),
+                "over_budget_probability": None if chance is None else float(chance[i]),
+                "inputs_clipped": bool(clipped[i]),
             }
             for i in range(len(X))
         ],

@@ -67,7 +67,9 @@ class TrainRequest(BaseModel):
     algo: forest | net-mse | net-resafe (trajectory only) | symbolic (kpi only,
     one formula model per KPI). kpis: KPI names without kpi_ (default cost,
     solve_time and sqp_iter where present). seed: the split by run and the model.
-    epochs: for the nets. trees: for the forests.
+    epochs: for the nets. trees: for the forests. previous_kpis: KPI monitors also
+    see the run's previous-step KPIs (prev_kpi_*). budget: s, of a monitor's
+    over-budget chance (default: the dataset's control period).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -79,3 +81,5 @@ class TrainRequest(BaseModel):
     seed: int = Field(0, ge=0, le=2**31 - 1)
     trees: int = Field(20, ge=1, le=500)
     epochs: int = Field(200, ge=1, le=5000)
+    previous_kpis: bool = False
+    budget: float | None = Field(None, gt=0, le=3600)

@@ -85,16 +85,28 @@ class ForecastRequest(BaseModel):
 
 
 class Forecast(BaseModel):
-    """KPIs forecast before the solve (kpi_cost, kpi_solve_time in s, ...) and the domain check."""
+    """KPIs forecast before the solve (kpi_cost, kpi_solve_time in s, ...) and the domain check.
+
+    over_budget_probability: chance that the solve takes longer than the model's
+    `budget` (null: the model has no over-budget classifier). inputs_clipped: a
+    formula's features were outside its training range and were clipped to it.
+    """
 
     kpis: dict[str, float]
     in_domain: bool
     domain_ratio: float | None
+    over_budget_probability: float | None = None
+    inputs_clipped: bool = False
 
 
 class ForecastOut(BaseModel):
+    """budget: s, of over_budget_probability. rejected: why the model's forecasts are not
+    to be used (a formula no better than the training mean on validation runs), else null."""
+
     model_id: int
     kind: str
+    budget: float | None = None
+    rejected: str | None = None
     forecasts: list[Forecast]
 
 
@@ -137,12 +149,14 @@ class ExplainRequest(BaseModel):
 
 
 class OutputExplanation(BaseModel):
-    """SHAP values of one output: base value + sum of shap = prediction (output's units)."""
+    """SHAP values of one output: base value + sum of shap = prediction, in the output's
+    units, or (space "log": a monitor's solve times and iterations) in log(kpi + s)."""
 
     output: str
     base_value: float
     prediction: float
     shap: dict[str, float]
+    space: str = "units"
 
 
 class InstanceExplanationOut(BaseModel):
@@ -171,6 +185,7 @@ class GlobalExplanationOut(BaseModel):
     importance: list[Importance]
     feature_names: list[str]
     beeswarm: dict[str, list[list[float]]] | None = None
+    space: str = "units"  # "log": SHAP of log(kpi + s), as the monitor learned it
 
 
 class FormulaOut(BaseModel):
@@ -185,6 +200,8 @@ class FormulaOut(BaseModel):
     loss: float | None
     chosen: bool
     test_rmse: float | None = None
+    validation_mse: float | None = None
+    rejected: bool = False
 
 
 class RegionRequest(BaseModel):
@@ -209,3 +226,5 @@ class RegionOut(BaseModel):
     within: list[Any]
     fraction_within: float
     held: Features
+    out_of_domain: list[Any] = []
+    rejected: bool = False

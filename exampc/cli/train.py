@@ -9,15 +9,21 @@ import click
 from exampc.learning import ALGOS, TARGETS
 
 
+def _value(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
 def _echo_metrics(title: str, metrics: dict) -> None:
     click.echo(title)
     for key, value in metrics.items():
         if key == "pareto":
             click.echo(f"  pareto front: {len(value)} formulas (complexity, training MSE)")
             for f in value:
-                click.echo(f"    {f['complexity']:>3}  {f['loss']:.3g}  {f['formula']}")
+                val = f.get("validation_mse")
+                val = "" if val is None else f"  validation {val:.3g}"
+                click.echo(f"    {f['complexity']:>3}  {f['loss']:.3g}{val}  {f['formula']}")
         elif isinstance(value, dict):
-            inner = ", ".join(f"{k} {v:.4g}" for k, v in value.items())
+            inner = ", ".join(f"{k} {_value(v)}" for k, v in value.items())
             click.echo(f"  {key}: {inner}")
         elif isinstance(value, float):
             click.echo(f"  {key}: {value:.4g}")
@@ -33,8 +39,12 @@ def _echo_metrics(title: str, metrics: dict) -> None:
 @click.option("--seed", default=0, show_default=True, help="Seed of the split and the model.")
 @click.option("--epochs", default=200, show_default=True, help="Training epochs of the nets.")
 @click.option("--trees", default=20, show_default=True, help="Trees of the forest.")
+@click.option(
+    "--previous-kpis", is_flag=True, help="KPI monitors also see the previous step's KPIs."
+)
+@click.option("--budget", type=float, help="s, of the over-budget chance [the control period].")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), help="Write the model.")
-def train_command(dataset, target, algo, kpis, seed, epochs, trees, out) -> None:
+def train_command(dataset, target, algo, kpis, seed, epochs, trees, previous_kpis, budget, out):
     """Train on DATASET (a log file: Parquet, CSV or JSON lines) split 64/16/20 by run."""
     # Here, not at the top: torch and shap take seconds to import, every other command skips them.
     from exampc.ingest import LogError, read_log
@@ -54,13 +64,16 @@ def train_command(dataset, target, algo, kpis, seed, epochs, trees, out) -> None
     def progress(epoch, total, loss):
         bar.update(1)
 
+    options = {"previous_kpis": previous_kpis, "budget": budget}
     try:
         if bar is None:
             click.echo(f"training {algo} on the {target} ...")
-            result = train(log, target, algo, list(kpis) or None, seed, epochs, trees)
+            result = train(log, target, algo, list(kpis) or None, seed, epochs, trees, **options)
         else:
             with bar:
-                result = train(log, target, algo, list(kpis) or None, seed, epochs, trees, progress)
+                result = train(
+                    log, target, algo, list(kpis) or None, seed, epochs, trees, progress, **options
+                )
     except (DatasetError, TrainingError) as exc:
         raise click.ClickException(str(exc)) from exc
     _echo_metrics(f"test runs ({algo}):", result.metrics)

@@ -15,6 +15,9 @@ import numpy as np
 from exampc.logformat import ClosedLoopLog, SolveStatus
 from exampc.spline import SplineLayout, coef_names, decode
 
+# what a KPI monitor forecasts by default: cost, wall and CPU solve time (s), SQP iterations
+DEFAULT_KPIS = ("cost", "solve_time", "solve_cpu", "sqp_iter")
+
 
 class DatasetError(ValueError):
     """A log or an array that cannot be turned into a learning dataset."""
@@ -88,8 +91,8 @@ def from_log(
 ) -> Dataset:
     """Dataset of a log: target "trajectory" (all OL coefficients) or "kpi".
 
-    kpis: names (without kpi_) of the KPI outputs; default cost, solve_time and
-    sqp_iter where the log has them. solved_only: for trajectory targets, keep
+    kpis: names (without kpi_) of the KPI outputs; default DEFAULT_KPIS where
+    the log has them. solved_only: for trajectory targets, keep
     only instances whose kpi_status is SOLVED or ITERATION_LIMIT (after a failed
     solve the logged plan is the previous one shifted, not a solution to imitate).
     KPI targets keep every row: the monitor must learn the slow and failed solves too.
@@ -100,7 +103,7 @@ def from_log(
         Y = log.coefs.reshape(len(log), -1)
         names = tuple(coef_names(log.layout, log.variables))
     elif target == "kpi":
-        wanted = kpis or [k for k in ("cost", "solve_time", "sqp_iter") if k in log.kpis]
+        wanted = kpis or [k for k in DEFAULT_KPIS if k in log.kpis]
         missing = [k for k in wanted if k not in log.kpis]
         if missing:
             have = list(log.kpis)

@@ -2,7 +2,10 @@
 
 Values are in the outputs' physical units: TreeExplainer runs on the forest's
 normalized space and the affine output map is applied to values and base
-values, so base value + sum of SHAP values = prediction still holds.
+values, so base value + sum of SHAP values = prediction still holds. A KPI
+monitor's heavy-tailed KPIs (`MonitorForest.log_outputs`) are learned, and so
+explained, as log(kpi + s): their SHAP values add up to that log, and a value
+phi multiplies kpi + s by exp(phi). `Explanation.log_outputs` names them.
 One TreeExplainer is cached per model; a per-instance request is one fast call.
 """
 
@@ -45,6 +48,7 @@ class Explanation:
     prediction: np.ndarray
     feature_names: tuple[str, ...]
     output_names: tuple[str, ...]
+    log_outputs: tuple[str, ...] = ()  # explained as log(kpi + s), prediction in that space
 
     def output_index(self, output: str | int) -> int:
         if isinstance(output, int):
@@ -97,13 +101,17 @@ def explain(
     scale, center = model.y_norm_.scale_, model.y_norm_.center_
     base = np.asarray(explainer.expected_value, dtype=float).reshape(model.n_outputs_)
     n_out = model.n_outputs_
+    names = tuple(output_names or (f"y{j}" for j in range(n_out)))
+    logged = getattr(model, "logged_", np.zeros(n_out, dtype=bool))
     return Explanation(
         values=raw * scale[None, None, :],
         base_values=base * scale + center,
         data=X,
-        prediction=model.predict(X).reshape(len(X), n_out),
+        # the space the forest learned: units, or log(kpi + s) for a monitor's logged KPIs
+        prediction=model.y_norm_.inverse_transform(model.predict_normalized(X)),
         feature_names=tuple(feature_names or (f"x{i}" for i in range(X.shape[1]))),
-        output_names=tuple(output_names or (f"y{j}" for j in range(n_out))),
+        output_names=names,
+        log_outputs=tuple(n for n, lg in zip(names, logged, strict=True) if lg),
     )
 
 

@@ -79,26 +79,79 @@ def trajectory_metrics(
     )
 
 
+# KPIs with heavy right tails (a few failing solves of 10x the median): scored, and
+# forecast by the monitors, in log space, where those few do not swamp the squared error
+LOG_KPIS = ("kpi_solve_time", "kpi_solve_cpu", "kpi_sqp_iter", "kpi_qp_iter")
+
+
+def log_shift(Y_train: np.ndarray) -> np.ndarray:
+    """Per column, the offset s of log(y + s): 1 % of the training median (a zero stays finite)."""
+    med = np.median(np.abs(np.asarray(Y_train, dtype=float)), axis=0)
+    return np.where(med > 0, 0.01 * med, 1e-9)
+
+
+def to_log(Y: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """log(Y + shift); values below zero (no time or count is) clip to zero first."""
+    return np.log(np.maximum(np.asarray(Y, dtype=float), 0.0) + shift)
+
+
 @dataclass(frozen=True)
 class KpiMetrics:
-    """Per KPI: MSE in the normalized [-1, 1] space of the training data, and RMSE in units."""
+    """Per KPI on the test runs, against the mean of the training runs.
+
+    normalized_mse: MSE in the normalized [-1, 1] space of the training data;
+    rmse: in units. skill_by_output: 1 - MSE / MSE(mean) in the KPI's scoring
+    space: log(y + s) for the heavy-tailed `log_outputs` (solve times,
+    iterations; mean = the training runs' mean of the log), units otherwise.
+    skill: the normalized outputs pooled, 1 - sum MSE / sum MSE(mean), in those
+    spaces. skill_in_units_by_output: every KPI scored in units, for reference.
+    """
 
     instances: int
     normalized_mse: dict[str, float]
     rmse: dict[str, float]
+    skill: float
+    skill_by_output: dict[str, float]
+    skill_in_units_by_output: dict[str, float]
+    log_outputs: list[str]
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-def kpi_metrics(data: Dataset, Y_pred: np.ndarray, y_norm: Normalizer) -> KpiMetrics:
-    """Metrics of predicted KPIs Y_pred (n, O) against data.Y."""
+def kpi_metrics(
+    data: Dataset, Y_pred: np.ndarray, y_norm: Normalizer, Y_train: np.ndarray
+) -> KpiMetrics:
+    """Metrics of predicted KPIs Y_pred (n, O) against data.Y; Y_train: the training runs' KPIs."""
     Y_pred = np.asarray(Y_pred, dtype=float).reshape(len(data), -1)
+    Y_train = np.asarray(Y_train, dtype=float).reshape(-1, Y_pred.shape[1])
+    names = data.output_names
     nerr = y_norm.transform(Y_pred) - y_norm.transform(data.Y)
     err = Y_pred - data.Y
-    names = data.output_names
+    mean = np.broadcast_to(Y_train.mean(axis=0), data.Y.shape)
+    mse_units = np.mean(nerr**2, axis=0)
+    mean_units = np.mean((y_norm.transform(mean) - y_norm.transform(data.Y)) ** 2, axis=0)
+    logged = np.array([n in LOG_KPIS for n in names], dtype=bool)
+    mse, mse_mean = mse_units.copy(), mean_units.copy()
+    if logged.any():
+        shift = log_shift(Y_train[:, logged])
+        log_train = to_log(Y_train[:, logged], shift)
+        log_norm = Normalizer().fit(log_train)
+        log_true = log_norm.transform(to_log(data.Y[:, logged], shift))
+        log_pred = log_norm.transform(to_log(Y_pred[:, logged], shift))
+        log_mean = log_norm.transform(log_train.mean(axis=0))
+        mse[logged] = np.mean((log_pred - log_true) ** 2, axis=0)
+        mse_mean[logged] = np.mean((log_mean - log_true) ** 2, axis=0)
+
+    def per_output(values) -> dict[str, float]:
+        return {n: float(v) for n, v in zip(names, np.atleast_1d(values), strict=True)}
+
     return KpiMetrics(
         instances=len(data),
-        normalized_mse={n: float(v) for n, v in zip(names, np.mean(nerr**2, axis=0), strict=True)},
-        rmse={n: float(v) for n, v in zip(names, np.sqrt(np.mean(err**2, axis=0)), strict=True)},
+        normalized_mse=per_output(mse_units),
+        rmse=per_output(np.sqrt(np.mean(err**2, axis=0))),
+        skill=float(skill(mse.sum(), mse_mean.sum())),
+        skill_by_output=per_output(skill(mse, mse_mean)),
+        skill_in_units_by_output=per_output(skill(mse_units, mean_units)),
+        log_outputs=[n for n, lg in zip(names, logged, strict=True) if lg],
     )

@@ -1,17 +1,194 @@
-"""KPI monitors around the forests: the in-domain indicator and lookahead forecasts.
+"""KPI monitors around the forests: log-space forecasts, the chance of missing the
+solve budget, the in-domain indicator and lookahead forecasts.
 
-A KPI monitor is a `Forest` fitted on a KPI dataset (cost, solve_time, sqp_iter).
+A KPI monitor is a `MonitorForest` fitted on a KPI dataset (cost, solve_time,
+sqp_iter, ...): a `Forest` that learns the heavy-tailed KPIs in log space and
+answers in units, with an `OverBudget` classifier beside it when solve time is
+among its outputs. Features may include the previous step's KPIs
+(`previous_kpi_features`): they are known before the solve.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
+from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.ensemble import RandomForestClassifier
 
-from exampc.learning.dataset import Dataset, Normalizer
+from exampc.learning.dataset import Dataset, DatasetError, Normalizer
+from exampc.learning.forest import Forest
+from exampc.learning.metrics import LOG_KPIS, log_shift, to_log
 from exampc.spline import SplineLayout, decode
+
+PREVIOUS_PREFIX = "prev_kpi_"  # feature name of a KPI at the run's previous control step
+BUDGET_KPI = "kpi_solve_time"  # the deadline is wall-clock: what the over-budget chance is about
+
+
+class MonitorForest(Forest):
+    """A `Forest` on KPIs that learns the heavy-tailed ones in log space; predicts in units.
+
+    log_outputs: names of the outputs learned as log(y + s) (s: 1 % of the training
+    median); output_names names the columns of Y. When kpi_solve_time is among
+    them and `fit` gets the time t, an `OverBudget` classifier of `budget` (s;
+    None: the control period) is fitted too, as `over_budget_` (else None).
+    Everything else is `Forest`'s. predict_normalized, and SHAP on it, is in the
+    learned (log) space.
+    """
+
+    def __init__(
+        self,
+        output_names: tuple[str, ...] = (),
+        log_outputs: tuple[str, ...] = LOG_KPIS,
+        budget: float | None = None,
+        n_estimators: int = 20,
+        max_leaf_nodes: int | None = 1000,
+        max_depth: int | None = None,
+        min_samples_leaf: int = 3,
+        max_features: float | str | None = 1.0,
+        random_state: int = 0,
+        n_jobs: int = 1,
+    ):
+        super().__init__(
+            n_estimators=n_estimators,
+            max_leaf_nodes=max_leaf_nodes,
+            max_depth=max_depth,
+            min_samples_leaf=min_samples_leaf,
+            max_features=max_features,
+            random_state=random_state,
+            n_jobs=n_jobs,
+        )
+        self.output_names = output_names
+        self.log_outputs = log_outputs
+        self.budget = budget
+
+    def fit(self, X, Y, t=None, groups=None) -> MonitorForest:
+        """Y: (n, O) KPIs in units; t, groups: time (s) and runs, for the over-budget classifier."""
+        Y = np.asarray(Y, dtype=float)
+        Y2 = Y.reshape(len(Y), -1)
+        if self.output_names and len(self.output_names) != Y2.shape[1]:
+            raise DatasetError(f"{len(self.output_names)} output names for {Y2.shape[1]} KPIs")
+        self.logged_ = np.array([n in self.log_outputs for n in self.output_names], dtype=bool)
+        if not self.output_names:
+            self.logged_ = np.zeros(Y2.shape[1], dtype=bool)
+        self.shift_ = log_shift(Y2[:, self.logged_])
+        Z = Y2.copy()
+        Z[:, self.logged_] = to_log(Y2[:, self.logged_], self.shift_)
+        super().fit(X, Z[:, 0] if Y.ndim == 1 else Z)
+        self.over_budget_ = None
+        if BUDGET_KPI in self.output_names and (t is not None or self.budget is not None):
+            solve_time = Y2[:, list(self.output_names).index(BUDGET_KPI)]
+            classifier = OverBudget(budget=self.budget, random_state=self.random_state)
+            self.over_budget_ = classifier.fit(X, solve_time, t, groups)
+        return self
+
+    def predict(self, X) -> np.ndarray:
+        Z = self.y_norm_.inverse_transform(self.predict_normalized(X))
+        Z[:, self.logged_] = np.exp(Z[:, self.logged_]) - self.shift_
+        Z[:, self.logged_] = np.maximum(Z[:, self.logged_], 0.0)
+        return Z[:, 0] if self.single_output_ else Z
+
+
+def control_period(t, run=None) -> float:
+    """The control period (s): the median step of t within runs."""
+    t = np.asarray(t, dtype=float)
+    run = np.zeros(len(t)) if run is None else np.asarray(run)
+    steps = np.concatenate([np.diff(t[run == r]) for r in np.unique(run)])
+    steps = steps[steps > 0]
+    if not steps.size:
+        raise DatasetError("no two time steps in a run: the control period is unknown")
+    return float(np.median(steps))
+
+
+class OverBudget(ClassifierMixin, BaseEstimator):
+    """Chance that a solve takes longer than a budget (s), from the features before it.
+
+    budget: s; None takes the control period of the training data (`fit`'s t and
+    groups). A random forest of balanced classes on normalized features;
+    predict_proba(X)[:, 1] is the chance of going over. When every training
+    solve is on one side of the budget the chance is that side's, 0 or 1.
+    """
+
+    def __init__(
+        self,
+        budget: float | None = None,
+        n_estimators: int = 50,
+        min_samples_leaf: int = 5,
+        random_state: int = 0,
+    ):
+        self.budget = budget
+        self.n_estimators = n_estimators
+        self.min_samples_leaf = min_samples_leaf
+        self.random_state = random_state
+
+    def fit(self, X, solve_time, t=None, groups=None) -> OverBudget:
+        """solve_time: (n,) s. t, groups: time (s) and runs, for the default budget."""
+        if self.budget is None and t is None:
+            raise DatasetError("give a budget (s) or the time t for the control period")
+        self.budget_ = float(self.budget) if self.budget is not None else control_period(t, groups)
+        if not self.budget_ > 0:
+            raise DatasetError(f"the budget must be > 0 s, got {self.budget_}")
+        over = np.asarray(solve_time, dtype=float).ravel() > self.budget_
+        self.x_norm_ = Normalizer().fit(X)
+        self.classes_ = np.array([False, True])
+        self.over_fraction_ = float(over.mean())
+        self.forest_ = None
+        if 0 < over.sum() < len(over):
+            self.forest_ = RandomForestClassifier(
+                n_estimators=self.n_estimators,
+                min_samples_leaf=self.min_samples_leaf,
+                class_weight="balanced",
+                random_state=self.random_state,
+                n_jobs=1,
+            ).fit(self.x_norm_.transform(X), over)
+        self.n_features_in_ = np.asarray(X).shape[1]
+        return self
+
+    def predict_proba(self, X) -> np.ndarray:
+        """(n, 2): chance of within budget, chance of over."""
+        Z = self.x_norm_.transform(np.atleast_2d(X))
+        if self.forest_ is None:
+            p = np.full(len(Z), self.over_fraction_)
+        else:
+            p = self.forest_.predict_proba(Z)[:, list(self.forest_.classes_).index(True)]
+        return np.column_stack([1.0 - p, p])
+
+    def predict(self, X) -> np.ndarray:
+        return self.predict_proba(X)[:, 1] > 0.5
+
+
+def over_budget_probability(monitor, X) -> np.ndarray | None:
+    """The chance (n,) that each solve misses the monitor's budget, None if it has no classifier."""
+    classifier = getattr(monitor, "over_budget_", None)
+    return None if classifier is None else classifier.predict_proba(X)[:, 1]
+
+
+def previous_kpi_features(data: Dataset, kpis: dict[str, np.ndarray]) -> Dataset:
+    """The dataset with each KPI of the run's previous step added as a feature `prev_kpi_<name>`.
+
+    kpis: name (without kpi_) -> (n,) values on the dataset's rows. Known before the
+    solve, so honest features; a run's first step has none and takes the median of
+    the dataset's other steps (a client serving the model passes its own last KPIs).
+    """
+    order = np.lexsort((data.t, data.run))
+    first = np.ones(len(data), dtype=bool)
+    first[order[1:]] = data.run[order[1:]] != data.run[order[:-1]]
+    prev_index = np.empty(len(data), dtype=int)
+    prev_index[order[1:]] = order[:-1]
+    prev_index[order[0]] = order[0]
+    columns, names = [], []
+    for name, values in kpis.items():
+        values = np.asarray(values, dtype=float)
+        col = values[prev_index]
+        col[first] = np.median(col[~first]) if (~first).any() else np.median(values)
+        columns.append(col)
+        names.append(PREVIOUS_PREFIX + name)
+    return replace(
+        data,
+        X=np.column_stack([data.X, *columns]),
+        feature_names=(*data.feature_names, *names),
+    )
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from exampc.learning.net import SequenceNet
 from exampc.spline import SplineLayout
 
 MAGIC = b"EXAMPC-MODEL-1\n"
-PICKLED_KINDS = ("Forest", "SymbolicRegressor", "DomainIndicator")
+PICKLED_KINDS = ("Forest", "MonitorForest", "SymbolicRegressor", "DomainIndicator")
 
 
 class ArtifactError(ValueError):

@@ -16,6 +16,12 @@ from exampc.learning import ALGOS, TARGETS
 from exampc.learning.dataset import Dataset, Normalizer, Split, from_log, split_by_run
 from exampc.learning.forest import Forest
 from exampc.learning.metrics import kpi_metrics, trajectory_metrics
+from exampc.learning.monitor import (
+    BUDGET_KPI,
+    MonitorForest,
+    over_budget_probability,
+    previous_kpi_features,
+)
 from exampc.learning.net import SequenceNet
 from exampc.learning.serialize import model_metadata
 from exampc.learning.symbolic import SymbolicRegressor
@@ -37,8 +43,22 @@ class TrainResult:
     split: Split
 
 
-def make_model(algo: str, data: Dataset, seed: int = 0, epochs: int = 200, trees: int = 20):
-    """The estimator of an algorithm name for a dataset (its layout and bounds for the nets)."""
+def make_model(
+    algo: str,
+    data: Dataset,
+    seed: int = 0,
+    epochs: int = 200,
+    trees: int = 20,
+    budget: float | None = None,
+):
+    """The estimator of an algorithm name for a dataset (its layout and bounds for the nets).
+
+    budget: s, of the KPI monitor's over-budget chance (None: the control period).
+    """
+    if algo == "forest" and data.target == "kpi":
+        return MonitorForest(
+            output_names=data.output_names, budget=budget, n_estimators=trees, random_state=seed
+        )
     if algo == "forest":
         return Forest(n_estimators=trees, random_state=seed)
     if algo in ("net-mse", "net-resafe"):
@@ -56,10 +76,29 @@ def make_model(algo: str, data: Dataset, seed: int = 0, epochs: int = 200, trees
     raise TrainingError(f"algo must be one of {ALGOS}, got {algo!r}")
 
 
-def _metrics(data: Dataset, Y_pred: np.ndarray, y_norm: Normalizer) -> dict[str, Any]:
+def _metrics(
+    data: Dataset, Y_pred: np.ndarray, y_norm: Normalizer, Y_train: np.ndarray
+) -> dict[str, Any]:
     if data.target == "trajectory":
         return trajectory_metrics(data, Y_pred, y_norm).to_dict()
-    return kpi_metrics(data, Y_pred, y_norm).to_dict()
+    return kpi_metrics(data, Y_pred, y_norm, Y_train).to_dict()
+
+
+def over_budget_metrics(model, test: Dataset) -> dict[str, Any] | None:
+    """The over-budget classifier's budget (s), AUC and share of solves over it on test runs."""
+    chance = over_budget_probability(model, test.X)
+    if chance is None:
+        return None
+    from sklearn.metrics import roc_auc_score
+
+    over = test.Y[:, test.output_names.index(BUDGET_KPI)] > model.over_budget_.budget_
+    both = 0 < over.sum() < len(over)  # AUC needs both classes among the test solves
+    return {
+        "budget": model.over_budget_.budget_,
+        "auc": float(roc_auc_score(over, chance)) if both else None,
+        "over_fraction": float(over.mean()),
+        "train_over_fraction": model.over_budget_.over_fraction_,
+    }
 
 
 def train(
@@ -71,29 +110,58 @@ def train(
     epochs: int = 200,
     trees: int = 20,
     progress: Callable[[int, int, float], None] | None = None,
+    previous_kpis: bool = False,
+    budget: float | None = None,
 ) -> TrainResult:
-    """Train `algo` on `target` of a log; progress(epoch, epochs, loss) for the nets."""
+    """Train `algo` on `target` of a log; progress(epoch, epochs, loss) for the nets.
+
+    previous_kpis: KPI targets only, add the run's previous-step KPIs as features
+    (`prev_kpi_*`). budget: s, of a KPI monitor's over-budget chance (None: the
+    control period).
+    """
     if target not in TARGETS:
         raise TrainingError(f"target must be one of {TARGETS}, got {target!r}")
     data = from_log(log, target=target, kpis=kpis)
+    if previous_kpis:
+        if target != "kpi":
+            raise TrainingError("previous-step KPIs are features of KPI monitors (target kpi)")
+        data = previous_kpi_features(data, log.kpis)
     split = split_by_run(data, seed=seed)
-    model = make_model(algo, data, seed=seed, epochs=epochs, trees=trees)
+    model = make_model(algo, data, seed=seed, epochs=epochs, trees=trees, budget=budget)
     tr, va, te = split.train, split.validation, split.test
     if isinstance(model, SequenceNet):
         model.fit(tr.X, tr.Y, va.X, va.Y, progress=progress)
+    elif isinstance(model, MonitorForest):
+        model.fit(tr.X, tr.Y, tr.t, tr.run)
+    elif isinstance(model, SymbolicRegressor):
+        model.fit(tr.X, tr.Y[:, 0], va.X, va.Y[:, 0])
     else:
         model.fit(tr.X, tr.Y if tr.Y.shape[1] > 1 else tr.Y[:, 0])
     y_norm = Normalizer().fit(tr.Y)
     pred = np.asarray(model.predict(te.X)).reshape(len(te), -1)
-    metrics = _metrics(te, pred, y_norm)
-    baseline = _metrics(te, np.tile(tr.Y.mean(axis=0), (len(te), 1)), y_norm)
+    metrics = _metrics(te, pred, y_norm, tr.Y)
+    baseline = _metrics(te, np.tile(tr.Y.mean(axis=0), (len(te), 1)), y_norm, tr.Y)
+    over = over_budget_metrics(model, te) if target == "kpi" else None
+    if over is not None:
+        metrics["over_budget"] = over
     if isinstance(model, SymbolicRegressor):
+        metrics.update(model.validation_summary())
         metrics["formula"] = str(model.formula_)
         metrics["latex"] = model.formula_.latex
         metrics["pareto"] = [
-            {"complexity": f.complexity, "loss": f.loss, "formula": str(f), "latex": f.latex}
+            {
+                "complexity": f.complexity,
+                "loss": f.loss,
+                "validation_mse": f.validation_mse,
+                "formula": str(f),
+                "latex": f.latex,
+            }
             for f in model.pareto_
         ]
+        metrics["feature_range"] = {
+            n: [float(lo), float(hi)]
+            for n, lo, hi in zip(model.feature_names_, model.lower_, model.upper_, strict=True)
+        }
     runs = {
         name: sorted(map(str, np.unique(part.run)))
         for name, part in zip(("train", "validation", "test"), (tr, va, te), strict=True)
