@@ -113,7 +113,7 @@ def test_symbolic_backend_choice_never_imports_pysr_without_julia():
     if julia_available():
         pytest.skip("a Julia runtime is on PATH here")
     assert SymbolicRegressor()._backend() == "operon"
-    with pytest.raises(SymbolicError, match="needs a Julia runtime"):
+    with pytest.raises(SymbolicError, match=r"needs a Julia runtime.*exampc\[pysr\]"):
         SymbolicRegressor(backend="pysr").fit(np.zeros((3, 1)), np.zeros(3))
 
 

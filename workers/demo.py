@@ -79,12 +79,14 @@ PLANS = {
         ),
     ),
     # What `exampc up` seeds: two tunings of the same AVP scenarios (so the
-    # explanations can be compared side by side), a short racing run, and every model.
+    # explanations can be compared side by side), short racing runs, and every model.
+    # Many short runs rather than few long ones, for the same driving: the split by
+    # run then tests on 3 AVP runs and trains racing on 3 of 5, so skill means something.
     "demo": DemoPlan(
         campaigns=(
-            DemoCampaign("demo-avp-baseline", "avp", n=8, duration=30.0, tuning="baseline"),
-            DemoCampaign("demo-avp-speed", "avp", n=8, duration=30.0, tuning="speed"),
-            DemoCampaign("demo-racing", "racing", n=3, duration=15.0),  # 3 runs: a split by run
+            DemoCampaign("demo-avp-baseline", "avp", n=16, duration=15.0, tuning="baseline"),
+            DemoCampaign("demo-avp-speed", "avp", n=16, duration=15.0, tuning="speed"),
+            DemoCampaign("demo-racing", "racing", n=5, duration=9.0),
         ),
         trainings=(
             DemoTraining("trajectory", "forest"),

@@ -136,7 +136,10 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         if self.backend == "auto":
             return "pysr" if julia_available() else "operon"
         if self.backend == "pysr" and not julia_available():
-            raise SymbolicError("backend 'pysr' needs a Julia runtime on PATH; use 'operon'")
+            raise SymbolicError(
+                "backend 'pysr' needs a Julia runtime on PATH and none is here; "
+                "use 'operon', or install Julia and `pip install \"exampc[pysr]\"`"
+            )
         if self.backend not in ("operon", "pysr"):
             raise SymbolicError(f"backend must be 'auto', 'operon' or 'pysr', not {self.backend!r}")
         return self.backend
@@ -239,7 +242,12 @@ class SymbolicRegressor(RegressorMixin, BaseEstimator):
         return front
 
     def _front_pysr(self, X, y, names) -> list[Formula]:
-        import pysr  # only here: its import needs Julia
+        try:
+            import pysr  # only here: its import needs Julia
+        except ImportError as exc:
+            raise SymbolicError(
+                f"backend 'pysr' needs PySR: `pip install \"exampc[pysr]\"` ({exc})"
+            ) from exc
 
         engine = pysr.PySRRegressor(
             binary_operators=PYSR_BINARY,

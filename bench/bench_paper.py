@@ -1,0 +1,330 @@
+"""The paper's table, reproduced: its AVP dataset, racing laps, every model, its figures and ours.
+
+Run: OMP_NUM_THREADS=1 python bench/bench_paper.py [--quick] [--scenarios 200] [--duration 60]
+     [--circuits 4] [--racing-duration S] [--epochs 200] [--workers 1] [--cache out/paper]
+
+The paper's dataset: 200 AVP scenarios of 60 s (a run ends when parked, as the
+scenarios do), and racing laps, here one lap on each of >= 4 built-in circuits
+(--racing-duration cuts them short). Every closed-loop run is cached on disk as
+Parquet under --cache, keyed by what it depends on, so a rerun simulates only
+what is missing. --quick: 12 AVP scenarios of 20 s, 15 s of 4 circuits, 30
+epochs, a small symbolic search: minutes, not hours; the figures are then of a
+small dataset and say little about the paper's scale.
+
+Trained on each dataset, split 64/16/20 by run: the approximate NMPC (forest,
+MSE net, RESAFE net with the paper's exact loss: margin 0 and no label-free
+augmentation, and with the service's defaults), the KPI monitors (forest in
+log space, with and without the previous step's KPIs; the forest on raw KPIs;
+symbolic regression per KPI, chosen on the validation runs), and the chance
+of missing the solve budget (the control period). Printed: the paper's figure
+beside ours, skill (1 - MSE / MSE of the training runs' mean) everywhere,
+and the wall time of every stage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from exampc.learning.dataset import Normalizer, from_log, split_by_run
+from exampc.learning.metrics import kpi_metrics, skill, trajectory_metrics
+from exampc.learning.monitor import MonitorForest, previous_kpi_features
+from exampc.learning.symbolic import SymbolicRegressor
+from exampc.learning.train import make_model, over_budget_metrics
+from exampc.logformat import ClosedLoopLog
+
+# The paper's figures (exampc-paper.tex, AVP): coefficient MSE, violating test instances
+# of 57 632, violation magnitude reduction, monitor MSE of K1 and K2 pooled.
+PAPER = {
+    "coef_mse net-mse": 1.7e-4,
+    "coef_mse net-resafe": 2.0e-4,
+    "violating net-mse": 8113,
+    "violating net-resafe": 556,
+    "test instances": 57632,
+    "violation reduction %": 93.0,
+    "magnitude reduction %": 99.94,
+    "monitor mse forest": 1.8e-4,
+    "monitor mse symbolic": 2.3e-3,
+}
+# The paper's RESAFE loss: L_MSE + gamma max(0, g - eps_tol), on the training batches only.
+PAPER_RESAFE = {"margin": 0.0, "augment": 0.0, "eps_tol": 0.0, "gamma": 1.0}
+
+
+@dataclass(frozen=True)
+class Run:
+    """One closed-loop run to simulate (or read from the cache)."""
+
+    kind: str  # "avp" or "racing"
+    index: int  # AVP scenario id of the campaign / built-in circuit seed
+    seed: int
+    duration: float | None  # s; racing None: one whole lap
+
+    def path(self, cache: Path) -> Path:
+        length = "lap" if self.duration is None else f"{self.duration:g}s"
+        return cache / f"{self.kind}-seed{self.seed}-{self.index}-{length}.parquet"
+
+
+def simulate(run: Run) -> ClosedLoopLog:
+    if run.kind == "avp":
+        from exampc.scenarios import avp
+
+        scenario = avp.sample_scenarios(run.index + 1, run.seed)[run.index]
+        return avp.simulate(scenario, "baseline", run.duration)
+    from exampc.scenarios.racing import race
+    from exampc.tracks import builtin_track
+
+    return race(builtin_track(run.index), laps=1.0, seed=run.seed, duration=run.duration,
+                run_id=run.index)  # fmt: skip
+
+
+def cached(run: Run, cache: Path) -> tuple[ClosedLoopLog, float]:
+    """The run's log, simulated and written to the cache when missing; simulation s (0 if read)."""
+    from exampc.ingest import read_log
+
+    path = run.path(cache)
+    if path.exists():
+        return read_log(path), 0.0
+    start = time.perf_counter()
+    log = simulate(run)
+    elapsed = time.perf_counter() - start
+    tmp = path.with_suffix(".tmp.parquet")
+    log.write_parquet(tmp)
+    os.replace(tmp, path)  # a run cut short never leaves a half-written cache file
+    return read_log(path), elapsed
+
+
+def campaign(runs: list[Run], cache: Path, workers: int) -> tuple[ClosedLoopLog, float, int]:
+    """The merged log of the runs, the simulation CPU-side seconds summed, runs simulated."""
+    from exampc.scenarios.avp import merge
+
+    cache.mkdir(parents=True, exist_ok=True)
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            results = list(pool.map(cached, runs, [cache] * len(runs)))
+    else:
+        results = [cached(r, cache) for r in runs]
+    simulated = sum(1 for _, s in results if s > 0)
+    return merge([log for log, _ in results]), sum(s for _, s in results), simulated
+
+
+def table(header: list[str], rows: list[list], width: int = 14) -> None:
+    print("".join(f"{h:>{width}}" for h in header))
+    for row in rows:
+        cells = []
+        for c in row:
+            if isinstance(c, float):
+                cells.append(f"{c:>{width}.4g}")
+            else:
+                cells.append(f"{'-' if c is None else c!s:>{width}}")
+        print("".join(cells))
+
+
+def timed(fn):
+    start = time.perf_counter()
+    out = fn()
+    return out, time.perf_counter() - start
+
+
+def approximations(log: ClosedLoopLog, args, stages: dict) -> dict:
+    """Forest, MSE net, RESAFE net (paper's loss and service default) on the trajectory."""
+    data = from_log(log, target="trajectory")
+    split = split_by_run(data, seed=args.seed)
+    tr, va, te = split.train, split.validation, split.test
+    y_norm = Normalizer().fit(tr.Y)
+    mean = trajectory_metrics(te, np.tile(tr.Y.mean(axis=0), (len(te), 1)), y_norm)
+    variants = {
+        "forest": ("forest", {}),
+        "net-mse": ("net-mse", {}),
+        "net-resafe paper": ("net-resafe", PAPER_RESAFE),
+        "net-resafe default": ("net-resafe", {}),
+    }
+    out = {"instances": len(te), "mean": mean}
+    for name, (algo, params) in variants.items():
+        model = make_model(algo, data, seed=args.seed, epochs=args.epochs, trees=args.trees)
+        model.set_params(**params)
+        if algo == "forest":
+            _, fit_s = timed(lambda m=model: m.fit(tr.X, tr.Y))
+        else:
+            _, fit_s = timed(lambda m=model: m.fit(tr.X, tr.Y, va.X, va.Y))
+        stages[f"{args.label} train {name}"] = fit_s
+        metrics = trajectory_metrics(te, model.predict(te.X), y_norm)
+        out[name] = {
+            "metrics": metrics,
+            "skill": float(skill(metrics.coef_mse, mean.coef_mse)),
+            "total_violation": metrics.violating * metrics.violation_mean,
+        }
+    return out
+
+
+def monitors(log: ClosedLoopLog, args, stages: dict) -> dict:
+    """KPI monitors: forest (log space, +previous KPIs, raw) and symbolic regression per KPI."""
+    base = from_log(log, target="kpi")
+    out = {"kpis": base.output_names}
+    variants = {
+        "forest": (base, {}),
+        "forest +prev": (previous_kpi_features(base, log.kpis), {}),
+        "forest raw": (base, {"log_outputs": ()}),
+    }
+    for name, (data, params) in variants.items():
+        split = split_by_run(data, seed=args.seed)
+        tr, te = split.train, split.test
+        model = MonitorForest(
+            output_names=data.output_names, n_estimators=args.trees, random_state=args.seed
+        ).set_params(**params)
+        _, fit_s = timed(lambda m=model, tr=tr: m.fit(tr.X, tr.Y, tr.t, tr.run))
+        stages[f"{args.label} train monitor {name}"] = fit_s
+        y_norm = Normalizer().fit(tr.Y)
+        out[name] = {
+            "metrics": kpi_metrics(te, model.predict(te.X), y_norm, tr.Y),
+            "over_budget": over_budget_metrics(model, te),
+        }
+        if "kpi_solve_cpu" in te.output_names:  # the same budget against CPU time
+            out[name]["over_budget_cpu"] = _auc_against(model, te, "kpi_solve_cpu")
+    split = split_by_run(base, seed=args.seed)
+    tr, va, te = split.train, split.validation, split.test
+    out["symbolic"] = {}
+    for j, kpi in enumerate(base.output_names):
+        if kpi not in ("kpi_cost", "kpi_solve_time", "kpi_solve_cpu"):
+            continue
+        sr = SymbolicRegressor(
+            backend="operon",
+            feature_names=base.feature_names,
+            generations=args.generations,
+            population_size=args.population,
+            random_state=args.seed,
+        )
+        _, fit_s = timed(lambda sr=sr, j=j: sr.fit(tr.X, tr.Y[:, j], va.X, va.Y[:, j]))
+        stages[f"{args.label} train symbolic {kpi}"] = fit_s
+        one = replace(te, Y=te.Y[:, [j]], output_names=(kpi,))
+        norm = Normalizer().fit(tr.Y[:, [j]])
+        out["symbolic"][kpi] = {
+            "metrics": kpi_metrics(one, sr.predict(te.X), norm, tr.Y[:, [j]]),
+            "rejected": sr.rejected_,
+            "formula": str(sr.formula_),
+        }
+    return out
+
+
+def _auc_against(model, test, kpi: str) -> float | None:
+    from sklearn.metrics import roc_auc_score
+
+    chance = model.over_budget_.predict_proba(test.X)[:, 1]
+    over = test.Y[:, test.output_names.index(kpi)] > model.over_budget_.budget_
+    return float(roc_auc_score(over, chance)) if 0 < over.sum() < len(over) else None
+
+
+def report_approx(name: str, a: dict) -> None:
+    print(f"\n{name}: approximate NMPC on {a['instances']} test instances"
+          + (f" (paper: {PAPER['test instances']})" if name == "AVP" else ""))  # fmt: skip
+    rows = []
+    for model in ("forest", "net-mse", "net-resafe paper", "net-resafe default"):
+        m = a[model]["metrics"]
+        algo = model.split(" ")[0]  # the paper's figures are of its AVP dataset only
+        paper = PAPER.get(f"coef_mse {algo}") if name == "AVP" else None
+        viol = PAPER.get(f"violating {algo}") if name == "AVP" else None
+        rows.append([model, m.coef_mse, paper, a[model]["skill"], m.violating, viol,
+                     m.violation_max, a[model]["total_violation"]])  # fmt: skip
+    rows.append(["mean", a["mean"].coef_mse, None, 0.0, a["mean"].violating, None,
+                 a["mean"].violation_max, None])  # fmt: skip
+    table(["model", "coef MSE", "paper", "skill", "violating", "paper", "max exceed",
+           "total exceed"], rows)  # fmt: skip
+    mse = a["net-mse"]
+    for variant in ("net-resafe paper", "net-resafe default"):
+        r = a[variant]
+        fewer = 100 * (1 - r["metrics"].violating / max(mse["metrics"].violating, 1))
+        smaller = 100 * (1 - r["total_violation"] / mse["total_violation"]) if mse[
+            "total_violation"] else None  # fmt: skip
+        ratio = r["metrics"].coef_mse / mse["metrics"].coef_mse
+        paper = ("", "")
+        if name == "AVP":
+            keys = ("violation reduction %", "magnitude reduction %")
+            paper = tuple(f" (paper {PAPER[k]:g} %)" for k in keys)
+        print(f"  {variant} vs net-mse: {fewer:.1f} % fewer violating{paper[0]}, magnitude "
+              f"{'-' if smaller is None else f'{smaller:.2f}'} % smaller{paper[1]}, "
+              f"coef MSE x{ratio:.2f}")  # fmt: skip
+
+
+def report_monitors(name: str, m: dict) -> None:
+    print(f"\n{name}: KPI monitors on the test runs (skill: log space for {LOGGED})")
+    rows = []
+    for kpi in m["kpis"]:
+        row = [kpi]
+        for variant in ("forest", "forest +prev", "forest raw"):
+            k = m[variant]["metrics"]
+            row += [k.normalized_mse[kpi], k.skill_by_output[kpi]]
+        sr = m["symbolic"].get(kpi)
+        row += [None, None, None] if sr is None else [
+            sr["metrics"].normalized_mse[kpi], sr["metrics"].skill_by_output[kpi],
+            "rejected" if sr["rejected"] else "kept"]  # fmt: skip
+        rows.append(row)
+    table(["kpi", "forest nMSE", "skill", "+prev nMSE", "skill", "raw nMSE", "skill",
+           "SR nMSE", "skill", "SR"], rows, width=12)  # fmt: skip
+    print(
+        f"  paper (AVP, K1 and K2 pooled): forest MSE {PAPER['monitor mse forest']:g}, "
+        f"SR MSE {PAPER['monitor mse symbolic']:g}"
+    )
+    for variant in ("forest", "forest +prev"):
+        ob = m[variant]["over_budget"]
+        if ob is None:
+            continue
+        auc = "-" if ob["auc"] is None else f"{ob['auc']:.3f}"
+        cpu = m[variant].get("over_budget_cpu")
+        cpu = "" if cpu is None else f", against CPU time {cpu:.3f}"
+        print(
+            f"  over budget {ob['budget'] * 1e3:.0f} ms ({variant}): AUC {auc}{cpu}, "
+            f"{100 * ob['over_fraction']:.1f} % of test solves over"
+        )
+    for kpi, sr in m["symbolic"].items():
+        print(f"  SR {kpi}: {sr['formula'][:120]}")
+
+
+LOGGED = "solve times and iterations"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="minutes: a small dataset")
+    parser.add_argument("--scenarios", type=int, default=200)
+    parser.add_argument("--duration", type=float, default=60.0, help="s per AVP scenario")
+    parser.add_argument("--circuits", type=int, default=4, help="built-in circuits, >= 4")
+    parser.add_argument("--racing-duration", type=float, default=None, help="s (default a lap)")
+    parser.add_argument("--epochs", type=int, default=200)
+    parser.add_argument("--trees", type=int, default=20)
+    parser.add_argument("--generations", type=int, default=200)
+    parser.add_argument("--population", type=int, default=500)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=1, help="processes that simulate")
+    parser.add_argument("--cache", type=Path, default=Path("out/paper"))
+    args = parser.parse_args()
+    if args.quick:
+        args.scenarios, args.duration, args.racing_duration = 12, 20.0, 15.0
+        args.epochs, args.generations, args.population = 30, 30, 200
+    if args.circuits < 4:
+        parser.error("--circuits: the paper's comparison needs at least 4 circuits")
+    print(f"load average at start: {os.getloadavg()[0]:.2f} ({os.cpu_count()} cores)")
+    stages: dict[str, float] = {}
+    datasets = {
+        "AVP": [Run("avp", i, args.seed, args.duration) for i in range(args.scenarios)],
+        "racing": [Run("racing", c, c, args.racing_duration) for c in range(args.circuits)],
+    }
+    for label, runs in datasets.items():
+        (log, sim_s, simulated), wall = timed(lambda r=runs: campaign(r, args.cache, args.workers))
+        stages[f"{label} simulate ({simulated} of {len(runs)} runs new)"] = wall
+        print(f"\n{label}: {len(log)} instances of {len(runs)} runs "
+              f"({simulated} simulated in {sim_s:.0f} s, the rest from {args.cache})")  # fmt: skip
+        args.label = label
+        report_approx(label, approximations(log, args, stages))
+        report_monitors(label, monitors(log, args, stages))
+    print("\nwall time per stage (s)")
+    table(["s", "stage"], [[s, name] for name, s in stages.items()], width=10)
+    print(f"load average at end: {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
