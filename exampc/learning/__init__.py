@@ -1,9 +1,11 @@
 """Learning and explaining: approximate NMPC, KPI monitors, symbolic formulas, SHAP.
 
 Pure arrays in, arrays out; no database, web or jobs here. Estimators keep the
-scikit-learn contract: `Forest` (approximate NMPC and KPI monitor),
-`SequenceNet` (approximate NMPC, loss "mse" or "resafe"), `SymbolicRegressor`
-(KPI formulas). `exampc.learning.train.train` runs one training end to end;
+scikit-learn contract: `Forest` (approximate NMPC),
+`SequenceNet` (approximate NMPC, loss "mse" or "resafe"), `MonitorForest`
+(KPI monitor, solve times and iterations in log space) with `OverBudget` (the
+chance of missing the solve budget), `SymbolicRegressor` (KPI formulas).
+`exampc.learning.train.train` runs one training end to end;
 `exampc.learning.explain.explain` gives SHAP values. Those two are not
 re-exported here: a submodule of the same name, once imported, would shadow them.
 """
@@ -17,6 +19,8 @@ _SOURCES = {
     "Explanation": "explain",
     "Forest": "forest",
     "Formula": "symbolic",
+    "MonitorForest": "monitor",
+    "OverBudget": "monitor",
     "KpiMetrics": "metrics",
     "Normalizer": "dataset",
     "OperatingRegion": "region",
@@ -35,6 +39,8 @@ _SOURCES = {
     "lookahead_forecast": "monitor",
     "model_metadata": "serialize",
     "operating_region": "region",
+    "over_budget_probability": "monitor",
+    "previous_kpi_features": "monitor",
     "read_metadata": "serialize",
     "split_by_run": "dataset",
     "trajectory_metrics": "metrics",
@@ -64,8 +70,10 @@ __all__ = [
     "Forest",
     "Formula",
     "KpiMetrics",
+    "MonitorForest",
     "Normalizer",
     "OperatingRegion",
+    "OverBudget",
     "SequenceNet",
     "Split",
     "SymbolicRegressor",
@@ -81,6 +89,8 @@ __all__ = [
     "lookahead_forecast",
     "model_metadata",
     "operating_region",
+    "over_budget_probability",
+    "previous_kpi_features",
     "read_metadata",
     "split_by_run",
     "trajectory_metrics",
