@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import sympy
+from fixtures_learning import synthetic_log
 from sklearn.metrics import roc_auc_score
 
-from exampc.learning.dataset import Dataset, Normalizer
+from exampc.learning.dataset import Dataset, DatasetError, Normalizer, from_log
 from exampc.learning.metrics import kpi_metrics, skill, to_log
 from exampc.learning.monitor import MonitorForest, OverBudget, previous_kpi_features
 from exampc.learning.symbolic import SymbolicRegressor, formula_function
@@ -156,3 +157,15 @@ def test_a_formula_no_better_than_the_mean_on_validation_runs_is_rejected():
     same = SymbolicRegressor(**budget).fit(X, X[:, 0], X_val, X_val[:, 0])
     assert not same.rejected_ and "rejection" not in same.validation_summary()
     assert same.validation_summary()["selection_mse"] < 1e-3 * same.mean_mse_
+
+
+def test_a_kpi_some_steps_lack_is_left_out_of_the_default_and_refused_by_name():
+    log = synthetic_log(n_runs=4, steps=10)
+    log.kpis["solve_cpu"] = np.where(np.arange(len(log)) % 3 == 0, np.nan, 0.01)
+    assert "kpi_solve_cpu" not in from_log(log, target="kpi").output_names
+    with pytest.raises(DatasetError, match="kpi_solve_cpu holds NaN"):
+        from_log(log, target="kpi", kpis=["solve_cpu"])
+    data = previous_kpi_features(from_log(log, target="kpi"), log.kpis)
+    assert "prev_kpi_solve_cpu" not in data.feature_names and np.isfinite(data.X).all()
+    log.kpis["solve_cpu"] = np.full(len(log), 0.01)  # timed on every step: forecast too
+    assert "kpi_solve_cpu" in from_log(log, target="kpi").output_names

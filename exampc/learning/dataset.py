@@ -103,11 +103,18 @@ def from_log(
         Y = log.coefs.reshape(len(log), -1)
         names = tuple(coef_names(log.layout, log.variables))
     elif target == "kpi":
-        wanted = kpis or [k for k in DEFAULT_KPIS if k in log.kpis]
+        # an optional KPI some steps lack (NaN: kpi_solve_cpu of a log that timed only some)
+        # is left out of the default rather than refused
+        wanted = kpis or [
+            k for k in DEFAULT_KPIS if k in log.kpis and np.isfinite(log.kpis[k]).all()
+        ]
         missing = [k for k in wanted if k not in log.kpis]
         if missing:
             have = list(log.kpis)
             raise DatasetError(f"the log has no KPI column kpi_{missing[0]}; it has {have}")
+        gaps = [k for k in wanted if not np.isfinite(np.asarray(log.kpis[k], dtype=float)).all()]
+        if gaps:
+            raise DatasetError(f"the KPI column kpi_{gaps[0]} holds NaN or inf values")
         Y = np.column_stack([np.asarray(log.kpis[k], dtype=float) for k in wanted])
         names = tuple(f"kpi_{k}" for k in wanted)
     else:

@@ -167,7 +167,8 @@ def over_budget_probability(monitor, X) -> np.ndarray | None:
 def previous_kpi_features(data: Dataset, kpis: dict[str, np.ndarray]) -> Dataset:
     """The dataset with each KPI of the run's previous step added as a feature `prev_kpi_<name>`.
 
-    kpis: name (without kpi_) -> (n,) values on the dataset's rows. Known before the
+    kpis: name (without kpi_) -> (n,) values on the dataset's rows (a KPI holding NaN
+    is left out). Known before the
     solve, so honest features; a run's first step has none and takes the median of
     the dataset's other steps (a client serving the model passes its own last KPIs).
     """
@@ -180,6 +181,8 @@ def previous_kpi_features(data: Dataset, kpis: dict[str, np.ndarray]) -> Dataset
     columns, names = [], []
     for name, values in kpis.items():
         values = np.asarray(values, dtype=float)
+        if not np.isfinite(values).all():
+            continue  # a KPI some steps lack (NaN) is no feature a forest can split on
         col = values[prev_index]
         col[first] = np.median(col[~first]) if (~first).any() else np.median(values)
         columns.append(col)
