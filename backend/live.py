@@ -19,8 +19,7 @@ from sqlalchemy.orm import Session
 
 from backend.errors import ApiError, Unprocessable
 from backend.served import Lru, ModelCache, Served
-from exampc.learning import monitor as learning_monitor
-from exampc.learning.monitor import lookahead_features
+from exampc.learning.monitor import lookahead_features, over_budget_probability
 from exampc.logformat import KPI_PREFIX, ClosedLoopLog, moved_features
 from store.db import Store
 from store.models import Dataset, Model, Run
@@ -196,10 +195,8 @@ def expect(
 
 def _over_budget(monitor: Served, X: np.ndarray) -> tuple[float, float] | None:
     """The chance that the solve of X[0] misses the monitor's own budget, and that budget (s),
-    from the monitor's over-budget classifier; None where it has none (or where the
-    learning package has no such estimate yet: it is being added beside the monitors)."""
-    chance = getattr(learning_monitor, "over_budget_probability", None)
-    p = None if chance is None else chance(monitor.estimator, X)
+    from the monitor's over-budget classifier; None where it has none."""
+    p = over_budget_probability(monitor.estimator, X)
     if p is None or not np.isfinite(p[0]):
         return None
     return float(p[0]), float(monitor.estimator.over_budget_.budget_)
