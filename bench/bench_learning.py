@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 import numpy as np
 from timing import timed
@@ -129,7 +130,7 @@ def warm_start(model, duration: float) -> None:
 
 
 # AVP: the state features, and the distance to the spot shrinking as the relative progress s grows
-AVP_FEATURE_MAP = {**STATE_FEATURES, "input_dist_to_spot": ("s", -1.0)}
+AVP_FEATURE_MAP = {**STATE_FEATURES, "input_d_spot": ("s", -1.0)}
 AHEAD_S = (0.5, 1.0, 2.0, 3.0)
 
 
@@ -167,6 +168,68 @@ def violations(models: dict, split) -> None:
     table(header, rows)
 
 
+def columns(data, names):
+    """The dataset restricted to the named features."""
+    keep = [data.feature_names.index(f) for f in names]
+    return replace(data, X=data.X[:, keep], feature_names=tuple(names))
+
+
+FIDELITY_MODELS = {
+    # name: (features, normalization, projected, forest options)
+    "forest paper features": ("paper", "coefficient", True, {}),
+    "forest all seen": ("all", "coefficient", True, {}),
+    "  unprojected": ("all", "coefficient", False, {}),
+    "  per variable": ("all", "variable", True, {}),
+    "  extra trees": ("all", "coefficient", True, {"extra": True}),
+    "  extra, per variable": ("all", "variable", True, {"extra": True}),
+    "  extra, 50 trees": ("all", "coefficient", True, {"extra": True, "n_estimators": 50}),
+    "  leaf 1, 4000 leaves": ("all", "coefficient", True, {"min_samples_leaf": 1,
+                                                          "max_leaf_nodes": 4000}),
+}
+
+
+def fidelity(split, models: tuple[str, ...], nets: dict) -> None:
+    """Skill of the approximate NMPC on the test runs: the paper's features against all the
+    NMPC sees, the normalization of the coefficients, the projection, forest settings."""
+    from exampc.learning.train import plan_space
+    from exampc.scenarios import avp
+
+    tr, va, te = split.train, split.validation, split.test
+    y_norm, mean = Normalizer().fit(tr.Y), tr.Y.mean(axis=0)
+    paper = [f for f in avp.PAPER_FEATURES if f in tr.feature_names]
+    rows, by_var = [], []
+    chosen = {n: FIDELITY_MODELS[n] for n in models} | nets
+    for name, spec in chosen.items():
+        start = time.perf_counter()
+        if isinstance(spec, tuple):
+            features, normalization, projected, options = spec
+            cut = (lambda d: columns(d, paper)) if features == "paper" else (lambda d: d)
+            train, test = cut(tr), cut(te)
+            plan = plan_space(train, normalization)
+            model = Forest(plan=plan, **options).fit(train.X, train.Y)
+            pred = model.predict(test.X) if projected else model.predict_raw(test.X)
+        else:
+            train, test = tr, te
+            model = spec.set_params(plan=plan_space(train, spec.plan_normalization))
+            model.fit(train.X, train.Y, va.X, va.Y)
+            pred = model.predict(test.X)
+        fit_s = time.perf_counter() - start
+        m = trajectory_metrics(test, pred, y_norm, mean)
+        orders = [m.skill_by_order[str(j)] for j in range(te.layout.order + 1)]
+        rows.append([name, train.X.shape[1], m.skill, m.coef_mse, m.skill_variable,
+                     m.coef_mse_variable, *orders, m.violating, fit_s])  # fmt: skip
+        by_var.append([name, *(m.skill_by_variable[v] for v in te.variables)])
+        print(f"    {name}: rmse skill {m.rmse_skill}", flush=True)
+    print(f"\n3. approximate NMPC fidelity on {len(te)} test instances ({len(np.unique(te.run))} "
+          f"runs; skill against the {len(np.unique(tr.run))} training runs' mean)")  # fmt: skip
+    order_cols = [f"order {j}" for j in range(te.layout.order + 1)]
+    header = ["model", "features", "skill", "coef MSE", "skill var", "MSE var", *order_cols,
+              "violating", "fit s"]  # fmt: skip
+    table(header, rows, width=11)
+    print("    skill by variable (per-coefficient normalization)")
+    table(["model", *te.variables], by_var, width=11)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="*", default=[1000, 10_000, 100_000])
@@ -183,6 +246,12 @@ def main() -> None:
     parser.add_argument("--warm-model", choices=warm_models, default="forest")
     parser.add_argument("--repeat", type=int, default=7)
     parser.add_argument("--resafe-only", action="store_true", help="only MSE vs RESAFE nets")
+    parser.add_argument(
+        "--fidelity", nargs="*", choices=tuple(FIDELITY_MODELS), default=tuple(FIDELITY_MODELS),
+        help="forest variants of the fidelity table (none: skip it)",
+    )
+    parser.add_argument("--fidelity-only", action="store_true", help="only the fidelity table")
+    parser.add_argument("--fidelity-nets", action="store_true", help="the nets in that table too")
     defaults = SequenceNet().get_params()
     for name in ("gamma", "margin", "augment", "noise", "warmup"):
         parser.add_argument(f"--{name}", type=float, default=defaults[name])
@@ -202,6 +271,17 @@ def main() -> None:
     tr, va, te = split.train, split.validation, split.test
     print(f"\n2. AVP campaign: {len(log.runs)} runs, {len(log)} instances, {len(te)} on test runs")
     lo, hi = tr.bound_arrays()
+    if args.fidelity_only:
+        nets = {}
+        if args.fidelity_nets:
+            for loss in ("mse", "resafe"):
+                for normalization in ("coefficient", "variable"):
+                    net = SequenceNet(loss=loss, layout=data.layout, lower=lo, upper=hi,
+                                      epochs=args.epochs)  # fmt: skip
+                    net.plan_normalization = normalization
+                    nets[f"net-{loss}, {normalization}"] = net
+        fidelity(split, tuple(args.fidelity), nets)
+        return
     models = {} if args.resafe_only else {"forest": Forest().fit(tr.X, tr.Y)}
     for loss in ("mse", "resafe"):
         options = resafe if loss == "resafe" else {}

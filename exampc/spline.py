@@ -231,11 +231,48 @@ def fit_operator(layout: SplineLayout, t: np.ndarray, continuity: int | None = 0
         )
     if continuity is None or layout.n_sections == 1:
         return np.linalg.pinv(a)
-    e = continuity_matrix(layout, continuity)
-    _, s, vt = np.linalg.svd(e)
-    rank = int((s > 1e-12 * s.max()).sum())
-    null = vt[rank:].T  # alpha = null @ z satisfies E alpha = 0
+    null = null_space(continuity_matrix(layout, continuity))  # alpha = null @ z joins
     return null @ np.linalg.pinv(a @ null)
+
+
+def null_space(e: np.ndarray) -> np.ndarray:
+    """Orthonormal basis N (columns) of the coefficients alpha with e @ alpha = 0."""
+    _, s, vt = np.linalg.svd(e)
+    rank = int((s > 1e-12 * s.max()).sum()) if s.size else 0
+    return vt[rank:].T
+
+
+def projection(
+    layout: SplineLayout, continuity: int = 0, start: bool = False, weights=None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The closest spline that joins (and starts at a given value): alpha -> P alpha + g x0.
+
+    alpha: one variable's flattened coefficients (sections * (order + 1)). The
+    result joins in value (continuity 0) or value and rate (1) between
+    sections, and, if start, has x(0) = x0, through the null space the
+    constrained fit uses. Closest in sum_k (weights_k dalpha_k)^2; default
+    weights: the L2 norm of the trajectory over the horizon. Returns P
+    (n_coef, n_coef) and g (n_coef,) (zeros unless start).
+    """
+    rows = [continuity_matrix(layout, continuity)]
+    if start:
+        rows.append(basis_matrix(layout, np.array([0.0])))
+    a = np.vstack(rows)
+    if weights is None:
+        # ||x||^2 over the horizon = sum over sections of h/2 * sum_j alpha_j^2 * 2 / (2j + 1)
+        h = np.repeat(np.diff(layout.section_times), layout.order + 1)
+        j = np.tile(np.arange(layout.order + 1), layout.n_sections)
+        d = np.sqrt(h / (2 * j + 1))
+    else:
+        d = np.asarray(weights, dtype=float)
+    null = null_space(a)
+    reduced = d[:, None] * null  # the trajectory norm of null-space directions
+    keep = null @ np.linalg.pinv(reduced) @ np.diag(d)  # alpha -> its part in the null space
+    rhs = np.zeros(len(a))
+    rhs[-1] = 1.0 if start else 0.0
+    particular = np.linalg.pinv(a) @ rhs  # a spline that joins and starts at 1
+    eye = np.eye(layout.n_coef)
+    return keep, (eye - keep) @ particular
 
 
 def fit(

@@ -217,7 +217,7 @@ def test_cli_writes_the_upload_format(tmp_path):
     )
     assert result.exit_code == 0, result.output
     frame = pd.read_parquet(out)
-    assert set(racing.FEATURES) <= set(frame.columns)
+    assert set(racing.PAPER_FEATURES) <= set(frame.columns)
     assert {"plant_x", "plant_y", "plant_psi", "kpi_cost", "kpi_solve_time"} <= set(frame.columns)
     assert "coef_w_2_4" in frame.columns
     meta = json.loads(pq.read_schema(out).metadata[METADATA_KEY.encode()])

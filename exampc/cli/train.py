@@ -7,17 +7,40 @@ from pathlib import Path
 import click
 
 from exampc.learning import ALGOS, TARGETS
+from exampc.learning.plan import DEFAULT_NORMALIZATION, NORMALIZATIONS
+
+WORST_SHOWN = 5  # outputs listed by their skill
+
+
+def _number(value) -> str:
+    return "n/a" if value is None else f"{value:.4g}"
+
+
+def _echo_skill(metrics: dict) -> None:
+    """The skill against the training runs' mean first: <= 0 is no better than that constant."""
+    overall = metrics.get("skill")
+    if overall is None:
+        return
+    verdict = "no better than predicting the mean" if overall <= 0 else "better than the mean"
+    click.echo(f"  skill: {overall:.4g} ({verdict}; 1 - MSE / MSE of the training mean)")
+    by_output = {k: v for k, v in metrics.get("skill_by_output", {}).items() if v is not None}
+    worst = sorted(by_output.items(), key=lambda kv: kv[1])[:WORST_SHOWN]
+    if len(by_output) > WORST_SHOWN:
+        click.echo("  least skill: " + ", ".join(f"{k} {v:.4g}" for k, v in worst))
 
 
 def _echo_metrics(title: str, metrics: dict) -> None:
     click.echo(title)
+    _echo_skill(metrics)
     for key, value in metrics.items():
+        if key == "skill" or (key == "skill_by_output" and len(value) > WORST_SHOWN):
+            continue
         if key == "pareto":
             click.echo(f"  pareto front: {len(value)} formulas (complexity, training MSE)")
             for f in value:
                 click.echo(f"    {f['complexity']:>3}  {f['loss']:.3g}  {f['formula']}")
         elif isinstance(value, dict):
-            inner = ", ".join(f"{k} {v:.4g}" for k, v in value.items())
+            inner = ", ".join(f"{k} {_number(v)}" for k, v in value.items())
             click.echo(f"  {key}: {inner}")
         elif isinstance(value, float):
             click.echo(f"  {key}: {value:.4g}")
@@ -33,8 +56,15 @@ def _echo_metrics(title: str, metrics: dict) -> None:
 @click.option("--seed", default=0, show_default=True, help="Seed of the split and the model.")
 @click.option("--epochs", default=200, show_default=True, help="Training epochs of the nets.")
 @click.option("--trees", default=20, show_default=True, help="Trees of the forest.")
+@click.option(
+    "--normalization",
+    type=click.Choice(NORMALIZATIONS),
+    default=DEFAULT_NORMALIZATION,
+    show_default=True,
+    help="How plan coefficients weigh: each on its own, or by size within a variable.",
+)
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), help="Write the model.")
-def train_command(dataset, target, algo, kpis, seed, epochs, trees, out) -> None:
+def train_command(dataset, target, algo, kpis, seed, epochs, trees, normalization, out) -> None:
     """Train on DATASET (a log file: Parquet, CSV or JSON lines) split 64/16/20 by run."""
     # Here, not at the top: torch and shap take seconds to import, every other command skips them.
     from exampc.ingest import LogError, read_log
@@ -54,13 +84,14 @@ def train_command(dataset, target, algo, kpis, seed, epochs, trees, out) -> None
     def progress(epoch, total, loss):
         bar.update(1)
 
+    args = (log, target, algo, list(kpis) or None, seed, epochs, trees)
     try:
         if bar is None:
             click.echo(f"training {algo} on the {target} ...")
-            result = train(log, target, algo, list(kpis) or None, seed, epochs, trees)
+            result = train(*args, normalization=normalization)
         else:
             with bar:
-                result = train(log, target, algo, list(kpis) or None, seed, epochs, trees, progress)
+                result = train(*args, progress, normalization=normalization)
     except (DatasetError, TrainingError) as exc:
         raise click.ClickException(str(exc)) from exc
     _echo_metrics(f"test runs ({algo}):", result.metrics)

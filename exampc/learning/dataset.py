@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from exampc.learning.plan import from_relative, to_relative
 from exampc.logformat import ClosedLoopLog, SolveStatus
 from exampc.spline import SplineLayout, coef_names, decode
 
@@ -27,6 +28,9 @@ class Dataset:
     X: (n, F) features. Y: (n, O) outputs in physical units. run: (n,) run ids.
     t: (n,) time in s. target: "trajectory" (Y = coefficients) or "kpi".
     layout, variables, bounds: the spline embedding of Y for trajectory targets.
+    origin: (n, V) for trajectory targets, each plan's value at t = 0 taken off
+    the relative variables (`exampc.learning.plan.to_relative`): Y is in the
+    frame that repeats along a path, `absolute_coefs` undoes it.
     """
 
     X: np.ndarray
@@ -39,6 +43,7 @@ class Dataset:
     layout: SplineLayout | None = None
     variables: tuple[str, ...] = ()
     bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    origin: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.X)
@@ -56,6 +61,7 @@ class Dataset:
             layout=self.layout,
             variables=self.variables,
             bounds=self.bounds,
+            origin=None if self.origin is None else self.origin[mask],
         )
 
     def coefs(self, Y: np.ndarray | None = None) -> np.ndarray:
@@ -65,6 +71,12 @@ class Dataset:
         Y = self.Y if Y is None else np.asarray(Y)
         shape = (len(self.variables), self.layout.n_sections, self.layout.order + 1)
         return Y.reshape(len(Y), *shape)
+
+    def absolute_coefs(self, Y: np.ndarray | None = None) -> np.ndarray:
+        """Coefficient arrays (n, V, S, M + 1) of Y (default: the NMPC's) back in the log's
+        frame: the relative variables moved to where each instance's plan starts."""
+        coefs = self.coefs(Y)
+        return coefs if self.origin is None else from_relative(coefs, self.origin)
 
     def plan(self, variable: str, t) -> np.ndarray:
         """The planned `variable` at times t (s) of the horizon, decoded from Y: (n, len(t)).
@@ -93,11 +105,14 @@ def from_log(
     only instances whose kpi_status is SOLVED or ITERATION_LIMIT (after a failed
     solve the logged plan is the previous one shifted, not a solution to imitate).
     KPI targets keep every row: the monitor must learn the slow and failed solves too.
+    Trajectory outputs are in the relative frame (see Dataset.origin).
     """
+    origin = None
     if target == "trajectory":
         if log.coefs is None:
             raise DatasetError("the log holds no OL coefficients (coef_* columns)")
-        Y = log.coefs.reshape(len(log), -1)
+        coefs, origin = to_relative(log.layout, np.asarray(log.coefs), log.variables)
+        Y = coefs.reshape(len(log), -1)
         names = tuple(coef_names(log.layout, log.variables))
     elif target == "kpi":
         wanted = kpis or [k for k in ("cost", "solve_time", "sqp_iter") if k in log.kpis]
@@ -122,6 +137,7 @@ def from_log(
         layout=log.layout,
         variables=tuple(log.variables),
         bounds=dict(log.bounds),
+        origin=origin,
     )
     if target == "trajectory" and solved_only and "status" in log.kpis:
         solved = np.isin(log.kpis["status"], (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT))
@@ -159,14 +175,24 @@ def split_by_run(data: Dataset, fractions=(0.64, 0.16, 0.20), seed: int = 0) -> 
 class Normalizer:
     """Per-column affine map to [-1, 1] fitted on training data (scikit-learn transformer).
 
-    A constant column maps to 0 (its scale is taken as 1).
+    A constant column maps to 0 (its scale is taken as 1). groups: optional
+    label per column; columns of one group share the largest of their scales
+    (each keeps its own center), so that within a group a column weighs by its size.
     """
+
+    def __init__(self, groups=None):
+        self.groups = groups
 
     def fit(self, A, y=None) -> Normalizer:
         A = np.asarray(A, dtype=float)
         lo, hi = A.min(axis=0), A.max(axis=0)
         self.center_ = 0.5 * (hi + lo)
         half = 0.5 * (hi - lo)
+        if self.groups is not None:
+            groups = np.asarray(self.groups)
+            if groups.shape != half.shape:
+                raise DatasetError(f"{groups.size} normalization groups for {half.size} columns")
+            half = np.array([half[groups == g].max() for g in groups])
         self.scale_ = np.where(half > 1e-12 * np.maximum(1.0, np.abs(self.center_)), half, 1.0)
         return self
 

@@ -97,9 +97,18 @@ def explain(
     scale, center = model.y_norm_.scale_, model.y_norm_.center_
     base = np.asarray(explainer.expected_value, dtype=float).reshape(model.n_outputs_)
     n_out = model.n_outputs_
+    values, base = raw * scale[None, None, :], base * scale + center
+    if model.plan is not None:
+        # the projection is affine: SHAP values map through it, a start feature adds its
+        # linear part (x - mean) exactly, and base + sum of values = prediction still holds
+        full, added = model.plan.explain_maps()
+        values, base = values @ full.T, base @ full.T
+        for f, (vector, mean) in added.items():
+            values[:, f, :] += (X[:, f] - mean)[:, None] * vector[None, :]
+            base = base + mean * vector
     return Explanation(
-        values=raw * scale[None, None, :],
-        base_values=base * scale + center,
+        values=values,
+        base_values=base,
         data=X,
         prediction=model.predict(X).reshape(len(X), n_out),
         feature_names=tuple(feature_names or (f"x{i}" for i in range(X.shape[1]))),

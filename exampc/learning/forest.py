@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
-from sklearn.ensemble import RandomForestRegressor
+from sklearn.ensemble import ExtraTreesRegressor, RandomForestRegressor
 
 from exampc.learning.dataset import Normalizer
+from exampc.learning.plan import PlanSpace
 
 
 class Forest(RegressorMixin, BaseEstimator):
@@ -17,6 +18,11 @@ class Forest(RegressorMixin, BaseEstimator):
     max_leaf_nodes (and min_samples_leaf): a tree holds at most 2 max_leaf_nodes - 1
     nodes, each storing O float64 outputs, so 20 trees of 1000 leaves and 120
     outputs are at most 38 MB whatever the dataset size.
+
+    plan: for an approximate NMPC, the `PlanSpace` of its outputs: predictions
+    are projected onto it (continuous, started where known) and its
+    normalization weighs the outputs. extra: extremely randomized trees
+    (random split thresholds) instead of the best split of each feature.
     """
 
     def __init__(
@@ -28,6 +34,8 @@ class Forest(RegressorMixin, BaseEstimator):
         max_features: float | str | None = 1.0,
         random_state: int = 0,
         n_jobs: int = 1,
+        plan: PlanSpace | None = None,
+        extra: bool = False,
     ):
         self.n_estimators = n_estimators
         self.max_leaf_nodes = max_leaf_nodes
@@ -36,15 +44,19 @@ class Forest(RegressorMixin, BaseEstimator):
         self.max_features = max_features
         self.random_state = random_state
         self.n_jobs = n_jobs
+        self.plan = plan
+        self.extra = extra
 
     def fit(self, X, Y) -> Forest:
         Y = np.asarray(Y, dtype=float)
         self.single_output_ = Y.ndim == 1
         Y2 = Y.reshape(len(Y), -1)
         self.x_norm_ = Normalizer().fit(X)
-        self.y_norm_ = Normalizer().fit(Y2)
+        groups = None if self.plan is None else self.plan.output_groups()
+        self.y_norm_ = Normalizer(groups).fit(Y2)
         target = self.y_norm_.transform(Y2)  # one column goes in 1-d: sklearn warns on (n, 1)
-        self.forest_ = RandomForestRegressor(
+        trees = ExtraTreesRegressor if self.extra else RandomForestRegressor
+        self.forest_ = trees(
             n_estimators=self.n_estimators,
             max_leaf_nodes=self.max_leaf_nodes,
             max_depth=self.max_depth,
@@ -67,8 +79,14 @@ class Forest(RegressorMixin, BaseEstimator):
         out = sum(tree.tree_.predict(Z) for tree in self.forest_.estimators_)
         return out.reshape(len(Z), -1) / len(self.forest_.estimators_)
 
+    def predict_raw(self, X) -> np.ndarray:
+        """Outputs in physical units as the trees give them, before any plan projection."""
+        return self.y_norm_.inverse_transform(self.predict_normalized(X))
+
     def predict(self, X) -> np.ndarray:
-        out = self.y_norm_.inverse_transform(self.predict_normalized(X))
+        out = self.predict_raw(X)
+        if self.plan is not None:
+            out = self.plan.project(out, X)
         return out[:, 0] if self.single_output_ else out
 
     @property

@@ -33,12 +33,20 @@ def skill(mse: np.ndarray | float, mse_mean: np.ndarray | float) -> np.ndarray |
 class TrajectoryMetrics:
     """How close predicted OL plans are to the NMPC's, and whether they keep the bounds.
 
-    coef_mse: MSE of the coefficients normalized by the training normalizer.
-    rmse: variable -> RMSE of the decoded trajectory over the horizon, in the
-    variable's units. violating: instances whose decoded plan leaves a bound
-    somewhere on dense samples; violation_max / violation_mean: largest and mean
-    exceedance over violating instances and variables (units of each variable).
-    nmpc_violating: the same count for the NMPC's own plans, for reference.
+    coef_mse: MSE of the coefficients normalized by the training normalizer
+    (per coefficient). coef_mse_variable: the same with one scale per variable
+    (the largest of its coefficients'), where a small high-order term weighs by
+    its size. rmse: variable -> RMSE of the decoded trajectory over the
+    horizon, in the variable's units. violating: instances whose decoded plan
+    leaves a bound somewhere on dense samples; violation_max / violation_mean:
+    largest and mean exceedance over violating instances and variables (units
+    of each variable). nmpc_violating: the same count for the NMPC's own plans.
+    Skill (1 - MSE / MSE of the training runs' mean, see `skill`; None without
+    that mean): skill pooled over the per-coefficient normalized outputs,
+    skill_variable the same per variable normalized, skill_by_output per
+    coefficient, skill_by_order per Legendre order ("0", ...) and
+    skill_by_variable per variable (both pooled, per coefficient normalized),
+    rmse_skill per variable of the decoded trajectory in units.
     """
 
     instances: int
@@ -48,34 +56,100 @@ class TrajectoryMetrics:
     violation_max: float
     violation_mean: float
     nmpc_violating: int
+    coef_mse_variable: float = float("nan")
+    skill: float | None = None
+    skill_variable: float | None = None
+    skill_by_output: dict[str, float] | None = None
+    skill_by_order: dict[str, float] | None = None
+    skill_by_variable: dict[str, float] | None = None
+    rmse_skill: dict[str, float] | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
 
 
-def trajectory_metrics(
-    data: Dataset, Y_pred: np.ndarray, y_norm: Normalizer, samples_per_section: int = 50
-) -> TrajectoryMetrics:
-    """Metrics of predicted outputs Y_pred (n, O) against data.Y, for a trajectory dataset."""
-    Y_pred = np.asarray(Y_pred, dtype=float)
-    coef_mse = float(np.mean((y_norm.transform(Y_pred) - y_norm.transform(data.Y)) ** 2))
+def _decoded_error(data: Dataset, Y_pred: np.ndarray, samples_per_section: int) -> np.ndarray:
+    """Decoded plan minus the NMPC's over the horizon, (n, V, samples), in units."""
     layout = data.layout
-    pred, true = data.coefs(Y_pred), data.coefs()
     t = np.linspace(0.0, layout.horizon, samples_per_section * layout.n_sections + 1)
-    err = decode(layout, pred, t) - decode(layout, true, t)  # (n, V, len(t))
-    rmse = np.sqrt(np.mean(err**2, axis=(0, 2)))
+    return decode(layout, data.coefs(Y_pred), t) - decode(layout, data.coefs(), t)
+
+
+def _figure(value) -> float | None:
+    """A stored figure: a float, or None where it is not finite (JSON has no inf)."""
+    return float(value) if np.isfinite(value) else None
+
+
+def _skills(data: Dataset, nerr: np.ndarray, nerr_mean: np.ndarray, rmse, rmse_mean) -> dict:
+    """The skill fields of TrajectoryMetrics from normalized errors (n, O) of the prediction
+    and of the mean, and the decoded RMSEs (V,) of both."""
+    mse, mse_mean = np.mean(nerr**2, axis=0), np.mean(nerr_mean**2, axis=0)
+    shape = (len(data.variables), data.layout.n_sections, data.layout.order + 1)
+    by, by_mean = mse.reshape(shape), mse_mean.reshape(shape)
+    per_output = skill(mse, mse_mean)
+    return {
+        "skill": _figure(skill(mse.sum(), mse_mean.sum())),
+        "skill_by_output": {
+            n: _figure(v) for n, v in zip(data.output_names, per_output, strict=True)
+        },
+        "skill_by_order": {
+            str(j): _figure(skill(by[..., j].sum(), by_mean[..., j].sum())) for j in range(shape[2])
+        },
+        "skill_by_variable": {
+            v: _figure(skill(by[i].sum(), by_mean[i].sum())) for i, v in enumerate(data.variables)
+        },
+        "rmse_skill": {
+            v: _figure(skill(r**2, m**2))
+            for v, r, m in zip(data.variables, rmse, rmse_mean, strict=True)
+        },
+    }
+
+
+def trajectory_metrics(
+    data: Dataset,
+    Y_pred: np.ndarray,
+    y_norm: Normalizer,
+    Y_mean: np.ndarray | None = None,
+    samples_per_section: int = 50,
+) -> TrajectoryMetrics:
+    """Metrics of predicted outputs Y_pred (n, O) against data.Y, for a trajectory dataset.
+
+    Y_mean: (O,) the training runs' mean outputs, for skill (None: no skill figures).
+    """
+    Y_pred = np.asarray(Y_pred, dtype=float)
+    nerr = y_norm.transform(Y_pred) - y_norm.transform(data.Y)
+    layout = data.layout
+    groups = np.repeat(np.arange(len(data.variables)), layout.n_coef)
+    # one scale per variable, the largest of its coefficients'
+    scaled = y_norm.scale_ / np.array([y_norm.scale_[groups == g].max() for g in groups])
+    rmse = np.sqrt(np.mean(_decoded_error(data, Y_pred, samples_per_section) ** 2, axis=(0, 2)))
     lo, hi = data.bound_arrays()
-    viol = dense_violation(layout, pred, lo, hi, samples_per_section)
-    ref = dense_violation(layout, true, lo, hi, samples_per_section)
+    viol = dense_violation(layout, data.coefs(Y_pred), lo, hi, samples_per_section)
+    ref = dense_violation(layout, data.coefs(), lo, hi, samples_per_section)
     mags = viol.magnitude[viol.violated]
+    skills = {}
+    if Y_mean is not None:
+        mean = np.tile(np.asarray(Y_mean, dtype=float), (len(data), 1))
+        nerr_mean = y_norm.transform(mean) - y_norm.transform(data.Y)
+        err_mean = _decoded_error(data, mean, samples_per_section)
+        rmse_mean = np.sqrt(np.mean(err_mean**2, axis=(0, 2)))
+        skills = _skills(data, nerr, nerr_mean, rmse, rmse_mean)
+        skills["skill_variable"] = _figure(
+            skill(
+                np.sum(np.mean((nerr * scaled) ** 2, axis=0)),
+                np.sum(np.mean((nerr_mean * scaled) ** 2, axis=0)),
+            )
+        )
     return TrajectoryMetrics(
         instances=len(data),
-        coef_mse=coef_mse,
+        coef_mse=float(np.mean(nerr**2)),
         rmse={v: float(r) for v, r in zip(data.variables, rmse, strict=True)},
         violating=viol.count,
         violation_max=float(mags.max()) if mags.size else 0.0,
         violation_mean=float(mags.mean()) if mags.size else 0.0,
         nmpc_violating=ref.count,
+        coef_mse_variable=float(np.mean((nerr * scaled) ** 2)),
+        **skills,
     )
 
 

@@ -23,6 +23,7 @@ from torch import nn
 
 from exampc.hull import hull_matrices
 from exampc.learning.dataset import Normalizer
+from exampc.learning.plan import PlanSpace
 from exampc.spline import SplineLayout
 
 
@@ -96,6 +97,8 @@ class SequenceNet(RegressorMixin, BaseEstimator):
     training inputs plus Gaussian noise of std `noise` (in the [-1, 1] feature
     space). scaled: divide each variable's exceedance by its half bound width.
     warmup: the fraction of the epochs over which gamma ramps linearly from 0.
+    plan: the `PlanSpace` of the outputs: predictions are projected onto it, and its
+    normalization weighs the outputs in the MSE.
     The batches are the same as for "mse" with the same random_state.
     Defaults chosen with bench/bench_learning.py --resafe-only, 100 epochs, on AVP
     campaigns (scenarios x s, seed): violating test instances (coefficient MSE)
@@ -128,6 +131,7 @@ class SequenceNet(RegressorMixin, BaseEstimator):
         augment: float = 1.0,
         noise: float = 0.3,
         warmup: float = 0.0,
+        plan: PlanSpace | None = None,
     ):
         self.loss = loss
         self.gamma = gamma
@@ -146,6 +150,7 @@ class SequenceNet(RegressorMixin, BaseEstimator):
         self.augment = augment
         self.noise = noise
         self.warmup = warmup
+        self.plan = plan
 
     # -- structure ------------------------------------------------------------
     def _steps(self, n_out: int) -> int:
@@ -225,7 +230,7 @@ class SequenceNet(RegressorMixin, BaseEstimator):
         """Train for `epochs`; progress(epoch, epochs, validation or training loss) if given."""
         Y = np.asarray(Y, dtype=float)
         self.x_norm_ = Normalizer().fit(X)
-        self.y_norm_ = Normalizer().fit(Y)
+        self.y_norm_ = Normalizer(None if self.plan is None else self.plan.output_groups()).fit(Y)
         xt = torch.as_tensor(self.x_norm_.transform(X), dtype=torch.float32)
         yt = torch.as_tensor(self.y_norm_.transform(Y), dtype=torch.float32)
         has_val = X_val is not None and len(X_val) > 0
@@ -280,4 +285,5 @@ class SequenceNet(RegressorMixin, BaseEstimator):
             return self.net_(xt).double().numpy()
 
     def predict(self, X) -> np.ndarray:
-        return self.y_norm_.inverse_transform(self.predict_normalized(X))
+        out = self.y_norm_.inverse_transform(self.predict_normalized(X))
+        return out if self.plan is None else self.plan.project(out, X)

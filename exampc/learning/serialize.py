@@ -20,6 +20,7 @@ import torch
 
 from exampc.learning.dataset import Dataset, Normalizer
 from exampc.learning.net import SequenceNet
+from exampc.learning.plan import PlanSpace
 from exampc.spline import SplineLayout
 
 MAGIC = b"EXAMPC-MODEL-1\n"
@@ -50,6 +51,7 @@ def _net_payload(model: SequenceNet) -> bytes:
     for key in ("lower", "upper"):
         params[key] = None if params[key] is None else [float(v) for v in params[key]]
     params["hidden"] = list(params["hidden"])
+    params["plan"] = None if model.plan is None else model.plan.to_dict()
     state = {
         "params": params,
         "shape": [model.n_features_in_, model.n_outputs_],
@@ -71,6 +73,8 @@ def _net_from(payload: bytes) -> SequenceNet:
     if params["layout"] is not None:
         params["layout"] = SplineLayout.from_dict(params["layout"])
     params["hidden"] = tuple(params["hidden"])
+    if params.get("plan") is not None:
+        params["plan"] = PlanSpace.from_dict(params["plan"])
     model = SequenceNet(**params)
     for name, (center, scale) in state["norm"].items():
         norm = Normalizer()

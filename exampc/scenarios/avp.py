@@ -292,17 +292,35 @@ def avp_ocp(car: VehicleParams = AVP_PROTOTYPE) -> OcpDefinition:
 
 
 # -- the task ----------------------------------------------------------------------------
-FEATURES = (
+STATE_NAMES = (
     "input_vx", "input_vy", "input_yawrate", "input_w", "input_theta", "input_steer",
-    "input_throttle", "input_refv_error", "input_refv", "input_curvature", "input_dist_to_spot",
-    *(f"input_paramCBF_obs{k}_{q}" for k in range(N_OBSTACLES) for q in ("ds", "dw", "vw", "on")),
-    *(f"input_weight_{w}" for w in WEIGHT_NAMES),
+    "input_throttle", "input_refv_error", "input_refv",
 )  # fmt: skip
+
+
+def parameter_feature(name: str) -> str:
+    """The feature name of an OCP parameter: input_<name>, obstacles as the paper's
+    input_paramCBF_<name>."""
+    return f"input_paramCBF_{name}" if name.startswith("obs") else f"input_{name}"
+
+
+# What the NMPC sees: its initial state in the paper's names, then its whole parameter vector.
+FEATURES = (*STATE_NAMES, *map(parameter_feature, PARAMETERS))
+# The features the paper names (state, speed error, obstacles): the ablation's smaller set.
+PAPER_FEATURES = (
+    "input_vx", "input_yawrate", "input_w", "input_theta", "input_steer", "input_throttle",
+    "input_refv_error", *(f for f in FEATURES if f.startswith("input_paramCBF_")),
+)  # fmt: skip
+_D_SPOT = PARAMETERS.index("d_spot")
 
 
 @dataclass
 class AvpTask:
-    """Observes the plant for the AVP NMPC: Frenet state, curvature window, obstacles."""
+    """Observes the plant for the AVP NMPC: Frenet state, curvature window, obstacles.
+
+    Its features are the state it hands the NMPC and the parameter vector itself
+    (`FEATURES`), so that a learner sees all that the plan depends on.
+    """
 
     scenario: AvpScenario
     tuning: Tuning
@@ -326,16 +344,14 @@ class AvpTask:
         d_spot = sc.spot - s
         params = np.concatenate([kappa, [sc.speed_ref, d_spot], obs.ravel(), self.tuning.weights()])
         v_target = float(target_speed(params, 0.0, sc.speed_ref, d_spot))
-        features = np.concatenate([
-            [measured.vx, measured.vy, measured.r, w, theta, command[0], command[1],
-             measured.vx - v_target, v_target, kappa[0], d_spot],
-            obs[:, [0, 1, 3, 6]].ravel(), self.tuning.weights(),
-        ])  # fmt: skip
+        state = [measured.vx, measured.vy, measured.r, w, theta, command[0], command[1],
+                 measured.vx - v_target, v_target]  # fmt: skip
+        features = np.concatenate([state, params])
         extra = {"plant_s": s, "plant_w": w, "plant_theta": theta}
         return Observation(x0, params, features, extra)
 
     def finished(self, t: float, obs: Observation) -> str | None:
-        d_spot, vx = obs.features[10], obs.features[0]
+        d_spot, vx = obs.params[_D_SPOT], obs.x0[STATES.index("vx")]
         if abs(d_spot) < PARKED_DISTANCE and abs(vx) < PARKED_SPEED:
             self._parked_since = t if self._parked_since is None else self._parked_since
             if t - self._parked_since >= PARKED_TIME:

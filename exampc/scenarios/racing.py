@@ -366,7 +366,8 @@ def speed_reference(car: VehicleParams, kappa) -> np.ndarray:
     return np.minimum(v, car.max_speed)
 
 
-FEATURES = (
+# The features the paper names; a racing task logs them, then all else the NMPC sees.
+PAPER_FEATURES = (
     "input_vx",
     "input_yawrate",
     "input_w",
@@ -375,6 +376,26 @@ FEATURES = (
     "input_throttle",
     "input_refv_error",
 )
+REGION_BOUNDED = ("w", "r", "t_r")  # variables bounded region by region at every solve
+
+
+def seen_feature_names(parameters: tuple[str, ...]) -> tuple[str, ...]:
+    """Feature names of what a racing NMPC with these parameters sees (`seen_features`)."""
+    regions = [(i, k) for i in range(LAYOUT.n_sections) for k in range(LAYOUT.n_regions)]
+    return (
+        *PAPER_FEATURES,
+        *(f"input_{p}" for p in parameters),
+        *(f"input_{v}_{side}_{i}_{k}" for v in REGION_BOUNDED for side in ("lower", "upper")
+          for i, k in regions),
+    )  # fmt: skip
+
+
+def seen_features(named: np.ndarray, params: np.ndarray, bounds) -> np.ndarray:
+    """The paper's named features, then the NMPC's parameter vector (progress relative to
+    the car) and its region bounds (lower, upper per variable of REGION_BOUNDED, in the
+    layout's section and region order): all that the plan depends on."""
+    limits = [np.concatenate([bounds[v][0].ravel(), bounds[v][1].ravel()]) for v in REGION_BOUNDED]
+    return np.concatenate([named, params, *limits])
 
 
 @dataclass
@@ -393,10 +414,10 @@ class RacingTask:
     tuning: RacingTuning
     laps: float
     progress: Callable[[float], None] | None = None
-    feature_names: tuple[str, ...] = FEATURES
 
     def __post_init__(self) -> None:
         self.s = 0.0
+        self.feature_names = seen_feature_names(self.nmpc.ocp.parameters)
         self._relax = relaxation(self.car, self.tuning)
 
     def observe(self, t: float, measured: PlantState, command: np.ndarray) -> Observation:
@@ -419,19 +440,20 @@ class RacingTask:
         keep = 0.5 * self.car.width + self.tuning.margin
         lower, upper = width_bounds(self.track, self.s, s_plan, keep)
         v_ref = float(speed_reference(self.car, centerline.curvature(self.s)))
-        features = np.array([measured.vx, measured.r, w, theta, *command, measured.vx - v_ref])
+        named = np.array([measured.vx, measured.r, w, theta, *command, measured.vx - v_ref])
+        bounds = {
+            "w": (lower, upper),
+            "r": yaw_rate_bounds(self.car, self.tuning, vx_plan),
+            "t_r": throttle_bounds(self.car, self.tuning, vx_plan),
+        }
         if self.progress is not None:
             self.progress(min(self.s / (self.laps * length), 1.0))
         return Observation(
             x0=x0,
             params=params,
-            features=features,
+            features=seen_features(named, params, bounds),
             extra={"progress": self.s},
-            bounds={
-                "w": (lower, upper),
-                "r": yaw_rate_bounds(self.car, self.tuning, vx_plan),
-                "t_r": throttle_bounds(self.car, self.tuning, vx_plan),
-            },
+            bounds=bounds,
         )
 
     def finished(self, t: float, obs: Observation) -> str | None:

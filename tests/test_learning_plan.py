@@ -1,0 +1,145 @@
+"""The plans' space (exampc.learning.plan): continuity, known starts, the relative frame,
+and skill against the training runs' mean, on SYNTHETIC logs (tests/fixtures_learning.py)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from fixtures_learning import LAYOUT, synthetic_log
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from exampc.learning.dataset import Normalizer, from_log, split_by_run
+from exampc.learning.explain import explain
+from exampc.learning.forest import Forest
+from exampc.learning.metrics import skill, trajectory_metrics
+from exampc.learning.plan import PlanError, PlanSpace, from_relative, origin, to_relative
+from exampc.learning.serialize import dump_model, load_model
+from exampc.learning.train import plan_space
+from exampc.spline import basis_matrix, continuity_matrix, fit
+
+
+@pytest.fixture(scope="module")
+def split():
+    return split_by_run(from_log(synthetic_log(n_runs=12, steps=40)), seed=0)
+
+
+def joins(coefs: np.ndarray) -> np.ndarray:
+    """Jumps (n, V, joints) of plans (n, V, S, M + 1) at the section joints."""
+    flat = coefs.reshape(*coefs.shape[:2], -1)
+    return flat @ continuity_matrix(LAYOUT, 0).T
+
+
+def test_the_space_pins_the_starts_the_training_plans_hold(split):
+    space = plan_space(split.train)
+    names = split.train.feature_names
+    # the synthetic controller's vx and steering plans start at input_vx and input_steer
+    assert space.starts == {0: names.index("input_vx"), 1: names.index("input_steer")}
+    later = split.train.coefs().copy()
+    later[..., 0] += 0.01  # the plans one centimetre / centiradian off where they start
+    assert plan_space(replace(split.train, Y=later.reshape(len(later), -1))).starts == {}
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    raw=arrays(float, (3, 2 * LAYOUT.n_coef), elements=st.floats(-50, 50)),
+    start=arrays(float, (3,), elements=st.floats(-5, 5)),
+)
+def test_every_projected_plan_joins_and_starts_where_known(split, raw, start):
+    space = plan_space(split.train)
+    X = np.zeros((3, len(split.train.feature_names)))
+    X[:, space.starts[1]] = start
+    coefs = space.project(raw, X).reshape(3, 2, LAYOUT.n_sections, -1)
+    scale = 1.0 + np.abs(raw).max()
+    np.testing.assert_allclose(joins(coefs), 0.0, atol=1e-12 * scale)
+    np.testing.assert_allclose(origin(LAYOUT, coefs[:, 1]), start, atol=1e-12 * scale)
+    np.testing.assert_allclose(origin(LAYOUT, coefs[:, 0]), X[:, space.starts[0]], atol=1e-12)
+
+
+def test_a_plan_already_in_the_space_is_left_as_it_is(split):
+    space = plan_space(split.test)
+    np.testing.assert_allclose(space.project(split.test.Y, split.test.X), split.test.Y, atol=1e-10)
+
+
+def test_the_projection_moves_a_plan_least_in_the_trajectory_norm():
+    space = PlanSpace(LAYOUT, ("x",))
+    t = np.linspace(0.0, LAYOUT.horizon, 2001)
+    basis = basis_matrix(LAYOUT, t)
+    raw = np.random.default_rng(3).normal(size=(1, LAYOUT.n_coef))
+    best = space.project(raw, np.zeros((1, 0)))[0]
+    dist = np.mean((basis @ (best - raw[0])) ** 2)
+    null = np.linalg.svd(continuity_matrix(LAYOUT, 0))[2][-3:].T  # other joined plans
+    for z in np.random.default_rng(4).normal(size=(20, 3)):
+        other = best + 0.05 * null @ z
+        assert np.mean((basis @ (other - raw[0])) ** 2) > dist
+
+
+def test_forest_predictions_start_at_the_state_and_join_and_its_shap_still_adds_up(split):
+    tr, te = split.train, split.test
+    forest = Forest(n_estimators=5, plan=plan_space(tr)).fit(tr.X, tr.Y)
+    pred = forest.predict(te.X)
+    coefs = te.coefs(pred)
+    raw = te.coefs(forest.predict_raw(te.X))
+    # leaves average training plans: those join, but start where other instances did
+    assert np.abs(origin(LAYOUT, raw[:, 0]) - te.X[:, 0]).max() > 1e-2
+    np.testing.assert_allclose(joins(coefs), 0.0, atol=1e-10)
+    np.testing.assert_allclose(origin(LAYOUT, coefs[:, 0]), te.X[:, 0], atol=1e-10)
+    shap = explain(forest, te.X[:30])
+    np.testing.assert_allclose(shap.prediction, pred[:30], atol=1e-12)
+    assert shap.additivity_error() < 1e-9
+    loaded, _ = load_model(dump_model(forest))
+    np.testing.assert_array_equal(loaded.predict(te.X), pred)
+
+
+def test_relative_variables_are_learned_from_their_start_and_moved_back_exactly():
+    log = synthetic_log(n_runs=4, steps=20)
+    rng = np.random.default_rng(0)
+    t = np.linspace(0.0, LAYOUT.horizon, 81)
+    s0 = rng.uniform(0.0, 5000.0, len(log))  # absolute progress, m
+    s = fit(LAYOUT, t, s0[:, None] + 3.0 * t[None, :] + 0.1 * t[None, :] ** 2).coefs
+    log = replace(log, variables=("s", *log.variables), coefs=np.concatenate(
+        [s[:, None], log.coefs], axis=1))  # fmt: skip
+    data = from_log(log)
+    coefs = data.coefs()
+    np.testing.assert_allclose(origin(LAYOUT, coefs[:, 0]), 0.0, atol=1e-9)
+    np.testing.assert_allclose(data.origin[:, 0], s0, rtol=1e-12)
+    assert not data.origin[:, 1:].any()  # only s is relative
+    np.testing.assert_allclose(data.absolute_coefs(), log.coefs, rtol=0, atol=1e-9)
+    # the frame repeats: the same plan further along the path is the same target
+    further = np.zeros((len(data), 3))
+    further[:, 0] = 250.0  # m
+    moved, _ = to_relative(LAYOUT, from_relative(coefs, further), data.variables, ("s",))
+    np.testing.assert_allclose(moved, coefs, atol=1e-9)
+    assert plan_space(data).starts[0] == -1  # and the learner's plans start at s = 0
+
+
+def test_skill_is_against_the_training_runs_mean(split):
+    tr, te = split.train, split.test
+    y_norm, mean = Normalizer().fit(tr.Y), tr.Y.mean(axis=0)
+    exact = trajectory_metrics(te, te.Y, y_norm, mean)
+    assert exact.skill == 1.0 and set(exact.skill_by_order.values()) == {1.0}
+    constant = trajectory_metrics(te, np.tile(mean, (len(te), 1)), y_norm, mean)
+    assert constant.skill == 0.0 and all(v == 0.0 for v in constant.rmse_skill.values())
+    # the test runs' own mean is a better constant than the training runs'
+    own = trajectory_metrics(te, np.tile(te.Y.mean(axis=0), (len(te), 1)), y_norm, mean)
+    nerr = y_norm.transform(te.Y) - y_norm.transform(mean)
+    expected = skill(np.sum(np.var(y_norm.transform(te.Y), axis=0)), np.sum(np.mean(nerr**2, 0)))
+    assert own.skill == pytest.approx(expected) and own.skill > 0
+    assert set(own.skill_by_variable) == set(te.variables)
+    assert len(own.skill_by_output) == te.Y.shape[1]
+
+
+def test_per_variable_normalization_weighs_a_coefficient_by_its_size(split):
+    tr = split.train
+    groups = plan_space(tr, "variable").output_groups()
+    norm = Normalizer(groups).fit(tr.Y)
+    half = 0.5 * np.ptp(tr.Y, axis=0)  # each coefficient's own scale
+    for v in range(2):
+        cols = groups == v
+        assert np.all(norm.scale_[cols] == half[cols].max())
+        assert np.all(norm.center_[cols] == Normalizer().fit(tr.Y).center_[cols])
+    with pytest.raises(PlanError, match="normalization must be one of"):
+        plan_space(tr, "per-order")
