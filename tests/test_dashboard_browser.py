@@ -161,6 +161,7 @@ def test_overview_lists_datasets_models_and_jobs(services, page):
     for kind in ("approx_forest", "approx_net_resafe", "monitor_forest", "monitor_symbolic"):
         assert kind in models
     assert "coef_mse" in models  # key metrics shown
+    assert "skill" in models  # beside each model, against the mean
     jobs = text_of(page, "#ov-jobs")
     assert "train" in jobs and "done" in jobs
     bars = page.execute_script("return document.querySelectorAll('#ov-jobs progress').length")

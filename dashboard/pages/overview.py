@@ -5,6 +5,7 @@ from __future__ import annotations
 import dash
 from dash import Input, Output, State, callback, dcc, html
 
+from dashboard import figures
 from dashboard.app import api
 from dashboard.campaign import FILE, SEEDED, TRACKS, FormError, campaign_request, track_text
 from dashboard.client import ApiError
@@ -212,9 +213,12 @@ def _table(header: list[str], rows: list[list]) -> html.Table:
 
 
 def metric_summary(metrics: dict, limit: int = 4) -> str:
-    """A model's key metrics in a line: scalars as they are, per-output ones as name=value."""
+    """A model's key metrics in a line: scalars as they are, per-output ones as name=value;
+    skill has its own column (`skill_cell`)."""
     parts = []
     for key, value in metrics.items():
+        if "skill" in key:
+            continue
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             parts.append(f"{key} {value:.3g}")
         elif (
@@ -227,6 +231,25 @@ def metric_summary(metrics: dict, limit: int = 4) -> str:
         if len(parts) == limit:
             break
     return "; ".join(parts) or "no metrics"
+
+
+def skill_cell(metrics: dict):
+    """A model's skill on its test runs (1 - MSE / MSE of the training mean), marked when it
+    is no better than the mean; KPI models without an overall figure show their outputs'."""
+    overall = metrics.get("skill")
+    if overall is None and metrics.get("skill_by_output"):
+        per = metrics["skill_by_output"]
+        text = ", ".join(
+            f"{k.removeprefix('kpi_')} {figures.skill_text(v)}" for k, v in per.items()
+        )
+        weakest = min((v for v in per.values() if v is not None), default=None)
+    else:
+        text, weakest = figures.skill_text(overall), overall
+    poor = weakest is not None and weakest <= 0
+    return html.Span(text, className="no-skill" if poor else None, title=SKILL_TITLE)
+
+
+SKILL_TITLE = "1 - MSE / MSE of predicting the training runs' mean, on the test runs"
 
 
 def _job_row(job: dict) -> list:
@@ -285,12 +308,13 @@ def _tables():
     )
     model_view = (
         _table(
-            ["model", "kind", "dataset", "key metrics"],
+            ["model", "kind", "dataset", "skill", "key metrics"],
             [
                 [
                     f"{m['name']} (#{m['id']})",
                     m["kind"],
                     m.get("dataset_id"),
+                    skill_cell(m["metrics"].get("test", m["metrics"])),
                     metric_summary(m["metrics"].get("test", m["metrics"])),
                 ]
                 for m in models
