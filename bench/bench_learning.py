@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
 
 import numpy as np
 from timing import timed
@@ -168,12 +167,6 @@ def violations(models: dict, split) -> None:
     table(header, rows)
 
 
-def columns(data, names):
-    """The dataset restricted to the named features."""
-    keep = [data.feature_names.index(f) for f in names]
-    return replace(data, X=data.X[:, keep], feature_names=tuple(names))
-
-
 FIDELITY_MODELS = {
     # name: (features, normalization, projected, forest options)
     "forest paper features": ("paper", "coefficient", True, {}),
@@ -183,8 +176,12 @@ FIDELITY_MODELS = {
     "  extra trees": ("all", "coefficient", True, {"extra": True}),
     "  extra, per variable": ("all", "variable", True, {"extra": True}),
     "  extra, 50 trees": ("all", "coefficient", True, {"extra": True, "n_estimators": 50}),
-    "  leaf 1, 4000 leaves": ("all", "coefficient", True, {"min_samples_leaf": 1,
-                                                          "max_leaf_nodes": 4000}),
+    "  leaf 1, 4000 leaves": (
+        "all",
+        "coefficient",
+        True,
+        {"min_samples_leaf": 1, "max_leaf_nodes": 4000},
+    ),
 }
 
 
@@ -203,7 +200,7 @@ def fidelity(split, models: tuple[str, ...], nets: dict) -> None:
         start = time.perf_counter()
         if isinstance(spec, tuple):
             features, normalization, projected, options = spec
-            cut = (lambda d: columns(d, paper)) if features == "paper" else (lambda d: d)
+            cut = (lambda d: d.select_features(paper)) if features == "paper" else (lambda d: d)
             train, test = cut(tr), cut(te)
             plan = plan_space(train, normalization)
             model = Forest(plan=plan, **options).fit(train.X, train.Y)
@@ -247,7 +244,10 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=7)
     parser.add_argument("--resafe-only", action="store_true", help="only MSE vs RESAFE nets")
     parser.add_argument(
-        "--fidelity", nargs="*", choices=tuple(FIDELITY_MODELS), default=tuple(FIDELITY_MODELS),
+        "--fidelity",
+        nargs="*",
+        choices=tuple(FIDELITY_MODELS),
+        default=tuple(FIDELITY_MODELS),
         help="forest variants of the fidelity table (none: skip it)",
     )
     parser.add_argument("--fidelity-only", action="store_true", help="only the fidelity table")

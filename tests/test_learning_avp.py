@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from exampc.ingest import read_log
-from exampc.learning import Forest, from_log, split_by_run
+from exampc.learning import Forest, Normalizer, from_log, split_by_run, trajectory_metrics
 from exampc.learning.explain import explain
+from exampc.learning.train import plan_space
 from exampc.scenarios import avp
 
 pytestmark = pytest.mark.slow
@@ -45,13 +46,13 @@ def test_campaign_is_usable_for_learning(avp_logs):
 def test_the_steering_plan_starts_where_the_measured_steering_is_and_shap_says_so(avp_logs):
     """The OCP pins the steering plan's start to input_steer (its initial state holds the last
     command): SHAP of the plan's value at t = 0 ranks input_steer first, by far, although
-    input_yawrate and input_curvature correlate with it above 0.9; at the end of the horizon,
-    where the path ahead decides, input_steer explains little.
+    input_yawrate and input_kappa_0 (the curvature) correlate with it above 0.9; at the end of
+    the horizon, where the path ahead decides, input_steer explains little.
 
     Why not the zero-order coefficient coef_delta_0_0, as the paper states (for racing, whose
     features hold no curvature): it is the MEAN of section 0, 1.33 s long, and within about a
     second the AVP plan follows the path ahead (steering rate up to 0.8 rad/s); on the AVP
-    campaigns input_steer and input_curvature tie in correlation with it (0.90 each) and SHAP
+    campaigns input_steer and input_kappa_0 tie in correlation with it (0.90 each) and SHAP
     ranks either first depending on campaign and split.
     """
     data = from_log(avp_logs["baseline"])
@@ -78,3 +79,19 @@ def test_speed_tuning_raises_the_velocity_error_share_of_the_cost_monitor(avp_lo
         shap = explain(monitor, split.test.X, data.feature_names, data.output_names)
         shares[tuning] = shap.share("kpi_cost")["input_refv_error"]
     assert shares["speed"] > shares["baseline"], shares
+
+
+def test_a_learner_that_sees_the_nmpcs_parameters_beats_one_that_sees_the_papers_features(
+    avp_logs,
+):
+    """The plan is a function of the NMPC's initial state and parameters: a forest given the
+    whole parameter vector (curvature window, speed reference, spot, obstacle slots, weights)
+    has more skill on the test runs than one given the paper's named features only."""
+    split = split_by_run(from_log(avp_logs["baseline"]), seed=0)
+    skills = {}
+    for name, features in (("paper", avp.PAPER_FEATURES), ("seen", avp.FEATURES)):
+        tr, te = split.train.select_features(features), split.test.select_features(features)
+        forest = Forest(plan=plan_space(tr), extra=True).fit(tr.X, tr.Y)
+        metrics = trajectory_metrics(te, forest.predict(te.X), Normalizer().fit(tr.Y), tr.Y.mean(0))
+        skills[name] = metrics.skill
+    assert skills["seen"] > skills["paper"] > 0, skills

@@ -8,7 +8,7 @@ outputs are the `kpi_*` columns.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -63,6 +63,14 @@ class Dataset:
             bounds=self.bounds,
             origin=None if self.origin is None else self.origin[mask],
         )
+
+    def select_features(self, names) -> Dataset:
+        """The instances with only the named features, in that order."""
+        missing = [f for f in names if f not in self.feature_names]
+        if missing:
+            raise DatasetError(f"no feature {missing[0]!r}; features are {self.feature_names}")
+        keep = [self.feature_names.index(f) for f in names]
+        return replace(self, X=self.X[:, keep], feature_names=tuple(names))
 
     def coefs(self, Y: np.ndarray | None = None) -> np.ndarray:
         """Outputs (n, O) reshaped to coefficient arrays (n, V, S, M + 1)."""
