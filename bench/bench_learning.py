@@ -168,47 +168,47 @@ def violations(models: dict, split) -> None:
 
 
 FIDELITY_MODELS = {
-    # name: (features, normalization, projected, forest options)
-    "forest paper features": ("paper", "coefficient", True, {}),
-    "forest all seen": ("all", "coefficient", True, {}),
-    "  unprojected": ("all", "coefficient", False, {}),
-    "  per variable": ("all", "variable", True, {}),
-    "  extra trees": ("all", "coefficient", True, {"extra": True}),
-    "  extra, per variable": ("all", "variable", True, {"extra": True}),
-    "  extra, 50 trees": ("all", "coefficient", True, {"extra": True, "n_estimators": 50}),
-    "  leaf 1, 4000 leaves": (
-        "all",
-        "coefficient",
-        True,
-        {"min_samples_leaf": 1, "max_leaf_nodes": 4000},
-    ),
-}
+    # name: (features, normalization, projected, Forest options)
+    "forest paper features": ("paper", "coefficient", True, {"extra": True}),
+    "forest all seen": ("all", "coefficient", True, {"extra": True}),
+    "  unprojected": ("all", "coefficient", False, {"extra": True}),
+    "  per variable": ("all", "variable", True, {"extra": True}),
+    "  best splits": ("all", "coefficient", True, {}),
+    "  best, per variable": ("all", "variable", True, {}),
+    "  50 trees": ("all", "coefficient", True, {"extra": True, "n_estimators": 50}),
+    "  leaf 1, 4000 leaves": ("all", "coefficient", True, {"extra": True, "min_samples_leaf": 1,
+                                                          "max_leaf_nodes": 4000}),
+}  # fmt: skip
+NETS = ("mse", "resafe")
 
 
-def fidelity(split, models: tuple[str, ...], nets: dict) -> None:
+def fidelity(split, models: tuple[str, ...], nets: tuple[str, ...], epochs: int) -> None:
     """Skill of the approximate NMPC on the test runs: the paper's features against all the
-    NMPC sees, the normalization of the coefficients, the projection, forest settings."""
+    NMPC sees, the normalization of the coefficients, the projection, forest settings; the
+    nets (all features, projected) with each normalization."""
     from exampc.learning.train import plan_space
     from exampc.scenarios import avp
 
     tr, va, te = split.train, split.validation, split.test
     y_norm, mean = Normalizer().fit(tr.Y), tr.Y.mean(axis=0)
     paper = [f for f in avp.PAPER_FEATURES if f in tr.feature_names]
+    lo, hi = tr.bound_arrays()
+    specs = {n: ("forest", *FIDELITY_MODELS[n]) for n in models}
+    for loss in nets:
+        for normalization in ("coefficient", "variable"):
+            specs[f"net-{loss}, {normalization}"] = ("net", "all", normalization, True, loss)
     rows, by_var = [], []
-    chosen = {n: FIDELITY_MODELS[n] for n in models} | nets
-    for name, spec in chosen.items():
+    for name, (algo, features, normalization, projected, option) in specs.items():
         start = time.perf_counter()
-        if isinstance(spec, tuple):
-            features, normalization, projected, options = spec
-            cut = (lambda d: d.select_features(paper)) if features == "paper" else (lambda d: d)
-            train, test = cut(tr), cut(te)
-            plan = plan_space(train, normalization)
-            model = Forest(plan=plan, **options).fit(train.X, train.Y)
+        train = tr.select_features(paper) if features == "paper" else tr
+        test = te.select_features(paper) if features == "paper" else te
+        plan = plan_space(train, normalization)
+        if algo == "forest":
+            model = Forest(plan=plan, **option).fit(train.X, train.Y)
             pred = model.predict(test.X) if projected else model.predict_raw(test.X)
         else:
-            train, test = tr, te
-            model = spec.set_params(plan=plan_space(train, spec.plan_normalization))
-            model.fit(train.X, train.Y, va.X, va.Y)
+            model = SequenceNet(loss=option, layout=tr.layout, lower=lo, upper=hi, epochs=epochs,
+                                plan=plan).fit(train.X, train.Y, va.X, va.Y)  # fmt: skip
             pred = model.predict(test.X)
         fit_s = time.perf_counter() - start
         m = trajectory_metrics(test, pred, y_norm, mean)
@@ -216,7 +216,8 @@ def fidelity(split, models: tuple[str, ...], nets: dict) -> None:
         rows.append([name, train.X.shape[1], m.skill, m.coef_mse, m.skill_variable,
                      m.coef_mse_variable, *orders, m.violating, fit_s])  # fmt: skip
         by_var.append([name, *(m.skill_by_variable[v] for v in te.variables)])
-        print(f"    {name}: rmse skill {m.rmse_skill}", flush=True)
+        rmse = ", ".join(f"{v} {k:.3f}" for v, k in m.rmse_skill.items())
+        print(f"    {name}: skill of the decoded plan in units: {rmse}", flush=True)
     print(f"\n3. approximate NMPC fidelity on {len(te)} test instances ({len(np.unique(te.run))} "
           f"runs; skill against the {len(np.unique(tr.run))} training runs' mean)")  # fmt: skip
     order_cols = [f"order {j}" for j in range(te.layout.order + 1)]
@@ -251,7 +252,9 @@ def main() -> None:
         help="forest variants of the fidelity table (none: skip it)",
     )
     parser.add_argument("--fidelity-only", action="store_true", help="only the fidelity table")
-    parser.add_argument("--fidelity-nets", action="store_true", help="the nets in that table too")
+    parser.add_argument(
+        "--fidelity-nets", nargs="*", choices=NETS, default=(), help="nets in that table too"
+    )
     defaults = SequenceNet().get_params()
     for name in ("gamma", "margin", "augment", "noise", "warmup"):
         parser.add_argument(f"--{name}", type=float, default=defaults[name])
@@ -271,16 +274,9 @@ def main() -> None:
     tr, va, te = split.train, split.validation, split.test
     print(f"\n2. AVP campaign: {len(log.runs)} runs, {len(log)} instances, {len(te)} on test runs")
     lo, hi = tr.bound_arrays()
+    if args.fidelity or args.fidelity_nets:
+        fidelity(split, tuple(args.fidelity), tuple(args.fidelity_nets), args.epochs)
     if args.fidelity_only:
-        nets = {}
-        if args.fidelity_nets:
-            for loss in ("mse", "resafe"):
-                for normalization in ("coefficient", "variable"):
-                    net = SequenceNet(loss=loss, layout=data.layout, lower=lo, upper=hi,
-                                      epochs=args.epochs)  # fmt: skip
-                    net.plan_normalization = normalization
-                    nets[f"net-{loss}, {normalization}"] = net
-        fidelity(split, tuple(args.fidelity), nets)
         return
     models = {} if args.resafe_only else {"forest": Forest().fit(tr.X, tr.Y)}
     for loss in ("mse", "resafe"):

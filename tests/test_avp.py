@@ -130,3 +130,21 @@ def test_the_cli_writes_a_campaign_in_the_upload_format(tmp_path):
     assert meta["scenarios"]["1"]["waypoints"]
     assert meta["layout"] == {"horizon": 4.0, "sections": 3, "order": 4, "regions": 2}
     assert meta["bounds"]["vx"] == [0.0, pytest.approx(20 / 3.6)]
+
+
+def test_the_features_are_the_state_and_the_whole_parameter_vector_the_nmpc_gets():
+    scenario = avp.sample_scenarios(1, SEED, short=True)[0]
+    task = avp.AvpTask(scenario, avp.TUNINGS["lateral"])
+    start = avp.start_state(scenario)
+    obs = task.observe(0.0, start, np.array([0.02, 0.1]))
+    names = task.feature_names
+    assert len(names) == len(obs.features) == len(avp.STATE_NAMES) + len(avp.PARAMETERS)
+    np.testing.assert_array_equal(obs.features[len(avp.STATE_NAMES) :], obs.params)
+    named = dict(zip(names, obs.features, strict=True))
+    kappa = scenario.path.curvature(avp.CURVATURE_SPACING * np.arange(avp.N_CURVATURE))
+    assert [named[f"input_kappa_{i}"] for i in range(avp.N_CURVATURE)] == pytest.approx(kappa)
+    assert named["input_d_spot"] == pytest.approx(scenario.spot, abs=0.5)
+    assert named["input_weight_lateral"] == avp.TUNINGS["lateral"].lateral
+    assert named["input_steer"] == 0.02 and named["input_throttle"] == 0.1
+    assert set(avp.PAPER_FEATURES) < set(names)
+    assert {"input_paramCBF_obs2_a", "input_paramCBF_obs2_on"} <= set(avp.PAPER_FEATURES)

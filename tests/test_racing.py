@@ -123,6 +123,12 @@ def test_one_solve_respects_bounds_in_continuous_time(ring):
     x, y = ring.centerline.position(0.0)
     state = PlantState(float(x), float(y), float(ring.centerline.heading(0.0)), 40.0)
     obs = task.observe(0.0, state, np.zeros(2))
+    # the features: the paper's, then all the NMPC gets (parameters, region bounds)
+    assert len(task.feature_names) == len(obs.features)
+    seen = obs.features[len(racing.PAPER_FEATURES) :]
+    np.testing.assert_array_equal(seen[: len(obs.params)], obs.params)
+    lo_w = task.feature_names.index("input_w_lower_0_0")
+    assert obs.features[lo_w] == obs.bounds["w"][0][0, 0]
     plan = nmpc.solve(obs.x0, obs.params, bounds=obs.bounds)
     assert plan.status in (0, 1) and not plan.fallback
     names = nmpc.variables

@@ -24,7 +24,7 @@ the largest of their ranges, so a high-order term weighs by its size.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -82,8 +82,8 @@ class PlanSpace:
     starts: variable index -> feature index whose value the plan starts at;
     relative variables start at 0 (index -1). start_mean: mean of those
     features on the training data (what SHAP's base value holds for them).
-    scale: (V * C,) each coefficient's scale in the learners' normalization of the
-    training data, the metric of the projection (None: the trajectory's L2 norm).
+    scale: (V * C,) each coefficient's half range on the training data, the metric
+    of the projection (None: the trajectory's L2 norm).
     """
 
     layout: SplineLayout
@@ -128,9 +128,12 @@ class PlanSpace:
                         break
         from exampc.learning.dataset import Normalizer  # here: dataset imports this module
 
-        space = cls(layout, variables, continuity, normalization or DEFAULT_NORMALIZATION)
-        scale = Normalizer(space.output_groups()).fit(np.asarray(Y, dtype=float)).scale_
-        return replace(space, starts=starts, start_mean=means, scale=tuple(map(float, scale)))
+        # the projection's metric is each coefficient's own spread whatever the learners'
+        # weighting: per variable it moved the small high-order terms by many times their
+        # range (AVP 32 x 30 s: w's coefficient skill 0.36 -> -11)
+        scale = tuple(map(float, Normalizer().fit(np.asarray(Y, dtype=float)).scale_))
+        normalization = normalization or DEFAULT_NORMALIZATION
+        return cls(layout, variables, continuity, normalization, starts, means, scale)
 
     def _maps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per variable the projection P (V, C, C), start map g (V, C) and its feature (V,)."""
