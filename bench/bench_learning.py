@@ -129,7 +129,7 @@ def warm_start(model, duration: float) -> None:
 
 
 # AVP: the state features, and the distance to the spot shrinking as the relative progress s grows
-AVP_FEATURE_MAP = {**STATE_FEATURES, "input_dist_to_spot": ("s", -1.0)}
+AVP_FEATURE_MAP = {**STATE_FEATURES, "input_d_spot": ("s", -1.0)}
 AHEAD_S = (0.5, 1.0, 2.0, 3.0)
 
 
@@ -167,6 +167,67 @@ def violations(models: dict, split) -> None:
     table(header, rows)
 
 
+FIDELITY_MODELS = {
+    # name: (features, normalization, projected, Forest options)
+    "forest paper features": ("paper", "coefficient", True, {"extra": True}),
+    "forest all seen": ("all", "coefficient", True, {"extra": True}),
+    "  unprojected": ("all", "coefficient", False, {"extra": True}),
+    "  per variable": ("all", "variable", True, {"extra": True}),
+    "  best splits": ("all", "coefficient", True, {}),
+    "  best, per variable": ("all", "variable", True, {}),
+    "  50 trees": ("all", "coefficient", True, {"extra": True, "n_estimators": 50}),
+    "  leaf 1, 4000 leaves": ("all", "coefficient", True, {"extra": True, "min_samples_leaf": 1,
+                                                          "max_leaf_nodes": 4000}),
+}  # fmt: skip
+NETS = ("mse", "resafe")
+
+
+def fidelity(split, models: tuple[str, ...], nets: tuple[str, ...], epochs: int) -> None:
+    """Skill of the approximate NMPC on the test runs: the paper's features against all the
+    NMPC sees, the normalization of the coefficients, the projection, forest settings; the
+    nets (all features, projected) with each normalization."""
+    from exampc.learning.train import plan_space
+    from exampc.scenarios import avp
+
+    tr, va, te = split.train, split.validation, split.test
+    y_norm, mean = Normalizer().fit(tr.Y), tr.Y.mean(axis=0)
+    paper = [f for f in avp.PAPER_FEATURES if f in tr.feature_names]
+    lo, hi = tr.bound_arrays()
+    specs = {n: ("forest", *FIDELITY_MODELS[n]) for n in models}
+    for loss in nets:
+        for normalization in ("coefficient", "variable"):
+            specs[f"net-{loss}, {normalization}"] = ("net", "all", normalization, True, loss)
+    rows, by_var = [], []
+    for name, (algo, features, normalization, projected, option) in specs.items():
+        start = time.perf_counter()
+        train = tr.select_features(paper) if features == "paper" else tr
+        test = te.select_features(paper) if features == "paper" else te
+        plan = plan_space(train, normalization)
+        if algo == "forest":
+            model = Forest(plan=plan, **option).fit(train.X, train.Y)
+            pred = model.predict(test.X) if projected else model.predict_raw(test.X)
+        else:
+            model = SequenceNet(loss=option, layout=tr.layout, lower=lo, upper=hi, epochs=epochs,
+                                plan=plan).fit(train.X, train.Y, va.X, va.Y)  # fmt: skip
+            pred = model.predict(test.X)
+        fit_s = time.perf_counter() - start
+        m = trajectory_metrics(test, pred, y_norm, mean)
+        orders = [m.skill_by_order[str(j)] for j in range(te.layout.order + 1)]
+        rows.append([name, train.X.shape[1], m.skill, m.coef_mse, m.skill_variable,
+                     m.coef_mse_variable, *orders, m.violating, fit_s])  # fmt: skip
+        by_var.append([name, *(m.skill_by_variable[v] for v in te.variables)])
+        rmse = ", ".join(f"{v} {k:.3f}" for v, k in m.rmse_skill.items())
+        print(f"    {name}: skill of the decoded plan in units: {rmse}", flush=True)
+    print(f"\n3. approximate NMPC fidelity on {len(te)} test instances ({len(np.unique(te.run))} "
+          f"runs; skill against the {len(np.unique(tr.run))} training runs' mean)")  # fmt: skip
+    order_cols = [f"order {j}" for j in range(te.layout.order + 1)]
+    header = ["model", "features", "skill", "coef MSE", "skill var", "MSE var", *order_cols,
+              "violating", "fit s"]  # fmt: skip
+    table(header, rows, width=11)
+    print("    skill by variable (per-coefficient normalization)")
+    table(["model", *te.variables], by_var, width=11)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="*", default=[1000, 10_000, 100_000])
@@ -183,6 +244,17 @@ def main() -> None:
     parser.add_argument("--warm-model", choices=warm_models, default="forest")
     parser.add_argument("--repeat", type=int, default=7)
     parser.add_argument("--resafe-only", action="store_true", help="only MSE vs RESAFE nets")
+    parser.add_argument(
+        "--fidelity",
+        nargs="*",
+        choices=tuple(FIDELITY_MODELS),
+        default=tuple(FIDELITY_MODELS),
+        help="forest variants of the fidelity table (none: skip it)",
+    )
+    parser.add_argument("--fidelity-only", action="store_true", help="only the fidelity table")
+    parser.add_argument(
+        "--fidelity-nets", nargs="*", choices=NETS, default=(), help="nets in that table too"
+    )
     defaults = SequenceNet().get_params()
     for name in ("gamma", "margin", "augment", "noise", "warmup"):
         parser.add_argument(f"--{name}", type=float, default=defaults[name])
@@ -202,6 +274,10 @@ def main() -> None:
     tr, va, te = split.train, split.validation, split.test
     print(f"\n2. AVP campaign: {len(log.runs)} runs, {len(log)} instances, {len(te)} on test runs")
     lo, hi = tr.bound_arrays()
+    if args.fidelity or args.fidelity_nets:
+        fidelity(split, tuple(args.fidelity), tuple(args.fidelity_nets), args.epochs)
+    if args.fidelity_only:
+        return
     models = {} if args.resafe_only else {"forest": Forest().fit(tr.X, tr.Y)}
     for loss in ("mse", "resafe"):
         options = resafe if loss == "resafe" else {}

@@ -24,6 +24,7 @@ from exampc.ingest import (
     read_records,
 )
 from exampc.logformat import KPI_PREFIX, ClosedLoopLog
+from exampc.logformat import control_period as log_control_period
 from exampc.spline import SplineLayout, coef_names
 from store.db import Store
 from store.models import Alert, Dataset, Instance, Model, Run, utcnow
@@ -666,5 +667,4 @@ def control_period(session: Session, dataset: Dataset) -> float | None:
     if len(rows) < 2:
         return None
     run, t = (np.array(c) for c in zip(*rows, strict=True))
-    steps = np.diff(t)[run[1:] == run[:-1]]
-    return float(np.median(steps)) if len(steps) else None
+    return log_control_period(run, t)

@@ -103,12 +103,24 @@ def explain(
     n_out = model.n_outputs_
     names = tuple(output_names or (f"y{j}" for j in range(n_out)))
     logged = getattr(model, "logged_", np.zeros(n_out, dtype=bool))
+    values, base = raw * scale[None, None, :], base * scale + center
+    if model.plan is not None:
+        # the projection is affine: SHAP values map through it, a start feature adds its
+        # linear part (x - mean) exactly, and base + sum of values = prediction still holds
+        full, added = model.plan.explain_maps()
+        values, base = values @ full.T, base @ full.T
+        for f, (vector, mean) in added.items():
+            values[:, f, :] += (X[:, f] - mean)[:, None] * vector[None, :]
+            base = base + mean * vector
+    # the space the forest learned: units, or log(kpi + s) for a monitor's logged KPIs
+    prediction = model.predict_raw(X)
+    if model.plan is not None:
+        prediction = model.plan.project(prediction, X)
     return Explanation(
-        values=raw * scale[None, None, :],
-        base_values=base * scale + center,
+        values=values,
+        base_values=base,
         data=X,
-        # the space the forest learned: units, or log(kpi + s) for a monitor's logged KPIs
-        prediction=model.y_norm_.inverse_transform(model.predict_normalized(X)),
+        prediction=prediction,
         feature_names=tuple(feature_names or (f"x{i}" for i in range(X.shape[1]))),
         output_names=names,
         log_outputs=tuple(n for n, lg in zip(names, logged, strict=True) if lg),

@@ -20,6 +20,7 @@ from sklearn.ensemble import RandomForestClassifier
 from exampc.learning.dataset import Dataset, DatasetError, Normalizer
 from exampc.learning.forest import Forest
 from exampc.learning.metrics import LOG_KPIS, log_shift, to_log
+from exampc.logformat import control_period
 from exampc.spline import SplineLayout, decode
 
 PREVIOUS_PREFIX = "prev_kpi_"  # feature name of a KPI at the run's previous control step
@@ -90,15 +91,13 @@ class MonitorForest(Forest):
         return Z[:, 0] if self.single_output_ else Z
 
 
-def control_period(t, run=None) -> float:
-    """The control period (s): the median step of t within runs."""
+def _control_period(t, run=None) -> float:
+    """The control period (s) of rows at times t in runs, refused when there is none."""
     t = np.asarray(t, dtype=float)
-    run = np.zeros(len(t)) if run is None else np.asarray(run)
-    steps = np.concatenate([np.diff(t[run == r]) for r in np.unique(run)])
-    steps = steps[steps > 0]
-    if not steps.size:
+    period = control_period(np.zeros(len(t)) if run is None else np.asarray(run), t)
+    if period is None:
         raise DatasetError("no two time steps in a run: the control period is unknown")
-    return float(np.median(steps))
+    return period
 
 
 class OverBudget(ClassifierMixin, BaseEstimator):
@@ -126,7 +125,7 @@ class OverBudget(ClassifierMixin, BaseEstimator):
         """solve_time: (n,) s. t, groups: time (s) and runs, for the default budget."""
         if self.budget is None and t is None:
             raise DatasetError("give a budget (s) or the time t for the control period")
-        self.budget_ = float(self.budget) if self.budget is not None else control_period(t, groups)
+        self.budget_ = float(self.budget) if self.budget is not None else _control_period(t, groups)
         if not self.budget_ > 0:
             raise DatasetError(f"the budget must be > 0 s, got {self.budget_}")
         over = np.asarray(solve_time, dtype=float).ravel() > self.budget_

@@ -23,6 +23,7 @@ from exampc.learning.monitor import (
     previous_kpi_features,
 )
 from exampc.learning.net import SequenceNet
+from exampc.learning.plan import PlanSpace
 from exampc.learning.serialize import model_metadata
 from exampc.learning.symbolic import SymbolicRegressor
 from exampc.logformat import ClosedLoopLog
@@ -50,8 +51,11 @@ def make_model(
     epochs: int = 200,
     trees: int = 20,
     budget: float | None = None,
+    normalization: str | None = None,
 ):
-    """The estimator of an algorithm name for a dataset (its layout and bounds for the nets).
+    """The estimator of an algorithm name for a (training) dataset: its layout and bounds for
+    the nets, for plans its `PlanSpace` (continuity, known starts; normalization of the
+    coefficients, "coefficient" or "variable", default `plan.DEFAULT_NORMALIZATION`).
 
     budget: s, of the KPI monitor's over-budget chance (None: the control period).
     """
@@ -59,15 +63,24 @@ def make_model(
         return MonitorForest(
             output_names=data.output_names, budget=budget, n_estimators=trees, random_state=seed
         )
+    plan = plan_space(data, normalization) if data.target == "trajectory" else None
     if algo == "forest":
-        return Forest(n_estimators=trees, random_state=seed)
+        # plans: extremely randomized trees (AVP 32 x 30 s: coefficient skill 0.86 against
+        # 0.83 of best splits, fitted in a third of the time; bench_learning.py's fidelity)
+        return Forest(n_estimators=trees, random_state=seed, plan=plan, extra=plan is not None)
     if algo in ("net-mse", "net-resafe"):
         if data.target != "trajectory":
             raise TrainingError(f"{algo} learns OL plans; use --target trajectory")
         lo, hi = data.bound_arrays()
         loss = algo.removeprefix("net-")
         return SequenceNet(
-            loss=loss, layout=data.layout, lower=lo, upper=hi, epochs=epochs, random_state=seed
+            loss=loss,
+            layout=data.layout,
+            lower=lo,
+            upper=hi,
+            epochs=epochs,
+            random_state=seed,
+            plan=plan,
         )
     if algo == "symbolic":
         if data.target != "kpi" or data.Y.shape[1] != 1:
@@ -76,11 +89,20 @@ def make_model(
     raise TrainingError(f"algo must be one of {ALGOS}, got {algo!r}")
 
 
+def plan_space(data: Dataset, normalization: str | None = None) -> PlanSpace:
+    """The plans' space, its known starts checked on the (training) dataset's instances."""
+    return PlanSpace.fit(
+        data.layout, data.variables, data.feature_names, data.X, data.Y,
+        normalization=normalization,
+    )  # fmt: skip
+
+
 def _metrics(
     data: Dataset, Y_pred: np.ndarray, y_norm: Normalizer, Y_train: np.ndarray
 ) -> dict[str, Any]:
+    """Test metrics, skill against the mean of the training runs' outputs Y_train."""
     if data.target == "trajectory":
-        return trajectory_metrics(data, Y_pred, y_norm).to_dict()
+        return trajectory_metrics(data, Y_pred, y_norm, Y_train.mean(axis=0)).to_dict()
     return kpi_metrics(data, Y_pred, y_norm, Y_train).to_dict()
 
 
@@ -112,12 +134,13 @@ def train(
     progress: Callable[[int, int, float], None] | None = None,
     previous_kpis: bool = False,
     budget: float | None = None,
+    normalization: str | None = None,
 ) -> TrainResult:
     """Train `algo` on `target` of a log; progress(epoch, epochs, loss) for the nets.
 
     previous_kpis: KPI targets only, add the run's previous-step KPIs as features
     (`prev_kpi_*`). budget: s, of a KPI monitor's over-budget chance (None: the
-    control period).
+    control period). normalization: of plan coefficients (see `make_model`).
     """
     if target not in TARGETS:
         raise TrainingError(f"target must be one of {TARGETS}, got {target!r}")
@@ -127,8 +150,8 @@ def train(
             raise TrainingError("previous-step KPIs are features of KPI monitors (target kpi)")
         data = previous_kpi_features(data, log.kpis)
     split = split_by_run(data, seed=seed)
-    model = make_model(algo, data, seed=seed, epochs=epochs, trees=trees, budget=budget)
     tr, va, te = split.train, split.validation, split.test
+    model = make_model(algo, tr, seed, epochs, trees, budget=budget, normalization=normalization)
     if isinstance(model, SequenceNet):
         model.fit(tr.X, tr.Y, va.X, va.Y, progress=progress)
     elif isinstance(model, MonitorForest):
