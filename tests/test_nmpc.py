@@ -53,8 +53,10 @@ def test_every_solver_converges_to_the_same_plan(plans):
     for name, (_, plan) in plans.items():
         assert plan.cost == pytest.approx(ref.cost, rel=1e-4), name
         np.testing.assert_allclose(plan.coefs, ref.coefs, atol=2e-3, err_msg=name)
-        assert plan.solve_time > 0 and plan.sqp_iter >= 1
-        assert set(plan.kpis()) == {"cost", "solve_time", "sqp_iter", "qp_iter", "status"}
+        # One thread's CPU time is no more than the wall time (up to the clocks' resolution).
+        assert 0 < plan.solve_cpu <= plan.solve_time + 1e-4 and plan.sqp_iter >= 1
+        kpis = {"cost", "solve_time", "solve_cpu", "slack", "sqp_iter", "qp_iter", "status"}
+        assert set(plan.kpis()) == kpis and plan.slack == 0.0  # no soft constraints
 
 
 def test_the_plan_starts_at_the_estimate_and_obeys_the_dynamics(plans):
@@ -221,8 +223,10 @@ def test_a_time_budget_cuts_the_iterations_and_skips_the_rescue_a_while():
     assert rescued.solve([0.0, 0.0], [1.0]).sqp_iter > 1
     # After PATIENCE fallbacks in a row the full chain runs, over the budget.
     assert budgeted.solve([0.0, 0.0], [1.0]).sqp_iter > 1
-    with pytest.raises(ValueError, match="SQP"):
-        Nmpc(double_integrator(), solver="ipopt", budget=0.01)
+    # IPOPT takes the budget as its wall-time limit: an interrupted solve falls back.
+    ipopt = Nmpc(double_integrator(), solver="ipopt", control_period=0.1, budget=1e-9)
+    assert ipopt.solve([0.0, 0.0], [1.0]).status == SolveStatus.SOLVED  # cold: not budgeted
+    assert ipopt.solve(moved, [1.0]).fallback
     with pytest.raises(ValueError, match="positive"):
         nmpc(0.0)
 

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from exampc.logformat import SolveStatus
 from exampc.nmpc.problem import OcpDefinition
@@ -16,6 +17,7 @@ from exampc.spline import decode
 
 ACCEPTED = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
 CARRY_VIOLATION = 1.0  # scaled units: a failed budgeted iterate closer than this is kept
+SLACK_ACTIVE = 1e-4  # scaled units: a slack above this breaks its soft constraint
 PATIENCE = 12  # budgeted solves in a row that may fall back before one runs over the budget
 WARM_STARTS = ("shift", "cold")
 
@@ -28,9 +30,15 @@ class Plan:
     status: the solver's outcome; when it is not accepted, coefs is the previous
     plan shifted by one control period (fallback = True), then passed through
     the NMPC's fallback rule, if it has one.
-    cost: objective of the solver's final iterate. solve_time: wall time (s).
+    cost: objective of the solver's final iterate. solve_time: wall time (s) of the
+    whole control step the NMPC owns (bounds built, start shifted, every attempt,
+    fallback); solve_cpu: the thread's CPU time (s) of the same, which machine load
+    does not inflate as it does the wall time.
     rescued: the first attempt failed and a later one's plan is used (the full SQP
     after a real-time iteration, or the IPOPT rescue).
+    slack: largest slack of the final iterate (scaled units: of the variable over its
+    scale, of the path constraint), 0 without soft constraints, nan when no attempt
+    returned; above SLACK_ACTIVE a soft constraint is broken in the plan.
     """
 
     coefs: np.ndarray
@@ -41,12 +49,16 @@ class Plan:
     qp_iter: int
     fallback: bool
     rescued: bool = False
+    solve_cpu: float = np.nan
+    slack: float = 0.0
 
     def kpis(self) -> dict[str, float]:
         """KPI columns (without the kpi_ prefix)."""
         return {
             "cost": self.cost,
             "solve_time": self.solve_time,
+            "solve_cpu": self.solve_cpu,
+            "slack": self.slack,
             "sqp_iter": self.sqp_iter,
             "qp_iter": self.qp_iter,
             "status": int(self.status),
@@ -81,7 +93,8 @@ class Nmpc:
     when it is off the constraints by less than CARRY_VIOLATION (the plan
     handed out is still the fallback): the SQP goes on converging over the
     steps, where from the fallback plan with its multipliers reset it was seen
-    to diverge. Cold starts are not budgeted. An SQP solver only.
+    to diverge. Cold starts are not budgeted. IPOPT takes it as its wall-time
+    limit (an interrupted interior point is a failed solve).
     fallback: coefficients -> coefficients, applied to the shifted previous plan
     after a failed solve (for example: lift the throttle); None keeps it as it is.
     """
@@ -110,7 +123,7 @@ class Nmpc:
         self.transcription = Transcription(ocp)
         self.solver = make_solver(solver)
         self.solver.prepare(self.transcription)
-        if (real_time or budget) and not hasattr(self.solver, "real_time"):
+        if real_time and not hasattr(self.solver, "real_time"):
             raise ValueError(f"real-time iteration needs an SQP solver, got {solver!r}")
         self._warm = self.solver.real_time(int(real_time)) if real_time else self.solver
         if budget is not None:
@@ -123,6 +136,8 @@ class Nmpc:
         self._rescue = self._ipopt if rescue else None
         self._shift = self.transcription.shift_operator(self.control_period)
         self._relative = [ocp.states.index(n) for n in ocp.relative]
+        # After the solvers are built: the math libraries they load are then in the process.
+        self._threads = ThreadpoolController()
         self.reset()
 
     @property
@@ -162,6 +177,15 @@ class Nmpc:
         bounds: region-by-region bounds for this solve (`Transcription.constraint_bounds`).
         Relative states' entries of x0 are ignored (they start at 0).
         """
+        tic, cpu = time.perf_counter(), time.thread_time()
+        with self._threads.limit(limits=1):  # small matrices: threads only fight
+            plan = self._solve(x0, params, guess, bounds)
+        return replace(
+            plan, solve_time=time.perf_counter() - tic, solve_cpu=time.thread_time() - cpu
+        )
+
+    def _solve(self, x0, params, guess, bounds) -> Plan:
+        """`solve` without its clock and thread limit; the plan's times are left 0."""
         tr = self.transcription
         x0 = np.array(x0, dtype=float)
         x0[self._relative] = 0.0
@@ -187,7 +211,6 @@ class Nmpc:
             chain.append(self.solver)  # a real-time iteration that fails: converge the SQP
         if self._rescue is not None and all(self._rescue is not a for a in chain) and not budgeted:
             chain.append(self._rescue)
-        tic = time.perf_counter()
         res, rescued, spent = None, False, np.zeros(2, int)
         for k, attempt in enumerate(chain):
             res = _attempt(attempt, tr.from_coefs(start), self._lam, par, lbg, ubg)
@@ -197,7 +220,6 @@ class Nmpc:
                 if res.status in ACCEPTED:
                     rescued = k > 0
                     break
-        solve_time = time.perf_counter() - tic
         if res is not None and res.status in ACCEPTED:
             coefs, fallback = tr.to_coefs(res.z), False
             self._lam = res.lam
@@ -213,10 +235,12 @@ class Nmpc:
             if np.all(np.isfinite(res.z)) and res.violation < CARRY_VIOLATION:
                 self._last, self._lam = tr.to_coefs(res.z), res.lam
         if res is None:
-            return Plan(coefs, SolveStatus.FAILED, np.nan, solve_time, 0, 0, True)
+            return Plan(coefs, SolveStatus.FAILED, np.nan, 0.0, 0, 0, True, slack=np.nan)
+        slack = float(np.max(res.z[tr.ncoef :], initial=0.0))
         return Plan(
-            coefs, res.status, res.cost, solve_time, res.sqp_iter, res.qp_iter, fallback, rescued
-        )
+            coefs, res.status, res.cost, 0.0, res.sqp_iter, res.qp_iter, fallback, rescued,
+            slack=slack,
+        )  # fmt: skip
 
     def trajectory(self, plan: Plan, name: str, t) -> np.ndarray:
         """Samples of one planned variable at prediction times t (s)."""

@@ -408,7 +408,10 @@ class Ipopt:
     tol_feas: float = 1e-3
     name: str = "ipopt"
 
+    budget: float | None = None
+
     def prepare(self, tr: Transcription) -> None:
+        self._tr = tr
         nlp = {"x": tr.z, "p": tr.parameters, "f": tr.f, "g": tr.g}
         opts = {
             "print_time": False,
@@ -419,7 +422,18 @@ class Ipopt:
             "ipopt.warm_start_init_point": "yes",
             "ipopt.mu_init": 1e-3,
         }
+        if self.budget is not None:
+            opts["ipopt.max_wall_time"] = self.budget
         self._solver = ca.nlpsol("ipopt", "ipopt", nlp, opts)
+
+    def within(self, budget: float) -> Ipopt:
+        """IPOPT stopped after budget s of wall time (its interrupted iterate is a FAILED
+        solve: an interior point is of no use before it converges)."""
+        if not budget > 0.0:
+            raise ValueError(f"a time budget must be positive, got {budget} s")
+        timed = replace(self, budget=float(budget))
+        timed.prepare(self._tr)
+        return timed
 
     def reset(self) -> None:
         """IPOPT keeps nothing between solves but what is handed in."""

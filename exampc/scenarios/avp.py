@@ -50,6 +50,14 @@ PEDESTRIAN_RADIUS = 0.4  # m
 PEDESTRIAN_CLEARANCE = 15.0  # m, least distance along the path from a static obstacle
 WINDOW = (-15.0, 40.0)  # m, obstacles this far behind / ahead are handed to the NMPC
 PARKED_SPEED, PARKED_DISTANCE, PARKED_TIME = 0.05, 0.5, 1.0  # m/s, m, s
+# Exact L1 penalties of the soft constraints (per m of w and hull region, per m/s of vx
+# and hull region, per unit of barrier and section): about 10x the largest multiplier
+# of the hard constraints over 1597 feasible IPOPT solves of 4 seeded runs (2.8, 55, 11),
+# so where the hard OCP is feasible the soft one has its solution.
+PENALTY_W, PENALTY_VX, PENALTY_CBF = 30.0, 500.0, 100.0
+# s, what a warm-started solve may take: half the control period, the rest left to the
+# step's other work and to machine load, so that a hard step falls back in time.
+BUDGET = 0.025
 # SQP with DAQP, failed steps rescued by IPOPT: in bench/bench_nmpc_avp.py the fastest
 # configuration that gives an accepted plan on as many steps as IPOPT alone.
 DEFAULT_SOLVER = "sqp-daqp"
@@ -239,8 +247,13 @@ def target_speed(p, s, v_ref, d_spot):
     return v_ref * ca.tanh((d_spot - s) / D_SLOW) / (1.0 + (v_ref**2 * kappa / A_LAT) ** 2) ** 0.25
 
 
-def avp_ocp(car: VehicleParams = AVP_PROTOTYPE) -> OcpDefinition:
-    """The valet-parking OCP on LAYOUT; parameters named by PARAMETERS."""
+def avp_ocp(car: VehicleParams = AVP_PROTOTYPE, soft: bool = True) -> OcpDefinition:
+    """The valet-parking OCP on LAYOUT; parameters named by PARAMETERS.
+
+    soft: the lane (w), speed (vx) bounds and the barriers are soft (exact L1
+    penalties on slacks, PENALTY_*), so a plan exists even from a measured state that
+    already breaks one; False keeps them hard (the OCP that the soft one must match).
+    """
 
     def dynamics(x, u, p, t):
         return path_dynamics(car, x, u, curvature_at(x[0], p[:N_CURVATURE], CURVATURE_SPACING))
@@ -288,6 +301,8 @@ def avp_ocp(car: VehicleParams = AVP_PROTOTYPE) -> OcpDefinition:
         },
         path_constraints=barriers,
         relative=("s",),
+        soft_bounds={"w": PENALTY_W, "vx": PENALTY_VX} if soft else {},
+        path_penalty=PENALTY_CBF if soft else 0.0,
     )
 
 
@@ -354,8 +369,10 @@ def start_state(scenario: AvpScenario) -> PlantState:
 
 
 @functools.lru_cache(maxsize=8)
-def _controller(solver: str, warm_start: str = "shift", rescue: bool = True) -> Nmpc:
-    """One NMPC per process and solver: building the CasADi functions takes a while."""
+def _controller(
+    solver: str, warm_start: str = "shift", rescue: bool = True, budget: float | None = BUDGET
+) -> Nmpc:
+    """One NMPC per process and setting: building the CasADi functions takes a while."""
     return Nmpc(
         avp_ocp(),
         solver=solver,
@@ -363,6 +380,7 @@ def _controller(solver: str, warm_start: str = "shift", rescue: bool = True) -> 
         warm_start=warm_start,
         bootstrap=True,
         rescue=rescue,
+        budget=budget,
     )
 
 
@@ -376,22 +394,25 @@ def simulate(
     warm_start: str = "shift",
     on_step: Callable[[ClosedLoopLog], None] | None = None,
     rescue: bool = True,
+    budget: float | None = BUDGET,
 ) -> ClosedLoopLog:
     """Run one scenario in closed loop for duration s: scenario in, log out (run = scenario id).
 
     on_step: gets each control step's row as it is logged (see ClosedLoop.run).
     rescue: re-solve failed steps with IPOPT (see `Nmpc`); the log's
-    solver_rescued column marks those steps.
+    solver_rescued column marks those steps. budget: s a warm-started solve may
+    take (see `Nmpc`), None for no limit.
     """
     tuning = TUNINGS[tuning] if isinstance(tuning, str) else tuning
     plant = Plant(AVP_PROTOTYPE, noise=Noise() if noise else None, seed=scenario.seed)
-    loop = ClosedLoop(plant, _controller(solver, warm_start, rescue), predictor=predictor)
+    loop = ClosedLoop(plant, _controller(solver, warm_start, rescue, budget), predictor=predictor)
     meta = {
         "kind": "avp",
         "tuning": tuning.name,
         "scenarios": {str(scenario.id): scenario.to_dict()},
         "cbf_margin": CBF_MARGIN,
         "rescue_solver": "ipopt" if rescue else None,
+        "solve_budget": budget,
     }
     task, start = AvpTask(scenario, tuning), start_state(scenario)
     return loop.run(task, start, duration, scenario.id, meta, on_step=on_step)
