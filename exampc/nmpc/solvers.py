@@ -68,8 +68,11 @@ class NlpFunctions:
         jac = ca.jacobian(tr.g, z)
         hess = ca.hessian(tr.f + ca.dot(lam, tr.g), z)[0]
         outputs = [tr.f, ca.gradient(tr.f, z), tr.g, jac, hess]
-        self._step = DenseCall(ca.Function("sqp_step", [z, par, lam], outputs))
-        self._objective = DenseCall(ca.Function("objective", [z, par], [tr.f, tr.g]))
+        # Common subexpressions merged: the Lagrangian Hessian repeats many (190k -> 148k
+        # instructions on the AVP problem, 3x faster to evaluate interpreted).
+        cse = {"cse": True}
+        self._step = DenseCall(ca.Function("sqp_step", [z, par, lam], outputs, cse))
+        self._objective = DenseCall(ca.Function("objective", [z, par], [tr.f, tr.g], cse))
         self.nz, self.ng = tr.nz, tr.ng
         self.n_eq = tr.rows.dynamics.stop  # initial, continuity and collocation rows
         # The equalities fix every state coefficient and, through continuity, each

@@ -1,0 +1,119 @@
+"""The NMPC as a real-time controller: the AVP OCP's soft constraints keep the hard
+solution where there is one and give a plan where there is none; solves run with the
+math libraries at one thread whatever the environment; the logged step time covers the
+whole control step, with its CPU time beside it."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from exampc.logformat import SolveStatus
+from exampc.nmpc import ACCEPTED, Nmpc
+from exampc.scenarios import avp
+from exampc.vehicle import PlantState
+from tests.test_nmpc import double_integrator
+
+
+def avp_instance(obstacle_s: float, obstacle_w: float, speed: float):
+    """x0 and p of the car at `speed` m/s on a straight aisle with one parked car poking in
+    at obstacle_s m ahead and obstacle_w m to the side."""
+    base = avp.sample_scenarios(1, 11, short=True)[0]
+    parked = avp.Obstacle("static", obstacle_s, obstacle_w, 2.2, 0.9)
+    scenario = dataclasses.replace(base, obstacles=(parked,), w0=0.0)
+    start = avp.start_state(scenario)
+    measured = PlantState(start.x, start.y, start.psi, speed)
+    obs = avp.AvpTask(scenario, avp.TUNINGS["baseline"]).observe(0.0, measured, np.zeros(2))
+    return obs.x0, obs.params
+
+
+@pytest.fixture(scope="module")
+def avp_ipopt():
+    return {soft: Nmpc(avp.avp_ocp(soft=soft), "ipopt", avp.CONTROL_PERIOD) for soft in (1, 0)}
+
+
+def test_the_soft_avp_ocp_has_the_hard_solution_where_the_hard_one_is_feasible(avp_ipopt):
+    # The parked car 10 m ahead, 2.6 m to the side: the car must swerve, and the barrier binds.
+    x0, p = avp_instance(10.0, 2.6, 3.0)
+    soft, hard = (avp_ipopt[k] for k in (1, 0))
+    for nmpc in (soft, hard):
+        nmpc.reset()
+    plans = soft.solve(x0, p), hard.solve(x0, p)
+    assert all(plan.status == SolveStatus.SOLVED for plan in plans)
+    rows = hard.transcription.rows
+    assert np.max(np.abs(hard._lam[rows.path])) > 1e-2  # a barrier is active
+    assert plans[0].slack < 1e-6 and plans[1].slack == 0.0
+    np.testing.assert_allclose(plans[0].coefs, plans[1].coefs, atol=1e-3)
+    assert plans[0].cost == pytest.approx(plans[1].cost, rel=1e-4)
+
+
+def test_the_soft_avp_ocp_plans_from_a_state_that_already_breaks_a_barrier(avp_ipopt):
+    # The car already inside the parked car's barrier ellipse, at speed: no hard plan.
+    x0, p = avp_instance(2.0, 0.5, 4.0)
+    soft, hard = (avp_ipopt[k] for k in (1, 0))
+    for nmpc in (soft, hard):
+        nmpc.reset()
+    assert hard.solve(x0, p).status not in ACCEPTED
+    plan = soft.solve(x0, p)
+    assert plan.status == SolveStatus.SOLVED and not plan.fallback
+    assert plan.slack > 1e-3  # the barrier is broken, by the slack, and the plan exists
+
+
+PROBE = textwrap.dedent(
+    """
+    import json, os
+    import threadpoolctl
+    from exampc.nmpc import solvers
+    from exampc.scenarios import avp
+
+    inside = []
+    solve = solvers.Sqp.solve
+
+    def probe(self, *args):  # the thread limits in force while the SQP runs
+        inside.extend(i["num_threads"] for i in threadpoolctl.threadpool_info())
+        return solve(self, *args)
+
+    solvers.Sqp.solve = probe
+    log = avp.simulate(avp.sample_scenarios(1, 11, short=True)[0], duration=0.3)
+    outside = [i["num_threads"] for i in threadpoolctl.threadpool_info()]
+    print(json.dumps({"inside": inside, "outside": outside, "steps": len(log),
+                      "env": os.environ.get("OMP_NUM_THREADS")}))
+    """
+)
+
+
+def test_solves_run_single_threaded_with_the_thread_count_unset():
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    done = subprocess.run(
+        [sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    seen = json.loads(done.stdout.strip().splitlines()[-1])
+    assert seen["env"] is None and seen["steps"] == 6
+    assert seen["inside"] and set(seen["inside"]) == {1}
+    if (os.cpu_count() or 1) > 1:  # the limit is the controller's: outside its solves, none
+        assert max(seen["outside"]) > 1
+
+
+def test_the_step_time_covers_building_the_bounds_and_the_cpu_time_is_beside_it(monkeypatch):
+    nmpc = Nmpc(double_integrator(), solver="sqp-daqp", control_period=0.1)
+    build = nmpc.transcription.constraint_bounds
+
+    def slow_bounds(*args):
+        time.sleep(0.05)  # a sleep is wall time but no CPU time
+        return build(*args)
+
+    monkeypatch.setattr(nmpc.transcription, "constraint_bounds", slow_bounds)
+    plan = nmpc.solve([0.0, 0.0], [1.0])
+    assert plan.status == SolveStatus.SOLVED
+    assert plan.solve_time >= 0.05
+    assert 0 < plan.solve_cpu < plan.solve_time - 0.04
+    assert plan.kpis()["solve_cpu"] == plan.solve_cpu
