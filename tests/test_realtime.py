@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from exampc.logformat import SolveStatus
-from exampc.nmpc import ACCEPTED, Nmpc
+from exampc.nmpc import ACCEPTED, Nmpc, codegen
 from exampc.scenarios import avp
 from exampc.vehicle import PlantState
 from tests.test_nmpc import double_integrator
@@ -117,3 +117,49 @@ def test_the_step_time_covers_building_the_bounds_and_the_cpu_time_is_beside_it(
     assert plan.solve_time >= 0.05
     assert 0 < plan.solve_cpu < plan.solve_time - 0.04
     assert plan.kpis()["solve_cpu"] == plan.solve_cpu
+
+
+@pytest.fixture(scope="module")
+def codegen_cache(tmp_path_factory):
+    """A cache folder of compiled functions shared by this module's tests."""
+    return tmp_path_factory.mktemp("codegen")
+
+
+def test_compiled_functions_give_the_interpreted_plans_and_a_second_start_compiles_nothing(
+    codegen_cache, monkeypatch
+):
+    monkeypatch.setenv("EXAMPC_CODEGEN_DIR", str(codegen_cache))
+    ocp = double_integrator(soft_bounds={"v": 10.0})
+    interpreted = Nmpc(ocp, "sqp-daqp", 0.1, codegen=False)
+    built = Nmpc(ocp, "sqp-daqp", 0.1, codegen=True)
+    libraries = sorted(codegen_cache.glob("*.so"))
+    assert [p.name.split("-")[0] for p in libraries] == ["objective", "sqp_step"]
+    first = None
+    for x0 in ([0.0, 0.0], [0.1, 0.7], [0.3, 0.9]):  # the last breaks the soft bound on v
+        plans = interpreted.solve(x0, [1.0]), built.solve(x0, [1.0])
+        first = first or plans[1]
+        assert plans[0].status == plans[1].status == SolveStatus.SOLVED
+        assert plans[0].sqp_iter == plans[1].sqp_iter
+        np.testing.assert_allclose(plans[1].coefs, plans[0].coefs, atol=1e-8)
+    stamps = [p.stat().st_mtime_ns for p in libraries]
+
+    def no_compiler(*args, **kwargs):
+        raise AssertionError(f"compiled again: {args}")
+
+    monkeypatch.setattr(codegen.subprocess, "run", no_compiler)
+    again = Nmpc(ocp, "sqp-daqp", 0.1, codegen=True)
+    assert sorted(codegen_cache.glob("*.so")) == libraries
+    assert [p.stat().st_mtime_ns for p in libraries] == stamps
+    np.testing.assert_allclose(again.solve([0.0, 0.0], [1.0]).coefs, first.coefs, atol=1e-8)
+
+
+@pytest.mark.parametrize("compiler", ["no-such-cc", "false"])
+def test_without_a_working_compiler_the_functions_stay_interpreted_with_a_warning(
+    compiler, tmp_path, monkeypatch
+):
+    monkeypatch.setenv("EXAMPC_CODEGEN_DIR", str(tmp_path))
+    monkeypatch.setenv("CC", compiler)  # none found, or one that fails
+    with pytest.warns(codegen.CodegenWarning, match="interpreted"):
+        nmpc = Nmpc(double_integrator(), "sqp-daqp", 0.1, codegen=True)
+    assert nmpc.solve([0.0, 0.0], [1.0]).status == SolveStatus.SOLVED
+    assert not list(tmp_path.glob("*.so"))

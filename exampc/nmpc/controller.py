@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -97,6 +98,9 @@ class Nmpc:
     limit (an interrupted interior point is a failed solve).
     fallback: coefficients -> coefficients, applied to the shifted previous plan
     after a failed solve (for example: lift the throttle); None keeps it as it is.
+    codegen: the SQP evaluates its NLP functions as compiled C (`exampc.nmpc.codegen`:
+    built with gcc on the first start of a problem, then loaded from the disk cache);
+    None: when the environment has EXAMPC_CODEGEN=1. IPOPT stays interpreted.
     """
 
     def __init__(
@@ -110,6 +114,7 @@ class Nmpc:
         real_time: int = 0,
         budget: float | None = None,
         fallback: Callable[[np.ndarray], np.ndarray] | None = None,
+        codegen: bool | None = None,
     ):
         if warm_start not in WARM_STARTS:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {warm_start!r}")
@@ -122,6 +127,10 @@ class Nmpc:
         self.fallback = fallback
         self.transcription = Transcription(ocp)
         self.solver = make_solver(solver)
+        if codegen is None:
+            codegen = os.environ.get("EXAMPC_CODEGEN", "0") == "1"
+        if codegen and hasattr(self.solver, "codegen"):
+            self.solver.codegen = True
         self.solver.prepare(self.transcription)
         if real_time and not hasattr(self.solver, "real_time"):
             raise ValueError(f"real-time iteration needs an SQP solver, got {solver!r}")

@@ -31,6 +31,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from exampc.logformat import SolveStatus
+from exampc.nmpc.codegen import compiled
 from exampc.nmpc.transcription import Transcription
 
 # Scaled units: 0.05 of a variable's scale (0.15 m of w). The racing lap with two iterations
@@ -62,7 +63,7 @@ def violation(g: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> float:
 class NlpFunctions:
     """The CasADi functions an SQP needs, evaluated numerically, from one transcription."""
 
-    def __init__(self, tr: Transcription):
+    def __init__(self, tr: Transcription, codegen: bool = False):
         z, par = tr.z, tr.parameters
         lam = ca.SX.sym("lam", tr.ng)
         jac = ca.jacobian(tr.g, z)
@@ -71,8 +72,11 @@ class NlpFunctions:
         # Common subexpressions merged: the Lagrangian Hessian repeats many (190k -> 148k
         # instructions on the AVP problem, 3x faster to evaluate interpreted).
         cse = {"cse": True}
-        self._step = DenseCall(ca.Function("sqp_step", [z, par, lam], outputs, cse))
-        self._objective = DenseCall(ca.Function("objective", [z, par], [tr.f, tr.g], cse))
+        step = ca.Function("sqp_step", [z, par, lam], outputs, cse)
+        objective = ca.Function("objective", [z, par], [tr.f, tr.g], cse)
+        if codegen:
+            step, objective = compiled(step), compiled(objective)
+        self._step, self._objective = DenseCall(step), DenseCall(objective)
         self.nz, self.ng = tr.nz, tr.ng
         self.n_eq = tr.rows.dynamics.stop  # initial, continuity and collocation rows
         # The equalities fix every state coefficient and, through continuity, each
@@ -258,13 +262,14 @@ class Sqp:
     backtracks: int = 5
     trusted_step: float = 0.1
     budget: float | None = None
+    codegen: bool = False  # evaluate the NLP functions as compiled C (`exampc.nmpc.codegen`)
 
     @property
     def name(self) -> str:
         return f"sqp-{self.qp.name}"
 
     def prepare(self, tr: Transcription) -> None:
-        self._fun = NlpFunctions(tr)
+        self._fun = NlpFunctions(tr, self.codegen)
         self.qp.prepare(tr.nz - self._fun.n_eq, tr.ng - self._fun.n_eq)
 
     def real_time(self, iterations: int = 1) -> Sqp:
