@@ -93,12 +93,13 @@ class NlpFunctions:
     def evaluate(self, z, par, lam):
         """Objective, gradient, constraints, dense Jacobian, dense Lagrangian Hessian."""
         f, grad, g, jac, hess = self._step(z, par, lam)
-        return float(f[0, 0]), grad.ravel(), g.ravel(), jac, hess
+        # jac and hess are overwritten by the next evaluation (the SQP uses them once)
+        return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy(), jac, hess
 
     def objective(self, z, par) -> tuple[float, np.ndarray]:
         """Objective and constraints at z."""
         f, g = self._objective(z, par)
-        return float(f[0, 0]), g.ravel()
+        return float(f[0, 0]), g.ravel().copy()
 
 
 class DenseCall:
@@ -124,6 +125,7 @@ class DenseCall:
             colind, row = sp.get_ccs()
             cols = np.repeat(np.arange(sp.size2()), np.diff(colind))
             self._places.append((sp.shape, np.asarray(row, dtype=int) * sp.size2() + cols))
+        self._dense = [np.zeros(shape) for shape, _ in self._places]  # reused by every call
 
     def stats(self) -> dict:
         """The function's statistics of the last call (for a solver: its outcome)."""
@@ -138,15 +140,13 @@ class DenseCall:
         return self(*(inputs.get(k, np.zeros(a.size)) for k, a in pairs))
 
     def __call__(self, *args) -> list[np.ndarray]:
+        """The outputs as dense arrays, written in place: valid until the next call."""
         for a, value in zip(self._inputs, args, strict=True):
             a[:] = np.asarray(value, dtype=float).ravel(order="F")  # CasADi is column-major
         self._trigger()
-        out = []
-        for a, (shape, place) in zip(self._outputs, self._places, strict=True):
-            dense = np.zeros(shape[0] * shape[1])
-            dense[place] = a
-            out.append(dense.reshape(shape))
-        return out
+        for a, dense, (_, place) in zip(self._outputs, self._dense, self._places, strict=True):
+            dense.ravel()[place] = a  # the structural zeros stay zero
+        return self._dense
 
 
 @dataclass(frozen=True)
@@ -237,8 +237,8 @@ class ConicQp:
         unified = str(stats.get("unified_return_status", ""))
         infeasible = "INFEASIBLE" in unified or "infeasib" in str(stats.get("return_status"))
         return QpResult(
-            x.ravel(),
-            lam_a.ravel(),
+            x.ravel().copy(),
+            lam_a.ravel().copy(),
             bool(stats["success"]),
             infeasible,
             max(int(stats.get("iter_count", 0)), 0),  # DAQP does not count (-1)
@@ -390,8 +390,13 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
     null = np.zeros((fun.nz, len(fun.free)))
     null[fun.dependent] = -solved[:, 1:]
     null[fun.free, np.arange(len(fun.free))] = 1.0
-    # An orthonormal basis keeps the reduced QP as well conditioned as the problem.
-    return dz_p, np.linalg.qr(null)[0], lu
+    # An orthonormal basis keeps the reduced QP as well conditioned as the problem. Z'Z =
+    # I + S'S (S: the dependent rows) is >= I, so its Cholesky factor L gives one as Z L^-T
+    # at half the cost of a QR of Z (0.08 against 0.2 ms on the AVP problem).
+    gram = solved[:, 1:].T @ solved[:, 1:]
+    gram[np.diag_indices_from(gram)] += 1.0
+    chol = np.linalg.cholesky(gram)
+    return dz_p, sla.solve_triangular(chol, null.T, lower=True, check_finite=False).T, lu
 
 
 def _l1(g, lbg, ubg) -> float:
