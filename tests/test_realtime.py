@@ -163,3 +163,12 @@ def test_without_a_working_compiler_the_functions_stay_interpreted_with_a_warnin
         nmpc = Nmpc(double_integrator(), "sqp-daqp", 0.1, codegen=True)
     assert nmpc.solve([0.0, 0.0], [1.0]).status == SolveStatus.SOLVED
     assert not list(tmp_path.glob("*.so"))
+
+
+def test_a_budget_counts_wall_or_cpu_time():
+    for clock in ("wall", "cpu"):
+        nmpc = Nmpc(double_integrator(), "sqp-daqp", 0.1, budget=1e-9, budget_clock=clock)
+        assert nmpc.solve([0.0, 0.0], [1.0]).sqp_iter > 1  # cold: not budgeted
+        assert nmpc.solve([0.05, 0.3], [1.0]).sqp_iter == 1
+    with pytest.raises(ValueError, match="clock"):
+        Nmpc(double_integrator(), "sqp-daqp", 0.1, budget=0.01, budget_clock="sundial")

@@ -95,7 +95,9 @@ class Nmpc:
     handed out is still the fallback): the SQP goes on converging over the
     steps, where from the fallback plan with its multipliers reset it was seen
     to diverge. Cold starts are not budgeted. IPOPT takes it as its wall-time
-    limit (an interrupted interior point is a failed solve).
+    limit (an interrupted interior point is a failed solve). budget_clock: "wall"
+    (a real-time target with a core of its own) or "cpu" (the solving thread's CPU
+    time, which the load of a shared machine does not inflate), `solvers.CLOCKS`.
     fallback: coefficients -> coefficients, applied to the shifted previous plan
     after a failed solve (for example: lift the throttle); None keeps it as it is.
     codegen: the SQP evaluates its NLP functions as compiled C (`exampc.nmpc.codegen`:
@@ -115,6 +117,7 @@ class Nmpc:
         budget: float | None = None,
         fallback: Callable[[np.ndarray], np.ndarray] | None = None,
         codegen: bool | None = None,
+        budget_clock: str = "wall",
     ):
         if warm_start not in WARM_STARTS:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {warm_start!r}")
@@ -136,7 +139,7 @@ class Nmpc:
             raise ValueError(f"real-time iteration needs an SQP solver, got {solver!r}")
         self._warm = self.solver.real_time(int(real_time)) if real_time else self.solver
         if budget is not None:
-            self._warm = self._warm.within(budget)
+            self._warm = self._warm.within(budget, budget_clock)
         self.budget = budget
         self._ipopt = make_solver("ipopt") if (bootstrap or rescue) else None
         if self._ipopt is not None:

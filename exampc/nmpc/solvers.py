@@ -34,6 +34,11 @@ from exampc.logformat import SolveStatus
 from exampc.nmpc.codegen import compiled
 from exampc.nmpc.transcription import Transcription
 
+# What a time budget is counted in: "wall" time, as on a real-time target with a core of
+# its own, or the solving thread's "cpu" time, which machine load does not inflate (on a
+# shared machine, simulated runs then do not depend on what else runs beside them).
+CLOCKS = {"wall": time.perf_counter, "cpu": time.thread_time}
+
 # Scaled units: 0.05 of a variable's scale (0.15 m of w). The racing lap with two iterations
 # per step left the track by 1.2 m at 0.3 and 0.1 m at 0.1, and touched its edge at 0.05.
 RTI_TOL_FEAS = 0.05
@@ -262,6 +267,7 @@ class Sqp:
     backtracks: int = 5
     trusted_step: float = 0.1
     budget: float | None = None
+    clock: str = "wall"  # of the budget: a key of CLOCKS
     codegen: bool = False  # evaluate the NLP functions as compiled C (`exampc.nmpc.codegen`)
 
     @property
@@ -283,17 +289,17 @@ class Sqp:
         rti._fun = self._fun
         return rti
 
-    def within(self, budget: float) -> Sqp:
+    def within(self, budget: float, clock: str = "wall") -> Sqp:
         """This prepared SQP with a time budget (s) per solve, as a real-time controller runs it.
 
         No iteration starts that would end past the budget if it took as long as
         the slowest of the solve so far; the last iterate is then used as it is, failing
         only when it is off the constraints by more than RTI_TOL_FEAS (as a
-        real-time iteration). Shares the NLP functions and the QP.
+        real-time iteration). Shares the NLP functions and the QP. clock: what the
+        budget counts, a key of CLOCKS.
         """
-        if not budget > 0.0:
-            raise ValueError(f"a time budget must be positive, got {budget} s")
-        timed = replace(self, budget=float(budget), tol_feas=RTI_TOL_FEAS)
+        _check_budget(budget, clock)
+        timed = replace(self, budget=float(budget), clock=clock, tol_feas=RTI_TOL_FEAS)
         timed._fun = self._fun
         return timed
 
@@ -304,11 +310,12 @@ class Sqp:
         fun, ne = self._fun, self._fun.n_eq
         qp_iter, it, last = 0, 0, None
         status = SolveStatus.ITERATION_LIMIT
-        start = last_start = time.perf_counter()
+        clock = CLOCKS[self.clock]
+        start = last_start = clock()
         slowest = 0.0  # s, the longest iteration of this solve so far
         for it in range(1, self.max_iter + 1):
             if self.budget is not None and it > 1:
-                now = time.perf_counter()
+                now = clock()
                 slowest, last_start = max(slowest, now - last_start), now
                 if now - start + slowest > self.budget:  # one more might end past the budget
                     it -= 1
@@ -399,6 +406,13 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
     return dz_p, sla.solve_triangular(chol, null.T, lower=True, check_finite=False).T, lu
 
 
+def _check_budget(budget: float, clock: str) -> None:
+    if not budget > 0.0:
+        raise ValueError(f"a time budget must be positive, got {budget} s")
+    if clock not in CLOCKS:
+        raise ValueError(f"a budget's clock must be one of {sorted(CLOCKS)}, got {clock!r}")
+
+
 def _l1(g, lbg, ubg) -> float:
     return float(np.sum(np.maximum(lbg - g, 0.0)) + np.sum(np.maximum(g - ubg, 0.0)))
 
@@ -422,6 +436,7 @@ class Ipopt:
     name: str = "ipopt"
 
     budget: float | None = None
+    clock: str = "wall"
 
     def prepare(self, tr: Transcription) -> None:
         self._tr = tr
@@ -436,15 +451,14 @@ class Ipopt:
             "ipopt.mu_init": 1e-3,
         }
         if self.budget is not None:
-            opts["ipopt.max_wall_time"] = self.budget
+            opts[f"ipopt.max_{self.clock}_time"] = self.budget
         self._solver = ca.nlpsol("ipopt", "ipopt", nlp, opts)
 
-    def within(self, budget: float) -> Ipopt:
-        """IPOPT stopped after budget s of wall time (its interrupted iterate is a FAILED
-        solve: an interior point is of no use before it converges)."""
-        if not budget > 0.0:
-            raise ValueError(f"a time budget must be positive, got {budget} s")
-        timed = replace(self, budget=float(budget))
+    def within(self, budget: float, clock: str = "wall") -> Ipopt:
+        """IPOPT stopped after budget s of wall or (process) CPU time (its interrupted
+        iterate is a FAILED solve: an interior point is of no use before it converges)."""
+        _check_budget(budget, clock)
+        timed = replace(self, budget=float(budget), clock=clock)
         timed.prepare(self._tr)
         return timed
 

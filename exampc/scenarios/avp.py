@@ -55,9 +55,11 @@ PARKED_SPEED, PARKED_DISTANCE, PARKED_TIME = 0.05, 0.5, 1.0  # m/s, m, s
 # of the hard constraints over 1597 feasible IPOPT solves of 4 seeded runs (2.8, 55, 11),
 # so where the hard OCP is feasible the soft one has its solution.
 PENALTY_W, PENALTY_VX, PENALTY_CBF = 30.0, 500.0, 100.0
-# s, what a warm-started solve may take: half the control period, the rest left to the
-# step's other work and to machine load, so that a hard step falls back in time.
-BUDGET = 0.025
+# s, what a warm-started solve may take: half the control period, so that a hard step
+# falls back in time. Counted in the solving thread's CPU time: a simulated campaign then
+# does not depend on what else loads the machine (at load 12 on 2 cores, a wall-time
+# budget failed 15 % of the steps whose CPU time was a tenth of it).
+BUDGET, BUDGET_CLOCK = 0.025, "cpu"
 # SQP with DAQP, failed steps rescued by IPOPT: in bench/bench_nmpc_avp.py the fastest
 # configuration that gives an accepted plan on as many steps as IPOPT alone.
 DEFAULT_SOLVER = "sqp-daqp"
@@ -381,6 +383,7 @@ def _controller(
         bootstrap=True,
         rescue=rescue,
         budget=budget,
+        budget_clock=BUDGET_CLOCK,
     )
 
 
@@ -413,6 +416,7 @@ def simulate(
         "cbf_margin": CBF_MARGIN,
         "rescue_solver": "ipopt" if rescue else None,
         "solve_budget": budget,
+        "solve_budget_clock": BUDGET_CLOCK,
     }
     task, start = AvpTask(scenario, tuning), start_state(scenario)
     return loop.run(task, start, duration, scenario.id, meta, on_step=on_step)
