@@ -31,7 +31,13 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from exampc.logformat import SolveStatus
+from exampc.nmpc.codegen import compiled
 from exampc.nmpc.transcription import Transcription
+
+# What a time budget is counted in: "wall" time, as on a real-time target with a core of
+# its own, or the solving thread's "cpu" time, which machine load does not inflate (on a
+# shared machine, simulated runs then do not depend on what else runs beside them).
+CLOCKS = {"wall": time.perf_counter, "cpu": time.thread_time}
 
 # Scaled units: 0.05 of a variable's scale (0.15 m of w). The racing lap with two iterations
 # per step left the track by 1.2 m at 0.3 and 0.1 m at 0.1, and touched its edge at 0.05.
@@ -62,14 +68,20 @@ def violation(g: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> float:
 class NlpFunctions:
     """The CasADi functions an SQP needs, evaluated numerically, from one transcription."""
 
-    def __init__(self, tr: Transcription):
+    def __init__(self, tr: Transcription, codegen: bool = False):
         z, par = tr.z, tr.parameters
         lam = ca.SX.sym("lam", tr.ng)
         jac = ca.jacobian(tr.g, z)
         hess = ca.hessian(tr.f + ca.dot(lam, tr.g), z)[0]
         outputs = [tr.f, ca.gradient(tr.f, z), tr.g, jac, hess]
-        self._step = DenseCall(ca.Function("sqp_step", [z, par, lam], outputs))
-        self._objective = DenseCall(ca.Function("objective", [z, par], [tr.f, tr.g]))
+        # Common subexpressions merged: the Lagrangian Hessian repeats many (190k -> 148k
+        # instructions on the AVP problem, 3x faster to evaluate interpreted).
+        cse = {"cse": True}
+        step = ca.Function("sqp_step", [z, par, lam], outputs, cse)
+        objective = ca.Function("objective", [z, par], [tr.f, tr.g], cse)
+        if codegen:
+            step, objective = compiled(step), compiled(objective)
+        self._step, self._objective = DenseCall(step), DenseCall(objective)
         self.nz, self.ng = tr.nz, tr.ng
         self.n_eq = tr.rows.dynamics.stop  # initial, continuity and collocation rows
         # The equalities fix every state coefficient and, through continuity, each
@@ -86,12 +98,13 @@ class NlpFunctions:
     def evaluate(self, z, par, lam):
         """Objective, gradient, constraints, dense Jacobian, dense Lagrangian Hessian."""
         f, grad, g, jac, hess = self._step(z, par, lam)
-        return float(f[0, 0]), grad.ravel(), g.ravel(), jac, hess
+        # jac and hess are overwritten by the next evaluation (the SQP uses them once)
+        return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy(), jac, hess
 
     def objective(self, z, par) -> tuple[float, np.ndarray]:
         """Objective and constraints at z."""
         f, g = self._objective(z, par)
-        return float(f[0, 0]), g.ravel()
+        return float(f[0, 0]), g.ravel().copy()
 
 
 class DenseCall:
@@ -117,6 +130,7 @@ class DenseCall:
             colind, row = sp.get_ccs()
             cols = np.repeat(np.arange(sp.size2()), np.diff(colind))
             self._places.append((sp.shape, np.asarray(row, dtype=int) * sp.size2() + cols))
+        self._dense = [np.zeros(shape) for shape, _ in self._places]  # reused by every call
 
     def stats(self) -> dict:
         """The function's statistics of the last call (for a solver: its outcome)."""
@@ -131,15 +145,13 @@ class DenseCall:
         return self(*(inputs.get(k, np.zeros(a.size)) for k, a in pairs))
 
     def __call__(self, *args) -> list[np.ndarray]:
+        """The outputs as dense arrays, written in place: valid until the next call."""
         for a, value in zip(self._inputs, args, strict=True):
             a[:] = np.asarray(value, dtype=float).ravel(order="F")  # CasADi is column-major
         self._trigger()
-        out = []
-        for a, (shape, place) in zip(self._outputs, self._places, strict=True):
-            dense = np.zeros(shape[0] * shape[1])
-            dense[place] = a
-            out.append(dense.reshape(shape))
-        return out
+        for a, dense, (_, place) in zip(self._outputs, self._dense, self._places, strict=True):
+            dense.ravel()[place] = a  # the structural zeros stay zero
+        return self._dense
 
 
 @dataclass(frozen=True)
@@ -230,8 +242,8 @@ class ConicQp:
         unified = str(stats.get("unified_return_status", ""))
         infeasible = "INFEASIBLE" in unified or "infeasib" in str(stats.get("return_status"))
         return QpResult(
-            x.ravel(),
-            lam_a.ravel(),
+            x.ravel().copy(),
+            lam_a.ravel().copy(),
             bool(stats["success"]),
             infeasible,
             max(int(stats.get("iter_count", 0)), 0),  # DAQP does not count (-1)
@@ -255,13 +267,15 @@ class Sqp:
     backtracks: int = 5
     trusted_step: float = 0.1
     budget: float | None = None
+    clock: str = "wall"  # of the budget: a key of CLOCKS
+    codegen: bool = False  # evaluate the NLP functions as compiled C (`exampc.nmpc.codegen`)
 
     @property
     def name(self) -> str:
         return f"sqp-{self.qp.name}"
 
     def prepare(self, tr: Transcription) -> None:
-        self._fun = NlpFunctions(tr)
+        self._fun = NlpFunctions(tr, self.codegen)
         self.qp.prepare(tr.nz - self._fun.n_eq, tr.ng - self._fun.n_eq)
 
     def real_time(self, iterations: int = 1) -> Sqp:
@@ -275,17 +289,17 @@ class Sqp:
         rti._fun = self._fun
         return rti
 
-    def within(self, budget: float) -> Sqp:
+    def within(self, budget: float, clock: str = "wall") -> Sqp:
         """This prepared SQP with a time budget (s) per solve, as a real-time controller runs it.
 
         No iteration starts that would end past the budget if it took as long as
         the slowest of the solve so far; the last iterate is then used as it is, failing
         only when it is off the constraints by more than RTI_TOL_FEAS (as a
-        real-time iteration). Shares the NLP functions and the QP.
+        real-time iteration). Shares the NLP functions and the QP. clock: what the
+        budget counts, a key of CLOCKS.
         """
-        if not budget > 0.0:
-            raise ValueError(f"a time budget must be positive, got {budget} s")
-        timed = replace(self, budget=float(budget), tol_feas=RTI_TOL_FEAS)
+        _check_budget(budget, clock)
+        timed = replace(self, budget=float(budget), clock=clock, tol_feas=RTI_TOL_FEAS)
         timed._fun = self._fun
         return timed
 
@@ -296,11 +310,12 @@ class Sqp:
         fun, ne = self._fun, self._fun.n_eq
         qp_iter, it, last = 0, 0, None
         status = SolveStatus.ITERATION_LIMIT
-        start = last_start = time.perf_counter()
+        clock = CLOCKS[self.clock]
+        start = last_start = clock()
         slowest = 0.0  # s, the longest iteration of this solve so far
         for it in range(1, self.max_iter + 1):
             if self.budget is not None and it > 1:
-                now = time.perf_counter()
+                now = clock()
                 slowest, last_start = max(slowest, now - last_start), now
                 if now - start + slowest > self.budget:  # one more might end past the budget
                     it -= 1
@@ -382,8 +397,20 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
     null = np.zeros((fun.nz, len(fun.free)))
     null[fun.dependent] = -solved[:, 1:]
     null[fun.free, np.arange(len(fun.free))] = 1.0
-    # An orthonormal basis keeps the reduced QP as well conditioned as the problem.
-    return dz_p, np.linalg.qr(null)[0], lu
+    # An orthonormal basis keeps the reduced QP as well conditioned as the problem. Z'Z =
+    # I + S'S (S: the dependent rows) is >= I, so its Cholesky factor L gives one as Z L^-T
+    # at half the cost of a QR of Z (0.08 against 0.2 ms on the AVP problem).
+    gram = solved[:, 1:].T @ solved[:, 1:]
+    gram[np.diag_indices_from(gram)] += 1.0
+    chol = np.linalg.cholesky(gram)
+    return dz_p, sla.solve_triangular(chol, null.T, lower=True, check_finite=False).T, lu
+
+
+def _check_budget(budget: float, clock: str) -> None:
+    if not budget > 0.0:
+        raise ValueError(f"a time budget must be positive, got {budget} s")
+    if clock not in CLOCKS:
+        raise ValueError(f"a budget's clock must be one of {sorted(CLOCKS)}, got {clock!r}")
 
 
 def _l1(g, lbg, ubg) -> float:
@@ -408,7 +435,11 @@ class Ipopt:
     tol_feas: float = 1e-3
     name: str = "ipopt"
 
+    budget: float | None = None
+    clock: str = "wall"
+
     def prepare(self, tr: Transcription) -> None:
+        self._tr = tr
         nlp = {"x": tr.z, "p": tr.parameters, "f": tr.f, "g": tr.g}
         opts = {
             "print_time": False,
@@ -419,7 +450,17 @@ class Ipopt:
             "ipopt.warm_start_init_point": "yes",
             "ipopt.mu_init": 1e-3,
         }
+        if self.budget is not None:
+            opts[f"ipopt.max_{self.clock}_time"] = self.budget
         self._solver = ca.nlpsol("ipopt", "ipopt", nlp, opts)
+
+    def within(self, budget: float, clock: str = "wall") -> Ipopt:
+        """IPOPT stopped after budget s of wall or (process) CPU time (its interrupted
+        iterate is a FAILED solve: an interior point is of no use before it converges)."""
+        _check_budget(budget, clock)
+        timed = replace(self, budget=float(budget), clock=clock)
+        timed.prepare(self._tr)
+        return timed
 
     def reset(self) -> None:
         """IPOPT keeps nothing between solves but what is handed in."""
