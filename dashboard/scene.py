@@ -54,3 +54,23 @@ def scene_at(scenario: dict, t: float) -> Scene:
         radius = max(ob.get("half_width", 0.5), min(ob.get("half_length", 0.5), 1.2))
         obstacles.append({"x": float(ox[0]), "y": float(oy[0]), "r": float(radius)})
     return Scene({"x": px.tolist(), "y": py.tolist()}, obstacles)
+
+
+def lap_summary(dataset: dict) -> str | None:
+    """A racing dataset's laps beside its QSS centerline lap (`exampc.tracks.qss_lap`), as
+    `exampc simulate racing` prints them; None when its metadata has no QSS lap.
+
+    The lap times in a dataset's metadata are those of the run that made it, so they
+    are shown for a one-run dataset only.
+    """
+    meta = dataset.get("meta") or {}
+    qss = meta.get("qss_lap_time")
+    if not qss:
+        return None
+    laps = meta.get("lap_times") or [] if dataset.get("n_runs", 1) == 1 else []
+    if not laps:
+        return f"QSS centerline lap {qss:.2f} s"
+    return "; ".join(
+        f"lap {i}: {lap:.2f} s (QSS centerline {qss:.2f} s, {lap / qss:.2f}x)"
+        for i, lap in enumerate(laps, start=1)
+    )

@@ -26,6 +26,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from exampc.path import Path, PathError
+from exampc.vehicle.params import GRAVITY, VehicleParams
 
 COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m")
 MIN_POINTS = 10
@@ -315,6 +316,78 @@ def builtin_track(
         width = np.full(len(x[keep]), BUILTIN_WIDTH)
         return from_points(f"builtin-{seed}", x[keep], y[keep], width, width, smoothing=0.0)
     raise TrackError(f"no valid built-in track for seed {seed} in {attempts} attempts")
+
+
+# -- quasi-steady-state lap ---------------------------------------------------------
+QSS_STEP = 1.0  # m between the points of a QSS lap
+
+
+def cornering_speed(car: VehicleParams, kappa) -> np.ndarray:
+    """Steady cornering speed limit (m/s) of a point mass at curvature kappa (1/m).
+
+    v^2 |kappa| = mu (g + downforce v^2 / m), capped at the top speed.
+    """
+    excess = np.abs(np.asarray(kappa, dtype=float)) - car.mu * car.downforce / car.mass
+    with np.errstate(divide="ignore"):
+        v = np.sqrt(car.mu * GRAVITY / np.maximum(excess, 0.0))
+    return np.minimum(v, car.max_speed)
+
+
+@dataclass(frozen=True)
+class QssLap:
+    """A quasi-steady-state lap: speed (m/s) at arc lengths s (m), and its time (s)."""
+
+    s: np.ndarray
+    speed: np.ndarray
+    time: float
+
+
+def _accelerate(car: VehicleParams, kappa: np.ndarray, v_cap: np.ndarray, step: float, brake: bool):
+    """Speeds (m/s) one pass reaches, point after point, from v_cap[0] at the first point.
+
+    Each step the tires give what the friction circle mu (m g + D v^2) leaves beside
+    the lateral force m v^2 |kappa|, at most the drive force (power-limited) or the
+    brake force; drag and rolling resistance slow the car either way. brake: the
+    backward pass (the points given in reverse, deceleration counted as gain).
+    """
+    v = v_cap.copy()
+    resistance_rolling = car.rolling * GRAVITY
+    for i in range(len(v) - 1):
+        speed = v[i]
+        grip = car.mu * (GRAVITY + car.downforce * speed * speed / car.mass)
+        lateral = speed * speed * abs(kappa[i])
+        tire = np.sqrt(max(grip * grip - lateral * lateral, 0.0))
+        resistance = car.drag * speed * speed / car.mass + resistance_rolling
+        if brake:
+            gain = min(car.brake_force / car.mass, tire) + resistance
+        else:
+            drive = car.power / np.sqrt(speed * speed + (car.power / car.drive_force) ** 2)
+            gain = min(drive / car.mass, tire) - resistance
+        v[i + 1] = min(np.sqrt(max(speed * speed + 2.0 * gain * step, 0.0)), v_cap[i + 1])
+    return v
+
+
+def qss_lap(track: Track, car: VehicleParams, step: float = QSS_STEP) -> QssLap:
+    """The quasi-steady-state lap of a point mass `car` on the centerline of `track`.
+
+    The speed at each point is the lowest of the cornering limit there
+    (`cornering_speed`), what the car can accelerate to from behind (forward
+    pass) and what it can brake down from ahead (backward pass). The lap is a
+    flying one: both passes start and end at the slowest corner, at its limit.
+    """
+    n = max(int(np.ceil(track.length / step)), MIN_POINTS)
+    s = np.linspace(0.0, track.length, n + 1)
+    kappa = track.centerline.curvature(s)
+    cap = cornering_speed(car, kappa)
+    first = int(np.argmin(cap[:-1]))
+    order = np.append(np.arange(first, first + n) % n, first)  # from the slowest corner round
+    forward = _accelerate(car, kappa[order], cap[order], track.length / n, brake=False)
+    backward = _accelerate(car, kappa[order][::-1], cap[order][::-1], track.length / n, brake=True)
+    speed = np.empty(n + 1)
+    speed[order] = np.minimum(forward, backward[::-1])
+    speed[-1] = speed[0]
+    time = float(np.sum(2.0 * np.diff(s) / (speed[:-1] + speed[1:])))
+    return QssLap(s=s, speed=speed, time=time)
 
 
 def track_from_arg(arg: str, seed: int = 0) -> Track:

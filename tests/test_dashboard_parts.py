@@ -8,7 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from dashboard.client import ApiClient, ApiUnavailable
-from dashboard.scene import scenario_of, scene_at
+from dashboard.scene import lap_summary, scenario_of, scene_at
 from exampc.cli import main
 
 
@@ -103,6 +103,17 @@ def test_scene_of_a_racing_run_is_its_track_with_both_edges():
     assert scene.path["left_x"] == drawing["left_x"] and scene.obstacles == []
     fig = vehicle_on_path(scene.path, (drawing["x"][5], drawing["y"][5], 0.0))
     assert [tr.name for tr in fig.data].count("track edge") == 2
+
+
+def test_a_racing_dataset_shows_its_lap_against_the_qss_lap():
+    one_run = {"n_runs": 1, "meta": {"lap_times": [95.2, 94.0], "qss_lap_time": 96.5}}
+    assert lap_summary(one_run) == (
+        "lap 1: 95.20 s (QSS centerline 96.50 s, 0.99x); "
+        "lap 2: 94.00 s (QSS centerline 96.50 s, 0.97x)"
+    )
+    # A campaign's metadata has the laps of its first run only: the yardstick alone.
+    assert lap_summary({**one_run, "n_runs": 3}) == "QSS centerline lap 96.50 s"
+    assert lap_summary({"n_runs": 1, "meta": {"kind": "avp"}}) is None
 
 
 def test_campaign_form_asks_for_the_track_a_racing_campaign_runs_on():

@@ -13,7 +13,7 @@ from exampc.hull import dense_violation
 from exampc.logformat import METADATA_KEY
 from exampc.scenarios import racing
 from exampc.spline import decode, fit
-from exampc.tracks import LONG_STRAIGHT, builtin_track, from_points, load_track
+from exampc.tracks import LONG_STRAIGHT, builtin_track, from_points, load_track, qss_lap
 from exampc.vehicle import RACE_CAR, PlantState
 
 RADIUS = 150.0
@@ -227,6 +227,10 @@ def test_cli_writes_the_upload_format(tmp_path):
     assert meta["layout"] == layout
     assert len(meta["track"]["x"]) == len(meta["track"]["left_y"]) > 100
     assert meta["end_reasons"]["0"] == "laps completed"
+    # The QSS yardstick of the car on this track, in the metadata and beside the lap.
+    qss = meta["qss_lap_time"]
+    assert qss == pytest.approx(qss_lap(builtin_track(0), RACE_CAR).time, abs=1e-3)
+    assert f"(QSS centerline lap {qss:.2f} s)" in result.output  # 2 % of a lap: none done
     # On the long straight the speed reference is the top speed, so refv_error = vx - v_max.
     np.testing.assert_allclose(
         frame["input_refv_error"], frame["input_vx"] - RACE_CAR.max_speed, atol=1e-6

@@ -17,7 +17,7 @@ from dashboard import figures
 from dashboard.app import api
 from dashboard.client import ApiError
 from dashboard.components import dataset_options, failure, field, graph, message, model_label
-from dashboard.scene import scenario_of, scene_at
+from dashboard.scene import lap_summary, scenario_of, scene_at
 
 dash.register_page(__name__, path="/live", name="Live monitor", order=1, graphs=True)
 
@@ -414,6 +414,7 @@ def explain(click_cost, click_solve, monitor_id, state):
     )
     rows = [html.Tr([html.Td(k), html.Td(f"{v:.4g}")]) for k, v in instance["features"].items()]
     kpis = ", ".join(f"{k} {v:.4g}" for k, v in instance["kpis"].items())
+    laps = lap_summary(dataset)  # racing: the lap against the QSS yardstick
     return html.Div(
         [
             html.P(
@@ -426,7 +427,12 @@ def explain(click_cost, click_solve, monitor_id, state):
                     html.Div(
                         [html.H3("Feature values"), html.Table(html.Tbody(rows), className="grid")]
                     ),
-                    html.Div(_vehicle(instance, scenario_of(run, dataset), state)),
+                    html.Div(
+                        [
+                            _vehicle(instance, scenario_of(run, dataset), state),
+                            html.P(laps, id="lm-laps", hidden=laps is None),
+                        ]
+                    ),
                 ],
                 className="cols",
             ),

@@ -68,5 +68,8 @@ def racing(track_arg, laps, seed, solver, budget, out) -> None:
         f" ({np.mean(solve > scenario.CONTROL_PERIOD * 1e3):.1%} over the"
         f" {scenario.CONTROL_PERIOD * 1e3:g} ms period); failed solves (fallback plan) {fallbacks}"
     )
+    qss = log.meta["qss_lap_time"]
     for i, lap in enumerate(log.meta["lap_times"], start=1):
-        click.echo(f"lap {i}: {lap:.2f} s")
+        click.echo(f"lap {i}: {lap:.2f} s (QSS centerline {qss:.2f} s, {lap / qss:.2f}x)")
+    if not log.meta["lap_times"]:
+        click.echo(f"no lap completed (QSS centerline lap {qss:.2f} s)")

@@ -38,7 +38,14 @@ from exampc.logformat import ClosedLoopLog
 from exampc.nmpc import Nmpc
 from exampc.nmpc.problem import OcpDefinition, ProblemError
 from exampc.spline import SplineLayout, decode, fit
-from exampc.tracks import Track, TrackError, builtin_track, parse_track
+from exampc.tracks import (
+    Track,
+    TrackError,
+    builtin_track,
+    cornering_speed,
+    parse_track,
+    qss_lap,
+)
 from exampc.vehicle import CONTROLS, RACE_CAR, STATES, Plant, PlantState, VehicleParams
 from exampc.vehicle.model import (
     axle_loads,
@@ -355,15 +362,10 @@ def width_bounds(
 
 
 def speed_reference(car: VehicleParams, kappa) -> np.ndarray:
-    """Steady cornering speed limit (m/s) of the model at curvature kappa (1/m).
-
-    v^2 |kappa| = mu (g + downforce v^2 / m), capped at the top speed: what
-    input_refv_error compares the speed with.
-    """
-    excess = np.abs(np.asarray(kappa, dtype=float)) - car.mu * car.downforce / car.mass
-    with np.errstate(divide="ignore"):
-        v = np.sqrt(car.mu * GRAVITY / np.maximum(excess, 0.0))
-    return np.minimum(v, car.max_speed)
+    """Steady cornering speed limit (m/s) of the model at curvature kappa (1/m), as the
+    QSS lap has it (`exampc.tracks.cornering_speed`): what input_refv_error compares
+    the speed with."""
+    return cornering_speed(car, kappa)
 
 
 FEATURES = (
@@ -507,7 +509,8 @@ def race(
     estimator, noisy vy and r make the SQP take several times more iterations).
     The log has the racing features,
     plant_* pose columns, progress (m), and in its metadata kind "racing", the
-    track drawing, the lap times (s) and the end reason.
+    track drawing, the lap times (s), the QSS centerline lap time of the car
+    (qss_lap_time, s: `exampc.tracks.qss_lap`) and the end reason.
     """
     nmpc = racing_nmpc(track, car, tuning, solver, warm_start, real_time, budget)
     task = RacingTask(track, nmpc, car, tuning, laps, progress)
@@ -526,6 +529,7 @@ def race(
         track=track.to_meta(),
         laps=laps,
         lap_times=lap_times(log, track.length).tolist(),
+        qss_lap_time=round(qss_lap(track, car).time, 3),
         seed=seed,
         tuning=asdict(tuning),
     )
