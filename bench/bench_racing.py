@@ -1,8 +1,16 @@
 """Racing benchmark: per-step solve time and iterations over a lap, warm vs cold start.
 
-Run: python bench/bench_racing.py [--track builtin|FILE] [--seed 0[,1,...]] [--laps 1]
+Run: python bench/bench_racing.py [--track circuit|circuit-short|builtin|FILE]
+     [--seed 0[,1,...]] [--noise 0.2] [--laps 1]
      [--corners 10 --length 3500,5000] (the built-in track; 5 and 2000,3000: the tests')
      [--solvers sqp-daqp] [--modes budget15,shift,rti1,rti2,cold] [--cold-duration 10]
+"circuit" is `exampc.tracks.circuit_track` of each seed (chicanes, a hairpin, narrow
+stretches; --noise m of digitizing noise), "circuit-short" its short kind.
+At the end, one table row per run (markdown): lap and QSS centerline lap
+(`exampc.tracks.qss_lap`) and their ratio (goal <= 1.05), the least room from the
+car's centre to an edge (m, < 0: off track), solve time median and p99 (ms), the
+share of steps over the 20 ms period (goal <= 0.5 %), failed solves (fallback plans),
+the longest stretch at the minimum speed (s, goal <= 1) and wall against driven time.
 For each seed (of the built-in track and of the start), solver and mode, one
 closed-loop run: the median and p99 of the
 per-step solve time against the 20 ms control period, the median and largest
@@ -26,8 +34,9 @@ import time
 import numpy as np
 
 from exampc.logformat import SolveStatus
+from exampc.nmpc import ACCEPTED
 from exampc.scenarios import racing
-from exampc.tracks import builtin_track, load_track
+from exampc.tracks import builtin_track, circuit_track, load_track, qss_lap
 from exampc.vehicle import RACE_CAR
 
 
@@ -38,9 +47,33 @@ def edge_clearance(track, log) -> float:
     return float(np.min(np.minimum(track.left(s) - half - w, w + track.right(s) - half)))
 
 
+def centre_room(track, log) -> float:
+    """Least distance (m) from the car's centre to a track edge over the run (< 0: off track)."""
+    s, w, _ = track.centerline.to_frenet(log.extra["plant_x"], log.extra["plant_y"])
+    return float(np.min(np.minimum(track.left(s) - w, w + track.right(s))))
+
+
+def longest_crawl(log, slack: float = 0.5) -> float:
+    """Longest stretch (s) the car spends within `slack` m/s of the planned minimum speed."""
+    crawl = log.extra["plant_vx"] <= racing.RacingTuning().min_speed + slack
+    longest = run = 0
+    for slow in crawl:
+        run = run + 1 if slow else 0
+        longest = max(longest, run)
+    return longest * racing.CONTROL_PERIOD
+
+
+TABLE_HEADER = (
+    "| circuit | mode | lap (s) | QSS (s) | ratio | least room (m) | solve median / p99 (ms)"
+    " | over 20 ms | failed solves | longest crawl (s) | wall / driven (s) |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|"
+)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--track", default="builtin")
+    parser.add_argument("--track", default="circuit")
+    parser.add_argument("--noise", type=float, default=0.0, help="m, of a generated circuit")
     parser.add_argument("--seed", default="0", help="one or several, comma-separated")
     parser.add_argument("--corners", type=int, default=10, help="of the built-in track")
     parser.add_argument("--length", default="3500,5000", help="m, range of the built-in track")
@@ -50,17 +83,22 @@ def main() -> None:
     parser.add_argument("--cold-duration", type=float, default=10.0)
     args = parser.parse_args()
 
-    for seed in (int(v) for v in args.seed.split(",")):
-        run(args, seed)
+    rows = [row for seed in (int(v) for v in args.seed.split(",")) for row in run(args, seed)]
+    print(TABLE_HEADER)
+    print("\n".join(rows))
 
 
-def run(args: argparse.Namespace, seed: int) -> None:
-    """The runs of one seed: every solver in every mode."""
+def run(args: argparse.Namespace, seed: int) -> list[str]:
+    """The runs of one seed, every solver in every mode: their table rows."""
     if args.track == "builtin":
         low, high = (float(v) for v in args.length.split(","))
         track = builtin_track(seed, corners=args.corners, length=(low, high))
+    elif args.track in ("circuit", "circuit-short"):
+        track = circuit_track(seed, short=args.track == "circuit-short", noise=args.noise)
     else:
         track = load_track(args.track)
+    qss = qss_lap(track, RACE_CAR).time
+    rows = []
     period = racing.CONTROL_PERIOD * 1e3
     print(f"track {track.name}, {track.length:.0f} m; budget {period:g} ms per step")
     for solver in args.solvers.split(","):
@@ -94,6 +132,16 @@ def run(args: argparse.Namespace, seed: int) -> None:
                 f" edge clearance {edge_clearance(track, log):.2f} m;"
                 f" end: {log.meta['end_reasons'][str(seed)]}"
             )
+            lap = log.meta["lap_times"][0] if log.meta["lap_times"] else np.nan
+            failed = int(np.sum(~np.isin(log.kpis["status"], [int(s) for s in ACCEPTED])))
+            rows.append(
+                f"| {track.name} | {mode} | {lap:.1f} | {qss:.1f} | {lap / qss:.2f}"
+                f" | {centre_room(track, log):.2f} | {p50:.1f} / {p99:.1f}"
+                f" | {np.mean(solve > 20.0):.1%} | {failed} | {longest_crawl(log):.2f}"
+                f" | {wall:.0f} / {driven:.0f} |"
+            )
+            print(rows[-1], flush=True)
+    return rows
 
 
 if __name__ == "__main__":

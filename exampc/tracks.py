@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import csv
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path as FilePath
 from typing import Any
 
@@ -318,6 +318,155 @@ def builtin_track(
     raise TrackError(f"no valid built-in track for seed {seed} in {attempts} attempts")
 
 
+# -- generated circuits with the features of real ones ----------------------------
+NARROW_WIDTH = 3.5  # m each side of the centerline on a narrow stretch
+CHICANE_LENGTH = 100.0  # m, longest left-right (or right-left) of a chicane
+
+
+@dataclass(frozen=True)
+class _Corner:
+    """One corner of a generated circuit: the straight before it (m), radius (m), turn (rad).
+
+    fixed: the straight keeps its length when the loop is closed (inside a chicane);
+    free: a left-hander's turn is scaled so that the turns add up to one full turn;
+    narrow: the second half of the straight before it and the corner are a narrow
+    stretch.
+    """
+
+    straight: float
+    radius: float
+    angle: float
+    fixed: bool = False
+    free: bool = False
+    narrow: bool = False
+
+
+def _chicane(rng: np.random.Generator, straight: float, narrow: bool) -> list[_Corner]:
+    """A chicane after `straight` m: two corners of opposite hand within CHICANE_LENGTH m."""
+    radius = rng.uniform(20.0, 40.0)
+    angle = np.radians(rng.uniform(35.0, 60.0)) * rng.choice([-1.0, 1.0])
+    gap = rng.uniform(0.0, 10.0)
+    if 2.0 * radius * abs(angle) + gap > CHICANE_LENGTH:  # stay within the chicane's length
+        radius = (CHICANE_LENGTH - gap) / (2.0 * abs(angle))
+    return [_Corner(straight, radius, angle, narrow=narrow),
+            _Corner(gap, radius, -angle, fixed=True, narrow=narrow)]  # fmt: skip
+
+
+def _circuit_corners(rng: np.random.Generator, short: bool) -> list[_Corner] | None:
+    """The layout of a generated circuit: its corners and the straights before them; None
+    when the draw cannot make one full turn with corners of at most 175 degrees."""
+    n, straight = (4, 150.0) if short else (8, 250.0)
+    corners = [
+        _Corner(rng.uniform(50.0, straight), np.exp(rng.uniform(np.log(40.0), np.log(150.0))),
+                np.radians(rng.uniform(30.0, 120.0)) * (-1.0 if rng.random() < 0.25 else 1.0),
+                free=True)
+        for _ in range(n)
+    ]  # fmt: skip
+    hairpin = _Corner(rng.uniform(150.0, 250.0), rng.uniform(12.0, 20.0),
+                      np.radians(rng.uniform(150.0, 175.0)), narrow=True)  # fmt: skip
+    corners.insert(int(rng.integers(1, n)), hairpin)
+    narrow_chicane = bool(rng.random() < 0.5)
+    long_straight = rng.uniform(400.0, 600.0) if short else rng.uniform(800.0, 1100.0)
+    corners[:0] = _chicane(rng, long_straight, narrow=narrow_chicane)
+    if not short:
+        sweepers = [
+            _Corner(rng.uniform(100.0, 250.0), rng.uniform(150.0, 300.0),
+                    np.radians(rng.uniform(30.0, 60.0))),
+            _Corner(rng.uniform(50.0, 150.0), rng.uniform(150.0, 300.0),
+                    -np.radians(rng.uniform(20.0, 45.0))),  # and back the other way
+        ]  # fmt: skip
+        at = int(rng.integers(3, len(corners)))
+        corners[at:at] = sweepers
+        at = int(rng.integers(at + 3, len(corners) + 1))
+        corners[at:at] = _chicane(rng, rng.uniform(400.0, 700.0), narrow=not narrow_chicane)
+    # The free left-handers take what makes one full turn.
+    left = sum(c.angle for c in corners if c.free and c.angle > 0)
+    rest = sum(c.angle for c in corners if not (c.free and c.angle > 0))
+    if left <= 0.0:
+        return None
+    scale = (2.0 * np.pi - rest) / left
+    corners = [replace(c, angle=c.angle * scale) if c.free and c.angle > 0 else c for c in corners]
+    if max(abs(c.angle) for c in corners) > np.radians(175.0):
+        return None
+    return corners
+
+
+def circuit_track(
+    seed: int = 0, short: bool = False, noise: float = 0.0, attempts: int = 200
+) -> Track:
+    """A closed circuit generated from `seed`, with the features of real ones.
+
+    A long straight into a chicane (two corners of opposite hand, 20-40 m radius,
+    within CHICANE_LENGTH m), a hairpin of 12-20 m radius, corners of 40-150 m
+    radius; unless `short`, also a fast sweeper pair (150-300 m radius) and a
+    second straight into a second chicane. The hairpin and one of the chicanes
+    lie on narrow stretches (NARROW_WIDTH m each side, BUILTIN_WIDTH elsewhere).
+    Short circuits are 1.4-2.4 km around (a straight of 400-600 m, four more
+    corners), the others 3.5-5.5 km (a straight of 800-1100 m, eight more corners).
+    noise: digitizing noise (m): the centerline points, every 5 m as in a public
+    track file, move by up to +-noise in x and y, and the track is read from
+    them as a file would be (`parse_track`'s default smoothing).
+    """
+    rng = np.random.default_rng(seed)
+    length = (1400.0, 2400.0) if short else (3500.0, 5500.0)
+    for _ in range(attempts):
+        corners = _circuit_corners(rng, short)
+        if corners is None:
+            continue
+        straights = np.array([c.straight for c in corners])
+        angles = np.array([c.angle for c in corners])
+        headings = np.concatenate([[0.0], np.cumsum(angles)[:-1]])
+        x, y = _integrate(_segments(corners, straights))
+        gap = np.array([x[-1] - x[0], y[-1] - y[0]])
+        # Close the loop with the least added straight length (not inside a chicane).
+        directions = np.vstack([np.cos(headings), np.sin(headings)])
+        bounds = [(0.0, 0.0) if c.fixed else (0.0, None) for c in corners]
+        closure = linprog(np.ones(len(corners)), A_eq=directions, b_eq=-gap, bounds=bounds)
+        if closure.status != 0:
+            continue
+        straights = straights + closure.x
+        x, y = _integrate(_segments(corners, straights))
+        lap = float(np.sum(np.hypot(np.diff(x), np.diff(y))))
+        if not length[0] <= lap <= length[1]:
+            continue
+        if _self_clearance(x[:-1], y[:-1], skip=150.0) < 3.0 * BUILTIN_WIDTH:
+            continue
+        width = _circuit_widths(corners, straights, len(x) - 1)
+        keep = slice(0, len(x) - 1, 5)  # every 5 m, like a public track file
+        px, py, pw = x[keep], y[keep], width[keep]
+        name = f"circuit-{seed}" + ("-short" if short else "")
+        if noise > 0.0:
+            px = px + rng.uniform(-noise, noise, len(px))
+            py = py + rng.uniform(-noise, noise, len(py))
+            return from_points(f"{name}-noisy", px, py, pw, pw)
+        return from_points(name, px, py, pw, pw, smoothing=0.0)
+    raise TrackError(f"no valid circuit for seed {seed} in {attempts} attempts")
+
+
+def _segments(corners: list[_Corner], straights: np.ndarray) -> list[tuple[float, float, float]]:
+    """Curvature segments (see `_corner`) of the corners after their straights (m)."""
+    segments = []
+    for corner, straight in zip(corners, straights, strict=True):
+        segments += [(straight, 0.0, 0.0), *_corner(corner.radius, corner.angle)]
+    return segments
+
+
+def _circuit_widths(corners: list[_Corner], straights: np.ndarray, n: int) -> np.ndarray:
+    """Half widths (m) at the n centerline samples _STEP apart: narrow stretches from
+    the middle of the straight before a narrow corner to 50 m past its end."""
+    s = np.arange(n) * _STEP
+    width = np.full(n, BUILTIN_WIDTH)
+    start = 0.0
+    for corner, straight in zip(corners, straights, strict=True):
+        turn = sum(length for length, _, _ in _corner(corner.radius, corner.angle))
+        if corner.narrow:
+            width[(s >= start + 0.5 * straight) & (s <= start + straight + turn + 50.0)] = (
+                NARROW_WIDTH
+            )
+        start += straight + turn
+    return width
+
+
 # -- quasi-steady-state lap ---------------------------------------------------------
 QSS_STEP = 1.0  # m between the points of a QSS lap
 
@@ -391,5 +540,10 @@ def qss_lap(track: Track, car: VehicleParams, step: float = QSS_STEP) -> QssLap:
 
 
 def track_from_arg(arg: str, seed: int = 0) -> Track:
-    """`builtin` (generated from `seed`) or the path of a track file."""
-    return builtin_track(seed) if arg == "builtin" else load_track(arg)
+    """`builtin` or `circuit` (generated from `seed`: `builtin_track`, `circuit_track`) or
+    the path of a track file."""
+    if arg == "builtin":
+        return builtin_track(seed)
+    if arg == "circuit":
+        return circuit_track(seed)
+    return load_track(arg)
