@@ -29,6 +29,11 @@ from exampc.path import Path, PathError
 from exampc.vehicle.params import GRAVITY, VehicleParams
 
 COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m")
+# m: the curvature a car drives by is the centerline's averaged over this much track.
+# Points traced from maps move by +-0.2 m; 5 m apart, that makes the spline's
+# curvature wiggle by up to 0.014 1/m on straights (a 70 m corner, 40 m/s at the
+# limit); averaged over 20 m the error left is 0.0007 1/m RMS.
+CURVATURE_WINDOW = 20.0
 MIN_POINTS = 10
 CLOSURE_SPACINGS = 3.0
 
@@ -45,6 +50,7 @@ class Track:
     closed arc-length path (m). width_s: arc lengths (m) at which width_left and
     width_right (m, distance from the centerline to each edge) are given;
     between them the widths are linear in s and periodic.
+    curvature_window: length (m) over which `curvature` averages the centerline's.
     """
 
     name: str
@@ -52,11 +58,29 @@ class Track:
     width_s: np.ndarray
     width_left: np.ndarray
     width_right: np.ndarray
+    curvature_window: float = CURVATURE_WINDOW
+
+    def __post_init__(self) -> None:
+        # The averaged curvature, every metre round the lap: a moving mean over the window.
+        n = max(int(np.ceil(self.length)), MIN_POINTS)
+        s = np.linspace(0.0, self.length, n, endpoint=False)
+        kappa = self.centerline.curvature(s)
+        half = max(round(0.5 * self.curvature_window * n / self.length), 0)
+        cumulative = np.cumsum(np.concatenate([kappa[-half - 1 :], kappa, kappa[:half]]))
+        mean = (cumulative[2 * half + 1 :] - cumulative[: -2 * half - 1]) / (2 * half + 1)
+        object.__setattr__(self, "_kappa", (s, mean))
 
     @property
     def length(self) -> float:
         """Lap length along the centerline (m)."""
         return self.centerline.length
+
+    def curvature(self, s) -> np.ndarray:
+        """Curvature (1/m, positive left) of the centerline at arc length s (m), averaged
+        over curvature_window m of track around s: what the car's plans and the QSS lap
+        drive by, free of the wiggles of digitizing noise."""
+        grid, mean = self._kappa
+        return np.interp(s, grid, mean, period=self.length)
 
     def left(self, s) -> np.ndarray:
         """Distance from the centerline to the left edge at arc length s (m)."""
@@ -526,7 +550,7 @@ def qss_lap(track: Track, car: VehicleParams, step: float = QSS_STEP) -> QssLap:
     """
     n = max(int(np.ceil(track.length / step)), MIN_POINTS)
     s = np.linspace(0.0, track.length, n + 1)
-    kappa = track.centerline.curvature(s)
+    kappa = track.curvature(s)
     cap = cornering_speed(car, kappa)
     first = int(np.argmin(cap[:-1]))
     order = np.append(np.arange(first, first + n) % n, first)  # from the slowest corner round

@@ -72,7 +72,7 @@ def test_the_passes_respect_the_limits():
     track = stadium(straight=800.0, radius=40.0)
     lap = qss_lap(track, car)
     v, ds = lap.speed, np.diff(lap.s)
-    kappa = track.centerline.curvature(lap.s)
+    kappa = track.curvature(lap.s)  # averaged: what the car drives by
     assert np.all(v <= cornering_speed(car, kappa) + 1e-9)
     # Acceleration between points against what the tires, motor and brakes give at the
     # speed the step starts from (the passes run forward and backward).

@@ -1,13 +1,18 @@
-"""Track files in the public layout, their errors, and the built-in track."""
+"""Track files in the public layout, their errors, the built-in track and generated circuits."""
+
+import itertools
 
 import numpy as np
 import pytest
 
 from exampc.tracks import (
     BUILTIN_WIDTH,
+    CHICANE_LENGTH,
     LONG_STRAIGHT,
+    NARROW_WIDTH,
     TrackError,
     builtin_track,
+    circuit_track,
     load_track,
     parse_track,
     track_from_arg,
@@ -165,3 +170,70 @@ def test_a_short_builtin_track_keeps_the_long_straight():
         builtin_track(0, corners=2)
     with pytest.raises(TrackError, match="no valid built-in track"):
         builtin_track(0, corners=10, length=(1000.0, 1200.0), attempts=5)
+
+
+def corners_of(track, threshold: float = 2e-3):
+    """(start, end, mean curvature) of each stretch (m) bending one way by > threshold 1/m."""
+    s = np.arange(0.0, track.length, 1.0)
+    kappa = track.curvature(s)
+    hand = np.where(np.abs(kappa) > threshold, np.sign(kappa), 0.0)
+    change = np.flatnonzero(np.diff(hand)) + 1
+    bounds = np.concatenate([[0], change, [len(s)]])
+    return [
+        (s[a], s[b - 1], kappa[a:b].mean())
+        for a, b in itertools.pairwise(bounds)
+        if hand[a] != 0.0 and a > 0  # the last corner's averaged tail reaches past s = 0
+    ]
+
+
+@pytest.mark.parametrize("seed, short", [(0, False), (3, False), (1, True), (2, True)])
+def test_generated_circuits_have_the_features_of_real_ones(seed, short):
+    track = circuit_track(seed, short=short)
+    assert (1400.0 <= track.length <= 2400.0) if short else (3500.0 <= track.length <= 5500.0)
+    corners = corners_of(track)
+    # A long straight from the start into a chicane: opposite hands within CHICANE_LENGTH m.
+    (a0, _b0, k0), (_a1, b1, k1) = corners[:2]
+    assert a0 > (350.0 if short else 750.0)
+    assert np.sign(k0) == -np.sign(k1) and b1 - a0 < CHICANE_LENGTH + 25.0  # + the averaging
+    # A hairpin: 12-20 m radius (its apex), a half turn.
+    s = np.arange(0.0, track.length, 1.0)
+    kappa = track.centerline.curvature(s)
+    apex = int(np.argmax(np.abs(kappa)))
+    assert 11.0 < 1.0 / abs(kappa[apex]) < 21.0
+    hairpin = next(c for c in corners if c[0] <= s[apex] <= c[1])
+    turn = abs(np.trapezoid(track.curvature(s[int(hairpin[0]) : int(hairpin[1])]), dx=1.0))
+    assert np.radians(140.0) < turn < np.radians(180.0)
+    # Narrow stretches of NARROW_WIDTH m, the hairpin on one; BUILTIN_WIDTH elsewhere.
+    assert set(track.width_left) == set(track.width_right) == {NARROW_WIDTH, BUILTIN_WIDTH}
+    assert track.left(s[apex]) == NARROW_WIDTH
+    # The long circuits also have fast sweepers (150 m radius or more) and a second chicane
+    # after a straight.
+    chicanes = [
+        (a, c)
+        for (_, end, _), (a, _, ka), (_, c, kc) in zip(
+            corners, corners[1:], corners[2:], strict=False
+        )
+        if np.sign(ka) != np.sign(kc) and c - a < CHICANE_LENGTH + 25.0 and a - end > 350.0
+    ]
+    assert len(chicanes) + 1 >= (1 if short else 2)  # + the first one
+    if not short:
+        assert max(1.0 / abs(k) for _, _, k in corners) > 150.0
+    # One full turn round the lap.
+    total = np.trapezoid(track.centerline.curvature(s), dx=1.0)
+    assert total == pytest.approx(2 * np.pi, abs=0.05)
+
+
+def test_digitizing_noise_and_the_averaged_curvature():
+    clean, noisy = circuit_track(2, short=True), circuit_track(2, short=True, noise=0.2)
+    assert noisy.name == "circuit-2-short-noisy"
+    s = np.arange(0.0, clean.length, 1.0)
+    on_noisy, w, _ = noisy.centerline.to_frenet(*clean.centerline.position(s))
+    assert 0.02 < np.sqrt(np.mean(w**2)) < 0.2  # the noise moved the centerline
+    # The spline through the noisy points wiggles; the averaged curvature does not.
+    raw = noisy.centerline.curvature(on_noisy) - clean.centerline.curvature(s)
+    averaged = noisy.curvature(on_noisy) - clean.curvature(s)
+    assert np.sqrt(np.mean(averaged**2)) < 0.5 * np.sqrt(np.mean(raw**2))
+    assert np.abs(averaged).max() < 0.5 * np.abs(raw).max()
+    # The average keeps what the corners turn.
+    assert np.trapezoid(noisy.curvature(s), dx=1.0) == pytest.approx(2 * np.pi, abs=0.05)
+    assert track_from_arg("circuit", seed=4).name == "circuit-4"

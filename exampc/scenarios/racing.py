@@ -338,7 +338,7 @@ def curvature_parameters(track: Track, s: float, s_plan: np.ndarray) -> np.ndarr
     lo = np.minimum(edges[:-1], s_mid - 0.5)
     hi = np.maximum(edges[1:], s_mid + 0.5)
     frac = np.linspace(0.0, 1.0, 17)
-    kappa = track.centerline.curvature(s + lo[:, None] + (hi - lo)[:, None] * frac)
+    kappa = track.curvature(s + lo[:, None] + (hi - lo)[:, None] * frac)
     mean = np.trapezoid(kappa, frac, axis=1)
     slope = (kappa[:, -1] - kappa[:, 0]) / (hi - lo)
     return np.concatenate([s_mid, mean, slope])
@@ -420,7 +420,7 @@ class RacingTask:
         params = np.concatenate([curvature_parameters(self.track, self.s, s_plan), relax])
         keep = 0.5 * self.car.width + self.tuning.margin
         lower, upper = width_bounds(self.track, self.s, s_plan, keep)
-        v_ref = float(speed_reference(self.car, centerline.curvature(self.s)))
+        v_ref = float(speed_reference(self.car, self.track.curvature(self.s)))
         features = np.array([measured.vx, measured.r, w, theta, *command, measured.vx - v_ref])
         if self.progress is not None:
             self.progress(min(self.s / (self.laps * length), 1.0))
