@@ -75,7 +75,7 @@ def test_the_passes_respect_the_limits():
     kappa = track.curvature(lap.s)  # averaged: what the car drives by
     assert np.all(v <= cornering_speed(car, kappa) + 1e-9)
     # Acceleration between points against what the tires, motor and brakes give at the
-    # speed the step starts from (the passes run forward and backward).
+    # speed the step starts from (the forward pass speeds up, the backward one slows down).
     accel = np.diff(v**2) / (2 * ds)
     start = np.where(accel > 0, v[:-1], v[1:])
     bend = np.where(accel > 0, kappa[:-1], kappa[1:])
@@ -83,7 +83,9 @@ def test_the_passes_respect_the_limits():
     tire = np.sqrt(np.maximum(grip**2 - (start**2 * np.abs(bend)) ** 2, 0.0))
     most = np.minimum(drive(car, start) / car.mass, tire) - resistance(car, start) / car.mass
     least = -np.minimum(car.brake_force / car.mass, tire) - resistance(car, start) / car.mass
-    assert np.all(accel <= most + 1e-6) and np.all(accel >= least - 1e-6)
+    speeding, slowing = accel > 0, accel < 0
+    assert np.all(accel[speeding] <= most[speeding] + 1e-6)
+    assert np.all(accel[slowing] >= least[slowing] - 1e-6)
     # Limits are reached: full drive out of the corners, full braking into them.
     assert np.max(accel / np.maximum(most, 1e-9)) > 0.99
     assert np.max(accel / least) > 0.99
