@@ -13,19 +13,31 @@ from exampc.hull import dense_violation
 from exampc.logformat import METADATA_KEY
 from exampc.scenarios import racing
 from exampc.spline import decode, fit
-from exampc.tracks import LONG_STRAIGHT, builtin_track, from_points, load_track, qss_lap
+from exampc.tracks import (
+    LONG_STRAIGHT,
+    builtin_track,
+    circuit_track,
+    cornering_speed,
+    from_points,
+    load_track,
+    qss_lap,
+)
 from exampc.vehicle import RACE_CAR, PlantState
 
 RADIUS = 150.0
 
 
-@pytest.fixture(scope="module")
-def ring():
+def track_ring():
     """A circular track of radius RADIUS m, 7 m to the left and 5 m to the right."""
     a = np.linspace(0.0, 2 * np.pi, 120, endpoint=False)
     n = len(a)
     return from_points("ring", RADIUS * np.cos(a), RADIUS * np.sin(a), np.full(n, 5.0),
                        np.full(n, 7.0), smoothing=0.0)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def ring():
+    return track_ring()
 
 
 def constant_speed_plan(v: float) -> np.ndarray:
@@ -42,7 +54,8 @@ def constant(value: float) -> np.ndarray:
 def test_curvature_parameters_on_a_ring(ring):
     params = racing.curvature_parameters(ring, 30.0, constant_speed_plan(40.0))
     n = len(racing.COLLOCATION_TIMES)
-    assert params.shape == (3 * n,) == (len(racing.racing_ocp().parameters) - racing.N_PATH,)
+    assert params.shape == (3 * n,)
+    assert len(racing.racing_ocp().parameters) == 3 * n + racing.N_PATH + n  # + relax, caps
     np.testing.assert_allclose(params[:n], 40.0 * racing.COLLOCATION_TIMES, atol=1e-6)
     np.testing.assert_allclose(params[n : 2 * n], 1.0 / RADIUS, rtol=1e-3)
     np.testing.assert_allclose(params[2 * n :], 0.0, atol=1e-6)
@@ -72,6 +85,44 @@ def test_width_and_yaw_rate_bounds(ring):
     expected = tuning.grip * RACE_CAR.mu * (9.81 + RACE_CAR.downforce * vx**2 / RACE_CAR.mass) / vx
     np.testing.assert_allclose(high, expected, rtol=1e-3)
     np.testing.assert_allclose(low, -high)
+
+
+def test_yaw_rate_bounds_allow_cornering_at_every_planned_speed():
+    """A plan braking from 64 to 25 m/s: each region's bound admits steady cornering at
+    the limit at every speed the region passes, as at its slowest (the limit per speed,
+    mu (g / v + D v / m), is not monotonic in v)."""
+    tuning = racing.RacingTuning()
+    t = np.linspace(0.0, racing.LAYOUT.horizon, 351)
+    speeds = 64.0 - (64.0 - 25.0) * t / racing.LAYOUT.horizon
+    plan = fit(racing.LAYOUT, t, speeds).coefs
+    _, high = racing.yaw_rate_bounds(RACE_CAR, tuning, plan)
+    spans = racing.region_times(racing.LAYOUT)
+    for k, (start, end) in enumerate(spans.reshape(-1, 2)):
+        v = speeds[(t >= start) & (t <= end)]
+        need = tuning.grip * racing.lateral_limit(RACE_CAR, v) / v
+        assert high.ravel()[k] >= min(need.max(), tuning.max_yaw_rate) - 1e-3
+
+
+def test_speed_caps_see_a_chicane_late_in_the_horizon():
+    track = circuit_track(1, short=True)
+    s = np.arange(0.0, track.length, 1.0)
+    chicane = s[np.flatnonzero(np.abs(track.curvature(s)) > 0.01)[0]]
+    # At 60 m/s, 250 m before the chicane: it lies in the horizon's last section.
+    start, plan = chicane - 250.0, constant_speed_plan(60.0)
+    caps = racing.speed_caps(track, RACE_CAR, racing.RacingTuning(), start, plan)
+    last = racing.COLLOCATION_TIMES >= racing.LAYOUT.section_times[-2]
+    np.testing.assert_array_equal(caps[~last], RACE_CAR.max_speed)
+    n = len(racing.COLLOCATION_TIMES)
+    mean = racing.curvature_parameters(track, start, plan)[n : 2 * n]
+    # The averaged curvature there would allow far more than the chicane's corners do.
+    tightest = np.abs(track.curvature(np.arange(chicane, chicane + 100.0))).max()
+    assert caps[last].min() < 1.2 * cornering_speed(RACE_CAR, tightest)
+    assert cornering_speed(RACE_CAR, np.abs(mean[last]).max()) > 1.3 * caps[last].min()
+    # On a ring: the cornering speed on the radius widened by the room beside the car.
+    ring_caps = racing.speed_caps(track_ring(), RACE_CAR, racing.RacingTuning(), 0.0, plan)
+    room = 5.0 - 0.5 * RACE_CAR.width - racing.RacingTuning().margin
+    widened = cornering_speed(RACE_CAR, 1.0 / (RADIUS + room))
+    np.testing.assert_allclose(ring_caps[last], widened, rtol=0.02)
 
 
 def test_throttle_bounds_keep_braking_within_friction():

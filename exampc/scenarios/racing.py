@@ -134,12 +134,19 @@ def yaw_rate_bounds(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Bounds on r (rad/s) per section and hull region, shape (sections, regions).
 
-    The yaw rate at which the lateral acceleration vx r reaches grip times the
-    model's limit, at the highest speed the guessed plan (vx coefficients, m/s)
-    reaches in the region, capped by max_yaw_rate.
+    The largest yaw rate at which the lateral acceleration vx r stays within grip
+    times the model's limit at any speed between the lowest and the highest the
+    guessed plan (vx coefficients, m/s) reaches in the region, capped by
+    max_yaw_rate. That limit, mu (g / vx + D vx / m), is largest at one of the two
+    ends. (At the highest speed alone the bound was too tight wherever a region
+    brakes into a corner: a long one late in the horizon, from 64 m/s at its start
+    to 25 m/s in a chicane, kept the yaw rate below what the chicane needs at any
+    speed, and the plans put off accelerating, step after step, on the straight
+    before it.) The collocation points bound vx r exactly (`grip_constraints`).
     """
-    vx = np.maximum(_region_extremes(plan)[1], 1.0)
-    limit = np.minimum(tuning.grip * lateral_limit(car, vx) / vx, tuning.max_yaw_rate)
+    slow, fast = (np.maximum(v, 1.0) for v in _region_extremes(plan))
+    limit = np.maximum(lateral_limit(car, slow) / slow, lateral_limit(car, fast) / fast)
+    limit = np.minimum(tuning.grip * limit, tuning.max_yaw_rate)
     return -limit, limit
 
 
@@ -262,7 +269,7 @@ def racing_ocp(
 
     width: (right, left) distance from the centerline to the edges (m), giving
     the default w bounds; a closed loop tightens them region by region (see
-    `width_bounds`). Parameters: see `curvature_parameters`.
+    `width_bounds`). Parameters: see `curvature_parameters`, `relaxation` and `speed_caps`.
     """
     horizon = LAYOUT.horizon
     n = len(COLLOCATION_TIMES)
@@ -284,7 +291,10 @@ def racing_ocp(
     def path_constraints(x, u, p, t):
         # What the estimate already breaks is relaxed, the relaxation fading over RELAX_TIME.
         fade = max(0.0, 1.0 - float(t) / RELAX_TIME)
-        return grip_constraints(car, tuning, x) + fade * p[3 * n : 3 * n + N_PATH]
+        # the cap of the collocation point nearest (path constraints have points of their own)
+        cap = p[3 * n + N_PATH + int(np.argmin(np.abs(COLLOCATION_TIMES - float(t))))]
+        grip = grip_constraints(car, tuning, x) + fade * p[3 * n : 3 * n + N_PATH]
+        return ca.vertcat(grip, 1.0 - x[3] / cap)
 
     keep = 0.5 * car.width + tuning.margin
     return OcpDefinition(
@@ -293,6 +303,7 @@ def racing_ocp(
         parameters=(
             *(f"{name}_{k}" for name in ("s_guess", "kappa", "dkappa") for k in range(n)),
             *(f"relax_{k}" for k in range(N_PATH)),
+            *(f"vcap_{k}" for k in range(n)),
         ),
         dynamics=dynamics,
         stage_cost=stage_cost,
@@ -333,15 +344,45 @@ def curvature_parameters(track: Track, s: float, s_plan: np.ndarray) -> np.ndarr
     (1/m^2). Averaging is what lets a few collocation points per section see
     corners shorter than their spacing (50 m and more at speed).
     """
-    s_mid = decode(LAYOUT, s_plan, COLLOCATION_TIMES)
-    edges = decode(LAYOUT, s_plan, CELL_TIMES)
-    lo = np.minimum(edges[:-1], s_mid - 0.5)
-    hi = np.maximum(edges[1:], s_mid + 0.5)
-    frac = np.linspace(0.0, 1.0, 17)
-    kappa = track.curvature(s + lo[:, None] + (hi - lo)[:, None] * frac)
-    mean = np.trapezoid(kappa, frac, axis=1)
+    s_mid, lo, hi = _stretches(s_plan)
+    kappa = track.curvature(s + lo[:, None] + (hi - lo)[:, None] * _FRAC)
+    mean = np.trapezoid(kappa, _FRAC, axis=1)
     slope = (kappa[:, -1] - kappa[:, 0]) / (hi - lo)
     return np.concatenate([s_mid, mean, slope])
+
+
+_FRAC = np.linspace(0.0, 1.0, 17)  # samples across a collocation point's stretch of track
+_LAST_SECTION = COLLOCATION_TIMES >= LAYOUT.section_times[-2]
+
+
+def _stretches(s_plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Guessed progress (m) at the collocation points and the stretch [lo, hi] (m) of
+    track each stands for, at least a metre."""
+    s_mid = decode(LAYOUT, s_plan, COLLOCATION_TIMES)
+    edges = decode(LAYOUT, s_plan, CELL_TIMES)
+    return s_mid, np.minimum(edges[:-1], s_mid - 0.5), np.maximum(edges[1:], s_mid + 0.5)
+
+
+def speed_caps(
+    track: Track, car: VehicleParams, tuning: RacingTuning, s: float, s_plan: np.ndarray
+) -> np.ndarray:
+    """Highest speed (m/s) at each collocation point for the car at arc length s (m).
+
+    In the horizon's last section a collocation point stands for a second or more
+    of driving, 30 to 90 m of track, and the curvature averaged over it all but
+    hides a chicane (left and right within 100 m) or a hairpin's apex: the plans
+    saw them only once they were a few seconds ahead and braked too late into
+    them. There the cap is the cornering speed (`cornering_speed`) of the
+    tightest curvature over the stretch, on a radius widened by the room the track
+    leaves beside the car; elsewhere the top speed (no cap).
+    """
+    _, lo, hi = _stretches(s_plan)
+    where = s + lo[:, None] + (hi - lo)[:, None] * _FRAC
+    tightest = np.abs(track.curvature(where)).max(axis=1)
+    left, right = track.min_widths(s + lo, s + hi)
+    room = np.maximum(np.minimum(left, right) - 0.5 * car.width - tuning.margin, 0.0)
+    caps = cornering_speed(car, tightest / (1.0 + tightest * room))
+    return np.where(_LAST_SECTION, caps, car.max_speed)
 
 
 def width_bounds(
@@ -417,7 +458,8 @@ class RacingTask:
             guess = self.nmpc.shifted(previous)
             s_plan, vx_plan = guess[0], guess[3]
         relax = np.asarray(self._relax(x0)).ravel()
-        params = np.concatenate([curvature_parameters(self.track, self.s, s_plan), relax])
+        caps = speed_caps(self.track, self.car, self.tuning, self.s, s_plan)
+        params = np.concatenate([curvature_parameters(self.track, self.s, s_plan), relax, caps])
         keep = 0.5 * self.car.width + self.tuning.margin
         lower, upper = width_bounds(self.track, self.s, s_plan, keep)
         v_ref = float(speed_reference(self.car, self.track.curvature(self.s)))
