@@ -154,12 +154,17 @@ def test_speed_reference():
     )
 
 
-def test_the_fallback_lifts_the_throttle_and_keeps_the_braking():
+def test_the_fallback_lifts_the_throttle_of_a_sliding_car_and_keeps_the_braking():
     t = racing.FIT_TIMES
     coefs = np.zeros((len(racing.racing_ocp().variables), 3, 5))
     k = racing.STATES.index("t_r")
     coefs[k] = fit(racing.LAYOUT, t, np.cos(t)).coefs  # drive, brake, drive, ...
     coefs[1] = constant(2.0)  # w: left as it is
+    coefs[3] = constant(30.0)  # vx (m/s)
+    # Gripping (no slip): the shifted plan as it is, drive included.
+    np.testing.assert_array_equal(racing.lift_throttle(coefs), coefs)
+    # Sliding: vy - lr r = -3 m/s at 30 m/s is a rear slip angle of 0.1 rad > max_slip.
+    coefs[racing.STATES.index("vy")] = constant(-3.0)
     lifted = racing.lift_throttle(coefs)
     t_r = decode(racing.LAYOUT, lifted[k], t)
     assert t_r.max() < 0.1  # the min() has kinks: the spline fit ripples a little

@@ -25,6 +25,7 @@ and linearized in s about the progress the warm start reaches there
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
@@ -490,12 +491,22 @@ def lap_times(log: ClosedLoopLog, length: float) -> np.ndarray:
     return np.diff(np.concatenate([[0.0], crossings]))
 
 
-def lift_throttle(coefs: np.ndarray) -> np.ndarray:
-    """The racing fallback after a failed solve: the shifted plan with its throttle cut.
+def lift_throttle(
+    coefs: np.ndarray, car: VehicleParams = RACE_CAR, tuning: RacingTuning = RacingTuning()
+) -> np.ndarray:
+    """The racing fallback after a failed solve: the shifted plan, its throttle cut when
+    the car slides.
 
-    t_r(t) becomes min(t_r(t), 0): planned braking stays, drive goes (a car the
-    plan lost is most often sliding, and drive at the rear makes that worse).
+    When the plan starts with the rear slip angle beyond tuning.max_slip, t_r(t)
+    becomes min(t_r(t), 0): planned braking stays, drive goes (drive at a sliding
+    rear makes it worse). A gripping car keeps the plan's drive: cut on every
+    fallback, on a straight where budgeted solves fell back step after step the
+    car never got past 40 m/s, and after a hairpin it crawled.
     """
+    start = [float(decode(LAYOUT, coefs[k], np.zeros(1))[0]) for k in range(len(STATES))]
+    _, alpha_r = slip_angles(car, start)
+    if abs(float(alpha_r)) <= tuning.max_slip:
+        return coefs
     k = STATES.index("t_r")
     out = coefs.copy()
     t_r = decode(LAYOUT, coefs[k], FIT_TIMES)
@@ -522,7 +533,8 @@ def racing_nmpc(
     # IPOPT starts a run (cold) and rescues a failed SQP solve before the plan falls back.
     return Nmpc(
         ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True,
-        real_time=real_time, budget=budget, fallback=lift_throttle,
+        real_time=real_time, budget=budget,
+        fallback=functools.partial(lift_throttle, car=car, tuning=tuning),
     )  # fmt: skip
 
 
