@@ -1,5 +1,6 @@
 """The racing NMPC and its closed loop: parameters, bounds, one solve, full laps, the CLI."""
 
+import io
 import json
 
 import numpy as np
@@ -193,26 +194,6 @@ def test_one_solve_respects_bounds_in_continuous_time(ring):
     assert np.mean(nmpc.trajectory(plan, "r", np.linspace(0, 7, 50))) > 0.1
 
 
-def stadium_csv(path, straight: float = 150.0, radius: float = 50.0, spacing: float = 5.0):
-    """A stadium circuit written in the public track-file layout (5 m right, 6 m left)."""
-    perimeter = 2 * straight + 2 * np.pi * radius
-    rows = []
-    for s in np.arange(0.0, perimeter, spacing):
-        if s < straight:
-            x, y = s, -radius
-        elif s < straight + np.pi * radius:
-            a = (s - straight) / radius - np.pi / 2
-            x, y = straight + radius * np.cos(a), radius * np.sin(a)
-        elif s < 2 * straight + np.pi * radius:
-            x, y = straight - (s - straight - np.pi * radius), radius
-        else:
-            a = (s - 2 * straight - np.pi * radius) / radius + np.pi / 2
-            x, y = radius * np.cos(a), radius * np.sin(a)
-        rows.append(f"{x:.3f},{y:.3f},5.0,6.0")
-    path.write_text("# x_m,y_m,w_tr_right_m,w_tr_left_m\n" + "\n".join(rows) + "\n")
-    return path
-
-
 def offsets(track, log, refine: int = 5):
     """Lateral offset (m) and arc length of the plant, densely between logged steps."""
     x, y = log.extra["plant_x"], log.extra["plant_y"]
@@ -230,26 +211,33 @@ def assert_stays_on_track(track, log):
     assert np.all(w >= -track.right(s) + half), float(np.max(-track.right(s) + half - w))
 
 
-# Full laps of built-in circuits: the default one (seed 0, ten corners, 4.3 km, about 60 s
-# of driving, a minute or so to simulate on a quiet machine), a short one (seed 0, five
-# corners in 2 to 3 km) that keeps the same LONG_STRAIGHT m straight, and the default
-# one of seed 1 (4.5 km, 80 s of driving), whose straight ends in a braking zone from
-# 320 km/h into a corner that spun the car when the OCP's tires were the model's.
+def assert_near_the_limit(track, log, seed: int):
+    """The lap completes, the car's centre inside the width everywhere (densely checked),
+    within 1.05 times the QSS centerline lap and never a second at the speed floor."""
+    assert log.meta["end_reasons"][str(seed)] == "laps completed"
+    assert len(log.meta["lap_times"]) == 1
+    s, w = offsets(track, log)
+    assert np.all((w <= track.left(s)) & (w >= -track.right(s)))
+    lap, qss = log.meta["lap_times"][0], log.meta["qss_lap_time"]
+    assert qss == pytest.approx(qss_lap(track, RACE_CAR).time, abs=1e-3)
+    assert lap <= 1.05 * qss, (lap, qss)
+    floor = log.extra["plant_vx"] <= racing.RacingTuning().min_speed + 0.5
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], floor.astype(int), [0]])))
+    assert np.max(np.diff(edges)[::2], initial=0) * racing.CONTROL_PERIOD <= 1.0
+
+
+# A full lap of a short built-in circuit (seed 0, five corners in 2 to 3 km) that keeps
+# the LONG_STRAIGHT m straight: past 300 km/h, then braking into a corner.
 SHORT_CORNERS, SHORT_LENGTH = 5, (2000.0, 3000.0)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "seed, corners, length",
-    [(0, 10, (3500.0, 5000.0)), (0, SHORT_CORNERS, SHORT_LENGTH), (1, 10, (3500.0, 5000.0))],
-    ids=["default", "short", "seed1"],
-)
-def test_full_lap_of_a_builtin_track(seed, corners, length):
+def test_full_lap_of_a_short_builtin_track():
     """The plant stays on track all the way round (densely checked), the lap completes,
     and the car passes 300 km/h on the long straight."""
-    track = builtin_track(seed, corners=corners, length=length)
-    log = racing.race(track, laps=1.0, seed=seed)
-    assert log.meta["end_reasons"][str(seed)] == "laps completed"
+    track = builtin_track(0, corners=SHORT_CORNERS, length=SHORT_LENGTH)
+    log = racing.race(track, laps=1.0, seed=0)
+    assert log.meta["end_reasons"]["0"] == "laps completed"
     assert log.extra["progress"][-1] >= track.length
     assert len(log.meta["lap_times"]) == 1
     assert_stays_on_track(track, log)
@@ -257,13 +245,26 @@ def test_full_lap_of_a_builtin_track(seed, corners, length):
     assert log.extra["plant_vx"][straight].max() * 3.6 > 300.0
 
 
+# Laps of circuits with the features of real ones (`circuit_track`, short: 2.2-2.4 km,
+# 45-50 s at the limit): a straight into a chicane, a 12-20 m hairpin on a narrow
+# stretch, digitizing noise; one generated, one read from a file in the public format.
 @pytest.mark.slow
-def test_public_format_track_file_completes_a_lap(tmp_path):
-    track = load_track(stadium_csv(tmp_path / "stadium.csv", straight=200.0, radius=120.0))
-    log = racing.race(track, laps=1.0, seed=1, start_speed=30.0)
-    assert log.meta["end_reasons"]["1"] == "laps completed"
-    assert len(log.meta["lap_times"]) == 1
-    assert_stays_on_track(track, log)
+def test_a_generated_circuit_with_noise_laps_near_the_limit():
+    track = circuit_track(1, short=True, noise=0.2)
+    log = racing.race(track, laps=1.0, seed=1)
+    assert_near_the_limit(track, log, seed=1)
+
+
+@pytest.mark.slow
+def test_a_public_format_track_file_with_noise_and_a_chicane_laps_near_the_limit(tmp_path):
+    rows = np.loadtxt(io.StringIO(circuit_track(2, short=True).to_csv()), delimiter=",")
+    rows[:, :2] += np.random.default_rng(0).uniform(-0.2, 0.2, (len(rows), 2))  # digitized
+    f = tmp_path / "circuit.csv"
+    f.write_text("# x_m,y_m,w_tr_right_m,w_tr_left_m\n" + "\n".join(
+        ",".join(f"{v:.3f}" for v in row) for row in rows) + "\n")  # fmt: skip
+    track = load_track(f)
+    log = racing.race(track, laps=1.0, seed=2)
+    assert_near_the_limit(track, log, seed=2)
 
 
 def test_cli_writes_the_upload_format(tmp_path):

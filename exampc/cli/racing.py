@@ -15,10 +15,11 @@ from exampc.cli.simulate import simulate
     "track_arg",
     default="builtin",
     show_default=True,
-    help="A track CSV (x_m, y_m, w_tr_right_m, w_tr_left_m) or 'builtin'.",
+    help="A track CSV (x_m, y_m, w_tr_right_m, w_tr_left_m), 'builtin' or 'circuit' (with "
+    "chicanes, a hairpin and narrow stretches), both generated from --seed.",
 )
 @click.option("--laps", default=1.0, show_default=True, help="Laps to race.")
-@click.option("--seed", default=0, show_default=True, help="Built-in track and start draw.")
+@click.option("--seed", default=0, show_default=True, help="Generated track and start draw.")
 @click.option("--solver", default=None, help="NLP solver (default: the racing default).")
 @click.option(
     "--budget",
