@@ -1,5 +1,6 @@
 """The racing NMPC and its closed loop: parameters, bounds, one solve, full laps, the CLI."""
 
+import io
 import json
 
 import numpy as np
@@ -13,19 +14,31 @@ from exampc.hull import dense_violation
 from exampc.logformat import METADATA_KEY
 from exampc.scenarios import racing
 from exampc.spline import decode, fit
-from exampc.tracks import LONG_STRAIGHT, builtin_track, from_points, load_track
+from exampc.tracks import (
+    LONG_STRAIGHT,
+    builtin_track,
+    circuit_track,
+    cornering_speed,
+    from_points,
+    load_track,
+    qss_lap,
+)
 from exampc.vehicle import RACE_CAR, PlantState
 
 RADIUS = 150.0
 
 
-@pytest.fixture(scope="module")
-def ring():
+def track_ring():
     """A circular track of radius RADIUS m, 7 m to the left and 5 m to the right."""
     a = np.linspace(0.0, 2 * np.pi, 120, endpoint=False)
     n = len(a)
     return from_points("ring", RADIUS * np.cos(a), RADIUS * np.sin(a), np.full(n, 5.0),
                        np.full(n, 7.0), smoothing=0.0)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def ring():
+    return track_ring()
 
 
 def constant_speed_plan(v: float) -> np.ndarray:
@@ -42,7 +55,8 @@ def constant(value: float) -> np.ndarray:
 def test_curvature_parameters_on_a_ring(ring):
     params = racing.curvature_parameters(ring, 30.0, constant_speed_plan(40.0))
     n = len(racing.COLLOCATION_TIMES)
-    assert params.shape == (3 * n,) == (len(racing.racing_ocp().parameters) - racing.N_PATH,)
+    assert params.shape == (3 * n,)
+    assert len(racing.racing_ocp().parameters) == 3 * n + racing.N_PATH + n  # + relax, caps
     np.testing.assert_allclose(params[:n], 40.0 * racing.COLLOCATION_TIMES, atol=1e-6)
     np.testing.assert_allclose(params[n : 2 * n], 1.0 / RADIUS, rtol=1e-3)
     np.testing.assert_allclose(params[2 * n :], 0.0, atol=1e-6)
@@ -74,6 +88,44 @@ def test_width_and_yaw_rate_bounds(ring):
     np.testing.assert_allclose(low, -high)
 
 
+def test_yaw_rate_bounds_allow_cornering_at_every_planned_speed():
+    """A plan braking from 64 to 25 m/s: each region's bound admits steady cornering at
+    the limit at every speed the region passes, as at its slowest (the limit per speed,
+    mu (g / v + D v / m), is not monotonic in v)."""
+    tuning = racing.RacingTuning()
+    t = np.linspace(0.0, racing.LAYOUT.horizon, 351)
+    speeds = 64.0 - (64.0 - 25.0) * t / racing.LAYOUT.horizon
+    plan = fit(racing.LAYOUT, t, speeds).coefs
+    _, high = racing.yaw_rate_bounds(RACE_CAR, tuning, plan)
+    spans = racing.region_times(racing.LAYOUT)
+    for k, (start, end) in enumerate(spans.reshape(-1, 2)):
+        v = speeds[(t >= start) & (t <= end)]
+        need = tuning.grip * racing.lateral_limit(RACE_CAR, v) / v
+        assert high.ravel()[k] >= min(need.max(), tuning.max_yaw_rate) - 1e-3
+
+
+def test_speed_caps_see_a_chicane_late_in_the_horizon():
+    track = circuit_track(1, short=True)
+    s = np.arange(0.0, track.length, 1.0)
+    chicane = s[np.flatnonzero(np.abs(track.curvature(s)) > 0.01)[0]]
+    # At 60 m/s, 250 m before the chicane: it lies in the horizon's last section.
+    start, plan = chicane - 250.0, constant_speed_plan(60.0)
+    caps = racing.speed_caps(track, RACE_CAR, racing.RacingTuning(), start, plan)
+    last = racing.COLLOCATION_TIMES >= racing.LAYOUT.section_times[-2]
+    np.testing.assert_array_equal(caps[~last], RACE_CAR.max_speed)
+    n = len(racing.COLLOCATION_TIMES)
+    mean = racing.curvature_parameters(track, start, plan)[n : 2 * n]
+    # The averaged curvature there would allow far more than the chicane's corners do.
+    tightest = np.abs(track.curvature(np.arange(chicane, chicane + 100.0))).max()
+    assert caps[last].min() < 1.2 * cornering_speed(RACE_CAR, tightest)
+    assert cornering_speed(RACE_CAR, np.abs(mean[last]).max()) > 1.3 * caps[last].min()
+    # On a ring: the cornering speed on the radius widened by the room beside the car.
+    ring_caps = racing.speed_caps(track_ring(), RACE_CAR, racing.RacingTuning(), 0.0, plan)
+    room = 5.0 - 0.5 * RACE_CAR.width - racing.RacingTuning().margin
+    widened = cornering_speed(RACE_CAR, 1.0 / (RADIUS + room))
+    np.testing.assert_allclose(ring_caps[last], widened, rtol=0.02)
+
+
 def test_throttle_bounds_keep_braking_within_friction():
     tuning = racing.RacingTuning()
     for vx in (20.0, 45.0, 85.0):
@@ -103,12 +155,17 @@ def test_speed_reference():
     )
 
 
-def test_the_fallback_lifts_the_throttle_and_keeps_the_braking():
+def test_the_fallback_lifts_the_throttle_of_a_sliding_car_and_keeps_the_braking():
     t = racing.FIT_TIMES
     coefs = np.zeros((len(racing.racing_ocp().variables), 3, 5))
     k = racing.STATES.index("t_r")
     coefs[k] = fit(racing.LAYOUT, t, np.cos(t)).coefs  # drive, brake, drive, ...
     coefs[1] = constant(2.0)  # w: left as it is
+    coefs[3] = constant(30.0)  # vx (m/s)
+    # Gripping (no slip): the shifted plan as it is, drive included.
+    np.testing.assert_array_equal(racing.lift_throttle(coefs), coefs)
+    # Sliding: vy - lr r = -3 m/s at 30 m/s is a rear slip angle of 0.1 rad > max_slip.
+    coefs[racing.STATES.index("vy")] = constant(-3.0)
     lifted = racing.lift_throttle(coefs)
     t_r = decode(racing.LAYOUT, lifted[k], t)
     assert t_r.max() < 0.1  # the min() has kinks: the spline fit ripples a little
@@ -143,26 +200,6 @@ def test_one_solve_respects_bounds_in_continuous_time(ring):
     assert np.mean(nmpc.trajectory(plan, "r", np.linspace(0, 7, 50))) > 0.1
 
 
-def stadium_csv(path, straight: float = 150.0, radius: float = 50.0, spacing: float = 5.0):
-    """A stadium circuit written in the public track-file layout (5 m right, 6 m left)."""
-    perimeter = 2 * straight + 2 * np.pi * radius
-    rows = []
-    for s in np.arange(0.0, perimeter, spacing):
-        if s < straight:
-            x, y = s, -radius
-        elif s < straight + np.pi * radius:
-            a = (s - straight) / radius - np.pi / 2
-            x, y = straight + radius * np.cos(a), radius * np.sin(a)
-        elif s < 2 * straight + np.pi * radius:
-            x, y = straight - (s - straight - np.pi * radius), radius
-        else:
-            a = (s - 2 * straight - np.pi * radius) / radius + np.pi / 2
-            x, y = radius * np.cos(a), radius * np.sin(a)
-        rows.append(f"{x:.3f},{y:.3f},5.0,6.0")
-    path.write_text("# x_m,y_m,w_tr_right_m,w_tr_left_m\n" + "\n".join(rows) + "\n")
-    return path
-
-
 def offsets(track, log, refine: int = 5):
     """Lateral offset (m) and arc length of the plant, densely between logged steps."""
     x, y = log.extra["plant_x"], log.extra["plant_y"]
@@ -180,26 +217,33 @@ def assert_stays_on_track(track, log):
     assert np.all(w >= -track.right(s) + half), float(np.max(-track.right(s) + half - w))
 
 
-# Full laps of built-in circuits: the default one (seed 0, ten corners, 4.3 km, about 60 s
-# of driving, a minute or so to simulate on a quiet machine), a short one (seed 0, five
-# corners in 2 to 3 km) that keeps the same LONG_STRAIGHT m straight, and the default
-# one of seed 1 (4.5 km, 80 s of driving), whose straight ends in a braking zone from
-# 320 km/h into a corner that spun the car when the OCP's tires were the model's.
+def assert_near_the_limit(track, log, seed: int):
+    """The lap completes, the car's centre inside the width everywhere (densely checked),
+    within 1.05 times the QSS centerline lap and never a second at the speed floor."""
+    assert log.meta["end_reasons"][str(seed)] == "laps completed"
+    assert len(log.meta["lap_times"]) == 1
+    s, w = offsets(track, log)
+    assert np.all((w <= track.left(s)) & (w >= -track.right(s)))
+    lap, qss = log.meta["lap_times"][0], log.meta["qss_lap_time"]
+    assert qss == pytest.approx(qss_lap(track, RACE_CAR).time, abs=1e-3)
+    assert lap <= 1.05 * qss, (lap, qss)
+    floor = log.extra["plant_vx"] <= racing.RacingTuning().min_speed + 0.5
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], floor.astype(int), [0]])))
+    assert np.max(np.diff(edges)[::2], initial=0) * racing.CONTROL_PERIOD <= 1.0
+
+
+# A full lap of a short built-in circuit (seed 0, five corners in 2 to 3 km) that keeps
+# the LONG_STRAIGHT m straight: past 300 km/h, then braking into a corner.
 SHORT_CORNERS, SHORT_LENGTH = 5, (2000.0, 3000.0)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "seed, corners, length",
-    [(0, 10, (3500.0, 5000.0)), (0, SHORT_CORNERS, SHORT_LENGTH), (1, 10, (3500.0, 5000.0))],
-    ids=["default", "short", "seed1"],
-)
-def test_full_lap_of_a_builtin_track(seed, corners, length):
+def test_full_lap_of_a_short_builtin_track():
     """The plant stays on track all the way round (densely checked), the lap completes,
     and the car passes 300 km/h on the long straight."""
-    track = builtin_track(seed, corners=corners, length=length)
-    log = racing.race(track, laps=1.0, seed=seed)
-    assert log.meta["end_reasons"][str(seed)] == "laps completed"
+    track = builtin_track(0, corners=SHORT_CORNERS, length=SHORT_LENGTH)
+    log = racing.race(track, laps=1.0, seed=0)
+    assert log.meta["end_reasons"]["0"] == "laps completed"
     assert log.extra["progress"][-1] >= track.length
     assert len(log.meta["lap_times"]) == 1
     assert_stays_on_track(track, log)
@@ -207,13 +251,26 @@ def test_full_lap_of_a_builtin_track(seed, corners, length):
     assert log.extra["plant_vx"][straight].max() * 3.6 > 300.0
 
 
+# Laps of circuits with the features of real ones (`circuit_track`, short: 2.2-2.4 km,
+# 45-50 s at the limit): a straight into a chicane, a 12-20 m hairpin on a narrow
+# stretch, digitizing noise; one generated, one read from a file in the public format.
 @pytest.mark.slow
-def test_public_format_track_file_completes_a_lap(tmp_path):
-    track = load_track(stadium_csv(tmp_path / "stadium.csv", straight=200.0, radius=120.0))
-    log = racing.race(track, laps=1.0, seed=1, start_speed=30.0)
-    assert log.meta["end_reasons"]["1"] == "laps completed"
-    assert len(log.meta["lap_times"]) == 1
-    assert_stays_on_track(track, log)
+def test_a_generated_circuit_with_noise_laps_near_the_limit():
+    track = circuit_track(1, short=True, noise=0.2)
+    log = racing.race(track, laps=1.0, seed=1)
+    assert_near_the_limit(track, log, seed=1)
+
+
+@pytest.mark.slow
+def test_a_public_format_track_file_with_noise_and_a_chicane_laps_near_the_limit(tmp_path):
+    rows = np.loadtxt(io.StringIO(circuit_track(2, short=True).to_csv()), delimiter=",")
+    rows[:, :2] += np.random.default_rng(0).uniform(-0.2, 0.2, (len(rows), 2))  # digitized
+    f = tmp_path / "circuit.csv"
+    f.write_text("# x_m,y_m,w_tr_right_m,w_tr_left_m\n" + "\n".join(
+        ",".join(f"{v:.3f}" for v in row) for row in rows) + "\n")  # fmt: skip
+    track = load_track(f)
+    log = racing.race(track, laps=1.0, seed=2)
+    assert_near_the_limit(track, log, seed=2)
 
 
 def test_cli_writes_the_upload_format(tmp_path):
@@ -233,6 +290,10 @@ def test_cli_writes_the_upload_format(tmp_path):
     assert meta["layout"] == layout
     assert len(meta["track"]["x"]) == len(meta["track"]["left_y"]) > 100
     assert meta["end_reasons"]["0"] == "laps completed"
+    # The QSS yardstick of the car on this track, in the metadata and beside the lap.
+    qss = meta["qss_lap_time"]
+    assert qss == pytest.approx(qss_lap(builtin_track(0), RACE_CAR).time, abs=1e-3)
+    assert f"(QSS centerline lap {qss:.2f} s)" in result.output  # 2 % of a lap: none done
     # On the long straight the speed reference is the top speed, so refv_error = vx - v_max.
     np.testing.assert_allclose(
         frame["input_refv_error"], frame["input_vx"] - RACE_CAR.max_speed, atol=1e-6

@@ -15,10 +15,11 @@ from exampc.cli.simulate import simulate
     "track_arg",
     default="builtin",
     show_default=True,
-    help="A track CSV (x_m, y_m, w_tr_right_m, w_tr_left_m) or 'builtin'.",
+    help="A track CSV (x_m, y_m, w_tr_right_m, w_tr_left_m), 'builtin' or 'circuit' (with "
+    "chicanes, a hairpin and narrow stretches), both generated from --seed.",
 )
 @click.option("--laps", default=1.0, show_default=True, help="Laps to race.")
-@click.option("--seed", default=0, show_default=True, help="Built-in track and start draw.")
+@click.option("--seed", default=0, show_default=True, help="Generated track and start draw.")
 @click.option("--solver", default=None, help="NLP solver (default: the racing default).")
 @click.option(
     "--budget",
@@ -68,5 +69,8 @@ def racing(track_arg, laps, seed, solver, budget, out) -> None:
         f" ({np.mean(solve > scenario.CONTROL_PERIOD * 1e3):.1%} over the"
         f" {scenario.CONTROL_PERIOD * 1e3:g} ms period); failed solves (fallback plan) {fallbacks}"
     )
+    qss = log.meta["qss_lap_time"]
     for i, lap in enumerate(log.meta["lap_times"], start=1):
-        click.echo(f"lap {i}: {lap:.2f} s")
+        click.echo(f"lap {i}: {lap:.2f} s (QSS centerline {qss:.2f} s, {lap / qss:.2f}x)")
+    if not log.meta["lap_times"]:
+        click.echo(f"no lap completed (QSS centerline lap {qss:.2f} s)")

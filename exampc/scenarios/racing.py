@@ -25,6 +25,7 @@ and linearized in s about the progress the warm start reaches there
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
@@ -38,7 +39,14 @@ from exampc.logformat import ClosedLoopLog
 from exampc.nmpc import Nmpc
 from exampc.nmpc.problem import OcpDefinition, ProblemError
 from exampc.spline import SplineLayout, decode, fit
-from exampc.tracks import Track, TrackError, builtin_track, parse_track
+from exampc.tracks import (
+    Track,
+    TrackError,
+    builtin_track,
+    cornering_speed,
+    parse_track,
+    qss_lap,
+)
 from exampc.vehicle import CONTROLS, RACE_CAR, STATES, Plant, PlantState, VehicleParams
 from exampc.vehicle.model import (
     axle_loads,
@@ -127,12 +135,19 @@ def yaw_rate_bounds(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Bounds on r (rad/s) per section and hull region, shape (sections, regions).
 
-    The yaw rate at which the lateral acceleration vx r reaches grip times the
-    model's limit, at the highest speed the guessed plan (vx coefficients, m/s)
-    reaches in the region, capped by max_yaw_rate.
+    The largest yaw rate at which the lateral acceleration vx r stays within grip
+    times the model's limit at any speed between the lowest and the highest the
+    guessed plan (vx coefficients, m/s) reaches in the region, capped by
+    max_yaw_rate. That limit, mu (g / vx + D vx / m), is largest at one of the two
+    ends. (At the highest speed alone the bound was too tight wherever a region
+    brakes into a corner: a long one late in the horizon, from 64 m/s at its start
+    to 25 m/s in a chicane, kept the yaw rate below what the chicane needs at any
+    speed, and the plans put off accelerating, step after step, on the straight
+    before it.) The collocation points bound vx r exactly (`grip_constraints`).
     """
-    vx = np.maximum(_region_extremes(plan)[1], 1.0)
-    limit = np.minimum(tuning.grip * lateral_limit(car, vx) / vx, tuning.max_yaw_rate)
+    slow, fast = (np.maximum(v, 1.0) for v in _region_extremes(plan))
+    limit = np.maximum(lateral_limit(car, slow) / slow, lateral_limit(car, fast) / fast)
+    limit = np.minimum(tuning.grip * limit, tuning.max_yaw_rate)
     return -limit, limit
 
 
@@ -255,7 +270,7 @@ def racing_ocp(
 
     width: (right, left) distance from the centerline to the edges (m), giving
     the default w bounds; a closed loop tightens them region by region (see
-    `width_bounds`). Parameters: see `curvature_parameters`.
+    `width_bounds`). Parameters: see `curvature_parameters`, `relaxation` and `speed_caps`.
     """
     horizon = LAYOUT.horizon
     n = len(COLLOCATION_TIMES)
@@ -277,7 +292,10 @@ def racing_ocp(
     def path_constraints(x, u, p, t):
         # What the estimate already breaks is relaxed, the relaxation fading over RELAX_TIME.
         fade = max(0.0, 1.0 - float(t) / RELAX_TIME)
-        return grip_constraints(car, tuning, x) + fade * p[3 * n : 3 * n + N_PATH]
+        # the cap of the collocation point nearest (path constraints have points of their own)
+        cap = p[3 * n + N_PATH + int(np.argmin(np.abs(COLLOCATION_TIMES - float(t))))]
+        grip = grip_constraints(car, tuning, x) + fade * p[3 * n : 3 * n + N_PATH]
+        return ca.vertcat(grip, 1.0 - x[3] / cap)
 
     keep = 0.5 * car.width + tuning.margin
     return OcpDefinition(
@@ -286,6 +304,7 @@ def racing_ocp(
         parameters=(
             *(f"{name}_{k}" for name in ("s_guess", "kappa", "dkappa") for k in range(n)),
             *(f"relax_{k}" for k in range(N_PATH)),
+            *(f"vcap_{k}" for k in range(n)),
         ),
         dynamics=dynamics,
         stage_cost=stage_cost,
@@ -326,15 +345,45 @@ def curvature_parameters(track: Track, s: float, s_plan: np.ndarray) -> np.ndarr
     (1/m^2). Averaging is what lets a few collocation points per section see
     corners shorter than their spacing (50 m and more at speed).
     """
-    s_mid = decode(LAYOUT, s_plan, COLLOCATION_TIMES)
-    edges = decode(LAYOUT, s_plan, CELL_TIMES)
-    lo = np.minimum(edges[:-1], s_mid - 0.5)
-    hi = np.maximum(edges[1:], s_mid + 0.5)
-    frac = np.linspace(0.0, 1.0, 17)
-    kappa = track.centerline.curvature(s + lo[:, None] + (hi - lo)[:, None] * frac)
-    mean = np.trapezoid(kappa, frac, axis=1)
+    s_mid, lo, hi = _stretches(s_plan)
+    kappa = track.curvature(s + lo[:, None] + (hi - lo)[:, None] * _FRAC)
+    mean = np.trapezoid(kappa, _FRAC, axis=1)
     slope = (kappa[:, -1] - kappa[:, 0]) / (hi - lo)
     return np.concatenate([s_mid, mean, slope])
+
+
+_FRAC = np.linspace(0.0, 1.0, 17)  # samples across a collocation point's stretch of track
+_LAST_SECTION = COLLOCATION_TIMES >= LAYOUT.section_times[-2]
+
+
+def _stretches(s_plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Guessed progress (m) at the collocation points and the stretch [lo, hi] (m) of
+    track each stands for, at least a metre."""
+    s_mid = decode(LAYOUT, s_plan, COLLOCATION_TIMES)
+    edges = decode(LAYOUT, s_plan, CELL_TIMES)
+    return s_mid, np.minimum(edges[:-1], s_mid - 0.5), np.maximum(edges[1:], s_mid + 0.5)
+
+
+def speed_caps(
+    track: Track, car: VehicleParams, tuning: RacingTuning, s: float, s_plan: np.ndarray
+) -> np.ndarray:
+    """Highest speed (m/s) at each collocation point for the car at arc length s (m).
+
+    In the horizon's last section a collocation point stands for a second or more
+    of driving, 30 to 90 m of track, and the curvature averaged over it all but
+    hides a chicane (left and right within 100 m) or a hairpin's apex: the plans
+    saw them only once they were a few seconds ahead and braked too late into
+    them. There the cap is the cornering speed (`cornering_speed`) of the
+    tightest curvature over the stretch, on a radius widened by the room the track
+    leaves beside the car; elsewhere the top speed (no cap).
+    """
+    _, lo, hi = _stretches(s_plan)
+    where = s + lo[:, None] + (hi - lo)[:, None] * _FRAC
+    tightest = np.abs(track.curvature(where)).max(axis=1)
+    left, right = track.min_widths(s + lo, s + hi)
+    room = np.maximum(np.minimum(left, right) - 0.5 * car.width - tuning.margin, 0.0)
+    caps = cornering_speed(car, tightest / (1.0 + tightest * room))
+    return np.where(_LAST_SECTION, caps, car.max_speed)
 
 
 def width_bounds(
@@ -355,15 +404,10 @@ def width_bounds(
 
 
 def speed_reference(car: VehicleParams, kappa) -> np.ndarray:
-    """Steady cornering speed limit (m/s) of the model at curvature kappa (1/m).
-
-    v^2 |kappa| = mu (g + downforce v^2 / m), capped at the top speed: what
-    input_refv_error compares the speed with.
-    """
-    excess = np.abs(np.asarray(kappa, dtype=float)) - car.mu * car.downforce / car.mass
-    with np.errstate(divide="ignore"):
-        v = np.sqrt(car.mu * GRAVITY / np.maximum(excess, 0.0))
-    return np.minimum(v, car.max_speed)
+    """Steady cornering speed limit (m/s) of the model at curvature kappa (1/m), as the
+    QSS lap has it (`exampc.tracks.cornering_speed`): what input_refv_error compares
+    the speed with."""
+    return cornering_speed(car, kappa)
 
 
 # The features the paper names; a racing task logs them, then all else the NMPC sees.
@@ -436,10 +480,11 @@ class RacingTask:
             guess = self.nmpc.shifted(previous)
             s_plan, vx_plan = guess[0], guess[3]
         relax = np.asarray(self._relax(x0)).ravel()
-        params = np.concatenate([curvature_parameters(self.track, self.s, s_plan), relax])
+        caps = speed_caps(self.track, self.car, self.tuning, self.s, s_plan)
+        params = np.concatenate([curvature_parameters(self.track, self.s, s_plan), relax, caps])
         keep = 0.5 * self.car.width + self.tuning.margin
         lower, upper = width_bounds(self.track, self.s, s_plan, keep)
-        v_ref = float(speed_reference(self.car, centerline.curvature(self.s)))
+        v_ref = float(speed_reference(self.car, self.track.curvature(self.s)))
         named = np.array([measured.vx, measured.r, w, theta, *command, measured.vx - v_ref])
         bounds = {
             "w": (lower, upper),
@@ -468,12 +513,22 @@ def lap_times(log: ClosedLoopLog, length: float) -> np.ndarray:
     return np.diff(np.concatenate([[0.0], crossings]))
 
 
-def lift_throttle(coefs: np.ndarray) -> np.ndarray:
-    """The racing fallback after a failed solve: the shifted plan with its throttle cut.
+def lift_throttle(
+    coefs: np.ndarray, car: VehicleParams = RACE_CAR, tuning: RacingTuning = RacingTuning()
+) -> np.ndarray:
+    """The racing fallback after a failed solve: the shifted plan, its throttle cut when
+    the car slides.
 
-    t_r(t) becomes min(t_r(t), 0): planned braking stays, drive goes (a car the
-    plan lost is most often sliding, and drive at the rear makes that worse).
+    When the plan starts with the rear slip angle beyond tuning.max_slip, t_r(t)
+    becomes min(t_r(t), 0): planned braking stays, drive goes (drive at a sliding
+    rear makes it worse). A gripping car keeps the plan's drive: cut on every
+    fallback, on a straight where budgeted solves fell back step after step the
+    car never got past 40 m/s, and after a hairpin it crawled.
     """
+    start = [float(decode(LAYOUT, coefs[k], np.zeros(1))[0]) for k in range(len(STATES))]
+    _, alpha_r = slip_angles(car, start)
+    if abs(float(alpha_r)) <= tuning.max_slip:
+        return coefs
     k = STATES.index("t_r")
     out = coefs.copy()
     t_r = decode(LAYOUT, coefs[k], FIT_TIMES)
@@ -500,7 +555,8 @@ def racing_nmpc(
     # IPOPT starts a run (cold) and rescues a failed SQP solve before the plan falls back.
     return Nmpc(
         ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True,
-        real_time=real_time, budget=budget, fallback=lift_throttle,
+        real_time=real_time, budget=budget,
+        fallback=functools.partial(lift_throttle, car=car, tuning=tuning),
     )  # fmt: skip
 
 
@@ -529,7 +585,8 @@ def race(
     estimator, noisy vy and r make the SQP take several times more iterations).
     The log has the racing features,
     plant_* pose columns, progress (m), and in its metadata kind "racing", the
-    track drawing, the lap times (s) and the end reason.
+    track drawing, the lap times (s), the QSS centerline lap time of the car
+    (qss_lap_time, s: `exampc.tracks.qss_lap`) and the end reason.
     """
     nmpc = racing_nmpc(track, car, tuning, solver, warm_start, real_time, budget)
     task = RacingTask(track, nmpc, car, tuning, laps, progress)
@@ -548,6 +605,7 @@ def race(
         track=track.to_meta(),
         laps=laps,
         lap_times=lap_times(log, track.length).tolist(),
+        qss_lap_time=round(qss_lap(track, car).time, 3),
         seed=seed,
         tuning=asdict(tuning),
     )
