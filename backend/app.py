@@ -24,10 +24,10 @@ from backend.routers import (
     uploads,
 )
 from backend.served import ModelCache, settle_heap
+from exampc import API_PREFIX
 from store.db import open_store
 from store.settings import Settings, get_settings
 
-API_PREFIX = "/api/v1"
 RESOURCES = (
     datasets,
     live,

@@ -6,3 +6,4 @@ nothing of web, database or jobs; arrays in, arrays out.
 """
 
 __version__ = "0.1.0"
+API_PREFIX = "/api/v1"  # where the REST API of this version lives: served there, called there

@@ -21,10 +21,10 @@ from typing import Any
 import httpx
 import numpy as np
 
+from exampc import API_PREFIX
 from exampc.logformat import KPI_PREFIX
 from exampc.spline import SplineLayout, coef_names
 
-API_PREFIX = "/api/v1"
 RETRY_FOR_S = 30.0  # s a request is retried for while the API does not answer
 RETRY_FIRST_S, RETRY_MAX_S = 0.05, 1.0  # s, the first wait between retries and the longest
 RETRIED_STATUS = frozenset({500, 502, 503, 504})

@@ -12,6 +12,8 @@ from pathlib import Path
 from pydantic import SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from exampc import API_PREFIX
+
 
 class Settings(BaseSettings):
     """data_dir: where the embedded SQLite file lives. database_url: SQLAlchemy URL
@@ -63,6 +65,11 @@ class Settings(BaseSettings):
     def token_file(self) -> Path:
         """Where `exampc up` keeps the write token it created (owner-only)."""
         return self.data_dir / "api-token"
+
+    @property
+    def api_url(self) -> str:
+        """The REST API that `exampc api` serves with these settings, as clients call it."""
+        return f"http://{self.api_host}:{self.api_port}{API_PREFIX}"
 
     @property
     def url(self) -> str:

@@ -11,8 +11,7 @@ def default_api_url() -> str:
     """The API that `exampc api` serves with the same settings (EXAMPC_API_HOST / _PORT)."""
     from store.settings import get_settings
 
-    settings = get_settings()
-    return f"http://{settings.api_host}:{settings.api_port}/api/v1"
+    return get_settings().api_url
 
 
 def read_token(token_file: Path | None) -> str | None:

@@ -140,7 +140,7 @@ def up(data_dir, host, api_port, dashboard_port, demo) -> None:
     store = open_store(settings.url)
     token, created = ensure_api_token(settings)
     os.environ["EXAMPC_API_TOKEN"] = token
-    api_url = f"http://{settings.api_host}:{settings.api_port}/api/v1"
+    api_url = settings.api_url
     services = Services(settings.data_dir / "logs")
     stop = signal.getsignal(signal.SIGTERM)
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # stop cleanly on SIGTERM too
