@@ -142,14 +142,19 @@ def test_a_job_goes_on_after_its_postgres_connections_are_terminated(store):
 
 @pytest.mark.postgres
 @pytest.mark.parametrize("empty_url", ["postgresql"], indirect=True)
-def test_a_write_whose_connection_is_terminated_is_made_again(store):
-    """The connection dies inside the transaction that stores the first model."""
+@pytest.mark.parametrize(
+    "statement",
+    ["UPDATE jobs", "INSERT INTO job_parts"],
+    ids=["in the claim", "in storing the first model"],
+)
+def test_a_write_whose_connection_is_terminated_is_made_again(store, statement):
+    """The connection dies inside a transaction of the job, at `statement`."""
     job_id = submit(store, "train", {"dataset_id": _dataset(store), **TRAIN})
     admin = create_engine(f"{PG_SERVER}/test", isolation_level="AUTOCOMMIT")
     terminated = []
 
-    def terminate_once(conn, cursor, statement, *_):
-        if not terminated and statement.startswith("INSERT INTO job_parts"):
+    def terminate_once(conn, cursor, sql, *_):
+        if not terminated and sql.startswith(statement):
             terminated.append(conn.connection.dbapi_connection.info.backend_pid)
             with admin.connect() as c:
                 c.execute(text("SELECT pg_terminate_backend(:pid)"), {"pid": terminated[0]})

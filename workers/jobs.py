@@ -201,19 +201,29 @@ def claim(store: Store, worker_id: str, stale_after_s: float) -> JobContext | No
         Job.status == Status.QUEUED,
         and_(Job.status == Status.RUNNING, Job.heartbeat_at < stale),
     )
-    with store.write() as session:
-        # PostgreSQL: SKIP LOCKED lets workers claim side by side; SQLite's write
-        # transaction (BEGIN IMMEDIATE) already admits one claimer at a time.
-        job = session.scalars(
-            select(Job).where(claimable).order_by(Job.id).limit(1).with_for_update(skip_locked=True)
-        ).first()
-        if job is None:
-            return None
-        now = utcnow()
-        job.status, job.worker_id, job.heartbeat_at = Status.RUNNING, worker_id, now
-        job.started_at = job.started_at or now
-        job.attempts += 1
-        return JobContext(store, job.id, job.kind, dict(job.params), worker_id)
+
+    def take() -> JobContext | None:
+        with store.write() as session:
+            # PostgreSQL: SKIP LOCKED lets workers claim side by side; SQLite's write
+            # transaction (BEGIN IMMEDIATE) already admits one claimer at a time.
+            job = session.scalars(
+                select(Job)
+                .where(claimable)
+                .order_by(Job.id)
+                .limit(1)
+                .with_for_update(skip_locked=True)
+            ).first()
+            if job is None:
+                return None
+            now = utcnow()
+            job.status, job.worker_id, job.heartbeat_at = Status.RUNNING, worker_id, now
+            job.started_at = job.started_at or now
+            job.attempts += 1
+            return JobContext(store, job.id, job.kind, dict(job.params), worker_id)
+
+    # a claim committed as its connection dropped is found again once stale, like a dead
+    # worker's job
+    return reconnecting(take)
 
 
 def heartbeat(ctx: JobContext) -> None:
