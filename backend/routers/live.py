@@ -82,7 +82,10 @@ def declare(body: DatasetDeclaration, store: StoreDep, response: Response):
     status_code=201,
     response_model=LiveRunOut,
     dependencies=WRITE,
-    responses={200: {"model": LiveRunOut, "description": "joined the live run of that label"}},
+    responses={
+        200: {"model": LiveRunOut, "description": "joined the live run of that label"},
+        409: {"model": ErrorBody, "description": "the run of that label is finished"},
+    },
 )
 def open_run(dataset_id: RowId, body: LiveRunRequest, store: StoreDep, response: Response):
     """Open a live run on a dataset (201), or join the live run of that label (200)."""
