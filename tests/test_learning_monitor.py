@@ -96,6 +96,8 @@ def test_over_budget_chance_is_a_probability_that_ranks_a_known_boundary():
     assert 0.1 < over.mean() < 0.3
     assert roc_auc_score(over, chance) > 0.97
     assert (chance[X_new[:, 0] > 0.9] > 0.5).all() and (chance[X_new[:, 0] < 0.7] < 0.5).all()
+    small = OverBudget(max_leaf_nodes=16, n_estimators=5).fit(X, Y[:, 1], t, run)
+    assert all(tree.get_n_leaves() <= 16 for tree in small.forest_.estimators_)
     # every training solve within budget: the chance is 0, not an error
     never = OverBudget(budget=10.0).fit(X, Y[:, 1])
     assert (never.predict_proba(X_new)[:, 1] == 0.0).all()

@@ -105,20 +105,24 @@ class OverBudget(ClassifierMixin, BaseEstimator):
     """Chance that a solve takes longer than a budget (s), from the features before it.
 
     budget: s; None takes the control period of the training data (`fit`'s t and
-    groups). A random forest of balanced classes on normalized features;
-    predict_proba(X)[:, 1] is the chance of going over. When every training
-    solve is on one side of the budget the chance is that side's, 0 or 1.
+    groups). A random forest of balanced classes on normalized features, its
+    trees bounded by max_leaf_nodes as `Forest`'s (the artifact stays a few MB
+    whatever the dataset size); predict_proba(X)[:, 1] is the chance of going
+    over. When every training solve is on one side of the budget the chance is
+    that side's, 0 or 1.
     """
 
     def __init__(
         self,
         budget: float | None = None,
         n_estimators: int = 50,
+        max_leaf_nodes: int | None = 1000,
         min_samples_leaf: int = 5,
         random_state: int = 0,
     ):
         self.budget = budget
         self.n_estimators = n_estimators
+        self.max_leaf_nodes = max_leaf_nodes
         self.min_samples_leaf = min_samples_leaf
         self.random_state = random_state
 
@@ -137,6 +141,7 @@ class OverBudget(ClassifierMixin, BaseEstimator):
         if 0 < over.sum() < len(over):
             self.forest_ = RandomForestClassifier(
                 n_estimators=self.n_estimators,
+                max_leaf_nodes=self.max_leaf_nodes,
                 min_samples_leaf=self.min_samples_leaf,
                 class_weight="balanced",
                 random_state=self.random_state,
