@@ -17,6 +17,7 @@ from dashboard.app import api
 from dashboard.client import ApiError
 from dashboard.components import dataset_options, failure, field, graph, message, model_label
 from exampc.hull import envelope, region_times
+from exampc.learning.plan import to_relative
 from exampc.spline import SplineLayout, decode
 
 dash.register_page(__name__, path="/approx", name="Approximate NMPC", order=2, graphs=True)
@@ -221,7 +222,9 @@ def _plans_view(step, model_ids, shown, run_id, dataset_id):
     layout = SplineLayout.from_dict(dataset["layout"])
     variables = dataset["variables"]
     t = np.linspace(0.0, layout.horizon, POINTS)
-    own = np.array([instance["coefs"][v] for v in variables])  # (V, S, M + 1)
+    # the NMPC's plan in the frame the approximations predict in (progress from its start)
+    own = to_relative(layout, np.array([[instance["coefs"][v] for v in variables]]), variables)
+    own = own[0][0]  # (V, S, M + 1)
     plans = {"NMPC": decode(layout, own, t)}
     envelopes = {"NMPC": envelope(layout, own)}
     notes = []
