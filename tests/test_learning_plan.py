@@ -143,3 +143,13 @@ def test_per_variable_normalization_weighs_a_coefficient_by_its_size(split):
         assert np.all(norm.center_[cols] == Normalizer().fit(tr.Y).center_[cols])
     with pytest.raises(PlanError, match="normalization must be one of"):
         plan_space(tr, "per-order")
+
+
+def test_a_forest_pickled_before_plans_existed_still_predicts(split):
+    tr = split.train
+    forest = Forest(n_estimators=2).fit(tr.X, tr.Y)
+    before = {k: v for k, v in forest.__dict__.items() if k not in ("plan", "extra")}
+    old = Forest.__new__(Forest)
+    old.__setstate__(before)  # what unpickling an artifact of the earlier Forest does
+    assert old.plan is None and old.extra is False
+    np.testing.assert_array_equal(old.predict(tr.X[:5]), forest.predict(tr.X[:5]))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.ensemble import ExtraTreesRegressor, RandomForestRegressor
@@ -46,6 +48,15 @@ class Forest(RegressorMixin, BaseEstimator):
         self.n_jobs = n_jobs
         self.plan = plan
         self.extra = extra
+
+    def __setstate__(self, state: dict) -> None:
+        # an artifact pickled before a hyperparameter existed gets that parameter's default
+        defaults = {
+            name: p.default
+            for name, p in inspect.signature(type(self).__init__).parameters.items()
+            if p.default is not inspect.Parameter.empty
+        }
+        super().__setstate__({**defaults, **state})
 
     def fit(self, X, Y) -> Forest:
         Y = np.asarray(Y, dtype=float)
