@@ -16,6 +16,7 @@ from exampc.learning.dataset import Normalizer, from_log, split_by_run
 from exampc.learning.explain import explain
 from exampc.learning.forest import Forest
 from exampc.learning.metrics import skill, trajectory_metrics
+from exampc.learning.net import SequenceNet
 from exampc.learning.plan import PlanError, PlanSpace, from_relative, origin, to_relative
 from exampc.learning.serialize import dump_model, load_model
 from exampc.learning.train import plan_space
@@ -153,3 +154,21 @@ def test_a_forest_pickled_before_plans_existed_still_predicts(split):
     old.__setstate__(before)  # what unpickling an artifact of the earlier Forest does
     assert old.plan is None and old.extra is False
     np.testing.assert_array_equal(old.predict(tr.X[:5]), forest.predict(tr.X[:5]))
+
+
+def test_a_net_is_trained_on_its_projected_plans_and_serves_them(split):
+    tr, va, te = split.train, split.validation, split.test
+    lo, hi = tr.bound_arrays()
+    net = SequenceNet(loss="resafe", layout=LAYOUT, lower=lo, upper=hi, epochs=3,
+                      hidden=(32, 16), lstm_units=8, plan=plan_space(tr))  # fmt: skip
+    net.fit(tr.X, tr.Y, va.X, va.Y)
+    # the net's own outputs (float32) already join and start at the state: the projection is
+    # inside what it was trained on, not only applied afterwards
+    inner = te.coefs(net.y_norm_.inverse_transform(net.predict_normalized(te.X)))
+    assert np.abs(joins(inner)).max() < 1e-4
+    assert np.abs(origin(LAYOUT, inner[:, 1]) - te.X[:, 2]).max() < 1e-4
+    served = te.coefs(net.predict(te.X))
+    np.testing.assert_allclose(joins(served), 0.0, atol=1e-10)
+    np.testing.assert_allclose(served, inner, atol=1e-4)
+    loaded, _ = load_model(dump_model(net))
+    np.testing.assert_allclose(loaded.predict(te.X), net.predict(te.X), atol=1e-9)

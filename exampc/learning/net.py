@@ -46,6 +46,35 @@ class _SequenceNet(nn.Module):
         return self.out(seq).reshape(len(x), -1)
 
 
+class _Projected(nn.Module):
+    """A net whose normalized outputs are projected onto a `PlanSpace` (an affine map in the
+    normalized spaces: z' = z M^T + b + x_f A), so that training sees the plans served."""
+
+    def __init__(self, net: nn.Module, plan: PlanSpace, x_norm: Normalizer, y_norm: Normalizer):
+        super().__init__()
+        self.net = net
+        full, added = plan.explain_maps()
+        scale, center = y_norm.scale_, y_norm.center_
+        feats = sorted(added)
+        # physical y = z scale + center; y' = full y + sum_f x_f a_f; z' = (y' - center) / scale
+        maps = {
+            "m": (full * scale[None, :]) / scale[:, None],
+            "b": (full @ center - center) / scale,
+            "a": np.array([added[f][0] / scale for f in feats]).reshape(len(feats), -1),
+            "x_scale": x_norm.scale_[feats],
+            "x_center": x_norm.center_[feats],
+        }
+        for name, value in maps.items():  # derived from the plan: not part of the state_dict
+            self.register_buffer(name, torch.as_tensor(value, dtype=torch.float32), False)
+        self.feats = feats
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        z = self.net(x) @ self.m.T + self.b
+        if self.feats:
+            z = z + (x[:, self.feats] * self.x_scale + self.x_center) @ self.a
+        return z
+
+
 def resafe_penalty_torch(
     coefs: torch.Tensor,
     hull: torch.Tensor,
@@ -97,8 +126,8 @@ class SequenceNet(RegressorMixin, BaseEstimator):
     training inputs plus Gaussian noise of std `noise` (in the [-1, 1] feature
     space). scaled: divide each variable's exceedance by its half bound width.
     warmup: the fraction of the epochs over which gamma ramps linearly from 0.
-    plan: the `PlanSpace` of the outputs: predictions are projected onto it, and its
-    normalization weighs the outputs in the MSE.
+    plan: the `PlanSpace` of the outputs: the net is trained on its outputs projected onto
+    it (the MSE and L_RESAFE see the plans served), and its normalization weighs the outputs.
     The batches are the same as for "mse" with the same random_state.
     Defaults chosen with bench/bench_learning.py --resafe-only, 100 epochs, on AVP
     campaigns (scenarios x s, seed): violating test instances (coefficient MSE)
@@ -161,9 +190,11 @@ class SequenceNet(RegressorMixin, BaseEstimator):
             raise ValueError(f"{n_out} outputs do not split into series of order+1 = {m1}")
         return n_out // m1
 
-    def _build(self, n_in: int, n_out: int) -> _SequenceNet:
+    def _build(self, n_in: int, n_out: int) -> nn.Module:
+        """The net; with a plan, its outputs projected (needs the fitted normalizers)."""
         steps = self._steps(n_out)
-        return _SequenceNet(n_in, tuple(self.hidden), self.lstm_units, steps, n_out // steps)
+        net = _SequenceNet(n_in, tuple(self.hidden), self.lstm_units, steps, n_out // steps)
+        return net if self.plan is None else _Projected(net, self.plan, self.x_norm_, self.y_norm_)
 
     def _penalty_terms(self, n_out: int):
         if self.loss == "mse":
