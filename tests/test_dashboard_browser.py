@@ -441,7 +441,12 @@ def test_live_monitor_lists_and_marks_a_streamed_runs_alerts(services, page):
         listed = wait_for(page, lambda d: text_of(d, "#lm-alert-list"), "the list of alerts")
         assert f"Alerts ({len(raised)})" in listed and "over its budget" in listed
         marked = graph_with(page, "lm-solve-time", "alert", 1)["alert"]
-        assert marked == sum(a["kind"] in ("deadline", "out_of_domain") for a in raised)
+        on_solve_time = [
+            a
+            for a in raised
+            if a["kind"] in ("deadline", "out_of_domain") or "solve_time" in a["detail"]
+        ]
+        assert marked == len(on_solve_time)
         shot(page, "live-monitor-alerts")
     finally:
         run.finish()
