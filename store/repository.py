@@ -411,7 +411,9 @@ class LiveRows:
         if "ol_step" in dataset.meta:
             meta["ol_step"] = dataset.meta["ol_step"]
         self.reader = RecordReader("instances", meta)
-        self._checked: set[tuple[str, ...]] = set()  # column orders found to be the dataset's
+        self._groups = (dataset.feature_names, kpis, dataset.extra_names)
+        # column orders of records seen: True where they are the dataset's (within each group)
+        self._checked: dict[tuple[str, ...], bool] = {}
 
     def read(self, records: list[dict], first_seq: int) -> ClosedLoopLog:
         """The records as a log of the dataset's schema; LogError names the sequence number
@@ -427,11 +429,13 @@ class LiveRows:
         ordered = []
         for row, record in enumerate(records, start=1):
             keys = tuple(record)
-            if keys not in self._checked:
-                record = self._ordered(record, row)
-                if tuple(record) == keys and len(self._checked) < KEY_ORDERS_KEPT:
-                    self._checked.add(keys)
-            ordered.append(record)
+            fits = self._checked.get(keys)
+            if fits is None:
+                self._ordered(record, row)  # raises for a column missing or unknown
+                fits = self._in_order(keys)
+                if len(self._checked) < KEY_ORDERS_KEPT:
+                    self._checked[keys] = fits
+            ordered.append(record if fits else self._ordered(record, row))
         log = self.reader.read(ordered)
         got = DatasetSchema.of(log)
         if got != self.schema:
@@ -451,6 +455,11 @@ class LiveRows:
                 "instances", f"not a column of dataset {self.dataset_id}", row, unknown[0]
             )
         return {**{c: record[c] for c in self.columns}, **{c: record[c] for c in plan}}
+
+    def _in_order(self, keys: tuple[str, ...]) -> bool:
+        """Whether the features, the KPIs and the extra columns each come in the dataset's
+        order among keys: what a log's schema takes from the order of its columns."""
+        return all([k for k in keys if k in set(group)] == list(group) for group in self._groups)
 
     def _misfit(self, got: DatasetSchema) -> str:
         want = self.schema
@@ -547,7 +556,7 @@ def append_live(
                     f"seq {step} of run {run_id} is stored with t={t:g} s and other values; "
                     f"the resend has t={log.t[i]:g} s"
                 )
-    new = _select(log, np.arange(resent, len(log)))
+    new = _select(log, np.arange(resent, len(log))) if resent else log
     n = len(new)
     if n and held.t_end is not None and new.t[0] <= held.t_end:
         raise LogError(

@@ -170,6 +170,15 @@ def test_a_bad_row_refuses_the_whole_batch_naming_seq_and_column(pendulum, chang
     assert retried.json()["stored"] == 1
 
 
+def test_columns_in_any_order_are_stored_in_the_datasets(pendulum):
+    c, dataset_id, run_id, path = pendulum
+    rows = [dict(reversed(pendulum_row(k).items())) for k in range(2)]
+    assert c.post(path, json={"first_seq": 0, "rows": rows}, headers=AUTH).json()["stored"] == 2
+    stored = instances_of(c, dataset_id, run_id)[1]
+    assert stored["features"] == {k: pendulum_row(1)[k] for k in ("input_angle", "input_rate")}
+    assert stored["kpis"] == {"cost": pendulum_row(1)["kpi_cost"], "solve_time": 0.004}
+
+
 def test_a_missing_column_is_named(pendulum):
     c, _, _, path = pendulum
     row = pendulum_row(0)
