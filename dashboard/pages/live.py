@@ -21,7 +21,7 @@ from dashboard.scene import lap_summary, scenario_of, scene_at
 
 dash.register_page(__name__, path="/live", name="Live monitor", order=1, graphs=True)
 
-TICK_MS = 1000
+TICK_MS = 500  # ms between fetches: a new instance is drawn within a second of its arrival
 AHEAD_POINTS = 5  # times ahead the lookahead forecasts, evenly spread over the plan's horizon
 MODES = {
     "live": "follow as it arrives",
