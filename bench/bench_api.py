@@ -26,6 +26,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import httpx
@@ -230,19 +231,18 @@ def compute_requests(approx_id: int, monitor_id: int, instance_id: int, x: dict)
     }
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--clients", type=int, default=32)
-    parser.add_argument("--seconds", type=float, default=10.0, help="load per request kind")
-    parser.add_argument(
-        "--think", type=float, default=0.0, help="s a client waits between requests"
-    )
+def add_store_options(parser: argparse.ArgumentParser) -> None:
+    """The options of the store a benchmark loads and the server it starts (`served_store`)."""
     parser.add_argument("--workers", type=int, default=1, help="server processes")
-    parser.add_argument("--scenarios", type=int, default=6, help="AVP scenarios to simulate")
+    parser.add_argument("--scenarios", type=int, default=6, help="AVP scenarios to train on")
     parser.add_argument("--duration", type=float, default=5.0, help="s per AVP scenario")
-    parser.add_argument("--log", type=Path, help="use this operational log instead")
-    args = parser.parse_args()
+    parser.add_argument("--log", type=Path, help="train on this operational log instead")
 
+
+@contextmanager
+def served_store(args):
+    """A temporary store with models trained as `add_store_options` say, and the real API
+    serving it: yields (compute requests, server process, base URL, data folder)."""
     with tempfile.TemporaryDirectory() as tmp:
         data_dir = Path(tmp)
         approx_id, monitor_id, instance_id, x = build_store(
@@ -250,6 +250,20 @@ def main() -> None:
         )
         requests = compute_requests(approx_id, monitor_id, instance_id, x)
         process, base = start_server(data_dir, args.workers)
+        yield requests, process, base, data_dir
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--clients", type=int, default=32)
+    parser.add_argument("--seconds", type=float, default=10.0, help="load per request kind")
+    parser.add_argument(
+        "--think", type=float, default=0.0, help="s a client waits between requests"
+    )
+    add_store_options(parser)
+    args = parser.parse_args()
+
+    with served_store(args) as (requests, process, base, _):
         try:
             print(
                 f"{args.clients} clients, {args.seconds:g} s each, think {args.think:g} s, "

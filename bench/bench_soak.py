@@ -21,20 +21,13 @@ import os
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 import psutil
-from bench_api import (
-    Connection,
-    build_store,
-    compute_requests,
-    request_maker,
-    start_server,
-)
+from bench_api import Connection, add_store_options, request_maker, served_store
 
 SOAKED = ("prediction", "KPI forecast", "SHAP uncached")
 MB = 1024 * 1024
@@ -112,19 +105,10 @@ def main() -> None:
     parser.add_argument("--clients", type=int, default=32)
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--campaign", type=int, default=4, help="AVP scenarios written meanwhile")
-    parser.add_argument("--workers", type=int, default=1, help="server processes")
-    parser.add_argument("--scenarios", type=int, default=6, help="AVP scenarios to train on")
-    parser.add_argument("--duration", type=float, default=5.0, help="s per AVP scenario")
-    parser.add_argument("--log", type=Path, help="train on this operational log instead")
+    add_store_options(parser)
     args = parser.parse_args()
 
-    with tempfile.TemporaryDirectory() as tmp:
-        data_dir = Path(tmp)
-        approx_id, monitor_id, instance_id, x = build_store(
-            data_dir, args.log, args.scenarios, args.duration
-        )
-        requests = compute_requests(approx_id, monitor_id, instance_id, x)
-        process, base = start_server(data_dir, args.workers)
+    with served_store(args) as (requests, process, base, data_dir):
         job_id, worker = start_campaign(data_dir, args.campaign)
         try:
             asyncio.run(soak(base, requests, len(SOAKED), 2.0))  # loads the models; unmeasured

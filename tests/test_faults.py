@@ -28,7 +28,7 @@ from fixtures_store import (
     store_fixture,  # noqa: F401
 )
 from sqlalchemy import create_engine, event, func, make_url, select, text
-from test_workers import CAMPAIGN, STEPS, start_worker, stored_runs, wait_for
+from test_workers import CAMPAIGN, STEPS, kill_worker_after_one_part, stored_runs, wait_for
 
 from store.models import Dataset, Instance, JobPart, Model, Run
 from store.repository import add_dataset
@@ -72,15 +72,7 @@ def _assert_trained_once(store, job_id: int) -> None:
 
 def test_a_worker_killed_during_a_training_is_taken_over_and_stores_each_model_once(store):
     job_id = submit(store, "train", {"dataset_id": _dataset(store), **TRAIN})
-    first = start_worker(store.url, dask_workers=1)
-    try:
-        wait_for(lambda: get_job(store, job_id).done >= 1, 240, "the first model")
-        os.killpg(first.pid, signal.SIGKILL)
-        first.wait(10)
-    finally:
-        if first.poll() is None:
-            os.killpg(first.pid, signal.SIGKILL)
-    held = get_job(store, job_id)
+    held = kill_worker_after_one_part(store, job_id, "the first model")
     assert (held.status, held.done, held.total) == (Status.RUNNING, 1, 2), "not killed mid-job"
     make_stale(store, job_id)  # the dead worker's lease has run out
     Worker(store, SETTINGS).run(once=True)  # another worker, in this process

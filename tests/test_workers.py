@@ -124,17 +124,23 @@ def wait_for(predicate, timeout: float, what: str):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
-def test_a_worker_killed_mid_job_is_taken_over_without_duplicates_or_losses(store):
-    job_id = submit(store, "campaign", CAMPAIGN)
+def kill_worker_after_one_part(store, job_id: int, what: str):
+    """Run a worker process on the store's queue, SIGKILL it (its Dask processes with it)
+    once the job has one part done, and return the job as the kill left it."""
     first = start_worker(store.url, dask_workers=1)
     try:
-        wait_for(lambda: get_job(store, job_id).done >= 1, 240, "the first scenario")
+        wait_for(lambda: get_job(store, job_id).done >= 1, 240, what)
         os.killpg(first.pid, signal.SIGKILL)
         first.wait(10)
     finally:
         if first.poll() is None:
             os.killpg(first.pid, signal.SIGKILL)
-    held = get_job(store, job_id)
+    return get_job(store, job_id)
+
+
+def test_a_worker_killed_mid_job_is_taken_over_without_duplicates_or_losses(store):
+    job_id = submit(store, "campaign", CAMPAIGN)
+    held = kill_worker_after_one_part(store, job_id, "the first scenario")
     assert held.status == Status.RUNNING and 1 <= held.done < held.total, "not killed mid-job"
     time.sleep(3.5)  # the dead worker's lease goes stale
     second = start_worker(store.url, dask_workers=1, once=True)
