@@ -185,7 +185,7 @@ def monitors(log: ClosedLoopLog, args, stages: dict) -> dict:
             "over_budget": over_budget_metrics(model, te),
         }
         if "kpi_solve_cpu" in te.output_names:  # the same budget against CPU time
-            out[name]["over_budget_cpu"] = _auc_against(model, te, "kpi_solve_cpu")
+            out[name]["over_budget_cpu"] = over_budget_metrics(model, te, "kpi_solve_cpu")["auc"]
     split = split_by_run(base, seed=args.seed)
     tr, va, te = split.train, split.validation, split.test
     out["symbolic"] = {}
@@ -209,14 +209,6 @@ def monitors(log: ClosedLoopLog, args, stages: dict) -> dict:
             "formula": str(sr.formula_),
         }
     return out
-
-
-def _auc_against(model, test, kpi: str) -> float | None:
-    from sklearn.metrics import roc_auc_score
-
-    chance = model.over_budget_.predict_proba(test.X)[:, 1]
-    over = test.Y[:, test.output_names.index(kpi)] > model.over_budget_.budget_
-    return float(roc_auc_score(over, chance)) if 0 < over.sum() < len(over) else None
 
 
 def report_approx(name: str, a: dict) -> None:
@@ -265,10 +257,11 @@ def report_monitors(name: str, m: dict) -> None:
         rows.append(row)
     table(["kpi", "forest nMSE", "skill", "+prev nMSE", "skill", "raw nMSE", "skill",
            "SR nMSE", "skill", "SR"], rows, width=12)  # fmt: skip
-    print(
-        f"  paper (AVP, K1 and K2 pooled): forest MSE {PAPER['monitor mse forest']:g}, "
-        f"SR MSE {PAPER['monitor mse symbolic']:g}"
-    )
+    if name == "AVP":  # the paper's monitor figures are of its AVP dataset
+        print(
+            f"  paper (K1 cost and K2 solve time pooled): forest MSE "
+            f"{PAPER['monitor mse forest']:g}, SR MSE {PAPER['monitor mse symbolic']:g}"
+        )
     for variant in ("forest", "forest +prev"):
         ob = m[variant]["over_budget"]
         if ob is None:

@@ -84,14 +84,15 @@ def _metrics(
     return kpi_metrics(data, Y_pred, y_norm, Y_train).to_dict()
 
 
-def over_budget_metrics(model, test: Dataset) -> dict[str, Any] | None:
-    """The over-budget classifier's budget (s), AUC and share of solves over it on test runs."""
+def over_budget_metrics(model, test: Dataset, kpi: str = BUDGET_KPI) -> dict[str, Any] | None:
+    """The over-budget classifier's budget (s), AUC and share of solves over it on test runs,
+    solves over being those whose `kpi` (a solve time output of test) exceeds the budget."""
     chance = over_budget_probability(model, test.X)
     if chance is None:
         return None
     from sklearn.metrics import roc_auc_score
 
-    over = test.Y[:, test.output_names.index(BUDGET_KPI)] > model.over_budget_.budget_
+    over = test.Y[:, test.output_names.index(kpi)] > model.over_budget_.budget_
     both = 0 < over.sum() < len(over)  # AUC needs both classes among the test solves
     return {
         "budget": model.over_budget_.budget_,
@@ -141,7 +142,7 @@ def train(
     pred = np.asarray(model.predict(te.X)).reshape(len(te), -1)
     metrics = _metrics(te, pred, y_norm, tr.Y)
     baseline = _metrics(te, np.tile(tr.Y.mean(axis=0), (len(te), 1)), y_norm, tr.Y)
-    over = over_budget_metrics(model, te) if target == "kpi" else None
+    over = over_budget_metrics(model, te)
     if over is not None:
         metrics["over_budget"] = over
     if isinstance(model, SymbolicRegressor):
