@@ -47,6 +47,7 @@ def test_exampc_api_serves_uploads_training_and_forecasts_over_http(tmp_path, lo
         assert set(forecast.json()["forecasts"][0]["kpis"]) == {
             "kpi_cost",
             "kpi_solve_time",
+            "kpi_solve_cpu",  # a default KPI wherever the log has it on every row
             "kpi_sqp_iter",
         }
         missing = http.get("/api/v1/models/9999")

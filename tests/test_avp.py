@@ -95,16 +95,17 @@ def test_the_three_tunings_behave_measurably_differently():
     assert weights == {"baseline": 3.1, "speed": 20.0, "lateral": 3.1}
 
 
-def test_an_obstacle_on_the_car_is_a_logged_status_not_a_traceback():
+def test_an_obstacle_on_the_car_is_met_softly_with_its_slack_logged():
+    # The measured state already breaks the barrier: the soft OCP still has a plan (no
+    # failed solve, no traceback), and the log says the barrier's slack was active.
     base = avp.sample_scenarios(1, SEED, short=True)[0]
     blocked = dataclasses.replace(base, obstacles=(avp.Obstacle("static", 0.5, base.w0, 2.2, 0.9),))
-    for rescue, duration in ((False, 3.0), (True, 0.2)):  # IPOPT's rescue fails slowly
+    for rescue, duration in ((False, 3.0), (True, 0.2)):
         log = avp.simulate(blocked, "baseline", duration=duration, rescue=rescue)
         assert len(log) > 0
-        status = log.kpis["status"]
-        assert np.any(~np.isin(status, [int(s) for s in ACCEPTED]))
-        reason = log.meta["end_reasons"][str(blocked.id)]
-        assert reason == "duration" or reason.startswith("nmpc failed"), reason
+        assert np.all(np.isin(log.kpis["status"], [int(s) for s in ACCEPTED]))
+        assert log.kpis["slack"][0] > 0.1  # inside the obstacle's barrier at the start
+        assert log.meta["end_reasons"][str(blocked.id)] == "duration"
         assert np.all(np.isfinite(log.coefs))
 
 

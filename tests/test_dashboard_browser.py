@@ -333,7 +333,7 @@ def test_approximate_nmpc_shows_plans_hulls_and_mse_vs_resafe(services, page):
     assert any(name.startswith("forest #") for name in counts)
     assert any(name.startswith("net_resafe #") and "hull" in name for name in counts)
     compare = graph_with(page, "ap-compare")
-    assert len(compare) == 2  # violating instances, coefficient MSE
+    assert len(compare) == 3  # violating instances, coefficient MSE, skill
     shot(page, "approximate-nmpc")
 
 
