@@ -1,7 +1,7 @@
 """Valet parking in closed loop on the richer plant: the car follows the path, parks at
 the spot, keeps clear of obstacles (measured on the plant), and its plans keep their
 bounds; seeds fix scenarios; the three tunings behave differently; an obstacle on the
-car is a logged solver status, never a traceback."""
+car is a plan with a logged broken (soft) barrier, never a traceback."""
 
 from __future__ import annotations
 
@@ -15,6 +15,7 @@ from click.testing import CliRunner
 from exampc.cli import main
 from exampc.hull import dense_violation
 from exampc.nmpc import ACCEPTED
+from exampc.nmpc.controller import SLACK_ACTIVE
 from exampc.scenarios import avp
 from exampc.vehicle import AVP_PROTOTYPE
 
@@ -95,17 +96,17 @@ def test_the_three_tunings_behave_measurably_differently():
     assert weights == {"baseline": 3.1, "speed": 20.0, "lateral": 3.1}
 
 
-def test_an_obstacle_on_the_car_is_a_logged_status_not_a_traceback():
+def test_an_obstacle_on_the_car_is_a_logged_broken_barrier_not_a_traceback():
+    # The barriers are soft: a plan exists, its slack logged; the hard OCP has none there
+    # (tests/test_realtime.py).
     base = avp.sample_scenarios(1, SEED, short=True)[0]
     blocked = dataclasses.replace(base, obstacles=(avp.Obstacle("static", 0.5, base.w0, 2.2, 0.9),))
-    for rescue, duration in ((False, 3.0), (True, 0.2)):  # IPOPT's rescue fails slowly
-        log = avp.simulate(blocked, "baseline", duration=duration, rescue=rescue)
-        assert len(log) > 0
-        status = log.kpis["status"]
-        assert np.any(~np.isin(status, [int(s) for s in ACCEPTED]))
-        reason = log.meta["end_reasons"][str(blocked.id)]
-        assert reason == "duration" or reason.startswith("nmpc failed"), reason
-        assert np.all(np.isfinite(log.coefs))
+    log = avp.simulate(blocked, "baseline", duration=1.0)
+    assert len(log) == 20
+    assert np.all(np.isin(log.kpis["status"], [int(s) for s in ACCEPTED]))
+    assert np.all(log.kpis["slack"] > SLACK_ACTIVE)  # inside the barrier all along
+    assert log.meta["end_reasons"][str(blocked.id)] == "duration"
+    assert np.all(np.isfinite(log.coefs))
 
 
 def test_the_cli_writes_a_campaign_in_the_upload_format(tmp_path):
