@@ -55,11 +55,13 @@ PARKED_SPEED, PARKED_DISTANCE, PARKED_TIME = 0.05, 0.5, 1.0  # m/s, m, s
 # of the hard constraints over 1597 feasible IPOPT solves of 4 seeded runs (2.8, 55, 11),
 # so where the hard OCP is feasible the soft one has its solution.
 PENALTY_W, PENALTY_VX, PENALTY_CBF = 30.0, 500.0, 100.0
-# s, what a warm-started solve may take: half the control period, so that a hard step
-# falls back in time. Counted in the solving thread's CPU time: a simulated campaign then
-# does not depend on what else loads the machine (at load 12 on 2 cores, a wall-time
-# budget failed 15 % of the steps whose CPU time was a tenth of it).
-BUDGET, BUDGET_CLOCK = 0.025, "cpu"
+# s, what a warm-started solve may take: four fifths of the control period, so that a hard
+# step falls back in time (20 runs of 20 s, seed 0: FAILED 0.71 % of steps and the longest
+# warm step 40.4 ms CPU; at 25 ms, 1.15 % and 115 ms, when 12 fallbacks in a row ran the
+# whole chain). Counted in the solving thread's CPU time: a simulated campaign then does
+# not depend on what else loads the machine (at load 12 on 2 cores, a 25 ms wall-time
+# budget failed 15 % of the steps, whose CPU median was 3.6 ms).
+BUDGET, BUDGET_CLOCK = 0.04, "cpu"
 # SQP with DAQP, failed steps rescued by IPOPT: in bench/bench_nmpc_avp.py the fastest
 # configuration that gives an accepted plan on as many steps as IPOPT alone.
 DEFAULT_SOLVER = "sqp-daqp"
