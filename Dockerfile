@@ -8,6 +8,7 @@ RUN apt-get update \
 WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY exampc exampc
+COPY cli cli
 COPY store store
 COPY workers workers
 COPY backend backend

@@ -5,13 +5,11 @@ from __future__ import annotations
 
 from contextlib import asynccontextmanager
 
-from fastapi import Depends, FastAPI
-
-from backend import errors
-from backend.deps import require_read
-from backend.limits import JsonBodyLimit
-from backend.live import LiveRuns
-from backend.routers import (
+from exampc.backend import errors
+from exampc.backend.deps import require_read
+from exampc.backend.limits import JsonBodyLimit
+from exampc.backend.live import LiveRuns
+from exampc.backend.routers import (
     datasets,
     explanations,
     formulas,
@@ -23,10 +21,12 @@ from backend.routers import (
     simulations,
     uploads,
 )
-from backend.served import ModelCache, settle_heap
+from exampc.backend.served import ModelCache, settle_heap
+from exampc.store.db import open_store
+from exampc.store.settings import Settings, get_settings
+from fastapi import Depends, FastAPI
+
 from exampc import API_PREFIX
-from store.db import open_store
-from store.settings import Settings, get_settings
 
 RESOURCES = (
     datasets,

@@ -7,14 +7,13 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Annotated
 
+from exampc.backend.errors import ApiError
+from exampc.backend.served import ModelCache
+from exampc.store.db import Store
+from exampc.store.settings import Settings
 from fastapi import Depends, Path, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
-
-from backend.errors import ApiError
-from backend.served import ModelCache
-from store.db import Store
-from store.settings import Settings
 
 _bearer = HTTPBearer(auto_error=False, description="EXAMPC_API_TOKEN")
 Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 
+from exampc.store.repository import RowsDoNotFit, SequenceConflict, StoreError
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -18,7 +19,6 @@ from exampc.ingest import LogError
 from exampc.learning.dataset import DatasetError
 from exampc.learning.explain import ExplainError
 from exampc.spline import LayoutError
-from store.repository import RowsDoNotFit, SequenceConflict, StoreError
 
 log = logging.getLogger("exampc.api")
 

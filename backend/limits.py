@@ -7,10 +7,9 @@ without one (chunked) is counted as it streams in and refused once past the limi
 
 from __future__ import annotations
 
+from exampc.backend.errors import error_response
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
-
-from backend.errors import error_response
 
 
 def _too_large(limit: int) -> str:

@@ -15,15 +15,15 @@ from uuid import uuid4
 
 import httpx
 import numpy as np
+from exampc.backend.errors import ApiError, Unprocessable
+from exampc.backend.served import Lru, ModelCache, Served
+from exampc.store.db import Store
+from exampc.store.models import Dataset, Model, Run
+from exampc.store.repository import LiveRows, StoreError, control_period, newest_model
 from sqlalchemy.orm import Session
 
-from backend.errors import ApiError, Unprocessable
-from backend.served import Lru, ModelCache, Served
 from exampc.learning.monitor import lookahead_features, over_budget_probability
 from exampc.logformat import KPI_PREFIX, ClosedLoopLog, moved_features
-from store.db import Store
-from store.models import Dataset, Model, Run
-from store.repository import LiveRows, StoreError, control_period, newest_model
 
 log = logging.getLogger("exampc.api")
 

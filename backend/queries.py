@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
+from exampc.backend.deps import PageParams
+from exampc.backend.errors import NotFound
+from exampc.store.models import Dataset, Instance, Run
 from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
 
-from backend.deps import PageParams
-from backend.errors import NotFound
 from exampc.spline import SplineLayout
-from store.models import Dataset, Instance, Run
 
 
 def page(session: Session, query: Select, params: PageParams, convert=None) -> dict:

@@ -14,7 +14,7 @@ import signal
 import socket
 import threading
 
-APP = "backend.app:create_app"
+APP = "exampc.backend.app:create_app"
 STOP_TIMEOUT_S = 15.0
 
 

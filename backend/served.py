@@ -15,14 +15,14 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
+from exampc.backend.errors import NotFound, Unprocessable
+from exampc.store.db import Store
+from exampc.store.models import Model
 from starlette.concurrency import run_in_threadpool
 
-from backend.errors import NotFound, Unprocessable
 from exampc.learning.monitor import DomainIndicator
 from exampc.learning.serialize import load_model
 from exampc.spline import SplineLayout, basis_matrix
-from store.db import Store
-from store.models import Model
 
 MAX_BATCH = 1000  # instances per prediction request
 BASES_KEPT = 32  # spline bases of time grids a client asked for, cached per model

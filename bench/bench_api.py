@@ -45,14 +45,15 @@ def free_port() -> int:
 
 def build_store(data_dir: Path, log_path: Path | None, scenarios: int, duration: float):
     """Ingest a log and train the two models with the real job kind; returns ids and a vector."""
+    from exampc.store.db import open_store
+    from exampc.store.models import Job
+    from exampc.store.repository import add_dataset, list_instances
+    from exampc.store.settings import Settings
+    from exampc.workers.jobs import submit
+    from exampc.workers.worker import Worker
+
     from exampc.ingest import read_log
     from exampc.scenarios.avp import run_campaign
-    from store.db import open_store
-    from store.models import Job
-    from store.repository import add_dataset, list_instances
-    from store.settings import Settings
-    from workers.jobs import submit
-    from workers.worker import Worker
 
     if log_path is None:
         print(f"simulating {scenarios} AVP scenarios of {duration:g} s ...", flush=True)
@@ -87,7 +88,7 @@ def start_server(data_dir: Path, workers: int) -> tuple[subprocess.Popen, str]:
     port = free_port()
     env = {**os.environ, "EXAMPC_DATA_DIR": str(data_dir), "EXAMPC_API_TOKEN": TOKEN}
     env["OMP_NUM_THREADS"] = "1"
-    command = [sys.executable, "-m", "exampc", "api", "--port", str(port)]
+    command = [sys.executable, "-m", "exampc.cli", "api", "--port", str(port)]
     process = subprocess.Popen(
         [*command, "--workers", str(workers)],
         env=env,

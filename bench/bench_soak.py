@@ -47,16 +47,16 @@ def resident(process: subprocess.Popen) -> float:
 
 def start_campaign(data_dir: Path, scenarios: int) -> tuple[int, subprocess.Popen]:
     """Queue an AVP campaign on the store of data_dir and start a worker on it."""
-    from store.db import open_store
-    from store.settings import Settings
-    from workers.jobs import submit
+    from exampc.store.db import open_store
+    from exampc.store.settings import Settings
+    from exampc.workers.jobs import submit
 
     store = open_store(Settings(data_dir=data_dir).url)
     job_id = submit(store, "campaign", {"scenario": "avp", "n": scenarios, "seed": 3})
     store.close()
     env = {**os.environ, "EXAMPC_DATA_DIR": str(data_dir), "OMP_NUM_THREADS": "1"}
     worker = subprocess.Popen(
-        [sys.executable, "-m", "exampc", "worker", "--dask-workers", "1"],
+        [sys.executable, "-m", "exampc.cli", "worker", "--dask-workers", "1"],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

@@ -97,8 +97,8 @@ def _coef_suffixes(log: ClosedLoopLog) -> list[str]:
 
 
 def bench_store(log: ClosedLoopLog, repeat: int, url: str, label: str) -> None:
-    from store import open_store
-    from store.repository import add_dataset, read_dataset
+    from exampc.store import open_store
+    from exampc.store.repository import add_dataset, read_dataset
 
     store = open_store(url)
     ids = []
@@ -119,10 +119,10 @@ def bench_store(log: ClosedLoopLog, repeat: int, url: str, label: str) -> None:
 
 
 def bench_campaign(scenarios: int, duration: float, folder: Path) -> None:
-    from store import open_store
-    from store.settings import Settings
-    from workers.jobs import get_job, submit
-    from workers.worker import Worker
+    from exampc.store import open_store
+    from exampc.store.settings import Settings
+    from exampc.workers.jobs import get_job, submit
+    from exampc.workers.worker import Worker
 
     print(f"campaign of {scenarios} AVP scenarios x {duration:g} s")
     rates = {}
@@ -143,7 +143,7 @@ def bench_campaign(scenarios: int, duration: float, folder: Path) -> None:
         job = get_job(store, job_id)
         if job.status != "done":
             sys.exit(f"campaign failed: {job.error}")
-        from store.repository import get_dataset
+        from exampc.store.repository import get_dataset
 
         with store.read() as session:
             steps = get_dataset(session, job.result["dataset_id"]).n_instances

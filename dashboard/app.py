@@ -11,8 +11,7 @@ from pathlib import Path
 
 import dash
 from dash import Dash, dcc, html
-
-from dashboard.client import ApiClient
+from exampc.dashboard.client import ApiClient
 
 PAGES = Path(__file__).parent / "pages"
 CLIENT_KEY = "EXAMPC_API_CLIENT"

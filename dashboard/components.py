@@ -6,8 +6,7 @@ import base64
 import binascii
 
 from dash import dcc, html
-
-from dashboard.client import ApiError
+from exampc.dashboard.client import ApiError
 
 
 def message(text: str, kind: str = "error") -> html.Div:

@@ -1,9 +1,8 @@
 """Alembic environment: runs revisions on the URL set by store.migrate."""
 
 from alembic import context
-
-from store.db import make_engine
-from store.models import Base
+from exampc.store.db import make_engine
+from exampc.store.models import Base
 
 config = context.config
 engine = make_engine(config.get_main_option("sqlalchemy.url"))

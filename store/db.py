@@ -7,11 +7,10 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from exampc.store.settings import get_settings
 from sqlalchemy import Connection, Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
-
-from store.settings import get_settings
 
 BUSY_TIMEOUT_S = 30.0
 _WRITE = "exampc_write"  # execution option: this transaction will write
@@ -86,7 +85,7 @@ def open_store(url: str | None = None, upgrade: bool = True) -> Store:
     """Open the store at url (default: the settings'), upgrading its schema to the newest."""
     url = url or get_settings().url
     if upgrade:
-        from store.migrate import upgrade as upgrade_schema
+        from exampc.store.migrate import upgrade as upgrade_schema
 
         upgrade_schema(url)
     return Store(url, make_engine(url))

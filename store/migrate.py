@@ -7,7 +7,7 @@ from pathlib import Path
 from alembic import command
 from alembic.config import Config
 
-import migrations
+from exampc import migrations
 
 SCRIPT_LOCATION = Path(migrations.__file__).parent
 
@@ -32,8 +32,7 @@ def downgrade(url: str, revision: str = "base") -> None:
 def current(url: str) -> str | None:
     """The revision the schema at url is at, or None for an empty database."""
     from alembic.runtime.migration import MigrationContext
-
-    from store.db import make_engine
+    from exampc.store.db import make_engine
 
     engine = make_engine(url)
     try:

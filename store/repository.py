@@ -11,6 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from exampc.store.db import Store
+from exampc.store.models import Alert, Dataset, Instance, Model, Run, utcnow
+from exampc.store.settings import get_settings
 from sqlalchemy import Connection, bindparam, func, select
 from sqlalchemy.orm import Session
 
@@ -26,9 +29,6 @@ from exampc.ingest import (
 from exampc.logformat import KPI_PREFIX, ClosedLoopLog
 from exampc.logformat import control_period as log_control_period
 from exampc.spline import SplineLayout, coef_names
-from store.db import Store
-from store.models import Alert, Dataset, Instance, Model, Run, utcnow
-from store.settings import get_settings
 
 INSERT_CHUNK = 5000  # instances per INSERT batch
 

@@ -19,11 +19,11 @@ from pathlib import Path
 
 import httpx
 import pytest
+from exampc.backend.app import create_app
+from exampc.store.settings import Settings
 from fastapi.testclient import TestClient
 
-from backend.app import create_app
 from exampc.scenarios.avp import run_campaign
-from store.settings import Settings
 
 TOKEN = "test-token-5d1c"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -85,8 +85,8 @@ class Trained:
 
 def run_jobs(settings: Settings) -> None:
     """Run every queued job with a real worker, until none is waiting."""
-    from store.db import open_store
-    from workers.worker import Worker
+    from exampc.store.db import open_store
+    from exampc.workers.worker import Worker
 
     Worker(open_store(settings.url), settings).run(once=True)
 
@@ -133,7 +133,7 @@ def served_api(data_dir: Path, *args: str, **env: str):
         **env,
     }
     process = subprocess.Popen(
-        [sys.executable, "-m", "exampc", "api", "--port", str(port), *args],
+        [sys.executable, "-m", "exampc.cli", "api", "--port", str(port), *args],
         env=environ,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,

@@ -82,7 +82,7 @@ def stop(process: subprocess.Popen) -> None:
 
 def start_api(data_dir: Path) -> tuple[subprocess.Popen, str]:
     port = free_port()
-    args = [sys.executable, "-m", "uvicorn", "backend.app:create_app", "--factory"]
+    args = [sys.executable, "-m", "uvicorn", "exampc.backend.app:create_app", "--factory"]
     args += ["--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"]
     url = f"http://127.0.0.1:{port}/api/v1"
     return start(args, service_env(data_dir), f"{url}/health"), url
@@ -93,7 +93,7 @@ def launch_dashboard(data_dir: Path, api_url: str) -> tuple[subprocess.Popen, st
     port = free_port()
     token_file = data_dir / "token"
     token_file.write_text(TOKEN)
-    args = [sys.executable, "-m", "exampc", "dashboard", "--port", str(port)]
+    args = [sys.executable, "-m", "exampc.cli", "dashboard", "--port", str(port)]
     args += ["--api-url", api_url, "--token-file", str(token_file)]
     return launch(args, service_env(data_dir)), f"http://127.0.0.1:{port}"
 
@@ -130,9 +130,9 @@ def simulate_campaigns(out_dir: Path) -> dict[str, Path]:
 
 def run_jobs(data_dir: Path) -> None:
     """Run every queued job with a real worker on the store, until none waits."""
-    from store.db import open_store
-    from store.settings import Settings
-    from workers.worker import Worker
+    from exampc.store.db import open_store
+    from exampc.store.settings import Settings
+    from exampc.workers.worker import Worker
 
     settings = Settings(data_dir=data_dir, api_token=TOKEN, poll_s=0.05)
     store = open_store(settings.url)
@@ -145,9 +145,9 @@ def run_jobs(data_dir: Path) -> None:
 def start_live_run(data_dir: Path, duration: float) -> tuple[int, subprocess.Popen]:
     """Queue a live run (scenario 0 of the campaign, paced to the wall clock) and start
     an `exampc worker --once` process on it; returns the job id and the process."""
-    from store.db import open_store
-    from store.settings import Settings
-    from workers.jobs import submit
+    from exampc.store.db import open_store
+    from exampc.store.settings import Settings
+    from exampc.workers.jobs import submit
 
     store = open_store(Settings(data_dir=data_dir).url)
     try:
@@ -160,7 +160,7 @@ def start_live_run(data_dir: Path, duration: float) -> tuple[int, subprocess.Pop
 
 def start_worker(data_dir: Path) -> subprocess.Popen:
     """An `exampc worker --once` process on the store: it runs the queued jobs and exits."""
-    args = [sys.executable, "-m", "exampc", "worker", "--once", "--dask-workers", "1"]
+    args = [sys.executable, "-m", "exampc.cli", "worker", "--once", "--dask-workers", "1"]
     env = service_env(data_dir)
     return subprocess.Popen(
         args, env=env, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True

@@ -16,13 +16,13 @@ from contextlib import contextmanager
 
 import numpy as np
 import pytest
+from exampc.store import open_store
 from fixtures_services import require
 from sqlalchemy import create_engine, text
 
 from exampc.ingest import DEFAULT_OL_STEP
 from exampc.logformat import ClosedLoopLog
 from exampc.spline import SplineLayout, fit
-from store import open_store
 
 PG_SERVER = os.environ.get("EXAMPC_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432")
 LAYOUT = SplineLayout(horizon=2.0, sections=2, order=3, regions=2)
@@ -90,9 +90,8 @@ def make_stale(store, job_id: int) -> None:
     """What a dead worker leaves: a running job whose last heartbeat is long past."""
     from datetime import datetime
 
+    from exampc.store.models import Job
     from sqlalchemy import update
-
-    from store.models import Job
 
     with store.write() as session:
         session.execute(

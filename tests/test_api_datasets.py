@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+from exampc.backend.app import create_app
 from fastapi.testclient import TestClient
 from fixtures_api import (
     AUTH,
@@ -14,7 +15,6 @@ from fixtures_api import (
     upload,
 )
 
-from backend.app import create_app
 from exampc.ingest import read_log
 
 

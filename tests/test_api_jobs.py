@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import pytest
+from exampc.workers.jobs import JobLost, claim, heartbeat
 from fixtures_api import (
     AUTH,
     client_fixture,  # noqa: F401
@@ -10,8 +11,6 @@ from fixtures_api import (
     upload,
 )
 from test_api_datasets import assert_error
-
-from workers.jobs import JobLost, claim, heartbeat
 
 
 def test_a_campaign_request_queues_a_campaign_job(client):

@@ -5,11 +5,10 @@ both name the limit. Uploads keep their own limit."""
 from __future__ import annotations
 
 import pytest
+from exampc.backend.app import create_app
 from fastapi.testclient import TestClient
 from fixtures_api import AUTH, api_settings, log_file_fixture, upload  # noqa: F401
 from test_api_datasets import assert_error
-
-from backend.app import create_app
 
 JSON_LIMIT = 2000  # bytes
 CAP = 12  # instances x times

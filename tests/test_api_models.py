@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from exampc.backend.app import create_app
+from exampc.store.db import open_store
+from exampc.store.models import Model
 from fastapi.testclient import TestClient
 from fixtures_api import (
     AUTH,
@@ -12,15 +15,12 @@ from fixtures_api import (
 )
 from test_api_datasets import assert_error
 
-from backend.app import create_app
 from exampc.hull import certify
 from exampc.ingest import read_log
 from exampc.learning.dataset import DEFAULT_KPIS
 from exampc.learning.metrics import LOG_KPIS
 from exampc.learning.serialize import load_model
 from exampc.spline import decode
-from store.db import open_store
-from store.models import Model
 
 
 def estimator(trained, model_id: int):

@@ -13,6 +13,7 @@ import logging
 import re
 
 import pytest
+from exampc.backend.app import create_app
 from fastapi.testclient import TestClient
 from fixtures_api import (
     AUTH,
@@ -23,8 +24,6 @@ from fixtures_api import (
     run_jobs,
     upload,
 )
-
-from backend.app import create_app
 
 WRONG = {"Authorization": f"Bearer {TOKEN}x"}  # the real token as a prefix: a log of it shows
 HEALTH = "/api/v1/health"

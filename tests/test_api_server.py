@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import httpx
 import pytest
+from exampc.store.settings import Settings
 from fixtures_api import AUTH, TOKEN, log_file_fixture, run_jobs, served_api  # noqa: F401
 
 from exampc.ingest import read_log
-from store.settings import Settings
 
 
 @pytest.mark.slow  # starts a server process: imports torch, shap, sklearn (~10-30 s here)

@@ -11,8 +11,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
-
 from exampc.cli import main
+
 from exampc.hull import dense_violation
 from exampc.nmpc import ACCEPTED
 from exampc.nmpc.controller import SLACK_ACTIVE

@@ -4,7 +4,6 @@ import subprocess
 import sys
 
 from click.testing import CliRunner
-
 from exampc.cli import main
 
 
@@ -13,7 +12,7 @@ def test_embedding_prints_the_paper_dimensionality_report():
         [
             sys.executable,
             "-m",
-            "exampc",
+            "exampc.cli",
             "embedding",
             "--horizon",
             "7",

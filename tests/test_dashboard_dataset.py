@@ -11,10 +11,10 @@ import pytest
 @pytest.fixture(scope="module")
 def pages():
     """The page modules, importable once a Dash app exists (register_page needs one)."""
-    from dashboard.app import create_app
+    from exampc.dashboard.app import create_app
 
     create_app("http://127.0.0.1:9/api/v1")
-    from dashboard.pages import formulas, live
+    from exampc.dashboard.pages import formulas, live
 
     return live, formulas
 
@@ -38,7 +38,7 @@ def test_a_solve_time_budget_starts_at_the_control_period(pages):
 
 
 def test_the_approximate_nmpc_page_says_how_the_log_gave_its_plans(pages):
-    from dashboard.pages import approx
+    from exampc.dashboard.pages import approx
 
     meta = {
         "ol_sampling": {

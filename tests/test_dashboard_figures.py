@@ -7,8 +7,8 @@ core functions), and the assertions read back what a person would see.
 import numpy as np
 import plotly.graph_objects as go
 import pytest
+from exampc.dashboard import figures
 
-from dashboard import figures
 from exampc.hull import envelope, region_times
 from exampc.spline import SplineLayout, decode
 

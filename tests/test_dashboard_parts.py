@@ -6,10 +6,9 @@ import socket
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
-from dashboard.client import ApiClient, ApiUnavailable
-from dashboard.scene import lap_summary, scenario_of, scene_at
 from exampc.cli import main
+from exampc.dashboard.client import ApiClient, ApiUnavailable
+from exampc.dashboard.scene import lap_summary, scenario_of, scene_at
 
 
 def test_an_api_that_does_not_answer_is_an_error_naming_it():
@@ -22,12 +21,11 @@ def test_an_api_that_does_not_answer_is_an_error_naming_it():
 
 
 def test_client_pages_through_the_real_api_and_carries_its_messages(tmp_path):
+    from exampc.backend.app import create_app
+    from exampc.dashboard.client import ApiError
+    from exampc.store.settings import Settings
     from fastapi.testclient import TestClient
     from fixtures_learning import synthetic_log
-
-    from backend.app import create_app
-    from dashboard.client import ApiError
-    from store.settings import Settings
 
     log_file = tmp_path / "synthetic.parquet"  # the learning tests' SYNTHETIC log
     synthetic_log(n_runs=3, steps=30).write_parquet(log_file)
@@ -93,7 +91,8 @@ def test_dashboard_command_reads_its_token_file(tmp_path):
 
 
 def test_scene_of_a_racing_run_is_its_track_with_both_edges():
-    from dashboard.figures import vehicle_on_path
+    from exampc.dashboard.figures import vehicle_on_path
+
     from exampc.tracks import builtin_track
 
     drawing = builtin_track(0).to_meta()  # what a racing log carries in its metadata
@@ -117,7 +116,7 @@ def test_a_racing_dataset_shows_its_lap_against_the_qss_lap():
 
 
 def test_campaign_form_asks_for_the_track_a_racing_campaign_runs_on():
-    from dashboard.campaign import FILE, SEEDED, FormError, campaign_request, track_text
+    from exampc.dashboard.campaign import FILE, SEEDED, FormError, campaign_request, track_text
 
     base = ("racing", 2, 30.0, 5, "")
     assert campaign_request(*base) == {
@@ -154,13 +153,13 @@ def test_campaign_form_asks_for_the_track_a_racing_campaign_runs_on():
 def test_campaign_form_requests_are_what_the_api_takes(tmp_path):
     """The form's requests against the real API: queued with their track, or a 422 naming
     the track file's row (the message the overview shows)."""
+    from exampc.backend.app import create_app
+    from exampc.dashboard.campaign import FILE, SEEDED, campaign_request
+    from exampc.dashboard.client import ApiError
+    from exampc.store.settings import Settings
     from fastapi.testclient import TestClient
 
-    from backend.app import create_app
-    from dashboard.campaign import FILE, SEEDED, campaign_request
-    from dashboard.client import ApiError
     from exampc.tracks import builtin_track
-    from store.settings import Settings
 
     app = create_app(Settings(data_dir=tmp_path, api_token="t0ken"))
     with TestClient(app, base_url="http://testserver/api/v1") as http:
@@ -177,7 +176,7 @@ def test_campaign_form_requests_are_what_the_api_takes(tmp_path):
 
 
 def test_a_dropped_file_is_read_from_its_data_url():
-    from dashboard.components import uploaded_bytes
+    from exampc.dashboard.components import uploaded_bytes
 
     assert uploaded_bytes("data:text/csv;base64,eCx5Cg==") == b"x,y\n"
     for unreadable in (None, "no comma", "data:text/csv;base64,***"):

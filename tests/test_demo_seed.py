@@ -1,11 +1,10 @@
 """The demo seed: queued once, trainings after their campaign, never into a user's store."""
 
+from exampc.store.db import open_store
+from exampc.store.models import Job
+from exampc.workers.demo import PLANS, reconcile
+from exampc.workers.jobs import Status, submit
 from sqlalchemy import select
-
-from store.db import open_store
-from store.models import Job
-from workers.demo import PLANS, reconcile
-from workers.jobs import Status, submit
 
 
 def _store(tmp_path):

@@ -20,6 +20,11 @@ import threading
 from pathlib import Path
 
 import pytest
+from exampc.store.models import Dataset, Instance, JobPart, Model, Run
+from exampc.store.repository import add_dataset
+from exampc.store.settings import Settings
+from exampc.workers.jobs import Status, get_job, submit
+from exampc.workers.worker import Worker
 from fixtures_store import (
     PG_SERVER,
     empty_url_fixture,  # noqa: F401
@@ -29,12 +34,6 @@ from fixtures_store import (
 )
 from sqlalchemy import create_engine, event, func, make_url, select, text
 from test_workers import CAMPAIGN, STEPS, kill_worker_after_one_part, stored_runs, wait_for
-
-from store.models import Dataset, Instance, JobPart, Model, Run
-from store.repository import add_dataset
-from store.settings import Settings
-from workers.jobs import Status, get_job, submit
-from workers.worker import Worker
 
 pytestmark = pytest.mark.slow
 TESTS = Path(__file__).parent
@@ -164,8 +163,8 @@ def test_a_write_whose_connection_is_terminated_is_made_again(store, statement):
 WRITER = """
 import sys
 from fixtures_store import make_log
-from store import open_store
-from store.repository import add_dataset
+from exampc.store import open_store
+from exampc.store.repository import add_dataset
 
 store = open_store(sys.argv[1], upgrade=False)
 for k in range(int(sys.argv[3])):

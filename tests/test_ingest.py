@@ -254,11 +254,10 @@ def test_the_control_period_is_the_median_step_of_t_within_runs():
 def test_cli_and_api_validate_alike(tmp_path, monkeypatch):
     """`exampc ingest` and the API's upload refuse and accept the same files (one path)."""
     from click.testing import CliRunner
+    from exampc.backend.app import create_app
+    from exampc.cli import main
     from fastapi.testclient import TestClient
     from fixtures_api import AUTH, api_settings
-
-    from backend.app import create_app
-    from exampc.cli import main
 
     monkeypatch.setenv("EXAMPC_DATA_DIR", str(tmp_path))
     frame, _ = shooting_frame()

@@ -5,6 +5,11 @@ from __future__ import annotations
 import threading
 
 import pytest
+from exampc.store.models import Job
+from exampc.store.repository import add_run, create_dataset, read_dataset, row_counts
+from exampc.store.settings import Settings
+from exampc.workers.jobs import JobLost, Status, claim, get_job, heartbeat, submit
+from exampc.workers.worker import Worker
 from fixtures_store import (
     empty_url_fixture,  # noqa: F401
     make_log,
@@ -12,12 +17,6 @@ from fixtures_store import (
     store_fixture,  # noqa: F401
 )
 from sqlalchemy import update
-
-from store.models import Job
-from store.repository import add_run, create_dataset, read_dataset, row_counts
-from store.settings import Settings
-from workers.jobs import JobLost, Status, claim, get_job, heartbeat, submit
-from workers.worker import Worker
 
 FAST = Settings(heartbeat_s=0.2, stale_after_s=5.0, poll_s=0.05)
 
@@ -100,10 +99,9 @@ def test_a_stale_job_is_taken_over_and_its_finished_parts_are_kept(store):
 
 def test_cli_campaign_queues_a_job_and_follow_reports_its_end(empty_url, tmp_path, monkeypatch):
     from click.testing import CliRunner
-
     from exampc.cli import main
     from exampc.cli.store import follow_job
-    from store import open_store
+    from exampc.store import open_store
 
     monkeypatch.setenv("EXAMPC_DATABASE_URL", empty_url)
     queued = CliRunner().invoke(main, ["campaign", "-n", "2", "--seed", "3", "--no-follow"])
@@ -126,8 +124,7 @@ def test_cli_campaign_queues_a_job_and_follow_reports_its_end(empty_url, tmp_pat
 
 def test_a_worker_uses_an_existing_dask_cluster_by_address():
     from distributed import LocalCluster
-
-    from workers.cluster import dask_client
+    from exampc.workers.cluster import dask_client
 
     with LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
         client = dask_client(Settings(dask_address=cluster.scheduler_address))

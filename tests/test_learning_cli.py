@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from exampc.cli import main
 from fixtures_learning import synthetic_log
 
-from exampc.cli import main
 from exampc.learning.serialize import load_model
 
 

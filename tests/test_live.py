@@ -14,6 +14,17 @@ from http.server import BaseHTTPRequestHandler, HTTPServer
 
 import numpy as np
 import pytest
+from exampc.backend.app import create_app
+from exampc.store.db import open_store
+from exampc.store.models import Dataset, Run
+from exampc.store.repository import (
+    LiveRows,
+    SequenceConflict,
+    append_live,
+    declare_dataset,
+    open_live_run,
+    read_dataset,
+)
 from fastapi.testclient import TestClient
 from fixtures_api import (
     AUTH,
@@ -27,21 +38,10 @@ from fixtures_api import (
 )
 from fixtures_store import empty_url_fixture, store_fixture  # noqa: F401
 
-from backend.app import create_app
 from exampc.client import LiveRun, LiveRunError
 from exampc.ingest import RecordReader, read_log, read_records
 from exampc.learning.monitor import lookahead_features
 from exampc.logformat import ClosedLoopLog, moved_features
-from store.db import open_store
-from store.models import Dataset, Run
-from store.repository import (
-    LiveRows,
-    SequenceConflict,
-    append_live,
-    declare_dataset,
-    open_live_run,
-    read_dataset,
-)
 
 DECLARATION = {
     "name": "pendulum",
@@ -375,7 +375,7 @@ def test_a_live_simulation_is_started_from_the_api(client):
 
 def test_exampc_simulate_avp_live_follows_the_job_a_worker_runs(tmp_path):
     env = {**os.environ, "EXAMPC_DATA_DIR": str(tmp_path), "EXAMPC_API_TOKEN": TOKEN}
-    command = [sys.executable, "-m", "exampc", "simulate", "avp", "--live", "--fast"]
+    command = [sys.executable, "-m", "exampc.cli", "simulate", "avp", "--live", "--fast"]
     cli = subprocess.Popen(
         [*command, "--duration", "0.3", "--seed", "1"],
         env=env,
@@ -405,16 +405,15 @@ def test_exampc_simulate_avp_live_follows_the_job_a_worker_runs(tmp_path):
 
 
 def store_jobs(store) -> list:
+    from exampc.store.models import Job
     from sqlalchemy import select
-
-    from store.models import Job
 
     with store.read() as session:
         return list(session.scalars(select(Job)))
 
 
 def test_the_overview_asks_for_one_scenario_in_real_time():
-    from dashboard.campaign import FormError, live_request
+    from exampc.dashboard.campaign import FormError, live_request
 
     assert live_request("avp", 10, 3, " speed ") == {
         "scenario": "avp",

@@ -24,7 +24,7 @@ READY_S = 120.0  # s an API process may take to start on a loaded machine
 def start_api(data_dir: Path, port: int) -> subprocess.Popen:
     env = {**os.environ, "EXAMPC_DATA_DIR": str(data_dir), "EXAMPC_API_TOKEN": TOKEN}
     return subprocess.Popen(
-        [sys.executable, "-m", "exampc", "api", "--port", str(port)],
+        [sys.executable, "-m", "exampc.cli", "api", "--port", str(port)],
         env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

@@ -8,8 +8,8 @@ import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
-
 from exampc.cli import main
+
 from exampc.hull import dense_violation
 from exampc.logformat import METADATA_KEY
 from exampc.scenarios import racing

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import pandas as pd
 from click.testing import CliRunner
-
 from exampc.cli import main
 
 

@@ -7,21 +7,10 @@ import threading
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from fixtures_store import (
-    BAD_UPLOADS,
-    UPLOAD_LIMIT,
-    assert_same_log,
-    empty_url_fixture,  # noqa: F401
-    make_log,
-    store_fixture,  # noqa: F401
-)
-from sqlalchemy import create_engine, inspect
-
 from exampc.cli import main
-from exampc.ingest import LogError
-from store import open_store
-from store.migrate import current, downgrade, upgrade
-from store.repository import (
+from exampc.store import open_store
+from exampc.store.migrate import current, downgrade, upgrade
+from exampc.store.repository import (
     StoreError,
     _select,
     add_dataset,
@@ -38,6 +27,17 @@ from store.repository import (
     read_dataset,
     row_counts,
 )
+from fixtures_store import (
+    BAD_UPLOADS,
+    UPLOAD_LIMIT,
+    assert_same_log,
+    empty_url_fixture,  # noqa: F401
+    make_log,
+    store_fixture,  # noqa: F401
+)
+from sqlalchemy import create_engine, inspect
+
+from exampc.ingest import LogError
 
 TABLES = {
     "datasets",
@@ -95,7 +95,7 @@ def test_moving_artifacts_to_their_table_keeps_every_model_and_what_hangs_on_it(
     engine.dispose()
     upgrade(empty_url)
     with open_store(empty_url).read() as session:
-        from store.models import Formula, Model
+        from exampc.store.models import Formula, Model
 
         assert session.get(Model, 1).artifact == blob and session.get(Model, 2).artifact is None
         assert [f.expression for f in session.query(Formula).all()] == ["a + b"]

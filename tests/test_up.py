@@ -29,7 +29,7 @@ class Up:
         env = {k: v for k, v in os.environ.items() if not k.startswith("EXAMPC_")}
         env["OMP_NUM_THREADS"] = "1"
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "exampc", "up", "--data-dir", str(data_dir),
+            [sys.executable, "-m", "exampc.cli", "up", "--data-dir", str(data_dir),
              "--api-port", str(api_port), "--dashboard-port", str(dashboard_port),
              "--demo", "tiny"],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,

@@ -13,19 +13,18 @@ import time
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from exampc.cli import main
+from exampc.store.models import JobPart, Run
+from exampc.store.repository import list_instances, list_runs, read_dataset
+from exampc.store.settings import Settings
+from exampc.workers.jobs import Status, claim, get_job, submit
+from exampc.workers.worker import Worker
 from fixtures_store import (
     empty_url_fixture,  # noqa: F401
     make_stale,
     store_fixture,  # noqa: F401
 )
 from sqlalchemy import func, select
-
-from exampc.cli import main
-from store.models import JobPart, Run
-from store.repository import list_instances, list_runs, read_dataset
-from store.settings import Settings
-from workers.jobs import Status, claim, get_job, submit
-from workers.worker import Worker
 
 avp = pytest.importorskip("exampc.scenarios.avp", reason="the AVP scenarios are not in the tree")
 
@@ -105,7 +104,7 @@ def start_worker(url: str, dask_workers: int, once: bool = False) -> subprocess.
         "EXAMPC_POLL_S": "0.2",
         "OMP_NUM_THREADS": "1",
     }
-    command = [sys.executable, "-m", "exampc", "worker", "--dask-workers", str(dask_workers)]
+    command = [sys.executable, "-m", "exampc.cli", "worker", "--dask-workers", str(dask_workers)]
     return subprocess.Popen(
         [*command, *(["--once"] if once else [])],
         env=env,

@@ -15,9 +15,10 @@ from dataclasses import dataclass, replace
 from types import ModuleType
 from typing import Any
 
+from exampc.store.repository import add_run, create_dataset
+from exampc.workers.jobs import JobContext, JobError, job_kind
+
 from exampc.logformat import ClosedLoopLog
-from store.repository import add_run, create_dataset
-from workers.jobs import JobContext, JobError, job_kind
 
 
 @dataclass(frozen=True)

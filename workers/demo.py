@@ -11,11 +11,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from exampc.store.db import Store
+from exampc.store.models import Dataset, Job
+from exampc.workers.jobs import Status, queue
 from sqlalchemy import func, select
-
-from store.db import Store
-from store.models import Dataset, Job
-from workers.jobs import Status, queue
 
 
 @dataclass(frozen=True)

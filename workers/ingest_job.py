@@ -5,9 +5,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from exampc.store.repository import validate_file
+from exampc.workers.jobs import JobContext, job_kind
+
 from exampc.ingest import Overrides
-from store.repository import validate_file
-from workers.jobs import JobContext, job_kind
 
 
 @job_kind("ingest")

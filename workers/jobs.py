@@ -18,12 +18,11 @@ from datetime import timedelta
 from enum import StrEnum
 from typing import Any, TypeVar
 
+from exampc.store.db import Store
+from exampc.store.models import Job, JobPart, utcnow
 from sqlalchemy import and_, or_, select, update
 from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
-
-from store.db import Store
-from store.models import Job, JobPart, utcnow
 
 log = logging.getLogger(__name__)
 RECONNECTS = 3  # times a write is made again after its connection dropped

@@ -1,3 +1,3 @@
 """Importing this module registers every job kind (one module each)."""
 
-from workers import campaign, ingest_job, live, training  # noqa: F401
+from exampc.workers import campaign, ingest_job, live, training  # noqa: F401

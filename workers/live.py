@@ -15,11 +15,12 @@ from dataclasses import dataclass
 from inspect import signature
 from typing import Any
 
+from exampc.store.models import Run
+from exampc.store.repository import add_run, append_instances, create_dataset
+from exampc.workers.campaign import scenario_module
+from exampc.workers.jobs import JobContext, JobError, job_kind
+
 from exampc.logformat import ClosedLoopLog
-from store.models import Run
-from store.repository import add_run, append_instances, create_dataset
-from workers.campaign import scenario_module
-from workers.jobs import JobContext, JobError, job_kind
 
 
 @dataclass(frozen=True)

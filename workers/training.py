@@ -11,6 +11,9 @@ the training runs is a model row of kind `domain`, named by `params["domain_id"]
 from __future__ import annotations
 
 import numpy as np
+from exampc.store.models import Explanation, Formula, Model
+from exampc.store.repository import read_dataset
+from exampc.workers.jobs import JobContext, job_kind
 from sqlalchemy.orm import Session
 
 from exampc.learning.explain import explain
@@ -19,9 +22,6 @@ from exampc.learning.monitor import DomainIndicator
 from exampc.learning.serialize import dump_model
 from exampc.learning.symbolic import SymbolicRegressor
 from exampc.learning.train import TrainResult, train
-from store.models import Explanation, Formula, Model
-from store.repository import read_dataset
-from workers.jobs import JobContext, job_kind
 
 EXPLAINED_INSTANCES = 200  # test instances behind a global SHAP summary and its beeswarm
 

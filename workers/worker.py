@@ -12,9 +12,9 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
-from store.db import Store
-from store.settings import Settings
-from workers.jobs import KINDS, JobContext, JobLost, Status, claim, finish, heartbeat
+from exampc.store.db import Store
+from exampc.store.settings import Settings
+from exampc.workers.jobs import KINDS, JobContext, JobLost, Status, claim, finish, heartbeat
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +35,7 @@ class Worker:
 
     def run(self, once: bool = False) -> None:
         """Run jobs until stopped; with once, until no job is waiting."""
-        import workers.kinds  # noqa: F401  registers the job kinds
+        import exampc.workers.kinds  # noqa: F401  registers the job kinds
 
         try:
             while True:
@@ -56,7 +56,7 @@ class Worker:
 
     def run_job(self, ctx: JobContext) -> None:
         """Run a job this worker has claimed, heartbeating, and record how it ended."""
-        import workers.kinds  # noqa: F401  registers the job kinds
+        import exampc.workers.kinds  # noqa: F401  registers the job kinds
 
         ctx.resources["dask"] = self.dask
         log.info("worker %s runs job %d (%s)", self.worker_id, ctx.job_id, ctx.kind)
@@ -83,7 +83,7 @@ class Worker:
     def dask(self):
         """The worker's Dask client, started on first use and kept for later jobs."""
         if self._client is None:
-            from workers.cluster import dask_client
+            from exampc.workers.cluster import dask_client
 
             self._client = dask_client(self.settings, self.dask_workers)
         return self._client

@@ -6,16 +6,15 @@ from functools import partial
 from typing import Annotated
 
 import numpy as np
+from exampc.backend.deps import PageDep, RowId, SessionDep
+from exampc.backend.errors import Unprocessable
+from exampc.backend.queries import get_row, get_run, instance_values, instances_query, page
+from exampc.backend.schemas.common import Page
+from exampc.backend.schemas.datasets import DatasetOut, DatasetStatisticsOut, InstanceOut, RunOut
+from exampc.backend.served import Lru
+from exampc.store.models import Dataset, Instance, Run
 from fastapi import APIRouter, Query
 from sqlalchemy import select
-
-from backend.deps import PageDep, RowId, SessionDep
-from backend.errors import Unprocessable
-from backend.queries import get_row, get_run, instance_values, instances_query, page
-from backend.schemas.common import Page
-from backend.schemas.datasets import DatasetOut, DatasetStatisticsOut, InstanceOut, RunOut
-from backend.served import Lru
-from store.models import Dataset, Instance, Run
 
 router = APIRouter(tags=["datasets"])
 # statistics by (dataset id, instances): a dataset only grows, so its size names its content

@@ -7,21 +7,25 @@ from functools import partial
 from typing import Annotated
 
 import numpy as np
+from exampc.backend.deps import ModelsDep, PageDep, RowId, SessionDep, StoreDep
+from exampc.backend.errors import NotFound, Unprocessable
+from exampc.backend.queries import features_of, get_row, page
+from exampc.backend.schemas.common import Page
+from exampc.backend.schemas.models import (
+    ExplainRequest,
+    GlobalExplanationOut,
+    InstanceExplanationOut,
+)
+from exampc.backend.served import Served
+from exampc.store.db import Store
+from exampc.store.models import Dataset, Instance, Model
+from exampc.store.models import Explanation as StoredExplanation
 from fastapi import APIRouter, Query
 from sqlalchemy import select
 from starlette.concurrency import run_in_threadpool
 
-from backend.deps import ModelsDep, PageDep, RowId, SessionDep, StoreDep
-from backend.errors import NotFound, Unprocessable
-from backend.queries import features_of, get_row, page
-from backend.schemas.common import Page
-from backend.schemas.models import ExplainRequest, GlobalExplanationOut, InstanceExplanationOut
-from backend.served import Served
 from exampc.learning.explain import Explanation, explain
 from exampc.learning.forest import Forest
-from store.db import Store
-from store.models import Dataset, Instance, Model
-from store.models import Explanation as StoredExplanation
 
 router = APIRouter(tags=["explanations"])
 Output = Annotated[str | None, Query(max_length=200, description="only this output")]

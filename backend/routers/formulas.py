@@ -6,17 +6,17 @@ from __future__ import annotations
 from typing import Annotated
 
 import numpy as np
+from exampc.backend.deps import PageDep, RowId, SessionDep
+from exampc.backend.errors import Unprocessable
+from exampc.backend.queries import get_row, page
+from exampc.backend.schemas.common import Page
+from exampc.backend.schemas.models import FormulaOut, RegionOut, RegionRequest
+from exampc.store.models import Formula, Model
 from fastapi import APIRouter, Query
 from sqlalchemy import select
 
-from backend.deps import PageDep, RowId, SessionDep
-from backend.errors import Unprocessable
-from backend.queries import get_row, page
-from backend.schemas.common import Page
-from backend.schemas.models import FormulaOut, RegionOut, RegionRequest
 from exampc.learning.region import operating_region
 from exampc.learning.symbolic import formula_function, parse_formula
-from store.models import Formula, Model
 
 router = APIRouter(tags=["formulas"])
 

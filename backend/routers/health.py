@@ -4,13 +4,12 @@ from __future__ import annotations
 
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
+from exampc.backend.deps import StoreDep
+from exampc.store.migrate import alembic_config
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from sqlalchemy.exc import SQLAlchemyError
-
-from backend.deps import StoreDep
-from store.migrate import alembic_config
 
 router = APIRouter(tags=["health"])
 

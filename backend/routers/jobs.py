@@ -4,16 +4,15 @@ from __future__ import annotations
 
 from typing import Annotated
 
+from exampc.backend.deps import PageDep, RowId, SessionDep, StoreDep, require_write
+from exampc.backend.errors import Conflict, ErrorBody
+from exampc.backend.queries import get_row, page
+from exampc.backend.schemas.common import Page
+from exampc.backend.schemas.jobs import JobOut
+from exampc.store.models import Job, utcnow
+from exampc.workers.jobs import Status
 from fastapi import APIRouter, Depends, Query
 from sqlalchemy import select, update
-
-from backend.deps import PageDep, RowId, SessionDep, StoreDep, require_write
-from backend.errors import Conflict, ErrorBody
-from backend.queries import get_row, page
-from backend.schemas.common import Page
-from backend.schemas.jobs import JobOut
-from store.models import Job, utcnow
-from workers.jobs import Status
 
 router = APIRouter(tags=["jobs"])
 

@@ -7,15 +7,12 @@ from __future__ import annotations
 from functools import partial
 from typing import Annotated
 
-from fastapi import APIRouter, BackgroundTasks, Depends, Query, Request, Response
-from starlette.concurrency import run_in_threadpool
-
-from backend.deps import RowId, SessionDep, StoreDep, require_write
-from backend.errors import ErrorBody
-from backend.live import LiveRuns, expect, new_label, post_alerts, watch_for
-from backend.queries import get_row, get_run
-from backend.schemas.datasets import DatasetOut
-from backend.schemas.live import (
+from exampc.backend.deps import RowId, SessionDep, StoreDep, require_write
+from exampc.backend.errors import ErrorBody
+from exampc.backend.live import LiveRuns, expect, new_label, post_alerts, watch_for
+from exampc.backend.queries import get_row, get_run
+from exampc.backend.schemas.datasets import DatasetOut
+from exampc.backend.schemas.live import (
     AlertOut,
     AppendOut,
     AppendRequest,
@@ -23,9 +20,9 @@ from backend.schemas.live import (
     LiveRunOut,
     LiveRunRequest,
 )
-from backend.served import INLINE_BATCH
-from store.models import Dataset, Run
-from store.repository import (
+from exampc.backend.served import INLINE_BATCH
+from exampc.store.models import Dataset, Run
+from exampc.store.repository import (
     add_alerts,
     append_live,
     declare_dataset,
@@ -34,6 +31,8 @@ from store.repository import (
     list_alerts,
     open_live_run,
 )
+from fastapi import APIRouter, BackgroundTasks, Depends, Query, Request, Response
+from starlette.concurrency import run_in_threadpool
 
 router = APIRouter(tags=["live"])
 CONFLICT = {409: {"model": ErrorBody, "description": "the sequence numbers do not follow"}}

@@ -4,17 +4,16 @@ from __future__ import annotations
 
 from typing import Annotated
 
+from exampc.backend.deps import PageDep, RowId, SessionDep, StoreDep, require_write
+from exampc.backend.errors import Unprocessable
+from exampc.backend.queries import get_row, page
+from exampc.backend.schemas.common import Page
+from exampc.backend.schemas.jobs import JobOut, TrainRequest
+from exampc.backend.schemas.models import ModelOut
+from exampc.store.models import Dataset, Job, Model
+from exampc.workers.jobs import submit
 from fastapi import APIRouter, Depends, Query
 from sqlalchemy import select
-
-from backend.deps import PageDep, RowId, SessionDep, StoreDep, require_write
-from backend.errors import Unprocessable
-from backend.queries import get_row, page
-from backend.schemas.common import Page
-from backend.schemas.jobs import JobOut, TrainRequest
-from backend.schemas.models import ModelOut
-from store.models import Dataset, Job, Model
-from workers.jobs import submit
 
 router = APIRouter(tags=["models"])
 

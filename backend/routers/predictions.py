@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import orjson
-from fastapi import APIRouter, Response
-
-from backend.deps import ModelsDep, RowId, SettingsDep
-from backend.errors import Unprocessable
-from backend.schemas.models import (
+from exampc.backend.deps import ModelsDep, RowId, SettingsDep
+from exampc.backend.errors import Unprocessable
+from exampc.backend.schemas.models import (
     ForecastOut,
     ForecastRequest,
     LookaheadOut,
@@ -16,7 +14,9 @@ from backend.schemas.models import (
     PredictionOut,
     PredictionRequest,
 )
-from backend.served import Served, compute
+from exampc.backend.served import Served, compute
+from fastapi import APIRouter, Response
+
 from exampc.hull import envelope, region_times
 from exampc.learning.monitor import lookahead_features, over_budget_probability
 from exampc.logformat import moved_features

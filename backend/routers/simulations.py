@@ -4,15 +4,14 @@ from __future__ import annotations
 
 from dataclasses import fields, replace
 
+from exampc.backend.deps import StoreDep, require_write
+from exampc.backend.errors import Unprocessable
+from exampc.backend.schemas.jobs import JobOut, SimulationRequest
+from exampc.store.models import Job
+from exampc.workers.campaign import CampaignParams, sample, scenario_module
+from exampc.workers.jobs import JobError, submit
+from exampc.workers.live import LiveParams
 from fastapi import APIRouter, Depends
-
-from backend.deps import StoreDep, require_write
-from backend.errors import Unprocessable
-from backend.schemas.jobs import JobOut, SimulationRequest
-from store.models import Job
-from workers.campaign import CampaignParams, sample, scenario_module
-from workers.jobs import JobError, submit
-from workers.live import LiveParams
 
 router = APIRouter(tags=["simulations"])
 ACCEPTED = {f.name for f in fields(CampaignParams)}

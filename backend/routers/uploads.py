@@ -11,18 +11,18 @@ import json
 import re
 from collections.abc import AsyncIterator
 
+from exampc.backend.deps import SettingsDep, StoreDep, require_write
+from exampc.backend.errors import ErrorBody, PayloadTooLarge, Unprocessable
+from exampc.backend.schemas.datasets import DatasetOut
+from exampc.store.models import Dataset
+from exampc.store.repository import validate_upload
 from fastapi import APIRouter, Depends, Request
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 from starlette.formparsers import MultiPartException, MultiPartParser
 
-from backend.deps import SettingsDep, StoreDep, require_write
-from backend.errors import ErrorBody, PayloadTooLarge, Unprocessable
-from backend.schemas.datasets import DatasetOut
 from exampc.ingest import Overrides
-from store.models import Dataset
-from store.repository import validate_upload
 
 router = APIRouter(tags=["uploads"])
 FORM_OVERHEAD = 64 * 1024  # bytes of multipart framing and form fields allowed beyond the file

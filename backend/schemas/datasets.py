@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from exampc.backend.schemas.common import UtcTime
 from pydantic import BaseModel, ConfigDict
-
-from backend.schemas.common import UtcTime
 
 
 class DatasetOut(BaseModel):

@@ -4,9 +4,8 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
+from exampc.backend.schemas.common import UtcTime
 from pydantic import BaseModel, ConfigDict, Field
-
-from backend.schemas.common import UtcTime
 
 
 class JobOut(BaseModel):

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
+from exampc.backend.schemas.common import UtcTime
+from exampc.store.repository import MAX_DECLARED_COLUMNS as MAX_COLUMNS
 from pydantic import BaseModel, ConfigDict, Field, HttpUrl
-
-from backend.schemas.common import UtcTime
-from store.repository import MAX_DECLARED_COLUMNS as MAX_COLUMNS
 
 Name = Annotated[str, Field(min_length=1, max_length=200)]
 RowId = Annotated[int, Field(ge=1, le=2**62)]

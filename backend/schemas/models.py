@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
+from exampc.backend.schemas.common import UtcTime
+from exampc.backend.served import MAX_BATCH
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat
-
-from backend.schemas.common import UtcTime
-from backend.served import MAX_BATCH
 
 Features = dict[str, FiniteFloat]
 

@@ -11,11 +11,11 @@ from __future__ import annotations
 import dash
 import numpy as np
 from dash import Input, Output, State, callback, dcc, html
+from exampc.dashboard import figures
+from exampc.dashboard.app import api
+from exampc.dashboard.client import ApiError
+from exampc.dashboard.components import dataset_options, failure, field, graph, message, model_label
 
-from dashboard import figures
-from dashboard.app import api
-from dashboard.client import ApiError
-from dashboard.components import dataset_options, failure, field, graph, message, model_label
 from exampc.hull import envelope, region_times
 from exampc.learning.plan import to_relative
 from exampc.spline import SplineLayout, decode

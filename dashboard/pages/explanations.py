@@ -11,11 +11,10 @@ import dash
 import numpy as np
 from dash import Input, Output, State, callback, dcc, html
 from dash.exceptions import PreventUpdate
-
-from dashboard import figures
-from dashboard.app import api
-from dashboard.client import ApiError
-from dashboard.components import failure, field, graph, message, model_label
+from exampc.dashboard import figures
+from exampc.dashboard.app import api
+from exampc.dashboard.client import ApiError
+from exampc.dashboard.components import failure, field, graph, message, model_label
 
 dash.register_page(__name__, path="/explanations", name="Explanations", order=3, graphs=True)
 

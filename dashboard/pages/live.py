@@ -12,12 +12,11 @@ from __future__ import annotations
 import dash
 import numpy as np
 from dash import Input, Output, State, callback, ctx, dcc, html, no_update
-
-from dashboard import figures
-from dashboard.app import api
-from dashboard.client import ApiError
-from dashboard.components import dataset_options, failure, field, graph, message, model_label
-from dashboard.scene import lap_summary, scenario_of, scene_at
+from exampc.dashboard import figures
+from exampc.dashboard.app import api
+from exampc.dashboard.client import ApiError
+from exampc.dashboard.components import dataset_options, failure, field, graph, message, model_label
+from exampc.dashboard.scene import lap_summary, scenario_of, scene_at
 
 dash.register_page(__name__, path="/live", name="Live monitor", order=1, graphs=True)
 

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import dash
 from dash import Input, Output, State, callback, dcc, html
-
-from dashboard import figures
-from dashboard.app import api
-from dashboard.campaign import (
+from exampc.dashboard import figures
+from exampc.dashboard.app import api
+from exampc.dashboard.campaign import (
     FILE,
     SEEDED,
     TRACKS,
@@ -16,8 +15,8 @@ from dashboard.campaign import (
     live_request,
     track_text,
 )
-from dashboard.client import ApiError
-from dashboard.components import dataset_options, failure, field, message, uploaded_bytes
+from exampc.dashboard.client import ApiError
+from exampc.dashboard.components import dataset_options, failure, field, message, uploaded_bytes
 
 dash.register_page(__name__, path="/", name="Overview", order=0)
 

@@ -8,10 +8,9 @@ from __future__ import annotations
 
 import dash
 from dash import Input, Output, State, callback, dcc, html
-
-from dashboard.app import api
-from dashboard.client import ApiError
-from dashboard.components import field, message, uploaded_bytes
+from exampc.dashboard.app import api
+from exampc.dashboard.client import ApiError
+from exampc.dashboard.components import field, message, uploaded_bytes
 
 dash.register_page(__name__, path="/upload", name="Upload", order=5)
 

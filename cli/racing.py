@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import click
 import numpy as np
-from tqdm import tqdm
-
 from exampc.cli.simulate import simulate
+from tqdm import tqdm
 
 
 @simulate.command("racing")

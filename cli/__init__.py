@@ -1,7 +1,6 @@
 """`exampc`: the project's one command line. Each command group lives in its own module."""
 
 import click
-
 from exampc.cli import racing  # noqa: F401  (registers "simulate racing")
 from exampc.cli.api import api
 from exampc.cli.dashboard import dashboard

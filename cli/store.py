@@ -38,9 +38,10 @@ def _step(text: str) -> tuple[str, float]:
 @click.option("--name", help="dataset name (default: the file's stem)")
 def ingest(file, ol_step, horizon, sections, order, regions, bounds, steps, held, name) -> None:
     """Validate the operational log FILE and store it as a dataset; prints the dataset id."""
+    from exampc.store import open_store
+    from exampc.store.repository import ingest_file
+
     from exampc.ingest import LogError, Overrides
-    from store import open_store
-    from store.repository import ingest_file
 
     overrides = Overrides(
         ol_step=ol_step,
@@ -70,8 +71,8 @@ def worker(once: bool, dask_workers: int | None) -> None:
     """Run durable jobs from the store (EXAMPC_DATABASE_URL), scenarios fanned out on Dask."""
     import logging
 
-    from store import get_settings, open_store
-    from workers.worker import Worker
+    from exampc.store import get_settings, open_store
+    from exampc.workers.worker import Worker
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     settings = get_settings()
@@ -80,10 +81,9 @@ def worker(once: bool, dask_workers: int | None) -> None:
 
 def follow_job(job_id: int, poll_s: float = 0.5) -> str:
     """Print a job's progress until it ends; returns its final status."""
+    from exampc.store import open_store
+    from exampc.workers.jobs import Status, get_job
     from tqdm import tqdm
-
-    from store import open_store
-    from workers.jobs import Status, get_job
 
     store = open_store()
     with tqdm(desc=f"job {job_id}", unit="part") as bar:
@@ -120,8 +120,8 @@ def campaign(kind, n, seed, tuning, duration, name, follow) -> None:
 def submit_campaign(params: dict, follow: bool, kind: str = "campaign") -> None:
     """Queue a simulation job, a campaign or (kind "live") a live run, with None parameters
     taking the defaults; print its id, maybe follow it."""
-    from store import open_store
-    from workers.jobs import Status, submit
+    from exampc.store import open_store
+    from exampc.workers.jobs import Status, submit
 
     store = open_store()
     job_id = submit(store, kind, {k: v for k, v in params.items() if v is not None})

@@ -9,7 +9,7 @@ another kind (e.g. racing) from its own module::
     @click.option(...)
     def racing(...): ...
 
-and import that module in `exampc/cli/__init__.py` before `main.add_command(simulate)`
+and import that module in `cli/__init__.py` before `main.add_command(simulate)`
 (importing it is what registers the command on the group).
 """
 
@@ -63,7 +63,6 @@ def avp(ctx, n, duration, seed, tuning, solver, out, to_store, live, realtime) -
 
     if live:
         from click.core import ParameterSource
-
         from exampc.cli.store import submit_campaign
 
         if solver or out or to_store:

@@ -9,7 +9,7 @@ import click
 
 def default_api_url() -> str:
     """The API that `exampc api` serves with the same settings (EXAMPC_API_HOST / _PORT)."""
-    from store.settings import get_settings
+    from exampc.store.settings import get_settings
 
     return get_settings().api_url
 
@@ -21,7 +21,7 @@ def read_token(token_file: Path | None) -> str | None:
         if not token:
             raise click.BadParameter(f"{token_file} is empty", param_hint="--token-file")
         return token
-    from store.settings import get_settings
+    from exampc.store.settings import get_settings
 
     secret = get_settings().api_token
     return None if secret is None else secret.get_secret_value()
@@ -42,8 +42,7 @@ def read_token(token_file: Path | None) -> str | None:
 def dashboard(host: str, port: int, api_url: str | None, token_file: Path | None) -> None:
     """Serve the dashboard on HOST:PORT; everything it shows comes from the API at --api-url."""
     import waitress
-
-    from dashboard.app import create_app
+    from exampc.dashboard.app import create_app
 
     url = api_url or default_api_url()
     app = create_app(url, read_token(token_file))

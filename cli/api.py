@@ -23,8 +23,8 @@ import click
 )
 def api(host: str | None, port: int | None, workers: int, access_log: bool) -> None:
     """Serve the REST API under /api/v1 (OpenAPI at /docs); the store upgrades itself first."""
-    from backend.serve import serve
-    from store import get_settings, open_store
+    from exampc.backend.serve import serve
+    from exampc.store import get_settings, open_store
 
     settings = get_settings()
     open_store(settings.url).close()  # upgrade once, before any server process starts

@@ -40,7 +40,7 @@ class Services:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         with open(self.log_dir / f"{name}.log", "ab") as log:
             self.procs[name] = subprocess.Popen(
-                [sys.executable, "-m", "exampc", *args],
+                [sys.executable, "-m", "exampc.cli", *args],
                 stdout=log,
                 stderr=subprocess.STDOUT,
                 stdin=subprocess.DEVNULL,
@@ -88,9 +88,8 @@ def _died(names: list[str], services: Services) -> str:
 
 def _follow_seed(store, size: str, services: Services) -> None:
     """Queue the demo and show its progress until every job of it has ended."""
+    from exampc.workers.demo import reconcile
     from tqdm import tqdm
-
-    from workers.demo import reconcile
 
     state = reconcile(store, size)
     if not state.seeded:
@@ -133,8 +132,8 @@ def up(data_dir, host, api_port, dashboard_port, demo) -> None:
     for name, value in (("DATA_DIR", data_dir), ("API_HOST", host), ("API_PORT", api_port)):
         if value is not None:
             os.environ[f"EXAMPC_{name}"] = str(value)
-    from store import get_settings, open_store
-    from store.settings import ensure_api_token
+    from exampc.store import get_settings, open_store
+    from exampc.store.settings import ensure_api_token
 
     settings = get_settings()
     store = open_store(settings.url)
