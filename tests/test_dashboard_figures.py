@@ -8,11 +8,12 @@ import numpy as np
 import plotly.graph_objects as go
 import pytest
 from exampc.dashboard import figures
+from exampc.dashboard.figures import look
 
 from exampc.hull import envelope, region_times
 from exampc.spline import SplineLayout, decode
 
-UNVALIDATED = figures._figure  # what the dashboard sends, before the fixture below
+UNVALIDATED = look.figure  # what the dashboard sends, before the fixture below
 
 
 def test_what_the_browser_gets_is_what_plotly_would_validate(monkeypatch):
@@ -20,7 +21,7 @@ def test_what_the_browser_gets_is_what_plotly_would_validate(monkeypatch):
     plotly.py knows (a reversed colorscale, say) reaches plotly.js."""
     import json
 
-    monkeypatch.setattr(figures, "_figure", UNVALIDATED)  # as the dashboard builds them
+    monkeypatch.setattr(look, "figure", UNVALIDATED)  # as the dashboard builds them
     rng = np.random.default_rng(3)
     X = rng.normal(size=(50, 3))
     built = [
@@ -55,12 +56,12 @@ def validated(monkeypatch):
     def checked(data=None, layout=None):
         return go.Figure(data=data, layout=layout)  # raises on an unknown property
 
-    monkeypatch.setattr(figures, "_figure", checked)
+    monkeypatch.setattr(look, "figure", checked)
 
 
 def test_figures_are_checked_here():
     with pytest.raises(ValueError, match="colour"):
-        figures._base("t", colour="red")
+        look.base("t", colour="red")
 
 
 def _trace(fig, name):
