@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
@@ -53,6 +53,58 @@ class Rows:
     hull: slice
     path: slice
     slack: slice
+
+
+@dataclass(frozen=True)
+class _Grid:
+    """Where the sections are evaluated, as points tau of [-1, 1] and the Legendre basis
+    rows there: collocation (c), quadrature (q, with weights) and path (g) points."""
+
+    edges: np.ndarray  # section boundaries (s)
+    h: np.ndarray  # section lengths (s)
+    start: np.ndarray
+    end: np.ndarray
+    tau_c: np.ndarray
+    b_c: np.ndarray
+    d_c: np.ndarray  # the basis' first derivative in tau
+    tau_q: np.ndarray
+    w_q: np.ndarray
+    b_q: np.ndarray
+    tau_g: np.ndarray  # the collocation points and the section's end
+    b_g: np.ndarray
+
+    @classmethod
+    def of(cls, lay) -> _Grid:
+        tau_c, _ = npleg.leggauss(lay.order)
+        tau_q, w_q = npleg.leggauss(lay.order + 1)
+        tau_g = np.append(tau_c, 1.0)
+        return cls(
+            edges=lay.section_times,
+            h=np.diff(lay.section_times),
+            start=legendre_basis([-1.0], lay.order)[0],
+            end=legendre_basis([1.0], lay.order)[0],
+            tau_c=tau_c,
+            b_c=legendre_basis(tau_c, lay.order),
+            d_c=legendre_basis(tau_c, lay.order, 1),
+            tau_q=tau_q,
+            w_q=w_q,
+            b_q=legendre_basis(tau_q, lay.order),
+            tau_g=tau_g,
+            b_g=legendre_basis(tau_g, lay.order),
+        )
+
+
+@dataclass
+class _HullRows:
+    """The hull rows being built: expressions, and per row its bounds (scaled), variable,
+    region (section-major) and side (-1 / +1 a soft bound's lower / upper row, 0 hard)."""
+
+    points: list = field(default_factory=list)
+    lo: list = field(default_factory=list)
+    hi: list = field(default_factory=list)
+    var: list = field(default_factory=list)
+    region: list = field(default_factory=list)
+    side: list = field(default_factory=list)
 
 
 class Transcription:
@@ -102,66 +154,105 @@ class Transcription:
         return ca.vertcat(*[ca.dot(ca.DM(basis), alpha[v][i]) for v in range(self.nv)])
 
     def _build(self) -> None:
-        ocp, lay = self.ocp, self.layout
+        """g, f and the bounds of the NLP, group by group in the order of the module docstring."""
         alpha = self._coefs(self.z)
-        edges = lay.section_times
-        h = np.diff(edges)
-        start, end = legendre_basis([-1.0], lay.order)[0], legendre_basis([1.0], lay.order)[0]
-        tau_c, _ = npleg.leggauss(lay.order)
-        b_c = legendre_basis(tau_c, lay.order)
-        d_c = legendre_basis(tau_c, lay.order, 1)
-        tau_q, w_q = npleg.leggauss(lay.order + 1)
-        b_q = legendre_basis(tau_q, lay.order)
-        tau_g = np.append(tau_c, 1.0)
-        b_g = legendre_basis(tau_g, lay.order)
-        p = self.p
+        grid = _Grid.of(self.layout)
         slack = self.z[self.ncoef :]
-        soft_vars = list(ocp.soft_bounds)
-        path_slack0 = len(soft_vars) * self.ns * self.n_regions  # first path slack
+        dynamics, path, cost_terms = [], [], []
+        for i in range(self.ns):
+            dynamics += self._dynamics(alpha, grid, i)
+            cost_terms += self._stage_cost(alpha, grid, i)
+            if self.ocp.path_constraints is not None:
+                rows, terms = self._path(alpha, grid, i, slack)
+                path += rows
+                cost_terms += terms
+        cost_terms += self._terminal_cost(alpha, grid)
+        hull, terms = self._hull(slack)
+        cost_terms += terms
+        cost = 0.0
+        for term in cost_terms:  # added one by one, in this order: the same expression always
+            cost += term
+        groups = [self._initial(alpha, grid), self._continuity(alpha, grid)]
+        groups += [ca.vertcat(*dynamics), ca.vertcat(*hull.points), ca.vertcat(*path), slack]
+        self._assemble(groups, cost, hull)
 
-        initial = [ca.dot(ca.DM(start), alpha[v][0]) / self.scale[v] for v in range(self.nx)]
-        initial = ca.vertcat(*initial) - self.x0 / self.scale[: self.nx]
-        continuity = [
-            (ca.dot(ca.DM(end), alpha[v][i]) - ca.dot(ca.DM(start), alpha[v][i + 1]))
+    def _time(self, grid: _Grid, i: int, tau: float) -> float:
+        """The time (s) of the point tau in [-1, 1] of section i."""
+        return grid.edges[i] + (tau + 1.0) * 0.5 * grid.h[i]
+
+    def _initial(self, alpha, grid: _Grid) -> ca.SX:
+        """x(0) - x0, scaled: every state starts at the measured one."""
+        initial = [ca.dot(ca.DM(grid.start), alpha[v][0]) / self.scale[v] for v in range(self.nx)]
+        return ca.vertcat(*initial) - self.x0 / self.scale[: self.nx]
+
+    def _continuity(self, alpha, grid: _Grid) -> ca.SX:
+        """Every variable's end on a section minus its start on the next (C0), scaled."""
+        rows = [
+            (ca.dot(ca.DM(grid.end), alpha[v][i]) - ca.dot(ca.DM(grid.start), alpha[v][i + 1]))
             / self.scale[v]
             for i in range(self.ns - 1)
             for v in range(self.nv)
         ]
-        dynamics, path, cost = [], [], 0.0
-        for i in range(self.ns):
-            for j in range(lay.order):
-                t = edges[i] + (tau_c[j] + 1.0) * 0.5 * h[i]
-                xu = self._eval(alpha, i, b_c[j])
-                x, u = xu[: self.nx], xu[self.nx :]
-                rate = ca.vertcat(
-                    *[ca.dot(ca.DM(d_c[j]), alpha[v][i]) * (2.0 / h[i]) for v in range(self.nx)]
-                )
-                f = ocp.dynamics(x, u, p, t)
-                dynamics.append((rate - f) / self.scale[: self.nx])
-            for q in range(lay.order + 1):
-                t = edges[i] + (tau_q[q] + 1.0) * 0.5 * h[i]
-                xu = self._eval(alpha, i, b_q[q])
-                cost += 0.5 * h[i] * w_q[q] * ocp.stage_cost(xu[: self.nx], xu[self.nx :], p, t)
-            if ocp.path_constraints is not None:
-                soft = 0.0
-                if ocp.path_penalty > 0:
-                    soft = slack[path_slack0 + i]
-                    cost += ocp.path_penalty * soft
-                for j, tau in enumerate(tau_g):
-                    t = edges[i] + (tau + 1.0) * 0.5 * h[i]
-                    xu = self._eval(alpha, i, b_g[j])
-                    path.append(ocp.path_constraints(xu[: self.nx], xu[self.nx :], p, t) + soft)
-        if ocp.terminal_cost is not None:
-            xu_end = self._eval(alpha, self.ns - 1, end)
-            cost += ocp.terminal_cost(xu_end[: self.nx], p)
+        return ca.vertcat(*rows)
 
-        hull, hull_lo, hull_hi, hull_var, hull_region, hull_side = [], [], [], [], [], []
-        c = hull_matrices(lay)  # (K, M+1, M+1)
+    def _dynamics(self, alpha, grid: _Grid, i: int) -> list[ca.SX]:
+        """dx/dt - f(x, u, p, t) at the collocation points of section i, scaled."""
+        rows = []
+        h = grid.h[i]
+        for j in range(self.layout.order):
+            xu = self._eval(alpha, i, grid.b_c[j])
+            x, u = xu[: self.nx], xu[self.nx :]
+            rate = ca.vertcat(
+                *[ca.dot(ca.DM(grid.d_c[j]), alpha[v][i]) * (2.0 / h) for v in range(self.nx)]
+            )
+            f = self.ocp.dynamics(x, u, self.p, self._time(grid, i, grid.tau_c[j]))
+            rows.append((rate - f) / self.scale[: self.nx])
+        return rows
+
+    def _stage_cost(self, alpha, grid: _Grid, i: int) -> list[ca.SX]:
+        """The running cost on section i, term by term of its Gauss-Legendre quadrature."""
+        terms = []
+        for q in range(self.layout.order + 1):
+            xu = self._eval(alpha, i, grid.b_q[q])
+            t = self._time(grid, i, grid.tau_q[q])
+            stage = self.ocp.stage_cost(xu[: self.nx], xu[self.nx :], self.p, t)
+            terms.append(0.5 * grid.h[i] * grid.w_q[q] * stage)
+        return terms
+
+    def _path(self, alpha, grid: _Grid, i: int, slack) -> tuple[list[ca.SX], list]:
+        """Path constraint rows (>= 0) at the collocation points and the end of section i,
+        and the penalty of the section's slack when they are soft."""
+        ocp, soft, terms = self.ocp, 0.0, []
+        if ocp.path_penalty > 0:
+            soft = slack[len(ocp.soft_bounds) * self.ns * self.n_regions + i]
+            terms.append(ocp.path_penalty * soft)
+        rows = []
+        for j, tau in enumerate(grid.tau_g):
+            xu = self._eval(alpha, i, grid.b_g[j])
+            t = self._time(grid, i, tau)
+            rows.append(ocp.path_constraints(xu[: self.nx], xu[self.nx :], self.p, t) + soft)
+        return rows, terms
+
+    def _terminal_cost(self, alpha, grid: _Grid) -> list[ca.SX]:
+        """The terminal cost at the horizon's end, if the OCP has one."""
+        if self.ocp.terminal_cost is None:
+            return []
+        xu_end = self._eval(alpha, self.ns - 1, grid.end)
+        return [self.ocp.terminal_cost(xu_end[: self.nx], self.p)]
+
+    def _hull(self, slack) -> tuple[_HullRows, list]:
+        """Hull rows of every bounded variable, section and region, and the penalties of
+        the soft ones' slacks."""
+        ocp, hull, terms = self.ocp, _HullRows(), []
+        soft_vars = list(ocp.soft_bounds)
+        c = hull_matrices(self.layout)  # (K, M+1, M+1)
+        n_regions = len(c)
         # The first hull point of a region is the last of the one before, and a section's
         # first is the previous section's last (C0): leave these copies out, as they make
         # the QP degenerate. A state's very first point is its fixed initial value.
         first_region = c[0]
         later_regions = c[1:, 1:].reshape(-1, self.m1)
+        later = np.repeat(np.arange(1, n_regions), self.m1 - 1)
         for v, name in enumerate(ocp.variables):
             if name not in ocp.bounds:
                 continue
@@ -171,29 +262,29 @@ class Transcription:
                 keep_first = i == 0 and v >= self.nx
                 rows = np.vstack([first_region if keep_first else first_region[1:], later_regions])
                 points = ca.mtimes(ca.DM(rows), self.z[k0 : k0 + self.m1])
-                n_regions = len(c)  # region (section-major) of every kept hull point
                 first = np.zeros(len(first_region) - (0 if keep_first else 1), int)
-                later = np.repeat(np.arange(1, n_regions), self.m1 - 1)
-                region = np.concatenate([first, later])
+                region = np.concatenate([first, later])  # of every kept hull point
                 n = len(rows)
                 if name in ocp.soft_bounds:
                     k0 = (soft_vars.index(name) * self.ns + i) * n_regions
                     soft = slack[(k0 + region).tolist()]
                     weight = ocp.soft_bounds[name] * self.scale[v]
-                    cost += weight * ca.sum1(slack[k0 : k0 + n_regions])
-                    hull += [points + soft, points - soft]
+                    terms.append(weight * ca.sum1(slack[k0 : k0 + n_regions]))
+                    hull.points += [points + soft, points - soft]
                     sides = [np.full(n, -1), np.full(n, 1)]
                 else:
-                    hull.append(points)
+                    hull.points.append(points)
                     sides = [np.zeros(n, int)]
                 for side in sides:
-                    hull_lo.append(np.full(n, lo / self.scale[v]))
-                    hull_hi.append(np.full(n, hi / self.scale[v]))
-                    hull_var.append(np.full(n, v))
-                    hull_region.append(i * n_regions + region)
-                    hull_side.append(side)
-        groups = [initial, ca.vertcat(*continuity), ca.vertcat(*dynamics), ca.vertcat(*hull)]
-        groups += [ca.vertcat(*path), slack]
+                    hull.lo.append(np.full(n, lo / self.scale[v]))
+                    hull.hi.append(np.full(n, hi / self.scale[v]))
+                    hull.var.append(np.full(n, v))
+                    hull.region.append(i * n_regions + region)
+                    hull.side.append(side)
+        return hull, terms
+
+    def _assemble(self, groups: list[ca.SX], cost, hull: _HullRows) -> None:
+        """g from its groups, f, and the constant parts of lbg <= g <= ubg."""
         sizes = np.cumsum([0, *[g.numel() for g in groups]])
         self.rows = Rows(*[slice(int(a), int(b)) for a, b in itertools.pairwise(sizes)])
         self.g = ca.vertcat(*groups)
@@ -201,16 +292,16 @@ class Transcription:
         self.ng = int(sizes[-1])
         self._lbg = np.zeros(self.ng)
         self._ubg = np.zeros(self.ng)
-        if hull_lo:
-            self._lbg[self.rows.hull] = np.concatenate(hull_lo)
-            self._ubg[self.rows.hull] = np.concatenate(hull_hi)
+        if hull.lo:
+            self._lbg[self.rows.hull] = np.concatenate(hull.lo)
+            self._ubg[self.rows.hull] = np.concatenate(hull.hi)
         for group in (self.rows.path, self.rows.slack):
             self._lbg[group] = 0.0
             self._ubg[group] = np.inf
-        self._hull_var = np.concatenate(hull_var or [np.zeros(0)]).astype(int)
-        self._hull_region = np.concatenate(hull_region or [np.zeros(0)]).astype(int)
+        self._hull_var = np.concatenate(hull.var or [np.zeros(0)]).astype(int)
+        self._hull_region = np.concatenate(hull.region or [np.zeros(0)]).astype(int)
         # -1: the lower row of a soft bound, +1: its upper row, 0: a hard (two-sided) row
-        self._hull_side = np.concatenate(hull_side or [np.zeros(0)]).astype(int)
+        self._hull_side = np.concatenate(hull.side or [np.zeros(0)]).astype(int)
 
     # -- numeric pieces --------------------------------------------------------
     @property
