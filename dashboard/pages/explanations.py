@@ -7,8 +7,11 @@ are the global summaries the API stored at training (test instances).
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import dash
 import numpy as np
+import plotly.graph_objects as go
 from dash import Input, Output, State, callback, dcc, html
 from dash.exceptions import PreventUpdate
 from exampc.dashboard import figures
@@ -20,6 +23,24 @@ dash.register_page(__name__, path="/explanations", name="Explanations", order=3,
 
 SIDES = ("left", "right")
 FORESTS = ("monitor_forest", "approx_forest")
+
+
+class Outputs(NamedTuple):
+    """A model's outputs, and the one shown first."""
+
+    names: list[str]
+    shown: str | None
+
+
+class Side(NamedTuple):
+    """What one side shows for an output, in the order of show_output's outputs."""
+
+    beeswarm: go.Figure
+    dependence: go.Figure
+    features: list[str]  # the options of "dependence on"
+    feature: str | None  # the one chosen
+    note: Any  # a message, or None
+    drawn: str | None  # the feature whose dependence is drawn (for show_dependence)
 
 
 def layout(**_):
@@ -43,7 +64,7 @@ def layout(**_):
     options = [{"label": model_label(m, names), "value": m["id"]} for m in models]
     # each side drawn with the page, not by a callback after it arrives: a round trip less
     first = [_outputs(by_id[model_id]) for model_id in defaults]
-    drawn = [_drawn(out[1], model_id) for out, model_id in zip(first, defaults, strict=True)]
+    drawn = [_drawn(out.shown, model_id) for out, model_id in zip(first, defaults, strict=True)]
     return html.Div(
         [
             html.H2("Explanations"),
@@ -66,8 +87,8 @@ def layout(**_):
                                         "output",
                                         dcc.Dropdown(
                                             id=f"ex-{side}-output",
-                                            options=first[k][0],
-                                            value=first[k][1],
+                                            options=first[k].names,
+                                            value=first[k].shown,
                                             clearable=False,
                                         ),
                                     ),
@@ -75,22 +96,22 @@ def layout(**_):
                                         "dependence on",
                                         dcc.Dropdown(
                                             id=f"ex-{side}-feature",
-                                            options=drawn[k][2],
-                                            value=drawn[k][3],
+                                            options=drawn[k].features,
+                                            value=drawn[k].feature,
                                             clearable=False,
                                         ),
                                     ),
                                 ],
                                 className="row card",
                             ),
-                            html.Div(drawn[k][4], id=f"ex-{side}-note"),
-                            dcc.Store(id=f"ex-{side}-drawn", data=drawn[k][5]),
+                            html.Div(drawn[k].note, id=f"ex-{side}-note"),
+                            dcc.Store(id=f"ex-{side}-drawn", data=drawn[k].drawn),
                             html.Div(
-                                [graph(f"ex-{side}-beeswarm", figure=drawn[k][0])],
+                                [graph(f"ex-{side}-beeswarm", figure=drawn[k].beeswarm)],
                                 className="card",
                             ),
                             html.Div(
-                                [graph(f"ex-{side}-dependence", figure=drawn[k][1])],
+                                [graph(f"ex-{side}-dependence", figure=drawn[k].dependence)],
                                 className="card",
                             ),
                         ]
@@ -103,11 +124,11 @@ def layout(**_):
     )
 
 
-def _outputs(model: dict) -> tuple[list[str], str | None]:
+def _outputs(model: dict) -> Outputs:
     """A model's outputs and the one shown first (a KPI where there is one)."""
     outputs = model["params"].get("output_names", [])
     kpis = [o for o in outputs if not o.startswith("coef_")]
-    return outputs, (kpis or outputs or [None])[0]
+    return Outputs(outputs, (kpis or outputs or [None])[0])
 
 
 def _dependence(summary: dict, feature: str, output: str):
@@ -123,17 +144,16 @@ def _dependence(summary: dict, feature: str, output: str):
     )
 
 
-def _drawn(output, model_id):
-    """One side for an output: beeswarm, dependence on its most important feature, the
-    feature options and the one chosen, a note, and the feature drawn (for show_dependence)."""
+def _drawn(output, model_id) -> Side:
+    """One side for an output: its beeswarm and the dependence on its most important feature."""
     if output is None:
         empty = figures.message_figure("Choose an output.")
-        return empty, empty, [], None, None, None
+        return Side(empty, empty, [], None, None, None)
     try:
         summary = api().explain_global(model_id, output, beeswarm=True)[0]
     except ApiError as exc:
         empty = figures.message_figure(f"No explanation: {exc.message}")
-        return empty, empty, [], None, failure(exc, "read the explanation"), None
+        return Side(empty, empty, [], None, failure(exc, "read the explanation"), None)
     names = summary["feature_names"]
     swarm = summary["beeswarm"]
     fig = figures.shap_beeswarm(names, swarm["shap"], swarm["feature"], output=output)
@@ -145,7 +165,7 @@ def _drawn(output, model_id):
         "info",
     )
     dependence = _dependence(summary, top["feature"], output)
-    return fig, dependence, names, top["feature"], note, top["feature"]
+    return Side(fig, dependence, names, top["feature"], note, top["feature"])
 
 
 def _register(side: str) -> None:

@@ -9,6 +9,8 @@ instance opens its explanation.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import dash
 import numpy as np
 from dash import Input, Output, State, callback, ctx, dcc, html, no_update
@@ -28,7 +30,26 @@ MODES = {
     "replay-5": "replay x5",
     "all": "whole run",
 }
-KPIS = (("cost", "cost", "", 1.0), ("solve_time", "solve time", "ms", 1000.0))
+
+
+class Kpi(NamedTuple):
+    """A KPI the page draws: its name in the log, its title, its unit shown and the factor
+    from the log's unit to it (1000: s shown as ms)."""
+
+    name: str
+    title: str
+    unit: str
+    scale: float
+
+
+class Ahead(NamedTuple):
+    """A KPI's lookahead forecasts: absolute times (s) and the values there."""
+
+    t: list[float]
+    values: list | None
+
+
+KPIS = (Kpi("cost", "cost", "", 1.0), Kpi("solve_time", "solve time", "ms", 1000.0))
 POSE = ("plant_x", "plant_y", "plant_psi")
 
 
@@ -262,9 +283,9 @@ def _empty_state(dataset_id, run_id) -> dict:
         "pose": {k: [] for k in POSE},
         "alerts": [],  # raised on the run by the API (a streamed run's appends)
     }
-    for name, *_ in KPIS:
-        state[name] = []
-        state["f_" + name] = []
+    for kpi in KPIS:
+        state[kpi.name] = []
+        state["f_" + kpi.name] = []
     return state
 
 
@@ -301,9 +322,9 @@ def _append(state: dict, new: list[dict], monitor_id):
         for key in POSE:
             state["pose"][key].append(extra.get(key))
         fc = {_kpi(n): v for n, v in forecasts[k]["kpis"].items()} if forecasts else {}
-        for name, *_ in KPIS:
-            state[name].append(inst["kpis"].get(name))
-            state["f_" + name].append(fc.get(name))
+        for kpi in KPIS:
+            state[kpi.name].append(inst["kpis"].get(kpi.name))
+            state["f_" + kpi.name].append(fc.get(kpi.name))
         state["in_domain"].append(forecasts[k]["in_domain"] if forecasts else True)
     if new:
         state["features"] = new[-1]["features"]
@@ -326,14 +347,14 @@ def _ahead_s(state: dict, approx_id) -> list[float]:
 
 
 def _lookahead(state: dict, monitor_id, approx_id) -> dict:
-    """KPI forecasts of the coming seconds from the last instance, by KPI (absolute t, values)."""
+    """KPI forecasts of the coming seconds from the last instance, by KPI name."""
     if not (monitor_id and approx_id and state["features"]):
         return {}
     times = _ahead_s(state, approx_id)
     ahead = api().lookahead(monitor_id, approx_id, [state["features"]], times)[0]
     by_kpi = {_kpi(n): v for n, v in ahead["kpis"].items()}
     t_now = state["t"][-1]
-    return {name: ([t_now + s for s in times], by_kpi.get(name)) for name, *_ in KPIS}
+    return {kpi.name: Ahead([t_now + s for s in times], by_kpi.get(kpi.name)) for kpi in KPIS}
 
 
 @callback(
@@ -390,16 +411,8 @@ def _advance(state, trigger, run_id, monitor_id, approx_id, mode, budget_ms, dat
         notes.append(failure(exc, "forecast the coming seconds"))
     budget = None if budget_ms in (None, "") else float(budget_ms) / 1000.0
     figs = [
-        _kpi_figure(
-            state,
-            name,
-            title,
-            unit,
-            scale,
-            budget if name == "solve_time" else None,
-            ahead.get(name),
-        )
-        for name, title, unit, scale in KPIS
+        _kpi_figure(state, kpi, budget if kpi.name == "solve_time" else None, ahead.get(kpi.name))
+        for kpi in KPIS
     ]
     status = _status(state, mode)
     listed = _alert_list(state.get("alerts", []))
@@ -456,25 +469,26 @@ def _alert_markers(fig, state: dict, name: str, scale: float) -> None:
     )
 
 
-def _kpi_figure(state, name, title, unit, scale, budget, ahead):
+def _kpi_figure(state, kpi: Kpi, budget: float | None, ahead: Ahead | None):
     if not state["t"]:
-        return figures.message_figure("No instances yet: waiting for the run's first solve.", title)
-    forecast = state["f_" + name]
+        waiting = "No instances yet: waiting for the run's first solve."
+        return figures.message_figure(waiting, kpi.title)
+    forecast = state["f_" + kpi.name]
     has_forecast = any(v is not None for v in forecast)
     fig = figures.kpi_timeseries(
         state["t"],
-        np.array(state[name], dtype=float),
+        np.array(state[kpi.name], dtype=float),
         np.array(forecast, dtype=float) if has_forecast else None,
-        kpi=title,
-        unit=unit,
-        scale=scale,
+        kpi=kpi.title,
+        unit=kpi.unit,
+        scale=kpi.scale,
         budget=budget,
         in_domain=state["in_domain"] if has_forecast else None,
-        lookahead_t=ahead[0] if ahead else None,
-        lookahead=ahead[1] if ahead else None,
+        lookahead_t=ahead.t if ahead else None,
+        lookahead=ahead.values if ahead else None,
         instance_ids=state["id"],
     )
-    _alert_markers(fig, state, name, scale)
+    _alert_markers(fig, state, kpi.name, kpi.scale)
     return fig
 
 
