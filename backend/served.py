@@ -42,7 +42,8 @@ def settle_heap() -> None:
 
 
 class Lru:
-    """A small thread-safe least-recently-used map."""
+    """A small thread-safe least-recently-used map (cachetools' LRUCache behind a lock is
+    slower on hits and misses: bench/bench_lru.py)."""
 
     def __init__(self, size: int):
         self.size = size
