@@ -96,6 +96,9 @@ def test_over_budget_chance_is_a_probability_that_ranks_a_known_boundary():
     assert 0.1 < over.mean() < 0.3
     assert roc_auc_score(over, chance) > 0.97
     assert (chance[X_new[:, 0] > 0.9] > 0.5).all() and (chance[X_new[:, 0] < 0.7] < 0.5).all()
+    # the trees averaged one by one give scikit-learn's own probabilities
+    Z = classifier.x_norm_.transform(X_new)
+    np.testing.assert_allclose(classifier.predict_proba(X_new), classifier.forest_.predict_proba(Z))
     small = OverBudget(max_leaf_nodes=16, n_estimators=5).fit(X, Y[:, 1], t, run)
     assert all(tree.get_n_leaves() <= 16 for tree in small.forest_.estimators_)
     # every training solve within budget: the chance is 0, not an error

@@ -155,7 +155,15 @@ class OverBudget(ClassifierMixin, BaseEstimator):
         if self.forest_ is None:
             p = np.full(len(Z), self.over_fraction_)
         else:
-            p = self.forest_.predict_proba(Z)[:, list(self.forest_.classes_).index(True)]
+            # the trees one by one, as RandomForestClassifier.predict_proba averages them:
+            # its validation and joblib cost ~2 ms per call, the trees 0.1 ms (50 trees)
+            Z = np.ascontiguousarray(Z, dtype=np.float32)
+            over = list(self.forest_.classes_).index(True)
+            p = 0.0
+            for tree in self.forest_.estimators_:
+                value = tree.tree_.predict(Z).reshape(len(Z), -1)
+                p = p + value[:, over] / value.sum(axis=1)
+            p = p / len(self.forest_.estimators_)
         return np.column_stack([1.0 - p, p])
 
     def predict(self, X) -> np.ndarray:
