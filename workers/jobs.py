@@ -66,6 +66,10 @@ class JobError(ValueError):
     """A job that cannot run as submitted (unknown kind, bad parameters)."""
 
 
+class JobEnded(JobError):
+    """A job asked to stop after it had ended (done, failed or cancelled)."""
+
+
 @dataclass
 class JobContext:
     """What a job kind's function gets: its job, and guarded ways to report and write."""
@@ -191,6 +195,21 @@ def get_job(store: Store, job_id: int) -> Job:
         if job is None:
             raise JobError(f"job {job_id} does not exist")
         return job
+
+
+def cancel(session: Session, job: Job) -> None:
+    """Stop a queued or running job in session's transaction; raises JobEnded if it ended.
+
+    Its worker, if any, loses the lease at its next write (see `JobContext._guard`).
+    """
+    stopped = session.execute(
+        update(Job)
+        .where(Job.id == job.id, Job.status.in_([Status.QUEUED, Status.RUNNING]))
+        .values(status=Status.CANCELLED, finished_at=utcnow(), error="cancelled by a user")
+    )
+    if stopped.rowcount != 1:
+        raise JobEnded(f"job {job.id} is {job.status}; only queued or running jobs can stop")
+    session.refresh(job)
 
 
 def claim(store: Store, worker_id: str, stale_after_s: float) -> JobContext | None:

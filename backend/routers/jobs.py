@@ -9,10 +9,10 @@ from exampc.backend.errors import Conflict, ErrorBody
 from exampc.backend.queries import get_row, page
 from exampc.backend.schemas.common import Page
 from exampc.backend.schemas.jobs import JobOut
-from exampc.store.models import Job, utcnow
-from exampc.workers.jobs import Status
+from exampc.store.models import Job
+from exampc.workers.jobs import JobEnded, cancel
 from fastapi import APIRouter, Depends, Query
-from sqlalchemy import select, update
+from sqlalchemy import select
 
 router = APIRouter(tags=["jobs"])
 
@@ -48,12 +48,8 @@ def cancel_job(job_id: RowId, store: StoreDep):
     """Stop a queued or running job; a finished one is 409."""
     with store.write() as session:
         job = get_row(session, Job, job_id, "job")
-        stopped = session.execute(
-            update(Job)
-            .where(Job.id == job_id, Job.status.in_([Status.QUEUED, Status.RUNNING]))
-            .values(status=Status.CANCELLED, finished_at=utcnow(), error="cancelled by a user")
-        )
-        if stopped.rowcount != 1:
-            raise Conflict(f"job {job_id} is {job.status}; only queued or running jobs can stop")
-        session.refresh(job)
+        try:
+            cancel(session, job)
+        except JobEnded as exc:
+            raise Conflict(str(exc)) from exc
         return JobOut.model_validate(job)
