@@ -15,6 +15,8 @@ from exampc.workers.jobs import submit
 from fastapi import APIRouter, Depends, Query
 from sqlalchemy import select
 
+from exampc.learning.train import TrainingError, check_training
+
 router = APIRouter(tags=["models"])
 
 
@@ -39,24 +41,6 @@ def read_model(model_id: RowId, session: SessionDep):
     return get_row(session, Model, model_id, "model")
 
 
-def check_training(dataset: Dataset, body: TrainRequest) -> None:
-    """Refuse, before queueing, a training that cannot run on this dataset."""
-    if body.target == "trajectory":
-        if body.algo == "symbolic":
-            raise Unprocessable("symbolic regression learns KPIs: use target 'kpi'")
-        if not dataset.has_coefs:
-            raise Unprocessable(f"dataset {dataset.id} holds no OL coefficients to learn")
-        if body.previous_kpis:
-            raise Unprocessable("previous-step KPIs are features of KPI monitors: target 'kpi'")
-    elif body.algo.startswith("net"):
-        raise Unprocessable("the nets learn OL plans: use target 'trajectory' or algo 'forest'")
-    missing = [k for k in body.kpis or () if k not in dataset.kpi_names]
-    if missing:
-        raise Unprocessable(
-            f"dataset {dataset.id} has no KPI {missing}; it has {dataset.kpi_names}"
-        )
-
-
 @router.post(
     "/models",
     status_code=202,
@@ -65,7 +49,19 @@ def check_training(dataset: Dataset, body: TrainRequest) -> None:
 )
 def train_model(body: TrainRequest, session: SessionDep, store: StoreDep):
     """Queue a training job; the models it stores are listed in its result as `model_ids`."""
-    check_training(get_row(session, Dataset, body.dataset_id, "dataset"), body)
+    dataset = get_row(session, Dataset, body.dataset_id, "dataset")
+    try:
+        check_training(
+            body.target,
+            body.algo,
+            has_coefs=dataset.has_coefs,
+            kpi_names=dataset.kpi_names,
+            kpis=body.kpis,
+            previous_kpis=body.previous_kpis,
+            source=f"dataset {dataset.id}",
+        )
+    except TrainingError as exc:
+        raise Unprocessable(str(exc)) from exc
     job_id = submit(store, "train", body.model_dump())
     with store.read() as fresh:
         return JobOut.model_validate(fresh.get(Job, job_id))

@@ -6,7 +6,7 @@ training runs (the nets keep their best validation epoch), measure on the test r
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +31,40 @@ from exampc.logformat import ClosedLoopLog
 
 class TrainingError(ValueError):
     """A target / algorithm combination or a dataset that cannot be trained."""
+
+
+def check_training(
+    target: str,
+    algo: str,
+    *,
+    has_coefs: bool,
+    kpi_names: Sequence[str],
+    kpis: Sequence[str] | None = None,
+    previous_kpis: bool = False,
+    source: str = "the log",
+) -> None:
+    """Raise TrainingError if `algo` cannot learn `target` from data like this.
+
+    has_coefs: the data holds OL coefficients; kpi_names: its KPIs (without kpi_).
+    What `train` checks before reading the data and the API before queueing a
+    training; source names the data in the message ("dataset 3").
+    """
+    if target not in TARGETS:
+        raise TrainingError(f"target must be one of {TARGETS}, got {target!r}")
+    if algo not in ALGOS:
+        raise TrainingError(f"algo must be one of {ALGOS}, got {algo!r}")
+    if target == "trajectory":
+        if algo == "symbolic":
+            raise TrainingError("symbolic regression learns KPIs; use --target kpi")
+        if not has_coefs:
+            raise TrainingError(f"{source} holds no OL coefficients to learn")
+        if previous_kpis:
+            raise TrainingError("previous-step KPIs are features of KPI monitors (target kpi)")
+    elif algo.startswith("net"):
+        raise TrainingError(f"{algo} learns OL plans; use --target trajectory or --algo forest")
+    missing = [k for k in kpis or () if k not in kpi_names]
+    if missing:
+        raise TrainingError(f"{source} has no KPI {missing}; it has {list(kpi_names)}")
 
 
 @dataclass(frozen=True)
@@ -143,12 +177,16 @@ def train(
     (`prev_kpi_*`). budget: s, of a KPI monitor's over-budget chance (None: the
     control period). normalization: of plan coefficients (see `make_model`).
     """
-    if target not in TARGETS:
-        raise TrainingError(f"target must be one of {TARGETS}, got {target!r}")
+    check_training(
+        target,
+        algo,
+        has_coefs=log.coefs is not None,
+        kpi_names=tuple(log.kpis),
+        kpis=kpis,
+        previous_kpis=previous_kpis,
+    )
     data = from_log(log, target=target, kpis=kpis)
     if previous_kpis:
-        if target != "kpi":
-            raise TrainingError("previous-step KPIs are features of KPI monitors (target kpi)")
         data = previous_kpi_features(data, log.kpis)
     split = split_by_run(data, seed=seed)
     tr, va, te = split.train, split.validation, split.test
