@@ -1,4 +1,4 @@
-"""Reads the API needs beyond `store.repository`: counted pages, time windows, decoding rows."""
+"""Reads the API needs beyond `store.repository`: counted pages, time windows, named values."""
 
 from __future__ import annotations
 
@@ -6,10 +6,9 @@ import numpy as np
 from exampc.backend.deps import PageParams
 from exampc.backend.errors import NotFound
 from exampc.store.models import Dataset, Instance, Run
+from exampc.store.repository import instance_arrays
 from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
-
-from exampc.spline import SplineLayout
 
 
 def page(session: Session, query: Select, params: PageParams, convert=None) -> dict:
@@ -57,34 +56,22 @@ def instances_query(
 
 def instance_values(dataset: Dataset, instance: Instance, with_coefs: bool) -> dict:
     """An instance row's arrays as named values (coefficients per variable when asked)."""
-    features = np.frombuffer(instance.features, dtype="<f8")
-    kpis = np.frombuffer(instance.kpis, dtype="<f8")
+    arrays = instance_arrays(dataset, instance)
     out = {
         "id": instance.id,
         "dataset_id": instance.dataset_id,
         "run_id": instance.run_id,
         "step": instance.step,
         "t": instance.t,
-        "features": dict(zip(dataset.feature_names, features.tolist(), strict=True)),
-        "kpis": dict(zip(dataset.kpi_names, kpis.tolist(), strict=True)),
+        "features": dict(zip(dataset.feature_names, arrays.features.tolist(), strict=True)),
+        "kpis": dict(zip(dataset.kpi_names, arrays.kpis.tolist(), strict=True)),
         "extra": {},
     }
-    if instance.extra is not None:
-        extra = np.frombuffer(instance.extra, dtype="<f8")
+    if arrays.extra is not None:
         out["extra"] = {
             name: (float(v) if np.isfinite(v) else None)
-            for name, v in zip(dataset.extra_names, extra, strict=True)
+            for name, v in zip(dataset.extra_names, arrays.extra, strict=True)
         }
-    if with_coefs and instance.coefs is not None:
-        n_var = len(dataset.variables)
-        coefs = np.frombuffer(instance.coefs, dtype="<f8").reshape(n_var, -1)
-        order = SplineLayout.from_dict(dataset.layout).order
-        out["coefs"] = {
-            var: coefs[v].reshape(-1, order + 1).tolist() for v, var in enumerate(dataset.variables)
-        }
+    if with_coefs and arrays.coefs is not None:
+        out["coefs"] = dict(zip(dataset.variables, arrays.coefs.tolist(), strict=True))
     return out
-
-
-def features_of(instance: Instance) -> np.ndarray:
-    """The feature vector (F,) of a stored instance."""
-    return np.frombuffer(instance.features, dtype="<f8")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from exampc.store.db import Store
@@ -79,14 +80,45 @@ class DatasetSchema:
         )
 
 
-def _blob(values: np.ndarray) -> bytes:
+# An instance's arrays are stored as little-endian float64 blobs: exact, and read without parsing.
+def to_blob(values: np.ndarray) -> bytes:
+    """The stored form of one instance's array (features, KPIs, extra or coefficients)."""
     return np.ascontiguousarray(values, dtype="<f8").tobytes()
 
 
-def _unblob(rows: list[bytes | None], width: int) -> np.ndarray:
+def from_blob(blob: bytes) -> np.ndarray:
+    """One stored array back, flat (n,)."""
+    return np.frombuffer(blob, dtype="<f8")
+
+
+def from_blobs(rows: list[bytes | None], width: int) -> np.ndarray:
+    """Stored arrays of `width` values each, one per row, as (rows, width)."""
     if not rows or width == 0:
         return np.empty((len(rows), width))
     return np.frombuffer(b"".join(rows), dtype="<f8").reshape(len(rows), width)
+
+
+class InstanceArrays(NamedTuple):
+    """A stored instance's arrays, in its dataset's name order."""
+
+    features: np.ndarray  # (F,)
+    kpis: np.ndarray  # (K,)
+    extra: np.ndarray | None  # (E,), None when the dataset logs no extra columns
+    coefs: np.ndarray | None  # (V, S, M + 1), None when the dataset holds no plans
+
+
+def instance_arrays(dataset: Dataset, instance: Instance) -> InstanceArrays:
+    """Decode an instance row of `dataset`."""
+    coefs = None
+    if instance.coefs is not None:
+        order = SplineLayout.from_dict(dataset.layout).order
+        coefs = from_blob(instance.coefs).reshape(len(dataset.variables), -1, order + 1)
+    return InstanceArrays(
+        from_blob(instance.features),
+        from_blob(instance.kpis),
+        None if instance.extra is None else from_blob(instance.extra),
+        coefs,
+    )
 
 
 # -- writing -----------------------------------------------------------------
@@ -251,10 +283,10 @@ def _insert(
             "t": float(log.t[i]),
             "cost": float(log.kpis["cost"][i]),
             "solve_time": float(log.kpis["solve_time"][i]),
-            "features": _blob(log.features[i]),
-            "kpis": _blob(kpis[i]),
-            "coefs": None if coefs is None else _blob(coefs[i]),
-            "extra": None if extra is None else _blob(extra[i]),
+            "features": to_blob(log.features[i]),
+            "kpis": to_blob(kpis[i]),
+            "coefs": None if coefs is None else to_blob(coefs[i]),
+            "extra": None if extra is None else to_blob(extra[i]),
         }
         for i in range(n)
     ]
@@ -325,16 +357,16 @@ BLOB_COLUMNS = ("t", "features", "kpis", "coefs", "extra")
 def _assemble(dataset: Dataset, columns: dict[str, list]) -> ClosedLoopLog:
     schema = DatasetSchema.of_row(dataset)
     n = len(columns.get("t", ()))
-    kpis = _unblob(columns.get("kpis", []), len(schema.kpi_names))
-    extra = _unblob(columns.get("extra", []), len(schema.extra_names))
+    kpis = from_blobs(columns.get("kpis", []), len(schema.kpi_names))
+    extra = from_blobs(columns.get("extra", []), len(schema.extra_names))
     coefs = None
     if schema.has_coefs:
         shape = (n, len(schema.variables), schema.layout.n_sections, schema.layout.order + 1)
-        coefs = _unblob(columns.get("coefs", []), int(np.prod(shape[1:]))).reshape(shape)
+        coefs = from_blobs(columns.get("coefs", []), int(np.prod(shape[1:]))).reshape(shape)
     return ClosedLoopLog(
         run=_run_ids(list(columns.get("label", []))),
         t=np.array(columns.get("t", []), dtype=float),
-        features=_unblob(columns.get("features", []), len(schema.feature_names)),
+        features=from_blobs(columns.get("features", []), len(schema.feature_names)),
         feature_names=schema.feature_names,
         kpis={k: kpis[:, j].copy() for j, k in enumerate(schema.kpi_names)},
         layout=schema.layout,
@@ -601,7 +633,7 @@ def append_live(
     if resent:
         bounds = {"run": run_id, "first": first_seq, "last": first_seq + resent - 1}
         for i, (step, t, features) in enumerate(connection.execute(_RESENT, bounds)):
-            if t != log.t[i] or features != _blob(log.features[i]):
+            if t != log.t[i] or features != to_blob(log.features[i]):
                 raise SequenceConflict(
                     f"seq {step} of run {run_id} is stored with t={t:g} s and other values; "
                     f"the resend has t={log.t[i]:g} s"

@@ -13,6 +13,7 @@ from exampc.backend.schemas.common import Page
 from exampc.backend.schemas.datasets import DatasetOut, DatasetStatisticsOut, InstanceOut, RunOut
 from exampc.backend.served import Lru
 from exampc.store.models import Dataset, Instance, Run
+from exampc.store.repository import from_blobs
 from fastapi import APIRouter, Query
 from sqlalchemy import select
 
@@ -47,8 +48,8 @@ def _statistics_of(session, dataset: Dataset) -> dict:
     ).all()
     if not rows:
         raise Unprocessable(f"dataset {dataset.id} has no instances yet")
-    features = np.frombuffer(b"".join(r[0] for r in rows), dtype="<f8").reshape(len(rows), -1)
-    kpis = np.frombuffer(b"".join(r[1] for r in rows), dtype="<f8").reshape(len(rows), -1)
+    features = from_blobs([r[0] for r in rows], len(dataset.feature_names))
+    kpis = from_blobs([r[1] for r in rows], len(dataset.kpi_names))
     return {
         "dataset_id": dataset.id,
         "instances": len(rows),

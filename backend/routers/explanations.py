@@ -9,7 +9,7 @@ from typing import Annotated
 import numpy as np
 from exampc.backend.deps import ModelsDep, PageDep, RowId, SessionDep, StoreDep
 from exampc.backend.errors import NotFound, Unprocessable
-from exampc.backend.queries import features_of, get_row, page
+from exampc.backend.queries import get_row, page
 from exampc.backend.schemas.common import Page
 from exampc.backend.schemas.models import (
     ExplainRequest,
@@ -20,6 +20,7 @@ from exampc.backend.served import Served
 from exampc.store.db import Store
 from exampc.store.models import Dataset, Instance, Model
 from exampc.store.models import Explanation as StoredExplanation
+from exampc.store.repository import from_blob
 from fastapi import APIRouter, Query
 from sqlalchemy import select
 from starlette.concurrency import run_in_threadpool
@@ -118,7 +119,7 @@ def _instance_features(store: Store, served: Served, instance_id: int) -> np.nda
                 f"instance {instance_id} has the features {dataset.feature_names}; "
                 f"model {served.model_id} takes {list(served.feature_names)}"
             )
-        return features_of(instance)
+        return from_blob(instance.features)
 
 
 @router.get("/models/{model_id}/explanations/global", response_model=Page[GlobalExplanationOut])
