@@ -1,5 +1,8 @@
 """The FastAPI application: `create_app(settings)` opens (and upgrades) the store and
-mounts one router per resource under /api/v1. OpenAPI at /docs and /openapi.json."""
+mounts one router per resource under /api/v1. OpenAPI at /docs and /openapi.json.
+
+`served_app` is the factory of `exampc api`'s server processes: the command upgraded
+the store once before starting them, so each of them only checks the schema."""
 
 from __future__ import annotations
 
@@ -23,6 +26,7 @@ from exampc.backend.routers import (
 )
 from exampc.backend.served import ModelCache, settle_heap
 from exampc.store.db import open_store
+from exampc.store.migrate import check_current
 from exampc.store.settings import Settings, get_settings
 from fastapi import Depends, FastAPI
 
@@ -41,10 +45,16 @@ RESOURCES = (
 )
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
-    """The API on the store of settings (default: from EXAMPC_* environment variables)."""
+def create_app(settings: Settings | None = None, upgrade: bool = True) -> FastAPI:
+    """The API on the store of settings (default: from EXAMPC_* environment variables).
+
+    upgrade: bring the schema to the newest revision first (an app built outside the
+    CLI: tests, `uvicorn --factory`); False: raise SchemaNotCurrent unless it is there.
+    """
     settings = settings or get_settings()
-    store = open_store(settings.url)
+    if not upgrade:
+        check_current(settings.url)
+    store = open_store(settings.url, upgrade=upgrade)
 
     @asynccontextmanager
     async def lifespan(_: FastAPI):
@@ -75,3 +85,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             responses=errors.ERROR_RESPONSES,
         )
     return app
+
+
+def served_app() -> FastAPI:
+    """The app of a server process of `exampc api`, which upgraded the store before."""
+    return create_app(upgrade=False)

@@ -14,7 +14,7 @@ import signal
 import socket
 import threading
 
-APP = "exampc.backend.app:create_app"
+APP = "exampc.backend.app:served_app"  # the CLI upgraded the store before serving
 STOP_TIMEOUT_S = 15.0
 
 

@@ -21,11 +21,20 @@ import click
     show_default=True,
     help="log a line per request (costs about a tenth of a prediction's time)",
 )
-def api(host: str | None, port: int | None, workers: int, access_log: bool) -> None:
-    """Serve the REST API under /api/v1 (OpenAPI at /docs); the store upgrades itself first."""
+@click.option(
+    "--upgrade/--no-upgrade",
+    default=True,
+    show_default=True,
+    help="upgrade the store's schema first; --no-upgrade only checks it (`exampc up` upgraded)",
+)
+def api(host: str | None, port: int | None, workers: int, access_log: bool, upgrade: bool) -> None:
+    """Serve the REST API under /api/v1 (OpenAPI at /docs); the store is upgraded first."""
     from exampc.backend.serve import serve
-    from exampc.store import get_settings, open_store
+    from exampc.store import get_settings
+    from exampc.store.migrate import check_current
+    from exampc.store.migrate import upgrade as upgrade_schema
 
     settings = get_settings()
-    open_store(settings.url).close()  # upgrade once, before any server process starts
+    # once, before any server process starts: they only check the schema
+    (upgrade_schema if upgrade else check_current)(settings.url)
     serve(host or settings.api_host, port or settings.api_port, workers, access_log)

@@ -67,7 +67,13 @@ def ingest(file, ol_step, horizon, sections, order, regions, bounds, steps, held
 @click.command()
 @click.option("--once", is_flag=True, help="exit when no job is waiting")
 @click.option("--dask-workers", type=int, help="local Dask worker processes (default: per core)")
-def worker(once: bool, dask_workers: int | None) -> None:
+@click.option(
+    "--upgrade/--no-upgrade",
+    default=True,
+    show_default=True,
+    help="upgrade the store's schema first (`exampc up` upgraded it already)",
+)
+def worker(once: bool, dask_workers: int | None, upgrade: bool) -> None:
     """Run durable jobs from the store (EXAMPC_DATABASE_URL), scenarios fanned out on Dask."""
     import logging
 
@@ -76,7 +82,8 @@ def worker(once: bool, dask_workers: int | None) -> None:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     settings = get_settings()
-    Worker(open_store(settings.url), settings, dask_workers=dask_workers).run(once=once)
+    store = open_store(settings.url, upgrade=upgrade)
+    Worker(store, settings, dask_workers=dask_workers).run(once=once)
 
 
 def follow_job(job_id: int, poll_s: float = 0.5) -> str:

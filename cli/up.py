@@ -136,7 +136,7 @@ def up(data_dir, host, api_port, dashboard_port, demo) -> None:
     from exampc.store.settings import ensure_api_token
 
     settings = get_settings()
-    store = open_store(settings.url)
+    store = open_store(settings.url)  # the one upgrade of this start: the children skip it
     token, created = ensure_api_token(settings)
     os.environ["EXAMPC_API_TOKEN"] = token
     api_url = settings.api_url
@@ -144,8 +144,11 @@ def up(data_dir, host, api_port, dashboard_port, demo) -> None:
     stop = signal.getsignal(signal.SIGTERM)
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # stop cleanly on SIGTERM too
     try:
-        services.start("worker", "worker")
-        services.start("api", "api", "--host", settings.api_host, "--port", str(settings.api_port))
+        services.start("worker", "worker", "--no-upgrade")
+        services.start(
+            "api", "api", "--no-upgrade",
+            "--host", settings.api_host, "--port", str(settings.api_port),
+        )  # fmt: skip
         services.start(
             "dashboard", "dashboard", "--host", settings.api_host,
             "--port", str(dashboard_port), "--api-url", api_url,

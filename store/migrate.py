@@ -1,4 +1,5 @@
-"""Alembic, configured in code: `upgrade(url)` and `downgrade(url)` over `migrations/`."""
+"""Alembic, configured in code: `upgrade(url)` and `downgrade(url)` over `migrations/`;
+`check_current(url)` for a process that must find the schema upgraded already."""
 
 from __future__ import annotations
 
@@ -22,6 +23,27 @@ def alembic_config(url: str) -> Config:
 def upgrade(url: str, revision: str = "head") -> None:
     """Bring the schema at url up to revision (default: the newest)."""
     command.upgrade(alembic_config(url), revision)
+
+
+class SchemaNotCurrent(RuntimeError):
+    """A store whose schema is not at the newest revision, opened by a process that must not
+    upgrade it (a server process of `exampc api`, started after the upgrade)."""
+
+
+def head_revision() -> str:
+    """The newest revision in `migrations/`."""
+    from alembic.script import ScriptDirectory
+
+    return ScriptDirectory.from_config(alembic_config("")).get_current_head()
+
+
+def check_current(url: str) -> None:
+    """Raise SchemaNotCurrent unless the schema at url is at the newest revision."""
+    revision, head = current(url), head_revision()
+    if revision != head:
+        raise SchemaNotCurrent(
+            f"schema at {revision}, newest is {head}: `exampc api` upgrades it before serving"
+        )
 
 
 def downgrade(url: str, revision: str = "base") -> None:

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 from alembic.runtime.migration import MigrationContext
-from alembic.script import ScriptDirectory
 from exampc.backend.deps import StoreDep
-from exampc.store.migrate import alembic_config
+from exampc.store.migrate import head_revision
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
@@ -35,7 +34,7 @@ def liveness():
 @router.get("/health/ready", response_model=Readiness, responses={503: {"model": Readiness}})
 def readiness(store: StoreDep):
     """200 when ready, 503 (same body) when not."""
-    head = ScriptDirectory.from_config(alembic_config(store.url)).get_current_head()
+    head = head_revision()
     try:
         with store.engine.connect() as conn:
             revision = MigrationContext.configure(conn).get_current_revision()
