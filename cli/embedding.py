@@ -6,7 +6,16 @@ import click
 import numpy as np
 
 from exampc.hull import envelope, region_times
-from exampc.spline import LayoutError, SplineLayout, decode, dimensionality, fit
+from exampc.spline import (
+    DEFAULT_ORDER,
+    DEFAULT_REGIONS,
+    DEFAULT_SECTIONS,
+    LayoutError,
+    SplineLayout,
+    decode,
+    dimensionality,
+    fit,
+)
 
 
 def demo_signal(t: np.ndarray) -> np.ndarray:
@@ -16,9 +25,13 @@ def demo_signal(t: np.ndarray) -> np.ndarray:
 
 @click.command()
 @click.option("--horizon", default=7.0, show_default=True, help="Horizon T_H in s.")
-@click.option("--sections", default=3, show_default=True, help="Sections N_S.")
-@click.option("--order", default=4, show_default=True, help="Legendre order M per section.")
-@click.option("--regions", default=2, show_default=True, help="Hull regions K per section.")
+@click.option("--sections", default=DEFAULT_SECTIONS, show_default=True, help="Sections N_S.")
+@click.option(
+    "--order", default=DEFAULT_ORDER, show_default=True, help="Legendre order M per section."
+)
+@click.option(
+    "--regions", default=DEFAULT_REGIONS, show_default=True, help="Hull regions K per section."
+)
 @click.option("--step", default=0.02, show_default=True, help="Sampling step of the horizon, s.")
 @click.option(
     "--plot",

@@ -7,6 +7,9 @@ import time
 
 import click
 
+from exampc.ingest import DEFAULT_OL_STEP
+from exampc.spline import DEFAULT_ORDER, DEFAULT_REGIONS, DEFAULT_SECTIONS
+
 
 def _bound(text: str) -> tuple[str, tuple[float, float]]:
     try:
@@ -27,11 +30,11 @@ def _step(text: str) -> tuple[str, float]:
 
 @click.command()
 @click.argument("file", type=click.Path(exists=True, dir_okay=False))
-@click.option("--ol-step", type=float, help="s between OL samples (default 0.02)")
+@click.option("--ol-step", type=float, help=f"s between OL samples (default {DEFAULT_OL_STEP})")
 @click.option("--horizon", type=float, help="OL horizon T_H in s")
-@click.option("--sections", type=int, help="spline sections N_S (default 3)")
-@click.option("--order", type=int, help="Legendre order M (default 4)")
-@click.option("--regions", type=int, help="hull regions per section (default 2)")
+@click.option("--sections", type=int, help=f"spline sections N_S (default {DEFAULT_SECTIONS})")
+@click.option("--order", type=int, help=f"Legendre order M (default {DEFAULT_ORDER})")
+@click.option("--regions", type=int, help=f"hull regions per section (default {DEFAULT_REGIONS})")
 @click.option("--bound", "bounds", multiple=True, help="VAR=LO:HI, repeatable")
 @click.option("--ol-steps", "steps", multiple=True, help="VAR=S, a variable's own step; repeatable")
 @click.option("--held", multiple=True, help="VAR held over each interval (zero-order hold)")
@@ -112,7 +115,9 @@ def follow_job(job_id: int, poll_s: float = 0.5) -> str:
 
 @click.command()
 @click.option("--scenario", "kind", default="avp", show_default=True, help="avp or racing")
-@click.option("-n", "--scenarios", "n", default=8, show_default=True, help="number of scenarios")
+@click.option(
+    "-n", "--scenarios", "n", type=int, help="number of scenarios (default: the campaign job's)"
+)
 @click.option("--seed", default=0, show_default=True, help="seed of the scenario sampler")
 @click.option("--tuning", default=None, help="cost tuning name (default: the scenario's)")
 @click.option("--duration", type=float, default=None, help="s of closed loop per scenario")

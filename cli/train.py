@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from exampc.learning import ALGOS, TARGETS
+from exampc.learning import ALGOS, DEFAULT_EPOCHS, DEFAULT_TREES, TARGETS
 from exampc.learning.plan import DEFAULT_NORMALIZATION, NORMALIZATIONS
 
 WORST_SHOWN = 5  # outputs listed by their skill
@@ -58,8 +58,10 @@ def _echo_metrics(title: str, metrics: dict) -> None:
 @click.option("--algo", type=click.Choice(ALGOS), default="forest", show_default=True)
 @click.option("--kpi", "kpis", multiple=True, help="KPI (without kpi_) to learn; repeatable.")
 @click.option("--seed", default=0, show_default=True, help="Seed of the split and the model.")
-@click.option("--epochs", default=200, show_default=True, help="Training epochs of the nets.")
-@click.option("--trees", default=20, show_default=True, help="Trees of the forest.")
+@click.option(
+    "--epochs", default=DEFAULT_EPOCHS, show_default=True, help="Training epochs of the nets."
+)
+@click.option("--trees", default=DEFAULT_TREES, show_default=True, help="Trees of the forest.")
 @click.option(
     "--previous-kpis", is_flag=True, help="KPI monitors also see the previous step's KPIs."
 )

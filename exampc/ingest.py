@@ -6,10 +6,11 @@ data; the header is not a row) and the column. Metadata comes from Parquet's
 key-value metadata (key `exampc`), then a sidecar `<file>.json`, then keyword
 overrides, later sources winning.
 
-Defaults: `ol_step` 0.02 s; `sections` 3, `order` 4, `regions` 2; for sampled
-trajectories the horizon is (number of samples) x `ol_step`; logs at most
-`DEFAULT_MAX_BYTES` bytes; no bounds. Coefficient columns need a horizon from
-the metadata or the overrides, as it cannot be seen from the numbers.
+Defaults: `ol_step` `DEFAULT_OL_STEP`; sections, order and regions the layout's
+defaults (`spline.DEFAULT_SECTIONS` etc.); for sampled trajectories the horizon is
+(number of samples) x `ol_step`; logs at most `DEFAULT_MAX_BYTES` bytes; no bounds.
+Coefficient columns need a horizon from the metadata or the overrides, as it cannot
+be seen from the numbers.
 """
 
 from __future__ import annotations

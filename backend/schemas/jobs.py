@@ -7,6 +7,9 @@ from typing import Any, Literal
 from exampc.backend.schemas.common import UtcTime
 from pydantic import BaseModel, ConfigDict, Field
 
+from exampc.learning import ALGOS, DEFAULT_EPOCHS, DEFAULT_TREES, TARGETS
+from exampc.scenarios import SCENARIOS
+
 
 class JobOut(BaseModel):
     """A durable unit of work: status queued | running | done | failed | cancelled.
@@ -47,7 +50,7 @@ class SimulationRequest(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    scenario: Literal["avp", "racing"]
+    scenario: Literal[SCENARIOS]
     count: int = Field(1, ge=1, le=10_000)
     duration: float | None = Field(None, gt=0, le=3600, description="s per scenario")
     seed: int = Field(0, ge=0, le=2**31 - 1)
@@ -85,11 +88,11 @@ class TrainRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     dataset_id: int = Field(ge=1, le=2**62)
-    target: Literal["trajectory", "kpi"]
-    algo: Literal["forest", "net-mse", "net-resafe", "symbolic"]
+    target: Literal[TARGETS]
+    algo: Literal[ALGOS]
     kpis: list[str] | None = Field(None, max_length=50)
     seed: int = Field(0, ge=0, le=2**31 - 1)
-    trees: int = Field(20, ge=1, le=500)
-    epochs: int = Field(200, ge=1, le=5000)
+    trees: int = Field(DEFAULT_TREES, ge=1, le=500)
+    epochs: int = Field(DEFAULT_EPOCHS, ge=1, le=5000)
     previous_kpis: bool = False
     budget: float | None = Field(None, gt=0, le=3600)

@@ -49,6 +49,8 @@ _SOURCES = {
 
 ALGOS = ("forest", "net-mse", "net-resafe", "symbolic")
 TARGETS = ("trajectory", "kpi")
+DEFAULT_TREES = 20  # of a forest
+DEFAULT_EPOCHS = 200  # of a net
 
 
 def __getattr__(name: str):
@@ -61,6 +63,8 @@ def __getattr__(name: str):
 
 __all__ = [
     "ALGOS",
+    "DEFAULT_EPOCHS",
+    "DEFAULT_TREES",
     "TARGETS",
     "Dataset",
     "DatasetError",

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from exampc.learning import ALGOS, TARGETS
+from exampc.learning import ALGOS, DEFAULT_EPOCHS, DEFAULT_TREES, TARGETS
 from exampc.learning.dataset import Dataset, Normalizer, Split, from_log, split_by_run
 from exampc.learning.forest import Forest
 from exampc.learning.metrics import kpi_metrics, trajectory_metrics
@@ -82,8 +82,8 @@ def make_model(
     algo: str,
     data: Dataset,
     seed: int = 0,
-    epochs: int = 200,
-    trees: int = 20,
+    epochs: int = DEFAULT_EPOCHS,
+    trees: int = DEFAULT_TREES,
     budget: float | None = None,
     normalization: str | None = None,
 ):
@@ -164,8 +164,8 @@ def train(
     algo: str,
     kpis: list[str] | None = None,
     seed: int = 0,
-    epochs: int = 200,
-    trees: int = 20,
+    epochs: int = DEFAULT_EPOCHS,
+    trees: int = DEFAULT_TREES,
     progress: Callable[[int, int, float], None] | None = None,
     previous_kpis: bool = False,
     budget: float | None = None,

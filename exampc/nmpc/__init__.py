@@ -25,13 +25,14 @@ A failed solve never raises: the plan is the previous one shifted by one
 control period, `plan.fallback` is True and `plan.status` says why.
 """
 
-from exampc.nmpc.controller import ACCEPTED, Nmpc, Plan
+from exampc.nmpc.controller import ACCEPTED, DEFAULT_WARM_START, Nmpc, Plan
 from exampc.nmpc.problem import OcpDefinition, ProblemError
 from exampc.nmpc.solvers import SOLVERS, make_solver
 from exampc.nmpc.transcription import Transcription
 
 __all__ = [
     "ACCEPTED",
+    "DEFAULT_WARM_START",
     "SOLVERS",
     "Nmpc",
     "OcpDefinition",

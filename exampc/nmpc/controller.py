@@ -21,6 +21,7 @@ CARRY_VIOLATION = 1.0  # scaled units: a failed budgeted iterate closer than thi
 SLACK_ACTIVE = 1e-4  # scaled units: a slack above this breaks its soft constraint
 PATIENCE = 12  # budgeted solves in a row that may fall back before one runs over the budget
 WARM_STARTS = ("shift", "cold")
+DEFAULT_WARM_START = "shift"  # the previous plan moved on by one control period
 
 
 @dataclass(frozen=True)
@@ -110,7 +111,7 @@ class Nmpc:
         ocp: OcpDefinition,
         solver: str = "sqp-osqp",
         control_period: float = 0.05,
-        warm_start: str = "shift",
+        warm_start: str = DEFAULT_WARM_START,
         bootstrap: bool = False,
         rescue: bool = False,
         real_time: int = 0,

@@ -3,3 +3,8 @@
 - `exampc.scenarios.avp`: automated valet parking (randomized parking-lot paths,
   static obstacles and crossing pedestrians, three tunings).
 """
+
+# SQP with DAQP, failed steps rescued by IPOPT: in bench/bench_nmpc_avp.py the fastest
+# configuration that gives an accepted plan on as many steps as IPOPT alone.
+DEFAULT_SOLVER = "sqp-daqp"
+SCENARIOS = ("avp", "racing")  # the modules here that run campaigns

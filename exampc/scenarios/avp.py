@@ -30,8 +30,9 @@ import numpy as np
 
 from exampc.closedloop import ClosedLoop, Observation
 from exampc.logformat import ClosedLoopLog
-from exampc.nmpc import Nmpc, OcpDefinition
+from exampc.nmpc import DEFAULT_WARM_START, Nmpc, OcpDefinition
 from exampc.path import Path, wrap_angle
+from exampc.scenarios import DEFAULT_SOLVER
 from exampc.spline import SplineLayout
 from exampc.vehicle import AVP_PROTOTYPE, CONTROLS, STATES, Plant, PlantState, VehicleParams
 from exampc.vehicle.model import curvature_at, path_dynamics
@@ -62,9 +63,6 @@ PENALTY_W, PENALTY_VX, PENALTY_CBF = 30.0, 500.0, 100.0
 # not depend on what else loads the machine (at load 12 on 2 cores, a 25 ms wall-time
 # budget failed 15 % of the steps, whose CPU median was 3.6 ms).
 BUDGET, BUDGET_CLOCK = 0.04, "cpu"
-# SQP with DAQP, failed steps rescued by IPOPT: in bench/bench_nmpc_avp.py the fastest
-# configuration that gives an accepted plan on as many steps as IPOPT alone.
-DEFAULT_SOLVER = "sqp-daqp"
 
 
 @dataclass(frozen=True)
@@ -390,7 +388,10 @@ def start_state(scenario: AvpScenario) -> PlantState:
 
 @functools.lru_cache(maxsize=8)
 def _controller(
-    solver: str, warm_start: str = "shift", rescue: bool = True, budget: float | None = BUDGET
+    solver: str,
+    warm_start: str = DEFAULT_WARM_START,
+    rescue: bool = True,
+    budget: float | None = BUDGET,
 ) -> Nmpc:
     """One NMPC per process and setting: building the CasADi functions takes a while."""
     return Nmpc(
@@ -412,7 +413,7 @@ def simulate(
     solver: str = DEFAULT_SOLVER,
     predictor: Callable[[np.ndarray], np.ndarray] | None = None,
     noise: bool = False,
-    warm_start: str = "shift",
+    warm_start: str = DEFAULT_WARM_START,
     on_step: Callable[[ClosedLoopLog], None] | None = None,
     rescue: bool = True,
     budget: float | None = BUDGET,

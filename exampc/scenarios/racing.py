@@ -36,8 +36,9 @@ from numpy.polynomial import legendre as npleg
 from exampc.closedloop import ClosedLoop, Observation
 from exampc.hull import region_times
 from exampc.logformat import ClosedLoopLog
-from exampc.nmpc import Nmpc
+from exampc.nmpc import DEFAULT_WARM_START, Nmpc
 from exampc.nmpc.problem import OcpDefinition, ProblemError
+from exampc.scenarios import DEFAULT_SOLVER
 from exampc.spline import SplineLayout, decode, fit
 from exampc.tracks import (
     Track,
@@ -64,7 +65,6 @@ from exampc.vehicle.plant import Mismatch, Noise
 # at the limit, and its first plan is what drives it (a spin out of the corners).
 LAYOUT = SplineLayout(horizon=7.0, sections=(-1.0, -0.8, -0.3, 1.0), order=4, regions=2)
 CONTROL_PERIOD = 0.02  # s
-DEFAULT_SOLVER = "sqp-daqp"
 RELAX_TIME = 1.0  # s over which the plan must come back within the constraints x0 breaks
 N_PATH = 8  # path constraints (see grip_constraints)
 # A race team identifies its car closely: half the AVP prototype's model mismatch.
@@ -541,7 +541,7 @@ def racing_nmpc(
     car: VehicleParams = RACE_CAR,
     tuning: RacingTuning = RacingTuning(),
     solver: str = DEFAULT_SOLVER,
-    warm_start: str = "shift",
+    warm_start: str = DEFAULT_WARM_START,
     real_time: int = 0,
     budget: float | None = None,
 ) -> Nmpc:
@@ -567,7 +567,7 @@ def race(
     car: VehicleParams = RACE_CAR,
     tuning: RacingTuning = RacingTuning(),
     solver: str = DEFAULT_SOLVER,
-    warm_start: str = "shift",
+    warm_start: str = DEFAULT_WARM_START,
     real_time: int = 0,
     budget: float | None = None,
     start_speed: float = 40.0,
