@@ -7,17 +7,20 @@ import time
 
 import click
 
-from exampc.ingest import DEFAULT_OL_STEP
+from exampc.ingest import DEFAULT_OL_STEP, parse_bounds
 from exampc.spline import DEFAULT_ORDER, DEFAULT_REGIONS, DEFAULT_SECTIONS
 
 
-def _bound(text: str) -> tuple[str, tuple[float, float]]:
-    try:
-        var, span = text.split("=", 1)
-        lo, hi = span.split(":", 1)
-        return var.strip(), (float(lo), float(hi))
-    except ValueError:
-        raise click.BadParameter(f"{text!r} is not VAR=LO:HI (e.g. w=-1.5:1.5)") from None
+def _bounds(texts: tuple[str, ...]) -> dict[str, tuple[float, float]] | None:
+    """--bound VAR=LO:HI options, read by the one bounds parser."""
+    out = {}
+    for text in texts:
+        var, _, span = text.partition("=")
+        try:
+            out.update(parse_bounds({var.strip(): span.split(":")}))
+        except ValueError:
+            raise click.BadParameter(f"{text!r} is not VAR=LO:HI (e.g. w=-1.5:1.5)") from None
+    return out or None
 
 
 def _step(text: str) -> tuple[str, float]:
@@ -41,7 +44,7 @@ def _step(text: str) -> tuple[str, float]:
 @click.option("--name", help="dataset name (default: the file's stem)")
 def ingest(file, ol_step, horizon, sections, order, regions, bounds, steps, held, name) -> None:
     """Validate the operational log FILE and store it as a dataset; prints the dataset id."""
-    from exampc.store import open_store
+    from exampc.store import get_settings, open_store
     from exampc.store.repository import ingest_file
 
     from exampc.ingest import LogError, Overrides
@@ -52,13 +55,14 @@ def ingest(file, ol_step, horizon, sections, order, regions, bounds, steps, held
         sections=sections,
         order=order,
         regions=regions,
-        bounds=dict(_bound(b) for b in bounds) or None,
+        bounds=_bounds(bounds),
         ol_steps=dict(_step(s) for s in steps) or None,
         held=list(held) or None,
     )
     store = open_store()
     try:
-        dataset_id = ingest_file(store, file, overrides, name)
+        limit = get_settings().upload_max_bytes
+        dataset_id = ingest_file(store, file, overrides, name, max_bytes=limit)
     except LogError as exc:
         click.echo(f"refused: {exc}", err=True)
         sys.exit(2)

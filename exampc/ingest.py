@@ -19,6 +19,7 @@ import csv
 import io
 import json
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -49,6 +50,8 @@ from exampc.spline import (
 )
 
 DEFAULT_OL_STEP = 0.02  # s, the paper's control period
+# largest log file read on this machine (`exampc train`); what may enter the store its
+# callers limit (the service setting `upload_max_bytes`)
 DEFAULT_MAX_BYTES = 256 * 1024 * 1024
 FIT_CHUNK_ROWS = 8192  # rows fitted at once, to bound memory on long logs
 FORMATS = {
@@ -104,6 +107,25 @@ class Overrides:
         if self.bounds:
             meta["bounds"] = {k: list(v) for k, v in self.bounds.items()}
         return meta
+
+
+def parse_bounds(given: Mapping[str, Any] | None) -> dict[str, tuple[float, float]] | None:
+    """Bounds as given beside a log, variable -> [lower, upper] (the API's JSON, a job's
+    lists, a command line's LO:HI split at the colon), as variable -> (lower, upper) in
+    floats; None when none are given. ValueError names the pair that is not two numbers;
+    whether lower < upper and the variables exist is checked at ingest."""
+    if not given:
+        return None
+    out = {}
+    for var, pair in given.items():
+        try:
+            if isinstance(pair, (str, bytes)):
+                raise TypeError(var)
+            lo, hi = (float(v) for v in pair)
+        except (TypeError, ValueError):
+            raise ValueError(f"bounds of {var!r} must be [lower, upper], got {pair!r}") from None
+        out[str(var)] = (lo, hi)
+    return out
 
 
 MAX_NAME = 200  # characters of a file or dataset name
@@ -681,11 +703,9 @@ def _bounds(meta, variables, filename) -> dict[str, tuple[float, float]]:
         if variables and var not in variables:
             raise LogError(filename, f"bounds name {var!r}, which is not one of {list(variables)}")
         try:
-            lo, hi = (float(v) for v in pair)
-        except (TypeError, ValueError):
-            raise LogError(
-                filename, f"bounds of {var!r} must be [lower, upper], got {pair!r}"
-            ) from None
+            lo, hi = parse_bounds({var: pair})[str(var)]
+        except ValueError as exc:
+            raise LogError(filename, str(exc)) from None
         if not lo < hi:
             raise LogError(filename, f"bounds of {var!r} need lower < upper, got [{lo}, {hi}]")
         out[var] = (lo, hi)

@@ -14,11 +14,11 @@ from typing import NamedTuple
 import numpy as np
 from exampc.store.db import Store
 from exampc.store.models import Alert, Dataset, Instance, Model, Run, utcnow
-from exampc.store.settings import get_settings
 from sqlalchemy import Connection, bindparam, func, select
 from sqlalchemy.orm import Session
 
 from exampc.ingest import (
+    DEFAULT_MAX_BYTES,
     LogError,
     Overrides,
     RecordReader,
@@ -141,13 +141,15 @@ def validate_upload(
     overrides: Overrides | None = None,
     name: str | None = None,
     sidecar: bytes | None = None,
-    max_bytes: int | None = None,
+    *,
+    max_bytes: int = DEFAULT_MAX_BYTES,
 ) -> Upload:
     """The one validation of every way in (the API's upload, `exampc ingest`, the ingest
     job): the file name, the dataset name (default: the file's stem) and the whole log.
+    max_bytes: the largest file the caller lets in (the service's `upload_max_bytes`
+    setting; left out, the core's limit of a file read on this machine).
     A refusal raises exampc.ingest.LogError naming the file, row and column."""
-    limit = max_bytes or get_settings().upload_max_bytes
-    log = read_log_bytes(data, filename, sidecar, overrides, limit)
+    log = read_log_bytes(data, filename, sidecar, overrides, max_bytes)
     name = check_name(name, "dataset name", filename) if name else Path(filename).stem
     return Upload(log, name, filename)
 
@@ -156,12 +158,12 @@ def validate_file(
     path: str | Path,
     overrides: Overrides | None = None,
     name: str | None = None,
-    max_bytes: int | None = None,
+    *,
+    max_bytes: int = DEFAULT_MAX_BYTES,
 ) -> Upload:
     """validate_upload of the file at path and its sidecar `<path>.json`."""
-    limit = max_bytes or get_settings().upload_max_bytes
-    data, sidecar = read_file(path, limit)
-    return validate_upload(data, Path(path).name, overrides, name, sidecar, limit)
+    data, sidecar = read_file(path, max_bytes)
+    return validate_upload(data, Path(path).name, overrides, name, sidecar, max_bytes=max_bytes)
 
 
 def ingest_file(
@@ -169,13 +171,14 @@ def ingest_file(
     path: str | Path,
     overrides: Overrides | None = None,
     name: str | None = None,
-    max_bytes: int | None = None,
+    *,
+    max_bytes: int = DEFAULT_MAX_BYTES,
 ) -> int:
-    """Validate the log file at path whole, then store it as a dataset; returns its id.
-
-    A refused file raises exampc.ingest.LogError and leaves the store unchanged.
+    """Validate the log file at path whole (at most max_bytes), then store it as a
+    dataset; returns its id. A refused file raises exampc.ingest.LogError and leaves the
+    store unchanged.
     """
-    upload = validate_file(path, overrides, name, max_bytes)
+    upload = validate_file(path, overrides, name, max_bytes=max_bytes)
     with store.write() as session:
         return upload.store(session)
 

@@ -79,7 +79,8 @@ class JobContext:
     kind: str
     params: dict[str, Any]
     worker_id: str
-    resources: dict[str, Any] = field(default_factory=dict)  # e.g. the worker's Dask client
+    # the worker's: its Dask client ("dask"), its upload limit ("upload_max_bytes")
+    resources: dict[str, Any] = field(default_factory=dict)
 
     def set_total(self, total: int) -> None:
         """Declare how many parts the job has."""

@@ -59,6 +59,7 @@ class Worker:
         import exampc.workers.kinds  # noqa: F401  registers the job kinds
 
         ctx.resources["dask"] = self.dask
+        ctx.resources["upload_max_bytes"] = self.settings.upload_max_bytes  # the ingest job's
         log.info("worker %s runs job %d (%s)", self.worker_id, ctx.job_id, ctx.kind)
         stop = threading.Event()
         beat = threading.Thread(target=self._beat, args=(ctx, stop), daemon=True)

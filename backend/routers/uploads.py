@@ -22,7 +22,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import UploadFile
 from starlette.formparsers import MultiPartException, MultiPartParser
 
-from exampc.ingest import Overrides
+from exampc.ingest import Overrides, parse_bounds
 
 router = APIRouter(tags=["uploads"])
 FORM_OVERHEAD = 64 * 1024  # bytes of multipart framing and form fields allowed beyond the file
@@ -55,15 +55,11 @@ class UploadOptions(BaseModel):
             sections=self.sections,
             order=self.order,
             regions=self.regions,
-            bounds=_json("bounds", self.bounds, '{"vx": [0, 6]}', _pairs),
+            bounds=_json("bounds", self.bounds, '{"vx": [0, 6]}', parse_bounds),
             ol_steps=_json("ol_steps", self.ol_steps, '{"u": 0.1}', dict),
             ol_times=_json("ol_times", self.ol_times, '{"x": [0, 0.05, 0.2]}', dict),
             held=_json("held", self.held, '["u"]', list),
         )
-
-
-def _pairs(value) -> dict[str, tuple[float, float]]:
-    return {str(k): (float(lo), float(hi)) for k, (lo, hi) in value.items()}
 
 
 def _json(field: str, text: str | None, example: str, shape):
@@ -72,7 +68,7 @@ def _json(field: str, text: str | None, example: str, shape):
         return None
     try:
         value = json.loads(text)
-        if not isinstance(value, dict if shape in (dict, _pairs) else list):
+        if not isinstance(value, dict if shape in (dict, parse_bounds) else list):
             raise TypeError(field)
         return shape(value)
     except (ValueError, TypeError, AttributeError):
