@@ -16,6 +16,8 @@ from exampc.store.models import Dataset, Job
 from exampc.workers.jobs import Status, queue
 from sqlalchemy import func, select
 
+from exampc.learning import DEFAULT_EPOCHS, DEFAULT_TREES
+
 
 @dataclass(frozen=True)
 class DemoCampaign:
@@ -42,8 +44,8 @@ class DemoTraining:
 
     target: str
     algo: str
-    trees: int = 20
-    epochs: int = 200
+    trees: int = DEFAULT_TREES
+    epochs: int = DEFAULT_EPOCHS
     only: tuple[str, ...] | None = None  # the campaigns it trains on (None: every one)
 
     def params(self, dataset_id: int, campaign: str) -> dict:

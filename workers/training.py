@@ -1,21 +1,24 @@
 """Job kind `train`: a stored dataset, a target and an algorithm -> stored models.
 
-params (as `POST /api/v1/models` sends them): dataset_id, target (trajectory |
-kpi), algo (forest | net-mse | net-resafe | symbolic), kpis, seed, trees,
-epochs. Each trained model is one part of the job (symbolic: one per KPI),
-stored in one transaction with what explains it: the global SHAP summary of a
-forest per output, the Pareto front of a formula. The in-domain indicator of
-the training runs is a model row of kind `domain`, named by `params["domain_id"]`.
+params: `TrainParams` (what `POST /api/v1/models` sends). Each trained model is
+one part of the job (symbolic: one per KPI), stored in one transaction with what
+explains it: the global SHAP summary of a forest per output, the Pareto front of a
+formula. The in-domain indicator of the training runs is a model row of kind
+`domain`, named by `params["domain_id"]`.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Any
+
 import numpy as np
 from exampc.store.models import Explanation, Formula, Model
 from exampc.store.repository import read_dataset
-from exampc.workers.jobs import JobContext, job_kind
+from exampc.workers.jobs import JobContext, JobError, job_kind
 from sqlalchemy.orm import Session
 
+from exampc.learning import DEFAULT_EPOCHS, DEFAULT_TREES
 from exampc.learning.explain import explain
 from exampc.learning.forest import Forest
 from exampc.learning.monitor import DomainIndicator
@@ -26,6 +29,34 @@ from exampc.learning.train import TrainResult, train
 EXPLAINED_INSTANCES = 200  # test instances behind a global SHAP summary and its beeswarm
 
 
+@dataclass(frozen=True)
+class TrainParams:
+    """dataset_id: what to learn from. target: trajectory | kpi; algo: one of
+    `exampc.learning.ALGOS`. kpis: KPI names without kpi_ (None: the defaults). seed:
+    of the split by run and the model. trees: of a forest; epochs: of a net.
+    previous_kpis, budget (s): of a KPI monitor (see `exampc.learning.train.train`).
+    demo: the demo seed's name of this training (None: not the demo's).
+    """
+
+    dataset_id: int
+    target: str
+    algo: str
+    kpis: list[str] | None = None
+    seed: int = 0
+    trees: int = DEFAULT_TREES
+    epochs: int = DEFAULT_EPOCHS
+    previous_kpis: bool = False
+    budget: float | None = None
+    demo: str | None = None
+
+    @classmethod
+    def from_dict(cls, params: dict[str, Any]) -> TrainParams:
+        try:
+            return cls(**params)
+        except TypeError as exc:
+            raise JobError(f"bad train parameters {params}: {exc}") from exc
+
+
 def model_kind(target: str, algo: str) -> str:
     """approx_forest, approx_net_mse, approx_net_resafe, monitor_forest, monitor_symbolic."""
     role = "approx" if target == "trajectory" else "monitor"
@@ -34,11 +65,11 @@ def model_kind(target: str, algo: str) -> str:
 
 @job_kind("train")
 def train_job(ctx: JobContext) -> dict:
-    p = ctx.params
+    p = TrainParams.from_dict(ctx.params)
     with ctx.store.read() as session:
-        log = read_dataset(session, p["dataset_id"])
-    kpis = p.get("kpis") or None
-    if p["algo"] == "symbolic":
+        log = read_dataset(session, p.dataset_id)
+    kpis = p.kpis or None
+    if p.algo == "symbolic":
         kpis = kpis or [k for k in ("cost", "solve_time") if k in log.kpis]
         groups = [[k] for k in kpis]  # a formula per KPI
     else:
@@ -50,14 +81,14 @@ def train_job(ctx: JobContext) -> dict:
             continue
         result = train(
             log,
-            p["target"],
-            p["algo"],
+            p.target,
+            p.algo,
             group,
-            p["seed"],
-            p["epochs"],
-            p["trees"],
-            previous_kpis=p.get("previous_kpis", False),
-            budget=p.get("budget"),
+            p.seed,
+            p.epochs,
+            p.trees,
+            previous_kpis=p.previous_kpis,
+            budget=p.budget,
         )
         ctx.record_part(
             part, lambda session, job_result, r=result: _store(session, ctx, r, job_result)

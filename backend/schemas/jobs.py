@@ -1,13 +1,19 @@
-"""Jobs, and the requests that create them: simulation campaigns and trainings."""
+"""Jobs, and the requests that create them: simulation campaigns and trainings.
+
+A request's defaults are its job's (`CampaignParams`, `LiveParams`, `TrainParams`),
+which are the schema of the jobs' parameters."""
 
 from __future__ import annotations
 
 from typing import Any, Literal
 
 from exampc.backend.schemas.common import UtcTime
+from exampc.workers.campaign import CampaignParams
+from exampc.workers.live import LiveParams
+from exampc.workers.training import TrainParams
 from pydantic import BaseModel, ConfigDict, Field
 
-from exampc.learning import ALGOS, DEFAULT_EPOCHS, DEFAULT_TREES, TARGETS
+from exampc.learning import ALGOS, TARGETS
 from exampc.scenarios import SCENARIOS
 
 
@@ -53,13 +59,13 @@ class SimulationRequest(BaseModel):
     scenario: Literal[SCENARIOS]
     count: int = Field(1, ge=1, le=10_000)
     duration: float | None = Field(None, gt=0, le=3600, description="s per scenario")
-    seed: int = Field(0, ge=0, le=2**31 - 1)
+    seed: int = Field(CampaignParams.seed, ge=0, le=2**31 - 1)
     tuning: str | None = Field(None, min_length=1, max_length=100)
     track: str | None = Field(None, min_length=1, max_length=200)
     track_csv: str | None = Field(None, min_length=1, max_length=2_000_000)
     name: str | None = Field(None, max_length=200, description="name of the new dataset")
     live: bool = Field(False, description="one scenario whose instances are stored as it runs")
-    realtime: bool = Field(True, description="live: paced to the wall clock")
+    realtime: bool = Field(LiveParams.realtime, description="live: paced to the wall clock")
 
     def campaign_params(self) -> dict[str, Any]:
         """The parameters of a `campaign` job (workers.campaign.CampaignParams)."""
@@ -90,9 +96,9 @@ class TrainRequest(BaseModel):
     dataset_id: int = Field(ge=1, le=2**62)
     target: Literal[TARGETS]
     algo: Literal[ALGOS]
-    kpis: list[str] | None = Field(None, max_length=50)
-    seed: int = Field(0, ge=0, le=2**31 - 1)
-    trees: int = Field(DEFAULT_TREES, ge=1, le=500)
-    epochs: int = Field(DEFAULT_EPOCHS, ge=1, le=5000)
-    previous_kpis: bool = False
-    budget: float | None = Field(None, gt=0, le=3600)
+    kpis: list[str] | None = Field(TrainParams.kpis, max_length=50)
+    seed: int = Field(TrainParams.seed, ge=0, le=2**31 - 1)
+    trees: int = Field(TrainParams.trees, ge=1, le=500)
+    epochs: int = Field(TrainParams.epochs, ge=1, le=5000)
+    previous_kpis: bool = TrainParams.previous_kpis
+    budget: float | None = Field(TrainParams.budget, gt=0, le=3600)
