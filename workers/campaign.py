@@ -16,7 +16,7 @@ from types import ModuleType
 from typing import Any
 
 from exampc.store.repository import add_run, create_dataset
-from exampc.workers.jobs import JobContext, JobError, job_kind
+from exampc.workers.jobs import JobContext, JobError, job_kind, job_params
 
 from exampc.logformat import ClosedLoopLog
 
@@ -41,10 +41,7 @@ class CampaignParams:
 
     @classmethod
     def from_dict(cls, params: dict[str, Any]) -> CampaignParams:
-        try:
-            return cls(**params)
-        except TypeError as exc:
-            raise JobError(f"bad campaign parameters {params}: {exc}") from exc
+        return job_params(cls, params, "campaign")
 
     def sampler_options(self) -> dict[str, Any]:
         options = {"track": self.track, "track_csv": self.track_csv}

@@ -27,6 +27,7 @@ from sqlalchemy.orm import Session
 log = logging.getLogger(__name__)
 RECONNECTS = 3  # times a write is made again after its connection dropped
 T = TypeVar("T")
+P = TypeVar("P")
 
 
 def reconnecting(write: Callable[[], T]) -> T:
@@ -68,6 +69,15 @@ class JobError(ValueError):
 
 class JobEnded(JobError):
     """A job asked to stop after it had ended (done, failed or cancelled)."""
+
+
+def job_params(cls: type[P], params: dict[str, Any], what: str) -> P:
+    """A job's typed parameters (a dataclass, the schema of `what` jobs) from its stored
+    ones; JobError naming what does not fit."""
+    try:
+        return cls(**params)
+    except TypeError as exc:
+        raise JobError(f"bad {what} parameters {params}: {exc}") from exc
 
 
 @dataclass

@@ -18,7 +18,7 @@ from typing import Any
 from exampc.store.models import Run
 from exampc.store.repository import add_run, append_instances, create_dataset
 from exampc.workers.campaign import scenario_module
-from exampc.workers.jobs import JobContext, JobError, job_kind
+from exampc.workers.jobs import JobContext, job_kind, job_params
 
 from exampc.logformat import ClosedLoopLog
 
@@ -41,10 +41,7 @@ class LiveParams:
 
     @classmethod
     def from_dict(cls, params: dict[str, Any]) -> LiveParams:
-        try:
-            return cls(**params)
-        except TypeError as exc:
-            raise JobError(f"bad live-run parameters {params}: {exc}") from exc
+        return job_params(cls, params, "live-run")
 
 
 class LiveFeed:

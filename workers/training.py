@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from exampc.store.models import Explanation, Formula, Model
 from exampc.store.repository import read_dataset
-from exampc.workers.jobs import JobContext, JobError, job_kind
+from exampc.workers.jobs import JobContext, job_kind, job_params
 from sqlalchemy.orm import Session
 
 from exampc.learning import DEFAULT_EPOCHS, DEFAULT_TREES
@@ -51,10 +51,7 @@ class TrainParams:
 
     @classmethod
     def from_dict(cls, params: dict[str, Any]) -> TrainParams:
-        try:
-            return cls(**params)
-        except TypeError as exc:
-            raise JobError(f"bad train parameters {params}: {exc}") from exc
+        return job_params(cls, params, "train")
 
 
 def model_kind(target: str, algo: str) -> str:
