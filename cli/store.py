@@ -7,14 +7,20 @@ import time
 
 import click
 
+from exampc.ingest import DEFAULT_OL_STEP, parse_bounds
+from exampc.spline import DEFAULT_ORDER, DEFAULT_REGIONS, DEFAULT_SECTIONS
 
-def _bound(text: str) -> tuple[str, tuple[float, float]]:
-    try:
-        var, span = text.split("=", 1)
-        lo, hi = span.split(":", 1)
-        return var.strip(), (float(lo), float(hi))
-    except ValueError:
-        raise click.BadParameter(f"{text!r} is not VAR=LO:HI (e.g. w=-1.5:1.5)") from None
+
+def _bounds(texts: tuple[str, ...]) -> dict[str, tuple[float, float]] | None:
+    """--bound VAR=LO:HI options, read by the one bounds parser."""
+    out = {}
+    for text in texts:
+        var, _, span = text.partition("=")
+        try:
+            out.update(parse_bounds({var.strip(): span.split(":")}))
+        except ValueError:
+            raise click.BadParameter(f"{text!r} is not VAR=LO:HI (e.g. w=-1.5:1.5)") from None
+    return out or None
 
 
 def _step(text: str) -> tuple[str, float]:
@@ -27,18 +33,18 @@ def _step(text: str) -> tuple[str, float]:
 
 @click.command()
 @click.argument("file", type=click.Path(exists=True, dir_okay=False))
-@click.option("--ol-step", type=float, help="s between OL samples (default 0.02)")
+@click.option("--ol-step", type=float, help=f"s between OL samples (default {DEFAULT_OL_STEP})")
 @click.option("--horizon", type=float, help="OL horizon T_H in s")
-@click.option("--sections", type=int, help="spline sections N_S (default 3)")
-@click.option("--order", type=int, help="Legendre order M (default 4)")
-@click.option("--regions", type=int, help="hull regions per section (default 2)")
+@click.option("--sections", type=int, help=f"spline sections N_S (default {DEFAULT_SECTIONS})")
+@click.option("--order", type=int, help=f"Legendre order M (default {DEFAULT_ORDER})")
+@click.option("--regions", type=int, help=f"hull regions per section (default {DEFAULT_REGIONS})")
 @click.option("--bound", "bounds", multiple=True, help="VAR=LO:HI, repeatable")
 @click.option("--ol-steps", "steps", multiple=True, help="VAR=S, a variable's own step; repeatable")
 @click.option("--held", multiple=True, help="VAR held over each interval (zero-order hold)")
 @click.option("--name", help="dataset name (default: the file's stem)")
 def ingest(file, ol_step, horizon, sections, order, regions, bounds, steps, held, name) -> None:
     """Validate the operational log FILE and store it as a dataset; prints the dataset id."""
-    from exampc.store import open_store
+    from exampc.store import get_settings, open_store
     from exampc.store.repository import ingest_file
 
     from exampc.ingest import LogError, Overrides
@@ -49,13 +55,14 @@ def ingest(file, ol_step, horizon, sections, order, regions, bounds, steps, held
         sections=sections,
         order=order,
         regions=regions,
-        bounds=dict(_bound(b) for b in bounds) or None,
+        bounds=_bounds(bounds),
         ol_steps=dict(_step(s) for s in steps) or None,
         held=list(held) or None,
     )
     store = open_store()
     try:
-        dataset_id = ingest_file(store, file, overrides, name)
+        limit = get_settings().upload_max_bytes
+        dataset_id = ingest_file(store, file, overrides, name, max_bytes=limit)
     except LogError as exc:
         click.echo(f"refused: {exc}", err=True)
         sys.exit(2)
@@ -67,7 +74,13 @@ def ingest(file, ol_step, horizon, sections, order, regions, bounds, steps, held
 @click.command()
 @click.option("--once", is_flag=True, help="exit when no job is waiting")
 @click.option("--dask-workers", type=int, help="local Dask worker processes (default: per core)")
-def worker(once: bool, dask_workers: int | None) -> None:
+@click.option(
+    "--upgrade/--no-upgrade",
+    default=True,
+    show_default=True,
+    help="upgrade the store's schema first (`exampc up` upgraded it already)",
+)
+def worker(once: bool, dask_workers: int | None, upgrade: bool) -> None:
     """Run durable jobs from the store (EXAMPC_DATABASE_URL), scenarios fanned out on Dask."""
     import logging
 
@@ -76,7 +89,8 @@ def worker(once: bool, dask_workers: int | None) -> None:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     settings = get_settings()
-    Worker(open_store(settings.url), settings, dask_workers=dask_workers).run(once=once)
+    store = open_store(settings.url, upgrade=upgrade)
+    Worker(store, settings, dask_workers=dask_workers).run(once=once)
 
 
 def follow_job(job_id: int, poll_s: float = 0.5) -> str:
@@ -105,7 +119,9 @@ def follow_job(job_id: int, poll_s: float = 0.5) -> str:
 
 @click.command()
 @click.option("--scenario", "kind", default="avp", show_default=True, help="avp or racing")
-@click.option("-n", "--scenarios", "n", default=8, show_default=True, help="number of scenarios")
+@click.option(
+    "-n", "--scenarios", "n", type=int, help="number of scenarios (default: the campaign job's)"
+)
 @click.option("--seed", default=0, show_default=True, help="seed of the scenario sampler")
 @click.option("--tuning", default=None, help="cost tuning name (default: the scenario's)")
 @click.option("--duration", type=float, default=None, help="s of closed loop per scenario")

@@ -6,10 +6,11 @@ data; the header is not a row) and the column. Metadata comes from Parquet's
 key-value metadata (key `exampc`), then a sidecar `<file>.json`, then keyword
 overrides, later sources winning.
 
-Defaults: `ol_step` 0.02 s; `sections` 3, `order` 4, `regions` 2; for sampled
-trajectories the horizon is (number of samples) x `ol_step`; logs at most
-`DEFAULT_MAX_BYTES` bytes; no bounds. Coefficient columns need a horizon from
-the metadata or the overrides, as it cannot be seen from the numbers.
+Defaults: `ol_step` `DEFAULT_OL_STEP`; sections, order and regions the layout's
+defaults (`spline.DEFAULT_SECTIONS` etc.); for sampled trajectories the horizon is
+(number of samples) x `ol_step`; logs at most `DEFAULT_MAX_BYTES` bytes; no bounds.
+Coefficient columns need a horizon from the metadata or the overrides, as it cannot
+be seen from the numbers.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import csv
 import io
 import json
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -48,6 +50,8 @@ from exampc.spline import (
 )
 
 DEFAULT_OL_STEP = 0.02  # s, the paper's control period
+# largest log file read on this machine (`exampc train`); what may enter the store its
+# callers limit (the service setting `upload_max_bytes`)
 DEFAULT_MAX_BYTES = 256 * 1024 * 1024
 FIT_CHUNK_ROWS = 8192  # rows fitted at once, to bound memory on long logs
 FORMATS = {
@@ -103,6 +107,25 @@ class Overrides:
         if self.bounds:
             meta["bounds"] = {k: list(v) for k, v in self.bounds.items()}
         return meta
+
+
+def parse_bounds(given: Mapping[str, Any] | None) -> dict[str, tuple[float, float]] | None:
+    """Bounds as given beside a log, variable -> [lower, upper] (the API's JSON, a job's
+    lists, a command line's LO:HI split at the colon), as variable -> (lower, upper) in
+    floats; None when none are given. ValueError names the pair that is not two numbers;
+    whether lower < upper and the variables exist is checked at ingest."""
+    if not given:
+        return None
+    out = {}
+    for var, pair in given.items():
+        try:
+            if isinstance(pair, (str, bytes)):
+                raise TypeError(var)
+            lo, hi = (float(v) for v in pair)
+        except (TypeError, ValueError):
+            raise ValueError(f"bounds of {var!r} must be [lower, upper], got {pair!r}") from None
+        out[str(var)] = (lo, hi)
+    return out
 
 
 MAX_NAME = 200  # characters of a file or dataset name
@@ -680,11 +703,9 @@ def _bounds(meta, variables, filename) -> dict[str, tuple[float, float]]:
         if variables and var not in variables:
             raise LogError(filename, f"bounds name {var!r}, which is not one of {list(variables)}")
         try:
-            lo, hi = (float(v) for v in pair)
-        except (TypeError, ValueError):
-            raise LogError(
-                filename, f"bounds of {var!r} must be [lower, upper], got {pair!r}"
-            ) from None
+            lo, hi = parse_bounds({var: pair})[str(var)]
+        except ValueError as exc:
+            raise LogError(filename, str(exc)) from None
         if not lo < hi:
             raise LogError(filename, f"bounds of {var!r} need lower < upper, got [{lo}, {hi}]")
         out[var] = (lo, hi)

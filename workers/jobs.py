@@ -27,6 +27,7 @@ from sqlalchemy.orm import Session
 log = logging.getLogger(__name__)
 RECONNECTS = 3  # times a write is made again after its connection dropped
 T = TypeVar("T")
+P = TypeVar("P")
 
 
 def reconnecting(write: Callable[[], T]) -> T:
@@ -66,6 +67,19 @@ class JobError(ValueError):
     """A job that cannot run as submitted (unknown kind, bad parameters)."""
 
 
+class JobEnded(JobError):
+    """A job asked to stop after it had ended (done, failed or cancelled)."""
+
+
+def job_params(cls: type[P], params: dict[str, Any], what: str) -> P:
+    """A job's typed parameters (a dataclass, the schema of `what` jobs) from its stored
+    ones; JobError naming what does not fit."""
+    try:
+        return cls(**params)
+    except TypeError as exc:
+        raise JobError(f"bad {what} parameters {params}: {exc}") from exc
+
+
 @dataclass
 class JobContext:
     """What a job kind's function gets: its job, and guarded ways to report and write."""
@@ -75,7 +89,8 @@ class JobContext:
     kind: str
     params: dict[str, Any]
     worker_id: str
-    resources: dict[str, Any] = field(default_factory=dict)  # e.g. the worker's Dask client
+    # the worker's: its Dask client ("dask"), its upload limit ("upload_max_bytes")
+    resources: dict[str, Any] = field(default_factory=dict)
 
     def set_total(self, total: int) -> None:
         """Declare how many parts the job has."""
@@ -191,6 +206,21 @@ def get_job(store: Store, job_id: int) -> Job:
         if job is None:
             raise JobError(f"job {job_id} does not exist")
         return job
+
+
+def cancel(session: Session, job: Job) -> None:
+    """Stop a queued or running job in session's transaction; raises JobEnded if it ended.
+
+    Its worker, if any, loses the lease at its next write (see `JobContext._guard`).
+    """
+    stopped = session.execute(
+        update(Job)
+        .where(Job.id == job.id, Job.status.in_([Status.QUEUED, Status.RUNNING]))
+        .values(status=Status.CANCELLED, finished_at=utcnow(), error="cancelled by a user")
+    )
+    if stopped.rowcount != 1:
+        raise JobEnded(f"job {job.id} is {job.status}; only queued or running jobs can stop")
+    session.refresh(job)
 
 
 def claim(store: Store, worker_id: str, stale_after_s: float) -> JobContext | None:
