@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 from scipy.optimize import brentq
+from test_tracks import stadium_points
 
 from exampc.tracks import cornering_speed, from_points, qss_lap
 from exampc.vehicle import RACE_CAR
@@ -13,20 +14,8 @@ from exampc.vehicle.params import GRAVITY
 
 def stadium(straight: float, radius: float):
     """A stadium circuit (m), points every 2 m, 6 m wide each side."""
-    perimeter = 2 * straight + 2 * np.pi * radius
-    s = np.arange(0.0, perimeter, 2.0)
-    x, y = np.empty_like(s), np.empty_like(s)
-    for i, si in enumerate(s):
-        if si < straight:
-            x[i], y[i] = si, -radius
-        elif si < straight + np.pi * radius:
-            a = (si - straight) / radius - np.pi / 2
-            x[i], y[i] = straight + radius * np.cos(a), radius * np.sin(a)
-        elif si < 2 * straight + np.pi * radius:
-            x[i], y[i] = straight - (si - straight - np.pi * radius), radius
-        else:
-            a = (si - 2 * straight - np.pi * radius) / radius + np.pi / 2
-            x[i], y[i] = radius * np.cos(a), radius * np.sin(a)
+    s = np.arange(0.0, 2 * straight + 2 * np.pi * radius, 2.0)
+    x, y = stadium_points(s, straight, radius)
     width = np.full(len(s), 6.0)
     return from_points("stadium", x, y, width, width, smoothing=0.0)
 

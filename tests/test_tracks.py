@@ -19,11 +19,9 @@ from exampc.tracks import (
 )
 
 
-def oval_rows(n: int = 60, radius: float = 80.0, straight: float = 200.0) -> np.ndarray:
-    """A stadium oval as public-format rows x, y, w_right, w_left (m), counter-clockwise."""
-    perimeter = 2 * straight + 2 * np.pi * radius
-    s = np.linspace(0.0, perimeter, n, endpoint=False)
-    x, y = np.empty(n), np.empty(n)
+def stadium_points(s: np.ndarray, straight: float, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points (m) at arc lengths s (m) along a stadium: two straights joined by half circles."""
+    x, y = np.empty(len(s)), np.empty(len(s))
     for i, si in enumerate(s):
         if si < straight:
             x[i], y[i] = si, -radius
@@ -35,6 +33,14 @@ def oval_rows(n: int = 60, radius: float = 80.0, straight: float = 200.0) -> np.
         else:
             a = (si - 2 * straight - np.pi * radius) / radius + np.pi / 2
             x[i], y[i] = radius * np.cos(a), radius * np.sin(a)
+    return x, y
+
+
+def oval_rows(n: int = 60, radius: float = 80.0, straight: float = 200.0) -> np.ndarray:
+    """A stadium oval as public-format rows x, y, w_right, w_left (m), counter-clockwise."""
+    perimeter = 2 * straight + 2 * np.pi * radius
+    s = np.linspace(0.0, perimeter, n, endpoint=False)
+    x, y = stadium_points(s, straight, radius)
     w_right = 5.0 + np.sin(s / perimeter * 2 * np.pi)
     return np.column_stack([x, y, w_right, np.full(n, 4.0)])
 
