@@ -75,6 +75,14 @@ def test_a_non_vehicle_log_is_uploaded_trained_and_shown_on_every_page(cart, pag
         job = client.get(f"/jobs/{job_id}").json()
         assert job["status"] == "done", job
 
+    page.get(url + "/")
+    listed = wait_for(page, lambda d: dataset["name"] in text_of(d, "#ov-datasets"), "the dataset")
+    assert listed and "monitor_forest" in wait_for(
+        page, lambda d: text_of(d, "#ov-models"), "models"
+    )
+    assert_no_error_box(page, "overview")
+    shot(page, "cart-overview")
+
     page.get(f"{url}/live?dataset={dataset['id']}")
     counts = graph_with(page, "lm-solve-time", "measured", 5)
     assert "lookahead forecast" in counts  # asked within the 1 s horizon, so answered
