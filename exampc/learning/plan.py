@@ -25,6 +25,7 @@ the largest of their ranges, so a high-order term weighs by its size.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -135,8 +136,10 @@ class PlanSpace:
         normalization = normalization or DEFAULT_NORMALIZATION
         return cls(layout, variables, continuity, normalization, starts, means, scale)
 
+    @cached_property
     def _maps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Per variable the projection P (V, C, C), start map g (V, C) and its feature (V,)."""
+        """Per variable the projection P (V, C, C), start map g (V, C) and its feature (V,);
+        built once (an SVD and a pseudo-inverse per variable), not on every prediction."""
         V, C = len(self.variables), self.layout.n_coef
         P, G, feat = np.empty((V, C, C)), np.zeros((V, C)), np.full(V, -1)
         for v in range(V):
@@ -151,7 +154,7 @@ class PlanSpace:
 
     def project(self, Y: np.ndarray, X: np.ndarray) -> np.ndarray:
         """Predicted plans Y (n, V * C) made continuous and started where the start is known."""
-        P, G, feat = self._maps()
+        P, G, feat = self._maps
         n = len(Y)
         coefs = np.asarray(Y, dtype=float).reshape(n, len(self.variables), -1)
         out = np.einsum("vij,nvj->nvi", P, coefs)
@@ -164,7 +167,7 @@ class PlanSpace:
         """The projection as one linear map on all outputs (O, O) and, per start feature, the
         outputs it adds per unit (O,) with its training mean: what maps SHAP values of the
         raw outputs onto the projected ones."""
-        P, G, feat = self._maps()
+        P, G, feat = self._maps
         V, C = P.shape[:2]
         full = np.zeros((V * C, V * C))
         added: dict[int, tuple[np.ndarray, float]] = {}
