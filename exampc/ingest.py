@@ -131,17 +131,23 @@ def parse_bounds(given: Mapping[str, Any] | None) -> dict[str, tuple[float, floa
 MAX_NAME = 200  # characters of a file or dataset name
 
 
+def base_name(name: str | None) -> str:
+    """A file's own name from what a client calls it: no folder (POSIX or Windows) and no
+    control characters, "upload" when nothing is left. Only ever a label, never a path."""
+    base = re.split(r"[/\\]", name or "")[-1]
+    base = "".join(ch for ch in base if ch.isprintable()).strip()
+    return base if base not in ("", ".", "..") else "upload"
+
+
 def check_name(name: str, what: str, file: str) -> str:
-    """A file or dataset name as given, refused if it holds a path or control characters
-    (quotes, SQL-like text and any unicode letters are kept as they are)."""
+    """A file or dataset name as given, refused if it is empty, too long or holds control
+    characters (quotes, SQL-like text and any unicode letters are kept as they are)."""
     if not name.strip():
         raise LogError(file, f"the {what} is empty")
     if len(name) > MAX_NAME:
         raise LogError(file, f"the {what} has {len(name)} characters; at most {MAX_NAME}")
     if any(ord(c) < 32 or ord(c) == 127 for c in name):
         raise LogError(file, f"the {what} {name!r} holds control characters")
-    if what == "file name" and ("/" in name or "\\" in name or name in (".", "..")):
-        raise LogError(file, f"the file name {name!r} holds a path; send the file's own name")
     return name
 
 

@@ -22,6 +22,7 @@ from exampc.ingest import (
     LogError,
     Overrides,
     RecordReader,
+    base_name,
     check_name,
     read_file,
     read_log_bytes,
@@ -149,6 +150,7 @@ def validate_upload(
     max_bytes: the largest file the caller lets in (the service's `upload_max_bytes`
     setting; left out, the core's limit of a file read on this machine).
     A refusal raises exampc.ingest.LogError naming the file, row and column."""
+    filename = base_name(filename)  # what a client calls its file: never a path here
     log = read_log_bytes(data, filename, sidecar, overrides, max_bytes)
     name = check_name(name, "dataset name", filename) if name else Path(filename).stem
     return Upload(log, name, filename)

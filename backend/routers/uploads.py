@@ -8,7 +8,6 @@ The body is counted while it streams in: past the limit the upload stops with
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import AsyncIterator
 
 from exampc.backend.deps import SettingsDep, StoreDep, require_write
@@ -131,18 +130,10 @@ async def upload_log(request: Request, store: StoreDep, settings: SettingsDep):
         data = await upload.read()
         if len(data) > limit:
             raise PayloadTooLarge(f"the file has {len(data)} bytes; the limit is {limit}")
-        filename = safe_filename(upload.filename)
+        filename = upload.filename or ""  # cut to its base name where it is validated
         return await run_in_threadpool(_store_log, store, data, filename, options, limit)
     finally:
         await form.close()
-
-
-def safe_filename(name: str | None) -> str:
-    """The file's own name without any folder (POSIX or Windows) or control characters:
-    what the client calls it is kept as the dataset's source, never as a path."""
-    base = re.split(r"[/\\]", name or "")[-1]
-    base = "".join(ch for ch in base if ch.isprintable()).strip()
-    return base if base not in ("", ".", "..") else "upload"
 
 
 def _store_log(store, data: bytes, filename: str, options: UploadOptions, limit: int):
