@@ -9,6 +9,7 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY exampc exampc
 COPY cli cli
+COPY config config
 COPY store store
 COPY workers workers
 COPY backend backend

@@ -27,7 +27,7 @@ from exampc.backend.routers import (
 from exampc.backend.served import ModelCache, settle_heap
 from exampc.store.db import open_store
 from exampc.store.migrate import check_current
-from exampc.store.settings import Settings, get_settings
+from exampc.config import Settings, get_settings
 from fastapi import Depends, FastAPI
 
 from exampc import API_PREFIX

@@ -10,7 +10,7 @@ from typing import Annotated
 from exampc.backend.errors import ApiError
 from exampc.backend.served import ModelCache
 from exampc.store.db import Store
-from exampc.store.settings import Settings
+from exampc.config import Settings
 from fastapi import Depends, Path, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session

@@ -48,7 +48,7 @@ def build_store(data_dir: Path, log_path: Path | None, scenarios: int, duration:
     from exampc.store.db import open_store
     from exampc.store.models import Job
     from exampc.store.repository import add_dataset, list_instances
-    from exampc.store.settings import Settings
+    from exampc.config import Settings
     from exampc.workers.jobs import submit
     from exampc.workers.worker import Worker
 

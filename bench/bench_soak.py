@@ -48,7 +48,7 @@ def resident(process: subprocess.Popen) -> float:
 def start_campaign(data_dir: Path, scenarios: int) -> tuple[int, subprocess.Popen]:
     """Queue an AVP campaign on the store of data_dir and start a worker on it."""
     from exampc.store.db import open_store
-    from exampc.store.settings import Settings
+    from exampc.config import Settings
     from exampc.workers.jobs import submit
 
     store = open_store(Settings(data_dir=data_dir).url)

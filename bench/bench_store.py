@@ -120,7 +120,7 @@ def bench_store(log: ClosedLoopLog, repeat: int, url: str, label: str) -> None:
 
 def bench_campaign(scenarios: int, duration: float, folder: Path) -> None:
     from exampc.store import open_store
-    from exampc.store.settings import Settings
+    from exampc.config import Settings
     from exampc.workers.jobs import get_job, submit
     from exampc.workers.worker import Worker
 

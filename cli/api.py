@@ -30,7 +30,7 @@ import click
 def api(host: str | None, port: int | None, workers: int, access_log: bool, upgrade: bool) -> None:
     """Serve the REST API under /api/v1 (OpenAPI at /docs); the store is upgraded first."""
     from exampc.backend.serve import serve
-    from exampc.store import get_settings
+    from exampc.config import get_settings
     from exampc.store.migrate import check_current
     from exampc.store.migrate import upgrade as upgrade_schema
 

@@ -9,7 +9,7 @@ import click
 
 def default_api_url() -> str:
     """The API that `exampc api` serves with the same settings (EXAMPC_API_HOST / _PORT)."""
-    from exampc.store.settings import get_settings
+    from exampc.config import get_settings
 
     return get_settings().api_url
 
@@ -21,7 +21,7 @@ def read_token(token_file: Path | None) -> str | None:
         if not token:
             raise click.BadParameter(f"{token_file} is empty", param_hint="--token-file")
         return token
-    from exampc.store.settings import get_settings
+    from exampc.config import get_settings
 
     secret = get_settings().api_token
     return None if secret is None else secret.get_secret_value()

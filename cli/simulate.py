@@ -16,6 +16,7 @@ and import that module in `cli/__init__.py` before `main.add_command(simulate)`
 from __future__ import annotations
 
 import click
+from exampc.scenarios import CAMPAIGN_SIZE
 from tqdm import tqdm
 
 
@@ -25,7 +26,9 @@ def simulate() -> None:
 
 
 @simulate.command("avp")
-@click.option("--scenarios", "n", default=10, show_default=True, help="Number of scenarios.")
+@click.option(
+    "--scenarios", "n", default=CAMPAIGN_SIZE, show_default=True, help="Number of scenarios."
+)
 @click.option("--duration", default=60.0, show_default=True, help="Longest run, s.")
 @click.option("--seed", default=0, show_default=True, help="Seed of the scenario sample.")
 @click.option(

@@ -44,7 +44,8 @@ def _step(text: str) -> tuple[str, float]:
 @click.option("--name", help="dataset name (default: the file's stem)")
 def ingest(file, ol_step, horizon, sections, order, regions, bounds, steps, held, name) -> None:
     """Validate the operational log FILE and store it as a dataset; prints the dataset id."""
-    from exampc.store import get_settings, open_store
+    from exampc.config import get_settings
+    from exampc.store import open_store
     from exampc.store.repository import ingest_file
 
     from exampc.ingest import LogError, Overrides
@@ -84,7 +85,8 @@ def worker(once: bool, dask_workers: int | None, upgrade: bool) -> None:
     """Run durable jobs from the store (EXAMPC_DATABASE_URL), scenarios fanned out on Dask."""
     import logging
 
-    from exampc.store import get_settings, open_store
+    from exampc.config import get_settings
+    from exampc.store import open_store
     from exampc.workers.worker import Worker
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")

@@ -20,7 +20,7 @@ from pathlib import Path
 import httpx
 import pytest
 from exampc.backend.app import create_app
-from exampc.store.settings import Settings
+from exampc.config import Settings
 from fastapi.testclient import TestClient
 
 from exampc.scenarios.avp import run_campaign

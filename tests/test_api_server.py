@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import httpx
 import pytest
-from exampc.store.settings import Settings
+from exampc.config import Settings
 from fixtures_api import AUTH, TOKEN, log_file_fixture, run_jobs, served_api  # noqa: F401
 
 from exampc.ingest import read_log

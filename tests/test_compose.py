@@ -55,3 +55,17 @@ def test_compose_refuses_to_run_without_a_write_token():
     result = config()
     assert result.returncode != 0
     assert "set EXAMPC_API_TOKEN" in result.stderr
+
+
+def test_the_image_copies_every_installed_package_folder():
+    # The image installs from the folders it copies: one left out is an import error there.
+    import tomllib
+
+    folders = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-dir"
+    ].values()
+    copied = {
+        line.split()[1] for line in (ROOT / "Dockerfile").read_text().splitlines()
+        if line.startswith("COPY ")
+    }  # fmt: skip
+    assert {"exampc", *folders} <= copied, f"not copied: {({'exampc', *folders} - copied)}"

@@ -13,7 +13,7 @@ from exampc.workers.live import LiveParams
 from exampc.workers.training import TrainParams
 
 from exampc.learning import ALGOS, TARGETS
-from exampc.scenarios import SCENARIOS
+from exampc.scenarios import CAMPAIGN_SIZE, SCENARIOS
 
 
 def _defaults(params) -> dict:
@@ -43,10 +43,12 @@ def test_a_simulation_request_gives_its_job_s_parameters_and_defaults(make, para
     request = SimulationRequest(scenario="racing", duration=5.0, tuning="t", name="n")
     given = make(request)
     assert params.from_dict(given)  # every key is a parameter of the job
-    # n is the request's count, whose default (1 scenario) is the API's own
-    for name in set(given) & set(job) - {"scenario", "duration", "tuning", "name", "n"}:
-        default = SimulationRequest.model_fields[name].default
-        assert default == job[name], name  # seed, realtime: the job's defaults
+    fields = {"count" if name == "n" else name: name for name in job}  # the API says count
+    for field, name in fields.items():
+        if name in given and name not in {"scenario", "duration", "tuning", "name"}:
+            default = SimulationRequest.model_fields[field].default
+            assert default == job[name], name  # seed, realtime, n: the job's defaults
+    assert SimulationRequest.model_fields["count"].default == CAMPAIGN_SIZE
 
 
 def test_the_api_s_choices_are_the_core_s():
@@ -54,3 +56,10 @@ def test_the_api_s_choices_are_the_core_s():
     assert typing.get_args(fields["algo"].annotation) == ALGOS
     assert typing.get_args(fields["target"].annotation) == TARGETS
     assert typing.get_args(fields["scenario"].annotation) == SCENARIOS
+
+
+def test_the_command_line_s_campaign_size_is_the_job_s():
+    from exampc.cli.simulate import simulate
+
+    option = next(p for p in simulate.commands["avp"].params if p.name == "n")
+    assert option.default == CampaignParams.n == CAMPAIGN_SIZE

@@ -23,7 +23,7 @@ def test_an_api_that_does_not_answer_is_an_error_naming_it():
 def test_client_pages_through_the_real_api_and_carries_its_messages(tmp_path):
     from exampc.backend.app import create_app
     from exampc.dashboard.client import ApiError
-    from exampc.store.settings import Settings
+    from exampc.config import Settings
     from fastapi.testclient import TestClient
     from fixtures_learning import synthetic_log
 
@@ -156,7 +156,7 @@ def test_campaign_form_requests_are_what_the_api_takes(tmp_path):
     from exampc.backend.app import create_app
     from exampc.dashboard.campaign import FILE, SEEDED, campaign_request
     from exampc.dashboard.client import ApiError
-    from exampc.store.settings import Settings
+    from exampc.config import Settings
     from fastapi.testclient import TestClient
 
     from exampc.tracks import builtin_track

@@ -7,7 +7,7 @@ import threading
 import pytest
 from exampc.store.models import Job
 from exampc.store.repository import add_run, create_dataset, read_dataset, row_counts
-from exampc.store.settings import Settings
+from exampc.config import Settings
 from exampc.workers.jobs import JobLost, Status, claim, get_job, heartbeat, submit
 from exampc.workers.worker import Worker
 from fixtures_store import (

@@ -1,7 +1,7 @@
 """The layers import downwards only, and every package is installed under `exampc`.
 
-core (exampc/) <- store <- workers <- backend;  core <- dashboard (an API client);
-everything <- cli. An import anywhere in a module (also inside a function) counts.
+core (exampc/) <- config (the service's settings) <- store <- workers <- backend;
+core <- dashboard (an API client); everything <- cli. An import anywhere in a module (also inside a function) counts.
 """
 
 from __future__ import annotations
@@ -13,14 +13,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-LAYERS = ("store", "workers", "backend", "dashboard", "migrations", "cli")
+LAYERS = ("config", "store", "workers", "backend", "dashboard", "migrations", "cli")
 # What each layer may import besides the core and itself.
 ALLOWED = {
     "core": set(),
-    "store": {"migrations"},
+    "config": set(),
+    "store": {"migrations", "config"},
     "migrations": {"store"},  # the revisions' env reads the store's metadata
-    "workers": {"store"},
-    "backend": {"store", "workers"},
+    "workers": {"store", "config"},
+    "backend": {"store", "workers", "config"},
     "dashboard": set(),  # the REST API is its only way to the data
     "cli": set(LAYERS),
 }

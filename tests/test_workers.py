@@ -16,7 +16,7 @@ from click.testing import CliRunner
 from exampc.cli import main
 from exampc.store.models import JobPart, Run
 from exampc.store.repository import list_instances, list_runs, read_dataset
-from exampc.store.settings import Settings
+from exampc.config import Settings
 from exampc.workers.jobs import Status, claim, get_job, submit
 from exampc.workers.worker import Worker
 from fixtures_store import (

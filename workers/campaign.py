@@ -19,6 +19,7 @@ from exampc.store.repository import add_run, create_dataset
 from exampc.workers.jobs import JobContext, JobError, job_kind, job_params
 
 from exampc.logformat import ClosedLoopLog
+from exampc.scenarios import CAMPAIGN_SIZE
 
 
 @dataclass(frozen=True)
@@ -31,7 +32,7 @@ class CampaignParams:
     """
 
     scenario: str = "avp"
-    n: int = 8
+    n: int = CAMPAIGN_SIZE
     seed: int = 0
     tuning: str | None = None
     duration: float | None = None

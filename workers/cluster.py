@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from exampc.store.settings import Settings
+from exampc.config import Settings
 
 
 def dask_client(settings: Settings, n_workers: int | None = None):

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from exampc.store.db import Store
-from exampc.store.settings import Settings
+from exampc.config import Settings
 from exampc.workers.jobs import KINDS, JobContext, JobLost, Status, claim, finish, heartbeat
 
 log = logging.getLogger(__name__)

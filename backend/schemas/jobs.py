@@ -57,7 +57,7 @@ class SimulationRequest(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     scenario: Literal[SCENARIOS]
-    count: int = Field(1, ge=1, le=10_000)
+    count: int = Field(CampaignParams.n, ge=1, le=10_000)
     duration: float | None = Field(None, gt=0, le=3600, description="s per scenario")
     seed: int = Field(CampaignParams.seed, ge=0, le=2**31 - 1)
     tuning: str | None = Field(None, min_length=1, max_length=100)

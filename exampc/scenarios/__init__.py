@@ -8,3 +8,4 @@
 # configuration that gives an accepted plan on as many steps as IPOPT alone.
 DEFAULT_SOLVER = "sqp-daqp"
 SCENARIOS = ("avp", "racing")  # the modules here that run campaigns
+CAMPAIGN_SIZE = 8  # scenarios of a campaign when none is given: CLI, API and job alike

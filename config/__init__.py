@@ -1,6 +1,7 @@
-"""Settings of the service, from EXAMPC_* environment variables (or a .env file).
+"""The service's configuration, from EXAMPC_* environment variables (or a .env file).
 
-One class for the whole service: the API and dashboard add their fields here.
+One class for the whole service, read by the store, workers, API and command line; a layer
+of its own below them all, so that no shell holds another's settings.
 """
 
 from __future__ import annotations
