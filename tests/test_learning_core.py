@@ -265,3 +265,18 @@ def test_skill_is_one_minus_the_ratio_to_the_mean_predictors_error():
     assert np.allclose(skill(np.zeros(3), mse_mean), 1.0)  # exact: full skill
     assert np.all(skill(4 * mse_mean, mse_mean) < 0)  # worse than the mean: negative
     assert skill(0.0, 0.0) == 1.0 and skill(0.1, 0.0) == -np.inf
+
+
+def test_make_model_refuses_what_check_training_refuses(log):
+    from exampc.learning.train import TrainingError, make_model
+
+    plans, kpis = from_log(log), from_log(log, target="kpi")
+    with pytest.raises(TrainingError, match="net-mse learns OL plans"):
+        make_model("net-mse", kpis)
+    with pytest.raises(TrainingError, match="symbolic regression learns KPIs"):
+        make_model("symbolic", plans)
+    with pytest.raises(TrainingError, match="learns one KPI"):
+        make_model("symbolic", kpis)  # the synthetic log has more than one KPI
+    with pytest.raises(TrainingError, match="algo must be one of"):
+        make_model("boosting", plans)
+    assert type(make_model("forest", plans)).__name__ == "Forest"

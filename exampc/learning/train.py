@@ -93,6 +93,7 @@ def make_model(
 
     budget: s, of the KPI monitor's over-budget chance (None: the control period).
     """
+    check_training(data.target, algo, has_coefs=data.target == "trajectory", kpi_names=())
     if algo == "forest" and data.target == "kpi":
         return MonitorForest(
             output_names=data.output_names, budget=budget, n_estimators=trees, random_state=seed
@@ -103,8 +104,6 @@ def make_model(
         # 0.83 of best splits, fitted in a third of the time; bench_learning.py's fidelity)
         return Forest(n_estimators=trees, random_state=seed, plan=plan, extra=plan is not None)
     if algo in ("net-mse", "net-resafe"):
-        if data.target != "trajectory":
-            raise TrainingError(f"{algo} learns OL plans; use --target trajectory")
         lo, hi = data.bound_arrays()
         loss = algo.removeprefix("net-")
         return SequenceNet(
@@ -116,11 +115,9 @@ def make_model(
             random_state=seed,
             plan=plan,
         )
-    if algo == "symbolic":
-        if data.target != "kpi" or data.Y.shape[1] != 1:
-            raise TrainingError("symbolic regression learns one KPI; use --target kpi --kpi NAME")
-        return SymbolicRegressor(feature_names=data.feature_names, random_state=seed)
-    raise TrainingError(f"algo must be one of {ALGOS}, got {algo!r}")
+    if data.Y.shape[1] != 1:  # symbolic, for a KPI (checked above)
+        raise TrainingError("symbolic regression learns one KPI; use --target kpi --kpi NAME")
+    return SymbolicRegressor(feature_names=data.feature_names, random_state=seed)
 
 
 def plan_space(data: Dataset, normalization: str | None = None) -> PlanSpace:
