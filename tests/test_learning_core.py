@@ -280,3 +280,38 @@ def test_make_model_refuses_what_check_training_refuses(log):
     with pytest.raises(TrainingError, match="algo must be one of"):
         make_model("boosting", plans)
     assert type(make_model("forest", plans)).__name__ == "Forest"
+
+
+def test_the_compiled_walk_of_the_trees_gives_scikit_learn_s_numbers():
+    import pickle
+
+    from sklearn.ensemble import ExtraTreesRegressor, RandomForestClassifier
+
+    from exampc.learning import flat
+    from exampc.learning.flat import FlatForest
+
+    assert flat._walk is not None  # numba is installed with the learning extra: compiled
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(400, 5))
+    Y = np.column_stack([np.sin(X[:, 0]) + X[:, 1], X[:, 2] * X[:, 3], X[:, 4] > 0])
+    X[rng.random(X.shape) < 0.05] = np.nan  # missing values take each node's side
+    Z = rng.normal(size=(60, 5))
+    Z[::7, 2] = np.nan
+    Z[::5] = X[::35][: len(Z[::5])]  # points on the training thresholds' sides exactly
+    regressor = ExtraTreesRegressor(n_estimators=7, random_state=0).fit(X, Y)
+    walked = FlatForest.of_regressor(regressor.estimators_)
+    np.testing.assert_allclose(walked.mean(Z), regressor.predict(Z), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(walked._mean_by_tree(Z), regressor.predict(Z), atol=1e-12)
+    classifier = RandomForestClassifier(n_estimators=9, random_state=0).fit(X, Y[:, 2] > 0)
+    shares = FlatForest.of_classifier(classifier.estimators_, 1).mean(Z)[:, 0]
+    np.testing.assert_allclose(shares, classifier.predict_proba(Z)[:, 1], atol=1e-12)
+    assert 0.05 < shares.mean() < 0.95  # both classes predicted: not a constant
+
+    forest = Forest(n_estimators=5).fit(X[:, :2].clip(-3, 3), Y[:, :2])  # no NaN: normalized
+    before = forest.predict(Z[:, :2])
+    assert "flat_" in forest.__dict__  # built by the first prediction
+    again = pickle.loads(pickle.dumps(forest))
+    assert "flat_" not in again.__dict__  # not stored in the artifact, rebuilt on use
+    np.testing.assert_array_equal(again.predict(Z[:, :2]), before)
+    forest.fit(X[:, :2].clip(-3, 3), -Y[:, :2])  # refitted: the walk follows the new trees
+    np.testing.assert_allclose(forest.predict(Z[:, :2]), -before, atol=1e-9)

@@ -9,6 +9,7 @@ from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.ensemble import ExtraTreesRegressor, RandomForestRegressor
 
 from exampc.learning.dataset import Normalizer
+from exampc.learning.flat import FlatForest
 from exampc.learning.plan import PlanSpace
 
 
@@ -58,6 +59,19 @@ class Forest(RegressorMixin, BaseEstimator):
         }
         super().__setstate__({**defaults, **state})
 
+    def __getstate__(self) -> dict:
+        state = super().__getstate__()
+        state.pop("flat_", None)  # rebuilt from the trees when first used: not stored twice
+        return state
+
+    @property
+    def flat_(self) -> FlatForest:
+        """The trees as flat arrays, walked by compiled code (see `exampc.learning.flat`)."""
+        flat = self.__dict__.get("flat_")
+        if flat is None or flat.trees[0] is not self.forest_.estimators_[0].tree_:
+            flat = self.__dict__["flat_"] = FlatForest.of_regressor(self.forest_.estimators_)
+        return flat
+
     def fit(self, X, Y) -> Forest:
         Y = np.asarray(Y, dtype=float)
         self.single_output_ = Y.ndim == 1
@@ -82,13 +96,9 @@ class Forest(RegressorMixin, BaseEstimator):
 
     def predict_normalized(self, X) -> np.ndarray:
         """Outputs in the normalized [-1, 1] space of the training data, (n, O)."""
-        # the trees one by one: RandomForestRegressor.predict spends ~1 ms per call in
-        # validation and joblib, which dominates the latency of a single instance
-        Z = np.ascontiguousarray(self.x_norm_.transform(X), dtype=np.float32).reshape(
-            -1, self.n_features_in_
-        )
-        out = sum(tree.tree_.predict(Z) for tree in self.forest_.estimators_)
-        return out.reshape(len(Z), -1) / len(self.forest_.estimators_)
+        # not RandomForestRegressor.predict: its validation and joblib cost ~1 ms a call,
+        # which dominates the latency of a single instance
+        return self.flat_.mean(self.x_norm_.transform(X).reshape(-1, self.n_features_in_))
 
     def predict_raw(self, X) -> np.ndarray:
         """Outputs in physical units as the trees give them, before any plan projection."""

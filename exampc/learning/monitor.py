@@ -18,6 +18,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.ensemble import RandomForestClassifier
 
 from exampc.learning.dataset import Dataset, DatasetError, Normalizer
+from exampc.learning.flat import FlatForest
 from exampc.learning.forest import Forest
 from exampc.learning.metrics import LOG_KPIS, log_shift, to_log
 from exampc.logformat import control_period
@@ -155,16 +156,24 @@ class OverBudget(ClassifierMixin, BaseEstimator):
         if self.forest_ is None:
             p = np.full(len(Z), self.over_fraction_)
         else:
-            # the trees one by one, as RandomForestClassifier.predict_proba averages them:
-            # its validation and joblib cost ~2 ms per call, the trees 0.1 ms (50 trees)
-            Z = np.ascontiguousarray(Z, dtype=np.float32)
-            over = list(self.forest_.classes_).index(True)
-            p = 0.0
-            for tree in self.forest_.estimators_:
-                value = tree.tree_.predict(Z).reshape(len(Z), -1)
-                p = p + value[:, over] / value.sum(axis=1)
-            p = p / len(self.forest_.estimators_)
+            # the mean of the trees' class shares, as RandomForestClassifier.predict_proba,
+            # without its validation and joblib (~2 ms a call)
+            p = self.flat_.mean(Z)[:, 0]
         return np.column_stack([1.0 - p, p])
+
+    def __getstate__(self) -> dict:
+        state = super().__getstate__()
+        state.pop("flat_", None)
+        return state
+
+    @property
+    def flat_(self) -> FlatForest:
+        """The trees' shares of "over", as flat arrays (see `exampc.learning.flat`)."""
+        flat = self.__dict__.get("flat_")
+        if flat is None or flat.trees[0] is not self.forest_.estimators_[0].tree_:
+            over = list(self.forest_.classes_).index(True)
+            flat = self.__dict__["flat_"] = FlatForest.of_classifier(self.forest_.estimators_, over)
+        return flat
 
     def predict(self, X) -> np.ndarray:
         return self.predict_proba(X)[:, 1] > 0.5
