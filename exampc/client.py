@@ -6,20 +6,49 @@ probability, in-domain flag, the approximate plan when asked, alerts).
     for ...:  # the controller's loop
         answer = run.send(features, plan, kpis)
 
-The one module of the core that talks to a server (httpx); nothing else imports it.
+The one module of the core that talks to a server; nothing else imports it. It speaks
+HTTP/1.1 over one kept-alive connection of the standard library (`http.client`): in a
+20 ms control loop, httpx's machinery cost 0.55 ms of CPU a request more
+(bench/bench_live.py).
 Every instance carries a sequence number, so a request that failed or whose answer was
 lost is simply sent again: the service stores each sequence number once.
 """
 
 from __future__ import annotations
 
+import http.client
+import json
+import math
 import time
 import uuid
 from collections.abc import Mapping
 from typing import Any
+from urllib.parse import urlencode, urlsplit
 
-import httpx
 import numpy as np
+
+try:  # a tenth of the json module's time for a row of a few hundred floats
+    import orjson
+except ImportError:  # pragma: no cover - orjson comes with the web extra
+    orjson = None
+
+
+def _dumps(body: Any, finite: bool = True) -> bytes:
+    """body as JSON. finite False: it may hold NaN or infinities, which orjson would write
+    as null; json writes them as NaN and Infinity, which the API names as such."""
+    if orjson is None or not finite:
+        return json.dumps(body, default=float).encode()
+    return orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def _loads(content: bytes) -> Any:
+    return json.loads(content) if orjson is None else orjson.loads(content)
+
+
+def _finite(rows: list[dict[str, Any]]) -> bool:
+    return all(
+        v is None or isinstance(v, str) or math.isfinite(v) for row in rows for v in row.values()
+    )
 
 from exampc import API_PREFIX
 from exampc.logformat import KPI_PREFIX
@@ -48,7 +77,8 @@ class LiveRun:
     a LiveRun opened again with the label of a live run continues it. monitor_id,
     approx_id, budget (s), webhook_url: how the run is watched (`POST .../runs`).
     timeout: s per request; retry_for: s a request is retried while the API is down.
-    http: an httpx client to send with (its base URL is the API's), instead of a new one.
+    http: an httpx client to send with (its base URL is the API's, an ASGI app's in tests),
+    instead of the connection of the standard library.
     """
 
     def __init__(
@@ -64,11 +94,12 @@ class LiveRun:
         webhook_url: str | None = None,
         timeout: float = 5.0,
         retry_for: float = RETRY_FOR_S,
-        http: httpx.Client | None = None,
+        http: Any = None,
     ) -> None:
         self.retry_for = retry_for
-        self.http = http or httpx.Client(base_url=url.rstrip("/"), timeout=timeout)
+        self.http = _Httpx(http) if http is not None else _Connection(url, timeout)
         self.auth = {"Authorization": f"Bearer {token}"}
+        self._json_headers = {**self.auth, "Content-Type": "application/json"}
         if isinstance(dataset, Mapping):
             dataset = self._post("/datasets", dict(dataset))["id"]
         self.dataset = self._get(f"/datasets/{dataset}")
@@ -133,19 +164,19 @@ class LiveRun:
     def send_rows(self, rows: list[dict[str, float]], with_plan: bool = False) -> dict[str, Any]:
         """Append instances given in the upload's columns, numbered from next_seq on."""
         body = {"first_seq": self.next_seq, "rows": rows, "plan": with_plan}
-        answer = self._post(f"{self.path}/instances", body)
+        answer = self._request("POST", f"{self.path}/instances", _dumps(body, _finite(rows)))
         self.next_seq = answer["next_seq"]
         return answer
 
     def alerts(self, after_seq: int | None = None) -> list[dict[str, Any]]:
         """The alerts raised on this run so far (after sequence number after_seq)."""
-        params = {} if after_seq is None else {"after_seq": after_seq}
-        return self._request("GET", f"{self.path}/alerts", params=params)
+        query = "" if after_seq is None else "?" + urlencode({"after_seq": after_seq})
+        return self._request("GET", f"{self.path}/alerts{query}")
 
     def finish(self, end_reason: str | None = None) -> dict[str, Any]:
         """Close the run: it takes no more instances."""
-        params = {} if end_reason is None else {"end_reason": end_reason}
-        self.run = self._request("POST", f"{self.path}/finish", params=params)
+        query = "" if end_reason is None else "?" + urlencode({"end_reason": end_reason})
+        self.run = self._request("POST", f"{self.path}/finish{query}")
         return self.run
 
     def close(self) -> None:
@@ -162,33 +193,85 @@ class LiveRun:
         return self._request("GET", path)
 
     def _post(self, path: str, body: dict) -> Any:
-        return self._request("POST", path, json=body)
+        return self._request("POST", path, _dumps(body))
 
-    def _request(self, method: str, path: str, **kwargs) -> Any:
+    def _request(self, method: str, path: str, body: bytes | None = None) -> Any:
         """The request's JSON answer, sent again while the API is down or restarting (every
-        request here is safe to repeat); LiveRunError for a refusal or after retry_for s."""
-        deadline, wait = time.monotonic() + self.retry_for, RETRY_FIRST_S
+        request here is safe to repeat); LiveRunError for a refusal or after retry_for s.
+        A kept-alive connection the server has closed is opened again at once."""
+        headers = self._json_headers if body is not None else self.auth
+        deadline, wait, fresh = time.monotonic() + self.retry_for, RETRY_FIRST_S, False
         while True:
             try:
-                response = self.http.request(method, API_PREFIX + path, headers=self.auth, **kwargs)
-                if response.status_code not in RETRIED_STATUS:
+                status, reason, content = self.http.request(
+                    method, API_PREFIX + path, body, headers
+                )
+                if status not in RETRIED_STATUS:
                     break
-                problem = f"{response.status_code} {response.reason_phrase}"
-            except httpx.TransportError as exc:  # refused, reset, timed out
+                problem = f"{status} {reason}"
+            except self.http.errors as exc:  # refused, reset, timed out
                 problem = f"{type(exc).__name__}: {exc}"
+                self.http.reset()
+                if not fresh:  # the first failure may be a connection closed while idle
+                    fresh = True
+                    continue
             if time.monotonic() + wait > deadline:
                 raise LiveRunError(
                     f"{method} {path}: the API did not answer for {self.retry_for:g} s ({problem})"
                 )
             time.sleep(wait)
             wait = min(2 * wait, RETRY_MAX_S)
-        if response.is_error:
-            raise LiveRunError(_message(response), response.status_code)
-        return response.json()
+        if status >= 400:
+            raise LiveRunError(_message(content, reason, path), status)
+        return _loads(content)
 
 
-def _message(response: httpx.Response) -> str:
+class _Connection:
+    """One kept-alive HTTP/1.1 connection to the API (http or https), reopened on demand."""
+
+    errors = (OSError, http.client.HTTPException)  # timeouts and resets are OSErrors
+
+    def __init__(self, url: str, timeout: float):
+        parts = urlsplit(url.rstrip("/"))
+        if parts.scheme not in ("http", "https") or not parts.hostname:
+            raise ValueError(f"the API's URL must be http(s)://host[:port], got {url!r}")
+        kind = http.client.HTTPSConnection if parts.scheme == "https" else http.client.HTTPConnection
+        self.prefix = parts.path
+        self.connection = kind(parts.hostname, parts.port, timeout=timeout)
+
+    def request(self, method, path, body, headers) -> tuple[int, str, bytes]:
+        self.connection.request(method, self.prefix + path, body, headers)
+        response = self.connection.getresponse()
+        return response.status, response.reason, response.read()
+
+    def reset(self) -> None:
+        self.connection.close()
+
+    def close(self) -> None:
+        self.connection.close()
+
+
+class _Httpx:
+    """An httpx client given to LiveRun (a test's client of the app, say), spoken to alike."""
+
+    def __init__(self, client):
+        import httpx
+
+        self.client, self.errors = client, (httpx.TransportError,)
+
+    def request(self, method, path, body, headers) -> tuple[int, str, bytes]:
+        response = self.client.request(method, path, content=body, headers=headers)
+        return response.status_code, response.reason_phrase, response.content
+
+    def reset(self) -> None:
+        pass  # httpx reconnects by itself
+
+    def close(self) -> None:
+        self.client.close()
+
+
+def _message(content: bytes, reason: str, path: str) -> str:
     try:
-        return str(response.json()["error"]["message"])
+        return str(_loads(content)["error"]["message"])
     except (ValueError, KeyError, TypeError):
-        return f"{response.reason_phrase} from {response.request.url}"
+        return f"{reason} from {path}"

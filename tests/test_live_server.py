@@ -93,3 +93,32 @@ def test_the_example_drives_our_nmpc_through_a_live_run(tmp_path):
         assert set(stored[0]["coefs"]) == set(dataset["variables"])
         solve_ms = [line.split("solve")[1].split("ms")[0].strip() for line in steps]
         assert solve_ms == [f"{1000 * i['kpis']['solve_time']:.1f}" for i in stored]
+
+
+def test_the_client_s_own_connection_sends_numpy_values_names_non_finite_and_reconnects(
+    tmp_path,
+):
+    import socket
+
+    import numpy as np
+    import pytest
+
+    from exampc.client import LiveRunError
+
+    with served_api(tmp_path) as (base, _):
+        run = LiveRun(base, TOKEN, DECLARATION, label="own", retry_for=0.0)
+        row = pendulum_row(0)
+        assert isinstance(row["input_angle"], np.float64)  # numpy scalars, as sent
+        assert run.send_rows([row])["next_seq"] == 1
+        for value, said in ((float("inf"), "holds inf"), (np.nan, "holds nan")):
+            with pytest.raises(LiveRunError) as refused:
+                run.send_rows([{**pendulum_row(1), "kpi_cost": value}])
+            assert refused.value.status == 422
+            assert "seq 1 (row 1), column 'kpi_cost'" in refused.value.message
+            assert said in refused.value.message.lower()
+        # the kept-alive connection dies under the client (a server or proxy closed it while
+        # idle): the next request opens a new one at once, without waiting to retry
+        run.http.connection.sock.shutdown(socket.SHUT_RDWR)
+        assert run.send_rows([pendulum_row(1)])["next_seq"] == 2
+        assert run.alerts(after_seq=-1) == []  # a query string sent right: no monitor, none
+        assert run.finish("done")["live"] is False

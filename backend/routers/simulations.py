@@ -42,8 +42,9 @@ def start_campaign(body: SimulationRequest, store: StoreDep):
 
 def _start_live(body: SimulationRequest, store):
     given = sorted(k for k in ("track", "track_csv") if getattr(body, k) is not None)
-    if body.count != 1 or given:
-        what = f"count {body.count}" if body.count != 1 else f"{given}"
+    count = body.count if "count" in body.model_fields_set else 1  # left out: one scenario
+    if count != 1 or given:
+        what = f"count {count}" if count != 1 else f"{given}"
         raise Unprocessable(f"a live simulation runs one scenario of a built-in track, not {what}")
     params = body.live_params()
     try:
