@@ -42,6 +42,13 @@ def test_the_space_pins_the_starts_the_training_plans_hold(split):
     later = split.train.coefs().copy()
     later[..., 0] += 0.01  # the plans one centimetre / centiradian off where they start
     assert plan_space(replace(split.train, Y=later.reshape(len(later), -1))).starts == {}
+    # a few plans that start elsewhere (steps the NMPC did not solve) leave the start pinned
+    n = len(later)
+    few, many = split.train.coefs().copy(), split.train.coefs().copy()
+    few[: n // 200, :, :, 0] += 0.01  # 0.5 %
+    many[: n // 20, :, :, 0] += 0.01  # 5 %
+    assert plan_space(replace(split.train, Y=few.reshape(n, -1))).starts == space.starts
+    assert plan_space(replace(split.train, Y=many.reshape(n, -1))).starts == {}
 
 
 @settings(max_examples=40, deadline=None)
@@ -172,3 +179,17 @@ def test_a_net_is_trained_on_its_projected_plans_and_serves_them(split):
     np.testing.assert_allclose(served, inner, atol=1e-4)
     loaded, _ = load_model(dump_model(net))
     np.testing.assert_allclose(loaded.predict(te.X), net.predict(te.X), atol=1e-9)
+
+
+def test_a_net_learns_plans_whose_start_is_pinned_nowhere(split):
+    from exampc.learning.train import make_model
+
+    coefs = split.train.coefs().copy()
+    coefs[: len(coefs) // 10, :, :, 0] += 0.5  # a tenth start away from the state: no pin
+    data = replace(split.train, Y=coefs.reshape(len(coefs), -1))
+    net = make_model("net-mse", data, epochs=2)
+    assert net.plan.starts == {}
+    predicted = net.fit(data.X, data.Y).predict(split.test.X)
+    assert predicted.shape == split.test.Y.shape and np.isfinite(predicted).all()
+    jumps = joins(predicted.reshape(len(predicted), *coefs.shape[1:]))
+    np.testing.assert_allclose(jumps, 0.0, atol=1e-4)  # still continuous at the joints

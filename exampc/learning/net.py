@@ -60,7 +60,7 @@ class _Projected(nn.Module):
         maps = {
             "m": (full * scale[None, :]) / scale[:, None],
             "b": (full @ center - center) / scale,
-            "a": np.array([added[f][0] / scale for f in feats]).reshape(len(feats), -1),
+            "a": np.array([added[f][0] / scale for f in feats]).reshape(len(feats), len(scale)),
             "x_scale": x_norm.scale_[feats],
             "x_center": x_norm.center_[feats],
         }

@@ -45,6 +45,9 @@ START_FEATURES: dict[str, str] = {
     "input_throttle": "t_r",
 }
 START_TOLERANCE = 1e-6  # of a variable's range: a plan starts at a feature within this
+# the share of training plans that must start there: the rest are steps the NMPC did not
+# solve, which keep the previous plan shifted (AVP 200 x 60 s: 0.7 % of the steps)
+START_SHARE = 0.99
 
 
 class PlanError(ValueError):
@@ -76,6 +79,10 @@ def from_relative(coefs: np.ndarray, shift: np.ndarray) -> np.ndarray:
     return out
 
 
+def _share(held: np.ndarray) -> bool:
+    return len(held) > 0 and float(np.mean(held)) >= START_SHARE
+
+
 @dataclass(frozen=True)
 class PlanSpace:
     """Continuity and known starts of plans with `layout` and `variables`, and the weighting.
@@ -105,9 +112,9 @@ class PlanSpace:
     def fit(cls, layout, variables, feature_names, X, Y, continuity=0, normalization=None):
         """The space of training plans Y (n, V * S * (M + 1)) seen with features X (n, F).
 
-        A variable's start is pinned to a feature (START_FEATURES) when every
-        training plan starts at it within START_TOLERANCE of the variable's range,
-        or to 0 for a relative variable that every plan starts at 0.
+        A variable's start is pinned to a feature (START_FEATURES) when START_SHARE of
+        the training plans start at it within START_TOLERANCE of the variable's range,
+        or to 0 for a relative variable that as many start at 0.
         """
         variables = tuple(variables)
         coefs = np.asarray(Y, dtype=float).reshape(len(Y), len(variables), layout.n_sections, -1)
@@ -118,13 +125,13 @@ class PlanSpace:
         for v, name in enumerate(variables):
             x0 = origin(layout, coefs[:, v])
             spread = max(float(np.ptp(coefs[:, v, :, 0])), 1e-9)
-            if name in RELATIVE and np.all(np.abs(x0) <= START_TOLERANCE * spread):
+            if name in RELATIVE and _share(np.abs(x0) <= START_TOLERANCE * spread):
                 starts[v] = -1
                 continue
             for feature, var in START_FEATURES.items():
                 if var == name and feature in feature_names:
                     f = list(feature_names).index(feature)
-                    if np.all(np.abs(x0 - X[:, f]) <= START_TOLERANCE * spread):
+                    if _share(np.abs(x0 - X[:, f]) <= START_TOLERANCE * spread):
                         starts[v], means[v] = f, float(X[:, f].mean())
                         break
         from exampc.learning.dataset import Normalizer  # here: dataset imports this module
