@@ -9,6 +9,8 @@ derivative trend (alpha_0 offset, alpha_1 rate, ...).
 
 from __future__ import annotations
 
+import functools
+
 import itertools
 from dataclasses import dataclass, field
 from typing import Any
@@ -156,7 +158,25 @@ def basis_matrix(layout: SplineLayout, t: np.ndarray, derivative: int = 0) -> np
     """Block basis A with x(t) = A @ alpha, alpha flattened as (sections, order+1).
 
     Shape (len(t), N_S * (M + 1)); derivatives are with respect to time (1/s^k).
+    A few times are looked up (read-only), as the live monitor asks at every step.
     """
+    t = np.asarray(t, dtype=float)
+    if t.ndim == 1 and len(t) <= FEW_TIMES:
+        return _few_basis(layout, t.tobytes(), derivative)
+    return _basis(layout, t, derivative)
+
+
+FEW_TIMES = 16  # times of a basis kept: the lookahead's [0, period] and the like
+
+
+@functools.lru_cache(maxsize=256)
+def _few_basis(layout: SplineLayout, t: bytes, derivative: int) -> np.ndarray:
+    out = _basis(layout, np.frombuffer(t), derivative)
+    out.setflags(write=False)
+    return out
+
+
+def _basis(layout: SplineLayout, t: np.ndarray, derivative: int) -> np.ndarray:
     sec, tau = layout.locate(t)
     m1 = layout.order + 1
     h = np.diff(layout.section_times)[sec]
