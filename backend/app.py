@@ -25,9 +25,9 @@ from exampc.backend.routers import (
     uploads,
 )
 from exampc.backend.served import ModelCache, settle_heap
+from exampc.config import Settings, get_settings
 from exampc.store.db import open_store
 from exampc.store.migrate import check_current
-from exampc.config import Settings, get_settings
 from fastapi import Depends, FastAPI
 
 from exampc import API_PREFIX

@@ -9,8 +9,8 @@ from typing import Annotated
 
 from exampc.backend.errors import ApiError
 from exampc.backend.served import ModelCache
-from exampc.store.db import Store
 from exampc.config import Settings
+from exampc.store.db import Store
 from fastapi import Depends, Path, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session

@@ -45,10 +45,10 @@ def free_port() -> int:
 
 def build_store(data_dir: Path, log_path: Path | None, scenarios: int, duration: float):
     """Ingest a log and train the two models with the real job kind; returns ids and a vector."""
+    from exampc.config import Settings
     from exampc.store.db import open_store
     from exampc.store.models import Job
     from exampc.store.repository import add_dataset, list_instances
-    from exampc.config import Settings
     from exampc.workers.jobs import submit
     from exampc.workers.worker import Worker
 

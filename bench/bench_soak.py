@@ -47,8 +47,8 @@ def resident(process: subprocess.Popen) -> float:
 
 def start_campaign(data_dir: Path, scenarios: int) -> tuple[int, subprocess.Popen]:
     """Queue an AVP campaign on the store of data_dir and start a worker on it."""
-    from exampc.store.db import open_store
     from exampc.config import Settings
+    from exampc.store.db import open_store
     from exampc.workers.jobs import submit
 
     store = open_store(Settings(data_dir=data_dir).url)

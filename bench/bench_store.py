@@ -119,8 +119,8 @@ def bench_store(log: ClosedLoopLog, repeat: int, url: str, label: str) -> None:
 
 
 def bench_campaign(scenarios: int, duration: float, folder: Path) -> None:
-    from exampc.store import open_store
     from exampc.config import Settings
+    from exampc.store import open_store
     from exampc.workers.jobs import get_job, submit
     from exampc.workers.worker import Worker
 

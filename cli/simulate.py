@@ -16,8 +16,9 @@ and import that module in `cli/__init__.py` before `main.add_command(simulate)`
 from __future__ import annotations
 
 import click
-from exampc.scenarios import CAMPAIGN_SIZE
 from tqdm import tqdm
+
+from exampc.scenarios import CAMPAIGN_SIZE
 
 
 @click.group()

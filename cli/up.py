@@ -132,9 +132,8 @@ def up(data_dir, host, api_port, dashboard_port, demo) -> None:
     for name, value in (("DATA_DIR", data_dir), ("API_HOST", host), ("API_PORT", api_port)):
         if value is not None:
             os.environ[f"EXAMPC_{name}"] = str(value)
-    from exampc.config import get_settings
+    from exampc.config import ensure_api_token, get_settings
     from exampc.store import open_store
-    from exampc.config import ensure_api_token
 
     settings = get_settings()
     store = open_store(settings.url)  # the one upgrade of this start: the children skip it

@@ -27,6 +27,10 @@ from urllib.parse import urlencode, urlsplit
 
 import numpy as np
 
+from exampc import API_PREFIX
+from exampc.logformat import KPI_PREFIX
+from exampc.spline import SplineLayout, coef_names
+
 try:  # a tenth of the json module's time for a row of a few hundred floats
     import orjson
 except ImportError:  # pragma: no cover - orjson comes with the web extra
@@ -50,9 +54,6 @@ def _finite(rows: list[dict[str, Any]]) -> bool:
         v is None or isinstance(v, str) or math.isfinite(v) for row in rows for v in row.values()
     )
 
-from exampc import API_PREFIX
-from exampc.logformat import KPI_PREFIX
-from exampc.spline import SplineLayout, coef_names
 
 RETRY_FOR_S = 30.0  # s a request is retried for while the API does not answer
 RETRY_FIRST_S, RETRY_MAX_S = 0.05, 1.0  # s, the first wait between retries and the longest
@@ -235,7 +236,8 @@ class _Connection:
         parts = urlsplit(url.rstrip("/"))
         if parts.scheme not in ("http", "https") or not parts.hostname:
             raise ValueError(f"the API's URL must be http(s)://host[:port], got {url!r}")
-        kind = http.client.HTTPSConnection if parts.scheme == "https" else http.client.HTTPConnection
+        https = parts.scheme == "https"
+        kind = http.client.HTTPSConnection if https else http.client.HTTPConnection
         self.prefix = parts.path
         self.connection = kind(parts.hostname, parts.port, timeout=timeout)
 

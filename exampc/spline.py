@@ -10,7 +10,6 @@ derivative trend (alpha_0 offset, alpha_1 rate, ...).
 from __future__ import annotations
 
 import functools
-
 import itertools
 from dataclasses import dataclass, field
 from typing import Any

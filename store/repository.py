@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-from exampc.store.db import Store
+from exampc.store.db import Appending, Store
 from exampc.store.models import Alert, Dataset, Instance, Model, Run, utcnow
 from sqlalchemy import Connection, bindparam, func, select
 from sqlalchemy.orm import Session
@@ -274,13 +274,22 @@ def _insert(
     schema: DatasetSchema,
 ) -> None:
     """INSERT log's rows as steps first, first + 1, ... of a run (the caller counts them)."""
+    rows = _instance_rows(dataset_id, run_id, first, log, schema)
+    for start in range(0, len(rows), INSERT_CHUNK):
+        session.execute(Instance.__table__.insert(), rows[start : start + INSERT_CHUNK])
+
+
+def _instance_rows(
+    dataset_id: int, run_id: int, first: int, log: ClosedLoopLog, schema: DatasetSchema
+) -> list[dict]:
+    """The rows of the instances table that hold log's rows as steps first, first + 1, ..."""
     n = len(log)
     kpis = np.column_stack([log.kpis[k] for k in schema.kpi_names])
     coefs = None if log.coefs is None else log.coefs.reshape(n, -1)
     extra = (
         np.column_stack([log.extra[k] for k in schema.extra_names]) if schema.extra_names else None
     )
-    rows = [
+    return [
         {
             "dataset_id": dataset_id,
             "run_id": run_id,
@@ -295,8 +304,6 @@ def _insert(
         }
         for i in range(n)
     ]
-    for start in range(0, n, INSERT_CHUNK):
-        session.execute(Instance.__table__.insert(), rows[start : start + INSERT_CHUNK])
 
 
 def _select(log: ClosedLoopLog, rows: np.ndarray) -> ClosedLoopLog:
@@ -587,7 +594,8 @@ class Appended:
 
 
 _runs, _datasets, _instances, _alerts = (m.__table__ for m in (Run, Dataset, Instance, Alert))
-# built once: constructing a statement cost more than running it
+# built once: constructing a statement cost more than running it; run by `Store.append`'s
+# Appending, compiled once
 _HELD = (
     select(_runs.c.dataset_id, _runs.c.live, _runs.c.n_instances, _runs.c.t_end)
     .where(_runs.c.id == bindparam("run"))
@@ -610,12 +618,14 @@ _GROW_DATASET = (
     .values(n_instances=_datasets.c.n_instances + bindparam("n"))
 )
 _HELD_ALERTS = select(_alerts.c.step, _alerts.c.kind).where(
-    _alerts.c.run_id == bindparam("run"), _alerts.c.step.in_(bindparam("steps", expanding=True))
+    _alerts.c.run_id == bindparam("run"),
+    _alerts.c.step.between(bindparam("first"), bindparam("last")),
 )
+_INSERT_INSTANCES, _INSERT_ALERTS = _instances.insert(), _alerts.insert()
 
 
 def append_live(
-    connection: Connection, run_id: int, first_seq: int, log: ClosedLoopLog, rows: LiveRows
+    connection: Appending, run_id: int, first_seq: int, log: ClosedLoopLog, rows: LiveRows
 ) -> Appended:
     """Append log's rows (read by rows, the LiveRows of the run's dataset) as sequence
     numbers first_seq, first_seq + 1, ... of a live run, in `Store.append`'s transaction.
@@ -624,17 +634,18 @@ def append_live(
     features) and skipped. A gap, a different resend or a finished run raises
     SequenceConflict and stores nothing; (run, step) is unique in the store besides.
     """
-    held = connection.execute(_HELD, {"run": run_id}).one_or_none()
-    if held is None or held.dataset_id != rows.dataset_id:
+    found = connection.execute(_HELD, {"run": run_id})
+    if not found or found[0][0] != rows.dataset_id:
         raise StoreError(f"run {run_id} of dataset {rows.dataset_id} does not exist")
-    if not held.live:
+    _, live, n_instances, t_end = found[0]
+    if not live:
         raise SequenceConflict(f"run {run_id} is finished; open a new run to append")
-    if first_seq > held.n_instances:
+    if first_seq > n_instances:
         raise SequenceConflict(
             f"seq {first_seq} would leave a gap: run {run_id} holds seq 0 to "
-            f"{held.n_instances - 1}; send seq {held.n_instances} next"
+            f"{n_instances - 1}; send seq {n_instances} next"
         )
-    resent = min(held.n_instances - first_seq, len(log))
+    resent = min(n_instances - first_seq, len(log))
     if resent:
         bounds = {"run": run_id, "first": first_seq, "last": first_seq + resent - 1}
         for i, (step, t, features) in enumerate(connection.execute(_RESENT, bounds)):
@@ -645,31 +656,33 @@ def append_live(
                 )
     new = _select(log, np.arange(resent, len(log))) if resent else log
     n = len(new)
-    if n and held.t_end is not None and new.t[0] <= held.t_end:
+    if n and t_end is not None and new.t[0] <= t_end:
         raise LogError(
             "instances",
             f"seq {first_seq + resent} (row {resent + 1}), column 't': time {new.t[0]:g} s "
-            f"does not increase; run {run_id} is at t={held.t_end:g} s",
+            f"does not increase; run {run_id} is at t={t_end:g} s",
         )
     if n:
-        _insert(connection, rows.dataset_id, run_id, held.n_instances, new, rows.schema)
+        instances = _instance_rows(rows.dataset_id, run_id, n_instances, new, rows.schema)
+        connection.insert(_INSERT_INSTANCES, instances)
         connection.execute(_GROW_RUN, {"run": run_id, "n": n, "end": float(new.t[-1])})
         connection.execute(_GROW_DATASET, {"dataset": rows.dataset_id, "n": n})
-    return Appended(n, resent, held.n_instances + n)
+    return Appended(n, resent, n_instances + n)
 
 
-def add_alerts(connection: Connection, run_id: int, alerts: list[dict]) -> list[dict]:
-    """Store alerts ({step, t, kind, message, detail}) of a run, skipping those it holds
-    (same step and kind); returns the new ones."""
+def add_alerts(connection: Appending, run_id: int, alerts: list[dict]) -> list[dict]:
+    """Store alerts ({step, t, kind, message, detail}) of a run in `Store.append`'s
+    transaction, skipping those it holds (same step and kind); returns the new ones."""
     if not alerts:
         return []
-    steps = sorted({a["step"] for a in alerts})
-    held = set(connection.execute(_HELD_ALERTS, {"run": run_id, "steps": steps}).all())
+    steps = [a["step"] for a in alerts]
+    bounds = {"run": run_id, "first": min(steps), "last": max(steps)}
+    held = {tuple(row) for row in connection.execute(_HELD_ALERTS, bounds)}
     new = [a for a in alerts if (a["step"], a["kind"]) not in held]
     if new:
         created = utcnow()
-        connection.execute(
-            _alerts.insert(), [{**a, "run_id": run_id, "created_at": created} for a in new]
+        connection.insert(
+            _INSERT_ALERTS, [{**a, "run_id": run_id, "created_at": created} for a in new]
         )
     return new
 

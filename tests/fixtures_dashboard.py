@@ -130,8 +130,8 @@ def simulate_campaigns(out_dir: Path) -> dict[str, Path]:
 
 def run_jobs(data_dir: Path) -> None:
     """Run every queued job with a real worker on the store, until none waits."""
-    from exampc.store.db import open_store
     from exampc.config import Settings
+    from exampc.store.db import open_store
     from exampc.workers.worker import Worker
 
     settings = Settings(data_dir=data_dir, api_token=TOKEN, poll_s=0.05)
@@ -145,8 +145,8 @@ def run_jobs(data_dir: Path) -> None:
 def start_live_run(data_dir: Path, duration: float) -> tuple[int, subprocess.Popen]:
     """Queue a live run (scenario 0 of the campaign, paced to the wall clock) and start
     an `exampc worker --once` process on it; returns the job id and the process."""
-    from exampc.store.db import open_store
     from exampc.config import Settings
+    from exampc.store.db import open_store
     from exampc.workers.jobs import submit
 
     store = open_store(Settings(data_dir=data_dir).url)

@@ -68,4 +68,4 @@ def test_the_image_copies_every_installed_package_folder():
         line.split()[1] for line in (ROOT / "Dockerfile").read_text().splitlines()
         if line.startswith("COPY ")
     }  # fmt: skip
-    assert {"exampc", *folders} <= copied, f"not copied: {({'exampc', *folders} - copied)}"
+    assert {"exampc", *folders} <= copied, f"not copied: { ({'exampc', *folders} - copied) }"

@@ -22,8 +22,8 @@ def test_an_api_that_does_not_answer_is_an_error_naming_it():
 
 def test_client_pages_through_the_real_api_and_carries_its_messages(tmp_path):
     from exampc.backend.app import create_app
-    from exampc.dashboard.client import ApiError
     from exampc.config import Settings
+    from exampc.dashboard.client import ApiError
     from fastapi.testclient import TestClient
     from fixtures_learning import synthetic_log
 
@@ -154,9 +154,9 @@ def test_campaign_form_requests_are_what_the_api_takes(tmp_path):
     """The form's requests against the real API: queued with their track, or a 422 naming
     the track file's row (the message the overview shows)."""
     from exampc.backend.app import create_app
+    from exampc.config import Settings
     from exampc.dashboard.campaign import FILE, SEEDED, campaign_request
     from exampc.dashboard.client import ApiError
-    from exampc.config import Settings
     from fastapi.testclient import TestClient
 
     from exampc.tracks import builtin_track

@@ -20,9 +20,9 @@ import threading
 from pathlib import Path
 
 import pytest
+from exampc.config import Settings
 from exampc.store.models import Dataset, Instance, JobPart, Model, Run
 from exampc.store.repository import add_dataset
-from exampc.config import Settings
 from exampc.workers.jobs import Status, get_job, submit
 from exampc.workers.worker import Worker
 from fixtures_store import (

@@ -5,9 +5,9 @@ from __future__ import annotations
 import threading
 
 import pytest
+from exampc.config import Settings
 from exampc.store.models import Job
 from exampc.store.repository import add_run, create_dataset, read_dataset, row_counts
-from exampc.config import Settings
 from exampc.workers.jobs import JobLost, Status, claim, get_job, heartbeat, submit
 from exampc.workers.worker import Worker
 from fixtures_store import (

@@ -1,7 +1,8 @@
 """The layers import downwards only, and every package is installed under `exampc`.
 
 core (exampc/) <- config (the service's settings) <- store <- workers <- backend;
-core <- dashboard (an API client); everything <- cli. An import anywhere in a module (also inside a function) counts.
+core <- dashboard (an API client); everything <- cli. An import anywhere in a module (also
+inside a function) counts.
 """
 
 from __future__ import annotations

@@ -148,6 +148,34 @@ def test_the_store_appends_each_sequence_number_once(store):
     ]
 
 
+def test_an_append_that_fails_midway_leaves_nothing_written(store, monkeypatch):
+    """On SQLite and PostgreSQL: the instances are inserted, then the dataset's count fails;
+    the transaction is rolled back whole, and the same append goes through afterwards."""
+    from sqlalchemy import text
+
+    from exampc.store import repository
+
+    declared = {k: DECLARATION[k] for k in ("features", "kpis", "variables", "layout")}
+    with store.write() as session:
+        dataset, _ = declare_dataset(session, "pendulum", **declared)
+        run, _ = open_live_run(session, dataset.id, "a", {})
+        rows = LiveRows(dataset)
+    log = rows.read([pendulum_row(k) for k in range(3)], 0)
+    monkeypatch.setattr(repository, "_GROW_DATASET", text("UPDATE no_such_table SET n = 1"))
+    with pytest.raises(Exception, match="no_such_table"), store.append() as connection:
+        append_live(connection, run.id, 0, log, rows)
+    with store.read() as session:
+        assert session.get(Run, run.id).n_instances == 0
+        assert session.get(Dataset, dataset.id).n_instances == 0
+        assert len(read_dataset(session, dataset.id)) == 0  # the inserted rows are gone too
+    monkeypatch.undo()
+    with store.append() as connection:
+        assert append_live(connection, run.id, 0, log, rows).next_seq == 3
+    with store.read() as session:
+        assert session.get(Dataset, dataset.id).n_instances == 3
+        assert len(read_dataset(session, dataset.id)) == 3
+
+
 @pytest.mark.parametrize(
     ("change", "where"),
     [

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from exampc.cli import main
+from exampc.config import Settings
 from exampc.store.models import JobPart, Run
 from exampc.store.repository import list_instances, list_runs, read_dataset
-from exampc.config import Settings
 from exampc.workers.jobs import Status, claim, get_job, submit
 from exampc.workers.worker import Worker
 from fixtures_store import (

@@ -12,8 +12,8 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
-from exampc.store.db import Store
 from exampc.config import Settings
+from exampc.store.db import Store
 from exampc.workers.jobs import KINDS, JobContext, JobLost, Status, claim, finish, heartbeat
 
 log = logging.getLogger(__name__)

@@ -50,6 +50,8 @@ class FlatForest:
         sizes = np.array([t.node_count for t in trees])
         offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
 
+        placed = list(zip(trees, offsets, strict=True))
+
         def children(side, offset):
             return np.where(side >= 0, side + offset, -1)
 
@@ -57,8 +59,8 @@ class FlatForest:
             roots=offsets.astype(np.int64),
             feature=np.concatenate([t.feature for t in trees]).astype(np.int64),
             threshold=np.concatenate([t.threshold for t in trees]).astype(np.float64),
-            left=np.concatenate([children(t.children_left, o) for t, o in zip(trees, offsets)]),
-            right=np.concatenate([children(t.children_right, o) for t, o in zip(trees, offsets)]),
+            left=np.concatenate([children(t.children_left, o) for t, o in placed]),
+            right=np.concatenate([children(t.children_right, o) for t, o in placed]),
             missing_left=np.concatenate([t.missing_go_to_left for t in trees]).astype(bool),
             value=np.ascontiguousarray(np.concatenate([leaf_value(t.value) for t in trees])),
             trees=tuple(trees),
@@ -77,7 +79,7 @@ class FlatForest:
     def _mean_by_tree(self, Z: np.ndarray) -> np.ndarray:
         Z = np.ascontiguousarray(Z, dtype=np.float32)
         out = np.zeros((len(Z), self.value.shape[1]))
-        for tree, root in zip(self.trees, self.roots):
+        for tree, root in zip(self.trees, self.roots, strict=True):
             out += self.value[tree.apply(Z) + root]
         return out / len(self.trees)
 
