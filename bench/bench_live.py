@@ -9,8 +9,8 @@ campaign's rows into two live runs, in alternating blocks: one answered by the m
 (the next solve's cost, solve time, in-domain flag), one on a declared dataset of the
 same schema, which has no monitor (the store and validation alone). Prints per run the
 append round trip p50/p99 (ms), the sustained instances/s, the server's CPU per append,
-and how long an instance took to be seen by the reader (polling every second, as the
-live page does: its fetch of what is new after the last t, and the forecasts of those).
+and how long an instance took to be seen by the reader (polling at the live page's tick,
+as the live page does: its fetch of what is new after the last t, and the forecasts of those).
 Goals: p50 <= 2 ms, p99 <= 5 ms, >= 500 instances/s, seen within 1 s.
 """
 
@@ -30,11 +30,12 @@ import psutil
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_api import TOKEN, build_store, start_server
+from exampc.dashboard.client import TICK_MS
 
 from exampc.client import LiveRun
 
 BLOCK = 100  # appends per run before switching to the other, so load drifts hit both alike
-POLL_S = 1.0  # the live page's tick
+POLL_S = TICK_MS / 1000  # s, the live page's tick
 
 
 class Reader(threading.Thread):

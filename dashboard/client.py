@@ -15,6 +15,8 @@ import httpx
 
 PAGE_LIMIT = 1000  # the API's largest page
 MAX_BATCH = 1000  # feature vectors per prediction request
+# ms between the live page's fetches: a new instance is drawn within a second of its arrival
+TICK_MS = 500
 
 
 class ApiError(RuntimeError):

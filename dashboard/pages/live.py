@@ -16,13 +16,12 @@ import numpy as np
 from dash import Input, Output, State, callback, ctx, dcc, html, no_update
 from exampc.dashboard import figures
 from exampc.dashboard.app import api
-from exampc.dashboard.client import ApiError
+from exampc.dashboard.client import TICK_MS, ApiError
 from exampc.dashboard.components import dataset_options, failure, field, graph, message, model_label
 from exampc.dashboard.scene import lap_summary, scenario_of, scene_at
 
 dash.register_page(__name__, path="/live", name="Live monitor", order=1, graphs=True)
 
-TICK_MS = 500  # ms between fetches: a new instance is drawn within a second of its arrival
 AHEAD_POINTS = 5  # times ahead the lookahead forecasts, evenly spread over the plan's horizon
 MODES = {
     "live": "follow as it arrives",
