@@ -66,11 +66,13 @@ def instance_values(dataset: Dataset, instance: Instance, with_coefs: bool) -> d
         "features": dict(zip(dataset.feature_names, arrays.features.tolist(), strict=True)),
         "kpis": dict(zip(dataset.kpi_names, arrays.kpis.tolist(), strict=True)),
         "extra": {},
+        "coefs": None,
     }
     if arrays.extra is not None:
+        finite = np.isfinite(arrays.extra).tolist()
         out["extra"] = {
-            name: (float(v) if np.isfinite(v) else None)
-            for name, v in zip(dataset.extra_names, arrays.extra, strict=True)
+            name: (v if ok else None)
+            for name, v, ok in zip(dataset.extra_names, arrays.extra.tolist(), finite, strict=True)
         }
     if with_coefs and arrays.coefs is not None:
         out["coefs"] = dict(zip(dataset.variables, arrays.coefs.tolist(), strict=True))

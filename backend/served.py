@@ -151,9 +151,13 @@ class Served:
     def matrix(self, instances: list[dict[str, float]]) -> np.ndarray:
         """Named feature values as the (n, F) matrix the estimator takes."""
         names = self.feature_names
+        wanted = frozenset(names)
         X = np.empty((len(instances), len(names)))
         for i, row in enumerate(instances):
-            unknown = sorted(set(row) - set(names))
+            if len(row) == len(names) and wanted.issuperset(row):
+                X[i] = [row[n] for n in names]
+                continue
+            unknown = sorted(set(row) - wanted)
             missing = [n for n in names if n not in row]
             if unknown or missing:
                 raise Unprocessable(

@@ -7,6 +7,7 @@ same ClosedLoopLog (arrays are stored as float64, so exactly).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
@@ -112,7 +113,7 @@ def instance_arrays(dataset: Dataset, instance: Instance) -> InstanceArrays:
     """Decode an instance row of `dataset`."""
     coefs = None
     if instance.coefs is not None:
-        order = SplineLayout.from_dict(dataset.layout).order
+        order = _order(tuple(sorted(dataset.layout.items())))
         coefs = from_blob(instance.coefs).reshape(len(dataset.variables), -1, order + 1)
     return InstanceArrays(
         from_blob(instance.features),
@@ -120,6 +121,12 @@ def instance_arrays(dataset: Dataset, instance: Instance) -> InstanceArrays:
         None if instance.extra is None else from_blob(instance.extra),
         coefs,
     )
+
+
+@functools.lru_cache(maxsize=64)
+def _order(layout: tuple) -> int:
+    """The spline order of a stored layout (its items): a page of instances asked it of each."""
+    return SplineLayout.from_dict(dict(layout)).order
 
 
 # -- writing -----------------------------------------------------------------

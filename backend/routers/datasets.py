@@ -6,18 +6,20 @@ from functools import partial
 from typing import Annotated
 
 import numpy as np
+import orjson
 from exampc.backend.deps import PageDep, RowId, SessionDep
 from exampc.backend.errors import Unprocessable
 from exampc.backend.queries import get_row, get_run, instance_values, instances_query, page
+from exampc.backend.routing import Route
 from exampc.backend.schemas.common import Page
 from exampc.backend.schemas.datasets import DatasetOut, DatasetStatisticsOut, InstanceOut, RunOut
 from exampc.backend.served import Lru
 from exampc.store.models import Dataset, Instance, Run
 from exampc.store.repository import from_blobs
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Response
 from sqlalchemy import select
 
-router = APIRouter(tags=["datasets"])
+router = APIRouter(tags=["datasets"], route_class=Route)
 # statistics by (dataset id, instances): a dataset only grows, so its size names its content
 _statistics = Lru(64)
 WithCoefs = Annotated[bool, Query(description="include the OL coefficients")]
@@ -94,7 +96,11 @@ def list_instances(
     dataset = get_row(session, Dataset, dataset_id, "dataset")
     get_run(session, dataset_id, run_id)
     query = instances_query(run_id, t_after, t_before)
-    return page(session, query, paging, partial(instance_values, dataset, with_coefs=coefs))
+    values = page(session, query, paging, partial(instance_values, dataset, with_coefs=coefs))
+    # written straight from the values: validating a thousand instances against the schema
+    # held the interpreter for milliseconds, while a live run's appends waited (the live
+    # page asks this twice a second); the tests and the schemathesis run hold it to the schema
+    return Response(orjson.dumps(values), media_type="application/json")
 
 
 @router.get("/instances/{instance_id}", response_model=InstanceOut)

@@ -10,6 +10,7 @@ import numpy as np
 from exampc.backend.deps import ModelsDep, PageDep, RowId, SessionDep, StoreDep
 from exampc.backend.errors import NotFound, Unprocessable
 from exampc.backend.queries import get_row, page
+from exampc.backend.routing import Route
 from exampc.backend.schemas.common import Page
 from exampc.backend.schemas.models import (
     ExplainRequest,
@@ -28,7 +29,7 @@ from starlette.concurrency import run_in_threadpool
 from exampc.learning.explain import Explanation, explain
 from exampc.learning.forest import Forest
 
-router = APIRouter(tags=["explanations"])
+router = APIRouter(tags=["explanations"], route_class=Route)
 Output = Annotated[str | None, Query(max_length=200, description="only this output")]
 
 

@@ -9,6 +9,7 @@ import numpy as np
 from exampc.backend.deps import PageDep, RowId, SessionDep
 from exampc.backend.errors import Unprocessable
 from exampc.backend.queries import get_row, page
+from exampc.backend.routing import Route
 from exampc.backend.schemas.common import Page
 from exampc.backend.schemas.models import FormulaOut, RegionOut, RegionRequest
 from exampc.store.models import Formula, Model
@@ -18,7 +19,7 @@ from sqlalchemy import select
 from exampc.learning.region import operating_region
 from exampc.learning.symbolic import formula_function, parse_formula
 
-router = APIRouter(tags=["formulas"])
+router = APIRouter(tags=["formulas"], route_class=Route)
 
 
 def formula_values(row: Formula) -> dict:

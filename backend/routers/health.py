@@ -4,13 +4,14 @@ from __future__ import annotations
 
 from alembic.runtime.migration import MigrationContext
 from exampc.backend.deps import StoreDep
+from exampc.backend.routing import Route
 from exampc.store.migrate import head_revision
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel
 from sqlalchemy.exc import SQLAlchemyError
 
-router = APIRouter(tags=["health"])
+router = APIRouter(tags=["health"], route_class=Route)
 
 
 class Liveness(BaseModel):

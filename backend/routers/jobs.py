@@ -7,6 +7,7 @@ from typing import Annotated
 from exampc.backend.deps import PageDep, RowId, SessionDep, StoreDep, require_write
 from exampc.backend.errors import Conflict, ErrorBody
 from exampc.backend.queries import get_row, page
+from exampc.backend.routing import Route
 from exampc.backend.schemas.common import Page
 from exampc.backend.schemas.jobs import JobOut
 from exampc.store.models import Job
@@ -14,7 +15,7 @@ from exampc.workers.jobs import JobEnded, cancel
 from fastapi import APIRouter, Depends, Query
 from sqlalchemy import select
 
-router = APIRouter(tags=["jobs"])
+router = APIRouter(tags=["jobs"], route_class=Route)
 
 
 @router.get("/jobs", response_model=Page[JobOut])

@@ -11,6 +11,7 @@ from exampc.backend.deps import RowId, SessionDep, StoreDep, require_write
 from exampc.backend.errors import ErrorBody
 from exampc.backend.live import LiveRuns, expect, new_label, post_alerts, watch_for
 from exampc.backend.queries import get_row, get_run
+from exampc.backend.routing import Route
 from exampc.backend.schemas.datasets import DatasetOut
 from exampc.backend.schemas.live import (
     AlertOut,
@@ -34,7 +35,7 @@ from exampc.store.repository import (
 from fastapi import APIRouter, BackgroundTasks, Depends, Query, Request, Response
 from starlette.concurrency import run_in_threadpool
 
-router = APIRouter(tags=["live"])
+router = APIRouter(tags=["live"], route_class=Route)
 CONFLICT = {409: {"model": ErrorBody, "description": "the sequence numbers do not follow"}}
 WRITE = [Depends(require_write)]
 

@@ -7,6 +7,7 @@ from typing import Annotated
 from exampc.backend.deps import PageDep, RowId, SessionDep, StoreDep, require_write
 from exampc.backend.errors import Unprocessable
 from exampc.backend.queries import get_row, page
+from exampc.backend.routing import Route
 from exampc.backend.schemas.common import Page
 from exampc.backend.schemas.jobs import JobOut, TrainRequest
 from exampc.backend.schemas.models import ModelOut
@@ -17,7 +18,7 @@ from sqlalchemy import select
 
 from exampc.learning.train import TrainingError, check_training
 
-router = APIRouter(tags=["models"])
+router = APIRouter(tags=["models"], route_class=Route)
 
 
 @router.get("/models", response_model=Page[ModelOut])

@@ -6,6 +6,7 @@ import numpy as np
 import orjson
 from exampc.backend.deps import ModelsDep, RowId, SettingsDep
 from exampc.backend.errors import Unprocessable
+from exampc.backend.routing import Route
 from exampc.backend.schemas.models import (
     ForecastOut,
     ForecastRequest,
@@ -21,7 +22,7 @@ from exampc.hull import envelope, region_times
 from exampc.learning.monitor import lookahead_features, over_budget_probability
 from exampc.logformat import moved_features
 
-router = APIRouter(tags=["predictions"])
+router = APIRouter(tags=["predictions"], route_class=Route)
 JSON = "application/json"
 
 

@@ -6,6 +6,7 @@ from dataclasses import fields, replace
 
 from exampc.backend.deps import StoreDep, require_write
 from exampc.backend.errors import Unprocessable
+from exampc.backend.routing import Route
 from exampc.backend.schemas.jobs import JobOut, SimulationRequest
 from exampc.store.models import Job
 from exampc.workers.campaign import CampaignParams, sample, scenario_module
@@ -13,7 +14,7 @@ from exampc.workers.jobs import JobError, submit
 from exampc.workers.live import LiveParams
 from fastapi import APIRouter, Depends
 
-router = APIRouter(tags=["simulations"])
+router = APIRouter(tags=["simulations"], route_class=Route)
 ACCEPTED = {f.name for f in fields(CampaignParams)}
 
 

@@ -12,6 +12,7 @@ from collections.abc import AsyncIterator
 
 from exampc.backend.deps import SettingsDep, StoreDep, require_write
 from exampc.backend.errors import ErrorBody, PayloadTooLarge, Unprocessable
+from exampc.backend.routing import Route
 from exampc.backend.schemas.datasets import DatasetOut
 from exampc.store.models import Dataset
 from exampc.store.repository import validate_upload
@@ -23,7 +24,7 @@ from starlette.formparsers import MultiPartException, MultiPartParser
 
 from exampc.ingest import Overrides, parse_bounds
 
-router = APIRouter(tags=["uploads"])
+router = APIRouter(tags=["uploads"], route_class=Route)
 FORM_OVERHEAD = 64 * 1024  # bytes of multipart framing and form fields allowed beyond the file
 
 
