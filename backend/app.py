@@ -6,6 +6,7 @@ the store once before starting them, so each of them only checks the schema."""
 
 from __future__ import annotations
 
+import sys
 from contextlib import asynccontextmanager
 
 from exampc.backend import errors
@@ -32,6 +33,10 @@ from fastapi import Depends, FastAPI
 
 from exampc import API_PREFIX
 
+# s a thread holds the GIL before another may run (Python's default 5 ms): a live append
+# arriving while a thread reads instances for the live page waited that long. In
+# bench_live.py (3 x 3000 appends each way, interleaved) p99 6.0-7.3 -> 4.6-5.5 ms
+GIL_SWITCH_S = 0.0005
 RESOURCES = (
     datasets,
     live,
@@ -89,4 +94,5 @@ def create_app(settings: Settings | None = None, upgrade: bool = True) -> FastAP
 
 def served_app() -> FastAPI:
     """The app of a server process of `exampc api`, which upgraded the store before."""
+    sys.setswitchinterval(GIL_SWITCH_S)
     return create_app(upgrade=False)
