@@ -92,3 +92,20 @@ def test_several_api_processes_share_the_port_and_stop_together(tmp_path):
     assert printed.count("Started server process") == 2
     _, alive = psutil.wait_procs(servers, timeout=20)
     assert not alive  # no server process outlives `exampc api`
+
+
+def test_a_server_process_hands_the_gil_over_quickly(tmp_path, monkeypatch):
+    # the live append waits for the GIL behind the reads of the live page (bench_live.py)
+    import sys
+
+    from exampc.backend.app import GIL_SWITCH_S, served_app
+    from exampc.store.db import open_store
+
+    monkeypatch.setenv("EXAMPC_DATA_DIR", str(tmp_path))
+    open_store(f"sqlite:///{tmp_path / 'exampc.db'}").close()  # what `exampc api` does first
+    before = sys.getswitchinterval()
+    try:
+        served_app()
+        assert sys.getswitchinterval() == pytest.approx(GIL_SWITCH_S) and GIL_SWITCH_S < before
+    finally:
+        sys.setswitchinterval(before)
