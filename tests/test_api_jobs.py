@@ -63,6 +63,9 @@ def test_a_racing_campaign_takes_a_built_in_track_or_a_track_file(client):
     builtin = post({"scenario": "racing", "count": 2, "track": "builtin:4"})
     assert builtin.status_code == 202, builtin.text
     assert builtin.json()["params"]["track"] == "builtin:4"
+    circuit = post({"scenario": "racing", "count": 2, "track": "circuit:3"})
+    assert circuit.status_code == 202, circuit.text
+    assert circuit.json()["params"]["track"] == "circuit:3"
     text = oval_csv()
     on_file = post({"scenario": "racing", "track_csv": text, "duration": 2.0})
     assert on_file.status_code == 202, on_file.text
@@ -71,6 +74,7 @@ def test_a_racing_campaign_takes_a_built_in_track_or_a_track_file(client):
     negative = text.replace("6.0,6.0\n", "6.0,-2.0\n", 1)
     assert_error(post({"scenario": "racing", "track_csv": negative}), 422, "negative", "row")
     assert_error(post({"scenario": "racing", "track": "monza"}), 422, "builtin:<seed>")
+    assert_error(post({"scenario": "racing", "track": "circuit:x"}), 422, "circuit:<seed>")
     assert_error(post({"scenario": "avp", "track": "builtin"}), 422, "avp", "track")
     assert client.get("/api/v1/jobs").json()["total"] == jobs  # nothing queued for those
 

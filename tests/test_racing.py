@@ -326,3 +326,18 @@ def test_campaign_scenarios_race_the_builtin_track_as_pure_tasks():
     assert log.t[-1] <= 1.0 and log.meta["kind"] == "racing"
     with pytest.raises(ValueError, match="racing has one tuning"):
         racing.simulate(scenarios[0], tuning="speed", duration=1.0)
+
+
+def test_campaign_scenarios_take_a_generated_circuit_by_seed():
+    from exampc.tracks import builtin_track, circuit_track
+
+    (on_circuit,) = racing.sample_scenarios(1, seed=5, track="circuit:3")
+    assert on_circuit.track_kind == "circuit" and on_circuit.track_seed == 3
+    assert on_circuit.track().length == pytest.approx(circuit_track(3).length)
+    assert on_circuit.track().length != pytest.approx(builtin_track(3).length)
+    (seeded,) = racing.sample_scenarios(1, seed=5, track="circuit")  # the campaign's seed
+    assert seeded.track().length == pytest.approx(circuit_track(5).length)
+    old = {k: v for k, v in on_circuit.to_dict().items() if k != "track_kind"}
+    assert racing.RacingScenario.from_dict(old).track_kind == "builtin"  # stored before
+    with pytest.raises(racing.TrackError, match="circuit:<seed>"):
+        racing.sample_scenarios(1, seed=5, track="circuit:three")

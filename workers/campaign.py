@@ -28,7 +28,7 @@ class CampaignParams:
     tuning: the module's tuning name (None: its default). duration: s of closed loop
     per scenario (None: the module's default). name: of the dataset. track, track_csv:
     where the scenarios run, for a module whose sampler takes them (racing: "builtin",
-    "builtin:<seed>", or a track file's text).
+    "builtin:<seed>", "circuit", "circuit:<seed>", or a track file's text).
     """
 
     scenario: str = "avp"

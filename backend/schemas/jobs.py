@@ -48,7 +48,9 @@ class SimulationRequest(BaseModel):
 
     scenario: avp (valet parking) or racing. seed: scenarios are drawn from it.
     tuning: the NMPC's cost tuning (avp: baseline, speed, lateral). track (racing):
-    "builtin" (the built-in circuit generated from `seed`) or "builtin:<seed>";
+    "builtin" (the built-in circuit generated from `seed`), "builtin:<seed>", "circuit" or
+    "circuit:<seed>" (a generated circuit with a real one's features: a long straight into
+    a chicane, hairpins, fast sweepers);
     track_csv (racing): the text of a track file in the public layout (x_m, y_m,
     w_tr_right_m, w_tr_left_m per centerline point). Left out, tuning, duration and
     track are the scenario's defaults.

@@ -44,6 +44,7 @@ from exampc.tracks import (
     Track,
     TrackError,
     builtin_track,
+    circuit_track,
     cornering_speed,
     parse_track,
     qss_lap,
@@ -614,9 +615,10 @@ def race(
 
 @dataclass(frozen=True)
 class RacingScenario:
-    """A racing run of a campaign, its start drawn from `seed`: on the built-in track of
-    `track_seed`, or on the track file whose text is `track_csv` (public layout, named
-    `track_name`)."""
+    """A racing run of a campaign, its start drawn from `seed`: on the generated track of
+    `track_seed` (`track_kind` "builtin": `builtin_track`, or "circuit": `circuit_track`,
+    a circuit with a real one's features), or on the track file whose text is `track_csv`
+    (public layout, named `track_name`)."""
 
     id: int
     seed: int
@@ -624,11 +626,12 @@ class RacingScenario:
     laps: float = 1.0
     track_csv: str | None = None
     track_name: str = "track.csv"
+    track_kind: str = "builtin"
 
     def track(self) -> Track:
-        if self.track_csv is None:
-            return builtin_track(self.track_seed)
-        return parse_track(self.track_name, self.track_csv)
+        if self.track_csv is not None:
+            return parse_track(self.track_name, self.track_csv)
+        return GENERATED[self.track_kind](self.track_seed)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -638,23 +641,26 @@ class RacingScenario:
         return cls(**data)
 
 
+GENERATED = {"builtin": builtin_track, "circuit": circuit_track}  # track kind -> generator
+
+
 def track_options(track: str | None, track_csv: str | None, seed: int) -> dict:
     """A campaign's track request as RacingScenario fields: `track` is "builtin" (the
-    campaign seed's built-in track) or "builtin:<seed>"; `track_csv` a track file's text.
-    TrackError names what is wrong (checked here, before any run starts)."""
+    campaign seed's built-in track), "builtin:<seed>", "circuit" or "circuit:<seed>" (the
+    generated circuit of that seed); `track_csv` a track file's text. TrackError names
+    what is wrong (checked here, before any run starts)."""
     if track_csv is not None:
         if track not in (None, "file"):
             raise TrackError(f"give a track file or a built-in track, not both ({track!r})")
         parse_track("the track file", track_csv)  # refuse a bad file now, with its row
         return {"track_csv": track_csv, "track_name": "uploaded track"}
-    if track in (None, "builtin"):
-        return {"track_seed": seed}
-    name, _, value = track.partition(":")
-    if name != "builtin" or not value.strip().isdigit():
+    name, colon, value = (track or "builtin").partition(":")
+    if name not in GENERATED or (colon and not value.strip().isdigit()):
         raise TrackError(
-            f"track {track!r}: use 'builtin', 'builtin:<seed>' or send the file as track_csv"
+            f"track {track!r}: use 'builtin', 'builtin:<seed>', 'circuit', 'circuit:<seed>' "
+            "or send the file as track_csv"
         )
-    return {"track_seed": int(value)}
+    return {"track_seed": int(value) if colon else seed, "track_kind": name}
 
 
 def sample_scenarios(
