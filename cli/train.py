@@ -67,6 +67,9 @@ def _echo_metrics(title: str, metrics: dict) -> None:
 )
 @click.option("--budget", type=float, help="s, of the over-budget chance [the control period].")
 @click.option(
+    "--previous-plan", is_flag=True, help="Plans also see the previous step's plan (warm start)."
+)
+@click.option(
     "--normalization",
     type=click.Choice(NORMALIZATIONS),
     default=DEFAULT_NORMALIZATION,
@@ -75,7 +78,18 @@ def _echo_metrics(title: str, metrics: dict) -> None:
 )
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), help="Write the model.")
 def train_command(
-    dataset, target, algo, kpis, seed, epochs, trees, previous_kpis, budget, normalization, out
+    dataset,
+    target,
+    algo,
+    kpis,
+    seed,
+    epochs,
+    trees,
+    previous_kpis,
+    budget,
+    previous_plan,
+    normalization,
+    out,
 ) -> None:
     """Train on DATASET (a log file: Parquet, CSV or JSON lines) split 64/16/20 by run."""
     # Here, not at the top: torch and shap take seconds to import, every other command skips them.
@@ -97,7 +111,12 @@ def train_command(
         bar.update(1)
 
     args = (log, target, algo, list(kpis) or None, seed, epochs, trees)
-    options = {"previous_kpis": previous_kpis, "budget": budget, "normalization": normalization}
+    options = {
+        "previous_kpis": previous_kpis,
+        "budget": budget,
+        "normalization": normalization,
+        "previous_plan": previous_plan,
+    }
     try:
         if bar is None:
             click.echo(f"training {algo} on the {target} ...")

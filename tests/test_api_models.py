@@ -314,6 +314,8 @@ def test_training_requests_are_checked_before_queueing(trained):
         "dataset 999",
     )
     assert_error(c.post("/api/v1/models", json={**base, "target": "kpi"}, headers=AUTH), 422)
+    warm = {**base, "target": "kpi", "algo": "forest", "previous_plan": True}
+    assert_error(c.post("/api/v1/models", json=warm, headers=AUTH), 422, "previous plans")
     assert c.get("/api/v1/jobs").json()["total"] == jobs_before
 
 

@@ -95,3 +95,17 @@ def test_a_learner_that_sees_the_nmpcs_parameters_beats_one_that_sees_the_papers
         metrics = trajectory_metrics(te, forest.predict(te.X), Normalizer().fit(tr.Y), tr.Y.mean(0))
         skills[name] = metrics.skill
     assert skills["seen"] > skills["paper"] > 0, skills
+
+
+def test_a_learner_that_sees_the_warm_start_beats_one_that_does_not(avp_logs):
+    """The NMPC's SQP starts from its previous plan and stops after a few iterations, so the
+    plan depends on that warm start too; a forest that sees it has more skill."""
+    log = avp_logs["baseline"]
+    skills = {}
+    for previous in (False, True):
+        split = split_by_run(from_log(log, previous_plan=previous), seed=0)
+        tr, te = split.train, split.test
+        forest = Forest(plan=plan_space(tr), extra=True).fit(tr.X, tr.Y)
+        metrics = trajectory_metrics(te, forest.predict(te.X), Normalizer().fit(tr.Y), tr.Y.mean(0))
+        skills[previous] = metrics.skill
+    assert skills[True] > skills[False] > 0, skills

@@ -53,3 +53,15 @@ def test_train_names_a_bad_file(tmp_path):
     bad.write_text("run,t\n0,x\n")
     result = CliRunner().invoke(main, ["train", str(bad)])
     assert result.exit_code != 0 and "bad.csv" in result.output
+
+
+def test_train_with_the_previous_plan_takes_it_as_features(log_file, tmp_path):
+    out = tmp_path / "warm.model"
+    args = ["train", str(log_file), "--previous-plan", "--out", str(out)]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    _, meta = load_model(out.read_bytes())
+    warm = [f for f in meta["feature_names"] if f.startswith("prev_plan_")]
+    assert warm == ["prev_plan_" + n.removeprefix("coef_") for n in meta["output_names"]]
+    refused = CliRunner().invoke(main, [*args[:2], "--target", "kpi", "--previous-plan"])
+    assert refused.exit_code != 0 and "previous plans are features" in refused.output

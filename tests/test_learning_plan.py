@@ -193,3 +193,32 @@ def test_a_net_learns_plans_whose_start_is_pinned_nowhere(split):
     assert predicted.shape == split.test.Y.shape and np.isfinite(predicted).all()
     jumps = joins(predicted.reshape(len(predicted), *coefs.shape[1:]))
     np.testing.assert_allclose(jumps, 0.0, atol=1e-4)  # still continuous at the joints
+
+
+def test_the_previous_plan_is_each_step_s_warm_start_from_the_whole_log():
+    from exampc.learning.train import TrainingError, check_training
+    from exampc.logformat import SolveStatus
+
+    log = synthetic_log(n_runs=4, steps=10)
+    status = np.full(len(log), float(SolveStatus.SOLVED))
+    status[13] = SolveStatus.FAILED  # run 1's fourth step: dropped as a target, still a warm start
+    log = replace(log, kpis={**log.kpis, "status": status})
+    plain, data = from_log(log), from_log(log, previous_plan=True)
+    n_plan = len(data.output_names)
+    assert data.feature_names[: -n_plan] == plain.feature_names
+    assert data.feature_names[-n_plan:] == tuple(
+        "prev_plan_" + n.removeprefix("coef_") for n in plain.output_names
+    )
+    assert len(data) == len(log) - 1  # the failed step is no target
+    rel, _ = to_relative(LAYOUT, np.asarray(log.coefs), log.variables)
+    rel = rel.reshape(len(log), -1)
+    kept = np.flatnonzero(status != SolveStatus.FAILED)
+    previous = data.X[:, -n_plan:]
+    after_failed = int(np.flatnonzero(kept == 14)[0])
+    np.testing.assert_array_equal(previous[after_failed], rel[13])  # the failed step's plan
+    np.testing.assert_array_equal(previous[kept == 5][0], rel[4])
+    firsts = [int(np.flatnonzero(kept == 10 * r)[0]) for r in range(4)]  # each run's first
+    np.testing.assert_allclose(previous[firsts], np.tile(previous[firsts[0]], (4, 1)))
+    assert not np.allclose(previous[firsts[0]], rel[0])  # the mean warm start, not its own
+    with pytest.raises(TrainingError, match="previous plans are features of approximate"):
+        check_training("kpi", "forest", has_coefs=True, kpi_names=("cost",), previous_plan=True)

@@ -151,9 +151,8 @@ def test_the_store_appends_each_sequence_number_once(store):
 def test_an_append_that_fails_midway_leaves_nothing_written(store, monkeypatch):
     """On SQLite and PostgreSQL: the instances are inserted, then the dataset's count fails;
     the transaction is rolled back whole, and the same append goes through afterwards."""
-    from sqlalchemy import text
-
     from exampc.store import repository
+    from sqlalchemy import text
 
     declared = {k: DECLARATION[k] for k in ("features", "kpis", "variables", "layout")}
     with store.write() as session:

@@ -34,7 +34,8 @@ class TrainParams:
     """dataset_id: what to learn from. target: trajectory | kpi; algo: one of
     `exampc.learning.ALGOS`. kpis: KPI names without kpi_ (None: the defaults). seed:
     of the split by run and the model. trees: of a forest; epochs: of a net.
-    previous_kpis, budget (s): of a KPI monitor (see `exampc.learning.train.train`).
+    previous_kpis, budget (s): of a KPI monitor; previous_plan: of an approximate NMPC (see
+    `exampc.learning.train.train`).
     demo: the demo seed's name of this training (None: not the demo's).
     """
 
@@ -47,6 +48,7 @@ class TrainParams:
     epochs: int = DEFAULT_EPOCHS
     previous_kpis: bool = False
     budget: float | None = None
+    previous_plan: bool = False
     demo: str | None = None
 
     @classmethod
@@ -86,6 +88,7 @@ def train_job(ctx: JobContext) -> dict:
             p.trees,
             previous_kpis=p.previous_kpis,
             budget=p.budget,
+            previous_plan=p.previous_plan,
         )
         ctx.record_part(
             part, lambda session, job_result, r=result: _store(session, ctx, r, job_result)

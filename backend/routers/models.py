@@ -60,6 +60,7 @@ def train_model(body: TrainRequest, session: SessionDep, store: StoreDep):
             kpis=body.kpis,
             previous_kpis=body.previous_kpis,
             source=f"dataset {dataset.id}",
+            previous_plan=body.previous_plan,
         )
     except TrainingError as exc:
         raise Unprocessable(str(exc)) from exc

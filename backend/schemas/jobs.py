@@ -90,7 +90,8 @@ class TrainRequest(BaseModel):
     solve_time and sqp_iter where present). seed: the split by run and the model.
     epochs: for the nets. trees: for the forests. previous_kpis: KPI monitors also
     see the run's previous-step KPIs (prev_kpi_*). budget: s, of a monitor's
-    over-budget chance (default: the dataset's control period).
+    over-budget chance (default: the dataset's control period). previous_plan: an
+    approximate NMPC also sees the run's previous plan, its warm start (prev_plan_*).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -104,3 +105,4 @@ class TrainRequest(BaseModel):
     epochs: int = Field(TrainParams.epochs, ge=1, le=5000)
     previous_kpis: bool = TrainParams.previous_kpis
     budget: float | None = Field(TrainParams.budget, gt=0, le=3600)
+    previous_plan: bool = TrainParams.previous_plan

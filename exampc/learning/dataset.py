@@ -18,6 +18,7 @@ from exampc.spline import SplineLayout, coef_names, decode
 
 # what a KPI monitor forecasts by default: cost, wall and CPU solve time (s), SQP iterations
 DEFAULT_KPIS = ("cost", "solve_time", "solve_cpu", "sqp_iter")
+PREVIOUS_PLAN = "prev_plan_"  # feature name prefix of a coefficient of the run's previous plan
 
 
 class DatasetError(ValueError):
@@ -107,9 +108,17 @@ class Dataset:
 
 
 def from_log(
-    log: ClosedLoopLog, target: str = "trajectory", kpis=None, solved_only: bool = True
+    log: ClosedLoopLog,
+    target: str = "trajectory",
+    kpis=None,
+    solved_only: bool = True,
+    previous_plan: bool = False,
 ) -> Dataset:
     """Dataset of a log: target "trajectory" (all OL coefficients) or "kpi".
+
+    previous_plan: trajectory targets, the run's previous plan (its coefficients in the
+    relative frame) added as features `prev_plan_<var>_<section>_<k>`: what the NMPC
+    is warm-started from, known before the solve (`previous_plan_features`).
 
     kpis: names (without kpi_) of the KPI outputs; default DEFAULT_KPIS where
     the log has them. solved_only: for trajectory targets, keep
@@ -144,12 +153,17 @@ def from_log(
         raise DatasetError(f"target must be 'trajectory' or 'kpi', got {target!r}")
     if not np.all(np.isfinite(log.features)):
         raise DatasetError("features hold NaN or inf values; clean the log first")
+    X, feature_names = np.asarray(log.features, dtype=float), tuple(log.feature_names)
+    if previous_plan:
+        if target != "trajectory":
+            raise DatasetError("previous plans are features of approximate NMPCs (trajectory)")
+        X, feature_names = previous_plan_features(log, X, feature_names, Y)
     data = Dataset(
-        X=np.asarray(log.features, dtype=float),
+        X=X,
         Y=np.asarray(Y, dtype=float),
         run=np.asarray(log.run),
         t=np.asarray(log.t, dtype=float),
-        feature_names=tuple(log.feature_names),
+        feature_names=feature_names,
         output_names=names,
         target=target,
         layout=log.layout,
@@ -163,6 +177,33 @@ def from_log(
             raise DatasetError("no instance of the log was solved (kpi_status); nothing to imitate")
         data = data.subset(solved)
     return data
+
+
+def previous_rows(run: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row, the row of its run's previous step (itself for a run's first), and whether
+    it is a run's first step."""
+    order = np.lexsort((t, run))
+    first = np.ones(len(run), dtype=bool)
+    first[order[1:]] = run[order[1:]] != run[order[:-1]]
+    previous = np.empty(len(run), dtype=int)
+    previous[order[1:]] = order[:-1]
+    previous[order[0]] = order[0]
+    previous[first] = np.flatnonzero(first)
+    return previous, first
+
+
+def previous_plan_features(
+    log: ClosedLoopLog, X: np.ndarray, feature_names: tuple[str, ...], plans: np.ndarray
+) -> tuple[np.ndarray, tuple[str, ...]]:
+    """X with each row's previous plan of its run (plans: the log's rows, flattened, in the
+    relative frame) appended, named `prev_plan_<var>_<section>_<k>`. A run's first step
+    has none (the NMPC starts cold) and takes the mean of the other steps' previous plans;
+    a client serving the model passes the plan of its own last step."""
+    previous, first = previous_rows(np.asarray(log.run), np.asarray(log.t, dtype=float))
+    columns = plans[previous].copy()
+    columns[first] = plans[previous[~first]].mean(axis=0) if (~first).any() else plans.mean(0)
+    names = [PREVIOUS_PLAN + n.removeprefix("coef_") for n in coef_names(log.layout, log.variables)]
+    return np.hstack([X, columns]), (*feature_names, *names)
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.ensemble import RandomForestClassifier
 
-from exampc.learning.dataset import Dataset, DatasetError, Normalizer
+from exampc.learning.dataset import Dataset, DatasetError, Normalizer, previous_rows
 from exampc.learning.flat import FlatForest
 from exampc.learning.forest import Forest
 from exampc.learning.metrics import LOG_KPIS, log_shift, to_log
@@ -193,12 +193,7 @@ def previous_kpi_features(data: Dataset, kpis: dict[str, np.ndarray]) -> Dataset
     solve, so honest features; a run's first step has none and takes the median of
     the dataset's other steps (a client serving the model passes its own last KPIs).
     """
-    order = np.lexsort((data.t, data.run))
-    first = np.ones(len(data), dtype=bool)
-    first[order[1:]] = data.run[order[1:]] != data.run[order[:-1]]
-    prev_index = np.empty(len(data), dtype=int)
-    prev_index[order[1:]] = order[:-1]
-    prev_index[order[0]] = order[0]
+    prev_index, first = previous_rows(data.run, data.t)
     columns, names = [], []
     for name, values in kpis.items():
         values = np.asarray(values, dtype=float)
