@@ -205,7 +205,7 @@ def test_the_previous_plan_is_each_step_s_warm_start_from_the_whole_log():
     log = replace(log, kpis={**log.kpis, "status": status})
     plain, data = from_log(log), from_log(log, previous_plan=True)
     n_plan = len(data.output_names)
-    assert data.feature_names[: -n_plan] == plain.feature_names
+    assert data.feature_names[:-n_plan] == plain.feature_names
     assert data.feature_names[-n_plan:] == tuple(
         "prev_plan_" + n.removeprefix("coef_") for n in plain.output_names
     )
