@@ -24,6 +24,7 @@ and the wall time of every stage.
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -145,6 +146,25 @@ def approximations(log: ClosedLoopLog, args, stages: dict) -> dict:
         "net-resafe default": ("net-resafe", {}),
     }
     out = {"instances": len(te), "mean": mean}
+    # ablations of the forest's features: the paper's named features only; and the previous
+    # plan (the NMPC's warm start) added
+    module = importlib.import_module(f"exampc.scenarios.{args.label.lower()}")
+    paper = [f for f in module.PAPER_FEATURES if f in tr.feature_names]
+    warm = split_by_run(from_log(log, target="trajectory", previous_plan=True), seed=args.seed)
+    ablations = {
+        "forest paper features": (tr.select_features(paper), te.select_features(paper)),
+        "forest +previous plan": (warm.train, warm.test),
+    }
+    for name, (a_tr, a_te) in ablations.items():
+        model = make_model("forest", a_tr, seed=args.seed, trees=args.trees)
+        _, fit_s = timed(lambda m=model, a=a_tr: m.fit(a.X, a.Y))
+        stages[f"{args.label} train {name}"] = fit_s
+        metrics = trajectory_metrics(a_te, model.predict(a_te.X), y_norm)
+        out[name] = {
+            "metrics": metrics,
+            "skill": float(skill(metrics.coef_mse, mean.coef_mse)),
+            "total_violation": metrics.violating * metrics.violation_mean,
+        }
     for name, (algo, params) in variants.items():
         model = make_model(algo, data, seed=args.seed, epochs=args.epochs, trees=args.trees)
         model.set_params(**params)
@@ -215,12 +235,15 @@ def report_approx(name: str, a: dict) -> None:
     print(f"\n{name}: approximate NMPC on {a['instances']} test instances"
           + (f" (paper: {PAPER['test instances']})" if name == "AVP" else ""))  # fmt: skip
     rows = []
-    for model in ("forest", "net-mse", "net-resafe paper", "net-resafe default"):
+    models = ("forest", "forest paper features", "forest +previous plan", "net-mse",
+              "net-resafe paper", "net-resafe default")  # fmt: skip
+    for model in models:
         m = a[model]["metrics"]
         algo = model.split(" ")[0]  # the paper's figures are of its AVP dataset only
         paper = PAPER.get(f"coef_mse {algo}") if name == "AVP" else None
+        label = model.replace("forest ", "  ")  # the ablations indented under the forest
         viol = PAPER.get(f"violating {algo}") if name == "AVP" else None
-        rows.append([model, m.coef_mse, paper, a[model]["skill"], m.violating, viol,
+        rows.append([label, m.coef_mse, paper, a[model]["skill"], m.violating, viol,
                      m.violation_max, a[model]["total_violation"]])  # fmt: skip
     rows.append(["mean", a["mean"].coef_mse, None, 0.0, a["mean"].violating, None,
                  a["mean"].violation_max, None])  # fmt: skip
