@@ -159,12 +159,7 @@ def approximations(log: ClosedLoopLog, args, stages: dict) -> dict:
         model = make_model("forest", a_tr, seed=args.seed, trees=args.trees)
         _, fit_s = timed(lambda m=model, a=a_tr: m.fit(a.X, a.Y))
         stages[f"{args.label} train {name}"] = fit_s
-        metrics = trajectory_metrics(a_te, model.predict(a_te.X), y_norm)
-        out[name] = {
-            "metrics": metrics,
-            "skill": float(skill(metrics.coef_mse, mean.coef_mse)),
-            "total_violation": metrics.violating * metrics.violation_mean,
-        }
+        out[name] = _scored(trajectory_metrics(a_te, model.predict(a_te.X), y_norm), mean)
     for name, (algo, params) in variants.items():
         model = make_model(algo, data, seed=args.seed, epochs=args.epochs, trees=args.trees)
         model.set_params(**params)
@@ -173,13 +168,16 @@ def approximations(log: ClosedLoopLog, args, stages: dict) -> dict:
         else:
             _, fit_s = timed(lambda m=model: m.fit(tr.X, tr.Y, va.X, va.Y))
         stages[f"{args.label} train {name}"] = fit_s
-        metrics = trajectory_metrics(te, model.predict(te.X), y_norm)
-        out[name] = {
-            "metrics": metrics,
-            "skill": float(skill(metrics.coef_mse, mean.coef_mse)),
-            "total_violation": metrics.violating * metrics.violation_mean,
-        }
+        out[name] = _scored(trajectory_metrics(te, model.predict(te.X), y_norm), mean)
     return out
+
+
+def _scored(metrics, mean) -> dict:
+    return {
+        "metrics": metrics,
+        "skill": float(skill(metrics.coef_mse, mean.coef_mse)),
+        "total_violation": metrics.violating * metrics.violation_mean,
+    }
 
 
 def monitors(log: ClosedLoopLog, args, stages: dict) -> dict:
