@@ -67,6 +67,7 @@ def instance_values(dataset: Dataset, instance: Instance, with_coefs: bool) -> d
         "kpis": dict(zip(dataset.kpi_names, arrays.kpis.tolist(), strict=True)),
         "extra": {},
         "coefs": None,
+        "forecast": None,
     }
     if arrays.extra is not None:
         finite = np.isfinite(arrays.extra).tolist()

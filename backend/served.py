@@ -20,7 +20,7 @@ from exampc.store.db import Store
 from exampc.store.models import Model
 from starlette.concurrency import run_in_threadpool
 
-from exampc.learning.monitor import DomainIndicator
+from exampc.learning.monitor import DomainIndicator, over_budget_probability
 from exampc.learning.serialize import load_model
 from exampc.spline import SplineLayout, basis_matrix
 
@@ -179,6 +179,27 @@ class Served:
                 "features; they are far outside its training data"
             )
         return Y
+
+    def forecasts(self, X: np.ndarray) -> list[dict[str, Any]]:
+        """A KPI model's `Forecast` of each row of X: KPIs, domain, over-budget chance."""
+        Y = self.predict(X)
+        in_domain, ratio = self.in_domain(X)
+        model = self.estimator
+        chance = over_budget_probability(model, X)
+        clipped = np.zeros(len(X), bool)
+        if hasattr(model, "out_of_range"):  # a formula's inputs clipped to its training range
+            clipped = model.out_of_range(X)
+        names = self.output_names
+        return [
+            {
+                "kpis": dict(zip(names, Y[i].tolist(), strict=True)),
+                "in_domain": bool(in_domain[i] and not clipped[i]),
+                "domain_ratio": float(ratio[i]) if np.isfinite(ratio[i]) else None,
+                "over_budget_probability": None if chance is None else float(chance[i]),
+                "inputs_clipped": bool(clipped[i]),
+            }
+            for i in range(len(X))
+        ]
 
     def in_domain(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per instance: in the training domain, and distance / threshold (NaN: no indicator)."""

@@ -10,7 +10,7 @@ campaign's rows into two live runs, in alternating blocks: one answered by the m
 same schema, which has no monitor (the store and validation alone). Prints per run the
 append round trip p50/p99 (ms), the sustained instances/s, the server's CPU per append,
 and how long an instance took to be seen by the reader (polling at the live page's tick,
-as the live page does: its fetch of what is new after the last t, and the forecasts of those).
+as the live page does: its fetch of what is new after the last t, with the monitor's forecasts).
 Goals: p50 <= 2 ms, p99 <= 5 ms, >= 500 instances/s, seen within 1 s.
 """
 
@@ -54,10 +54,9 @@ class Reader(threading.Thread):
         while not self.stop.wait(POLL_S):
             start = time.perf_counter()
             params = {"limit": 1000} | ({} if last_t is None else {"t_after": last_t})
+            if self.monitor_id:  # with their forecasts, as the live page reads them
+                params["monitor_id"] = self.monitor_id
             new = http.get(path, params=params).json()["items"]
-            if new and self.monitor_id:
-                body = {"instances": [i["features"] for i in new]}
-                http.post(f"/models/{self.monitor_id}/forecasts", json=body).raise_for_status()
             now = time.perf_counter()
             self.poll_s.append(now - start)
             for item in new:

@@ -14,7 +14,6 @@ from typing import Any
 import httpx
 
 PAGE_LIMIT = 1000  # the API's largest page
-MAX_BATCH = 1000  # feature vectors per prediction request
 # ms between the live page's fetches: a new instance is drawn within a second of its arrival
 TICK_MS = 500
 
@@ -117,10 +116,14 @@ class ApiClient:
         t_before: float | None = None,
         coefs: bool = False,
         limit: int | None = None,
+        monitor_id: int | None = None,
     ) -> list[dict]:
-        """Instances of a run in time order with t_after < t < t_before (s): poll for new ones."""
+        """Instances of a run in time order with t_after < t < t_before (s): poll for new ones.
+        monitor_id: each with that KPI monitor's `forecast` of its features."""
         path = f"/datasets/{dataset_id}/runs/{run_id}/instances"
         params = {"t_after": t_after, "t_before": t_before, "coefs": coefs}
+        if monitor_id is not None:
+            params["monitor_id"] = monitor_id
         return list(self._pages(path, limit, **params))
 
     def instance_at(self, dataset_id: int, run_id: int, step: int) -> dict | None:
@@ -148,14 +151,6 @@ class ApiClient:
         """An approximate NMPC's plans for feature vectors (name -> value): coefficients,
         trajectories decoded at `times` (s) or `points`, hull envelopes, certificates."""
         return self._post(f"/models/{model_id}/predictions", {"instances": instances, **options})
-
-    def forecast(self, model_id: int, instances: list[dict[str, float]]) -> list[dict]:
-        """A KPI monitor's forecasts (kpis, in_domain, domain_ratio) for feature vectors."""
-        out = []
-        for start in range(0, len(instances), MAX_BATCH):
-            body = {"instances": instances[start : start + MAX_BATCH]}
-            out += self._post(f"/models/{model_id}/forecasts", body)["forecasts"]
-        return out
 
     def lookahead(
         self, model_id: int, approx_id: int, instances: list[dict[str, float]], times

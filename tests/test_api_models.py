@@ -346,3 +346,20 @@ def test_posted_vectors_evict_their_least_recently_used_explanation_only(trained
         assert instance["id"] in served.instances  # stored instances are kept apart
         # an evicted vector is explained again, to the same values
         assert c.post(base, json={"features": vectors[1]}).json() == answers[1]
+
+
+def test_a_run_s_instances_come_with_a_monitor_s_forecasts_when_asked(trained):
+    c, dataset_id = trained.client, trained.dataset_id
+    run = c.get(f"/api/v1/datasets/{dataset_id}/runs").json()["items"][0]
+    path = f"/api/v1/datasets/{dataset_id}/runs/{run['id']}/instances"
+    plain = c.get(path, params={"limit": 7}).json()["items"]
+    assert all(item["forecast"] is None for item in plain)
+    items = c.get(path, params={"limit": 7, "monitor_id": trained.monitor_id}).json()["items"]
+    posted = c.post(
+        f"/api/v1/models/{trained.monitor_id}/forecasts",
+        json={"instances": [item["features"] for item in plain]},
+    ).json()["forecasts"]
+    assert [item["forecast"] for item in items] == posted  # the same as sent back and forth
+    assert [item["id"] for item in items] == [item["id"] for item in plain]
+    assert_error(c.get(path, params={"monitor_id": trained.approx_id}), 422, "not a KPI monitor")
+    assert_error(c.get(path, params={"monitor_id": 999999}), 404, "999999")

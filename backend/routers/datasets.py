@@ -7,13 +7,13 @@ from typing import Annotated
 
 import numpy as np
 import orjson
-from exampc.backend.deps import PageDep, RowId, SessionDep
+from exampc.backend.deps import ModelsDep, PageDep, RowId, SessionDep
 from exampc.backend.errors import Unprocessable
 from exampc.backend.queries import get_row, get_run, instance_values, instances_query, page
 from exampc.backend.routing import Route
 from exampc.backend.schemas.common import Page
 from exampc.backend.schemas.datasets import DatasetOut, DatasetStatisticsOut, InstanceOut, RunOut
-from exampc.backend.served import Lru
+from exampc.backend.served import Lru, ModelCache, Served
 from exampc.store.models import Dataset, Instance, Run
 from exampc.store.repository import from_blobs
 from fastapi import APIRouter, Query, Response
@@ -87,20 +87,44 @@ def list_instances(
     dataset_id: RowId,
     run_id: RowId,
     session: SessionDep,
+    models: ModelsDep,
     paging: PageDep,
     t_after: Annotated[float | None, Query(description="only t > t_after (s)")] = None,
     t_before: Annotated[float | None, Query(description="only t < t_before (s)")] = None,
     coefs: WithCoefs = False,
+    monitor_id: Annotated[
+        int | None, Query(ge=1, le=2**62, description="each with this KPI monitor's forecast")
+    ] = None,
 ):
-    """Instances of a run in time order; poll with t_after = the last t seen for what is new."""
+    """Instances of a run in time order; poll with t_after = the last t seen for what is new.
+    With monitor_id, each carries the monitor's `forecast` of its own features (as `POST
+    /models/{id}/forecasts` answers it), without sending the features back and forth."""
     dataset = get_row(session, Dataset, dataset_id, "dataset")
     get_run(session, dataset_id, run_id)
+    monitor = None if monitor_id is None else _monitor_of(models, monitor_id, dataset)
     query = instances_query(run_id, t_after, t_before)
     values = page(session, query, paging, partial(instance_values, dataset, with_coefs=coefs))
+    if monitor is not None and values["items"]:
+        X = np.array([list(i["features"].values()) for i in values["items"]])
+        for item, forecast in zip(values["items"], monitor.forecasts(X), strict=True):
+            item["forecast"] = forecast
     # written straight from the values: validating a thousand instances against the schema
     # held the interpreter for milliseconds, while a live run's appends waited (the live
     # page asks this twice a second); the tests and the schemathesis run hold it to the schema
     return Response(orjson.dumps(values), media_type="application/json")
+
+
+def _monitor_of(models: ModelCache, monitor_id: int, dataset: Dataset) -> Served:
+    """The KPI monitor monitor_id, which must take the dataset's features (422 otherwise)."""
+    monitor = models.get(monitor_id)
+    if monitor.target != "kpi":
+        raise Unprocessable(f"model {monitor_id} is a {monitor.kind} model, not a KPI monitor")
+    if monitor.feature_names != tuple(dataset.feature_names):
+        raise Unprocessable(
+            f"monitor {monitor_id} takes other features than dataset {dataset.id}: "
+            f"{list(monitor.feature_names)[:5]}..., not {list(dataset.feature_names)[:5]}..."
+        )
+    return monitor
 
 
 @router.get("/instances/{instance_id}", response_model=InstanceOut)

@@ -19,7 +19,7 @@ from exampc.backend.served import Served, compute
 from fastapi import APIRouter, Response
 
 from exampc.hull import envelope, region_times
-from exampc.learning.monitor import lookahead_features, over_budget_probability
+from exampc.learning.monitor import lookahead_features
 from exampc.logformat import moved_features
 
 router = APIRouter(tags=["predictions"], route_class=Route)
@@ -123,27 +123,14 @@ async def forecast_kpis(model_id: RowId, body: ForecastRequest, models: ModelsDe
 
 
 def _forecasts(served: Served, body: ForecastRequest) -> dict:
-    X = served.matrix(body.instances)
-    Y = served.predict(X)
-    in_domain, ratio = served.in_domain(X)
-    names, model = served.output_names, served.estimator
-    chance = over_budget_probability(model, X)
-    clipped = model.out_of_range(X) if hasattr(model, "out_of_range") else np.zeros(len(X), bool)
+    model = served.estimator
+    chance = getattr(model, "over_budget_", None)
     return {
         "model_id": served.model_id,
         "kind": served.kind,
-        "budget": None if chance is None else model.over_budget_.budget_,
+        "budget": None if chance is None else chance.budget_,
         "rejected": served.meta.get("metrics", {}).get("rejection"),
-        "forecasts": [
-            {
-                "kpis": dict(zip(names, Y[i].tolist(), strict=True)),
-                "in_domain": bool(in_domain[i] and not clipped[i]),
-                "domain_ratio": _finite(ratio[i]),
-                "over_budget_probability": None if chance is None else float(chance[i]),
-                "inputs_clipped": bool(clipped[i]),
-            }
-            for i in range(len(X))
-        ],
+        "forecasts": served.forecasts(served.matrix(body.instances)),
     }
 
 

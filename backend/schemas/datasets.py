@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from exampc.backend.schemas.common import UtcTime
+from exampc.backend.schemas.models import Forecast
 from pydantic import BaseModel, ConfigDict
 
 
@@ -47,7 +48,8 @@ class RunOut(BaseModel):
 class InstanceOut(BaseModel):
     """One control step: time t (s), features, KPIs; the OL plan when asked for.
 
-    coefs: variable -> sections x (order + 1) Legendre coefficients. extra: the
+    coefs: variable -> sections x (order + 1) Legendre coefficients. forecast: a KPI
+    monitor's forecast of its features, where the listing asked for one. extra: the
     log's further columns at this step (plant_x, plant_y in m, plant_psi in rad, ...;
     null where the log held no finite value).
     """
@@ -61,6 +63,7 @@ class InstanceOut(BaseModel):
     kpis: dict[str, float]
     extra: dict[str, float | None] = {}
     coefs: dict[str, list[list[float]]] | None = None
+    forecast: Forecast | None = None
 
 
 class Spread(BaseModel):

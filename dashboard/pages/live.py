@@ -9,7 +9,7 @@ instance opens its explanation.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import dash
 import numpy as np
@@ -288,8 +288,10 @@ def _empty_state(dataset_id, run_id) -> dict:
     return state
 
 
-def _fetch(state: dict, mode: str, run: dict) -> list[dict]:
-    """New instances: after the last t seen, up to the replay clock when replaying."""
+def _fetch(state: dict, mode: str, run: dict, monitor_id=None) -> tuple[list[dict], Any]:
+    """New instances: after the last t seen, up to the replay clock when replaying; each with
+    the monitor's forecast (read beside them). A monitor that cannot forecast them leaves
+    the instances without, and a message why."""
     client = api()
     before = None
     if mode.startswith("replay-"):
@@ -298,36 +300,38 @@ def _fetch(state: dict, mode: str, run: dict) -> list[dict]:
             state["t0"] = first[0]["t"] if first else 0.0
         state["clock"] += float(mode.split("-")[1]) * TICK_MS / 1000.0
         before = state["t0"] + state["clock"]
-    new = client.instances(state["dataset"], state["run"], t_after=state["last_t"], t_before=before)
+    where = {"t_after": state["last_t"], "t_before": before}
+    note = None
+    try:
+        new = client.instances(state["dataset"], state["run"], **where, monitor_id=monitor_id)
+    except ApiError as exc:
+        if not monitor_id or exc.status not in (404, 422):
+            raise
+        note = failure(exc, f"forecast with monitor {monitor_id}")  # the measurements still
+        new = client.instances(state["dataset"], state["run"], **where)
     if new:
         state["last_t"] = new[-1]["t"]
     complete = not run["live"] and (run["t_end"] is None or (state["last_t"] or 0) >= run["t_end"])
     state["done"] = complete and (mode == "all" or not new)
-    return new
+    return new, note
 
 
-def _append(state: dict, new: list[dict], monitor_id):
-    """Add new instances with their forecasts; returns a message when the monitor failed."""
-    note, forecasts = None, []
-    if monitor_id and new:
-        try:
-            forecasts = api().forecast(monitor_id, [i["features"] for i in new])
-        except ApiError as exc:  # the measurements are still worth showing
-            note = failure(exc, f"forecast with monitor {monitor_id}")
-    for k, inst in enumerate(new):
+def _append(state: dict, new: list[dict]) -> None:
+    """Add new instances with their forecasts (those read beside them)."""
+    for inst in new:
         state["id"].append(inst["id"])
         state["t"].append(inst["t"])
         extra = inst.get("extra") or {}
         for key in POSE:
             state["pose"][key].append(extra.get(key))
-        fc = {_kpi(n): v for n, v in forecasts[k]["kpis"].items()} if forecasts else {}
+        forecast = inst.get("forecast")
+        fc = {_kpi(n): v for n, v in forecast["kpis"].items()} if forecast else {}
         for kpi in KPIS:
             state[kpi.name].append(inst["kpis"].get(kpi.name))
             state["f_" + kpi.name].append(fc.get(kpi.name))
-        state["in_domain"].append(forecasts[k]["in_domain"] if forecasts else True)
+        state["in_domain"].append(forecast["in_domain"] if forecast else True)
     if new:
         state["features"] = new[-1]["features"]
-    return note
 
 
 def lookahead_times(horizon: float, points: int = AHEAD_POINTS) -> list[float]:
@@ -397,11 +401,12 @@ def _advance(state, trigger, run_id, monitor_id, approx_id, mode, budget_ms, dat
     notes = []
     if trigger == "lm-tick":
         try:
-            new = _fetch(state, mode, api().run(dataset_id, run_id))
+            new, note = _fetch(state, mode, api().run(dataset_id, run_id), monitor_id)
         except ApiError as exc:
             shown = figures.message_figure(f"No data: {exc.message}")
             return state, shown, shown, failure(exc, "read the run's instances"), False
-        notes.append(_append(state, new, monitor_id))
+        _append(state, new)
+        notes.append(note)
         notes.append(_alerts(state))
     try:
         ahead = _lookahead(state, monitor_id, approx_id)
