@@ -118,7 +118,7 @@ def _monitor_of(models: ModelCache, monitor_id: int, dataset: Dataset) -> Served
     """The KPI monitor monitor_id, which must take the dataset's features (422 otherwise)."""
     monitor = models.get(monitor_id)
     if monitor.target != "kpi":
-        raise Unprocessable(f"model {monitor_id} is a {monitor.kind} model, not a KPI monitor")
+        raise Unprocessable(f"model {monitor_id} ({monitor.kind}) is not a KPI monitor")
     if monitor.feature_names != tuple(dataset.feature_names):
         raise Unprocessable(
             f"monitor {monitor_id} takes other features than dataset {dataset.id}: "
