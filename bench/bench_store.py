@@ -3,6 +3,7 @@ campaign closed-loop steps/s with 1 and 2 Dask workers (the speed-up is the figu
 
 Run: OMP_NUM_THREADS=1 python -u bench/bench_store.py [--rows 100000] [--repeat 3]
      [--postgres] [--scenarios 4] [--duration 5] [--only ingest|campaign]
+     [--dask-workers 1,2]
 
 1. Ingest (SYNTHETIC log of the AVP shape: 10 features, 5 KPIs, 10 variables x
    15 coefficients; and 2 variables x 100 samples fitted at ingest): Parquet and
@@ -118,7 +119,7 @@ def bench_store(log: ClosedLoopLog, repeat: int, url: str, label: str) -> None:
     store.close()
 
 
-def bench_campaign(scenarios: int, duration: float, folder: Path) -> None:
+def bench_campaign(scenarios: int, duration: float, folder: Path, sizes=(1, 2)) -> None:
     from exampc.config import Settings
     from exampc.store import open_store
     from exampc.workers.jobs import get_job, submit
@@ -126,7 +127,7 @@ def bench_campaign(scenarios: int, duration: float, folder: Path) -> None:
 
     print(f"campaign of {scenarios} AVP scenarios x {duration:g} s")
     rates = {}
-    for n_workers in (1, 2):
+    for n_workers in sizes:
         url = f"sqlite:///{folder / f'campaign{n_workers}.db'}"
         store = open_store(url)
         worker = Worker(store, Settings(database_url=url), dask_workers=n_workers)
@@ -153,7 +154,8 @@ def bench_campaign(scenarios: int, duration: float, folder: Path) -> None:
             f"  {n_workers} Dask worker(s): {steps} steps in {seconds:6.1f} s = {rate:7.1f} steps/s"
         )
         store.close()
-    print(f"  speed-up with 2 workers: {rates[2] / rates[1]:.2f}x")
+    if {1, 2} <= set(rates):
+        print(f"  speed-up with 2 workers: {rates[2] / rates[1]:.2f}x")
 
 
 def main() -> None:
@@ -164,6 +166,9 @@ def main() -> None:
     parser.add_argument("--scenarios", type=int, default=4)
     parser.add_argument("--duration", type=float, default=5.0, help="s of closed loop each")
     parser.add_argument("--only", choices=["ingest", "campaign"], help="run one part")
+    parser.add_argument(
+        "--dask-workers", default="1,2", help="cluster sizes of the campaign, comma-separated"
+    )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -178,7 +183,8 @@ def main() -> None:
                 with temporary_postgres() as url:
                     bench_store(log, args.repeat, url, "PostgreSQL")
         if args.only != "ingest":
-            bench_campaign(args.scenarios, args.duration, folder)
+            sizes = tuple(int(n) for n in args.dask_workers.split(","))
+            bench_campaign(args.scenarios, args.duration, folder, sizes)
 
 
 if __name__ == "__main__":
