@@ -102,4 +102,13 @@ def _walk_python(Z, roots, feature, threshold, left, right, missing_left, value)
     return out / len(roots)
 
 
-_walk = None if njit is None else njit(cache=True, nogil=True)(_walk_python)
+def _compiled():
+    if njit is None:
+        return None
+    try:  # compiled once per machine, cached beside the module or in the user's cache
+        return njit(cache=True, nogil=True)(_walk_python)
+    except RuntimeError:  # no writable cache anywhere: compiled at each start instead
+        return njit(nogil=True)(_walk_python)
+
+
+_walk = _compiled()
