@@ -84,6 +84,26 @@ class FlatForest:
         return out / len(self.trees)
 
 
+class Flattened:
+    """For an estimator whose fitted scikit-learn ensemble is `forest_`: its trees as
+    `flat_`, built on first use, built again after a refit, never pickled (the trees are)."""
+
+    def _flatten(self) -> FlatForest:
+        raise NotImplementedError
+
+    def __getstate__(self) -> dict:
+        state = super().__getstate__()
+        state.pop("flat_", None)
+        return state
+
+    @property
+    def flat_(self) -> FlatForest:
+        flat = self.__dict__.get("flat_")
+        if flat is None or flat.trees[0] is not self.forest_.estimators_[0].tree_:
+            flat = self.__dict__["flat_"] = self._flatten()
+        return flat
+
+
 def _walk_python(Z, roots, feature, threshold, left, right, missing_left, value):
     out = np.zeros((Z.shape[0], value.shape[1]))
     for i in range(Z.shape[0]):

@@ -9,11 +9,11 @@ from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.ensemble import ExtraTreesRegressor, RandomForestRegressor
 
 from exampc.learning.dataset import Normalizer
-from exampc.learning.flat import FlatForest
+from exampc.learning.flat import FlatForest, Flattened
 from exampc.learning.plan import PlanSpace
 
 
-class Forest(RegressorMixin, BaseEstimator):
+class Forest(Flattened, RegressorMixin, BaseEstimator):
     """Random forest mapping features (n, F) to outputs (n, O), both in physical units.
 
     Features and outputs are normalized per column to [-1, 1] inside, so every
@@ -59,18 +59,8 @@ class Forest(RegressorMixin, BaseEstimator):
         }
         super().__setstate__({**defaults, **state})
 
-    def __getstate__(self) -> dict:
-        state = super().__getstate__()
-        state.pop("flat_", None)  # rebuilt from the trees when first used: not stored twice
-        return state
-
-    @property
-    def flat_(self) -> FlatForest:
-        """The trees as flat arrays, walked by compiled code (see `exampc.learning.flat`)."""
-        flat = self.__dict__.get("flat_")
-        if flat is None or flat.trees[0] is not self.forest_.estimators_[0].tree_:
-            flat = self.__dict__["flat_"] = FlatForest.of_regressor(self.forest_.estimators_)
-        return flat
+    def _flatten(self) -> FlatForest:
+        return FlatForest.of_regressor(self.forest_.estimators_)
 
     def fit(self, X, Y) -> Forest:
         Y = np.asarray(Y, dtype=float)

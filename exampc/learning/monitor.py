@@ -18,7 +18,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.ensemble import RandomForestClassifier
 
 from exampc.learning.dataset import Dataset, DatasetError, Normalizer, previous_rows
-from exampc.learning.flat import FlatForest
+from exampc.learning.flat import FlatForest, Flattened
 from exampc.learning.forest import Forest
 from exampc.learning.metrics import LOG_KPIS, log_shift, to_log
 from exampc.logformat import control_period
@@ -101,7 +101,7 @@ def _control_period(t, run=None) -> float:
     return period
 
 
-class OverBudget(ClassifierMixin, BaseEstimator):
+class OverBudget(Flattened, ClassifierMixin, BaseEstimator):
     """Chance that a solve takes longer than a budget (s), from the features before it.
 
     budget: s; None takes the control period of the training data (`fit`'s t and
@@ -161,19 +161,9 @@ class OverBudget(ClassifierMixin, BaseEstimator):
             p = self.flat_.mean(Z)[:, 0]
         return np.column_stack([1.0 - p, p])
 
-    def __getstate__(self) -> dict:
-        state = super().__getstate__()
-        state.pop("flat_", None)
-        return state
-
-    @property
-    def flat_(self) -> FlatForest:
-        """The trees' shares of "over", as flat arrays (see `exampc.learning.flat`)."""
-        flat = self.__dict__.get("flat_")
-        if flat is None or flat.trees[0] is not self.forest_.estimators_[0].tree_:
-            over = list(self.forest_.classes_).index(True)
-            flat = self.__dict__["flat_"] = FlatForest.of_classifier(self.forest_.estimators_, over)
-        return flat
+    def _flatten(self) -> FlatForest:  # each tree's share of "over"
+        over = list(self.forest_.classes_).index(True)
+        return FlatForest.of_classifier(self.forest_.estimators_, over)
 
     def predict(self, X) -> np.ndarray:
         return self.predict_proba(X)[:, 1] > 0.5
