@@ -2,7 +2,7 @@
 time to the real server (`exampc api`, uvicorn, SQLite) on localhost, while a reader polls
 the run as the live page does.
 
-Run: python bench/bench_live.py [--instances 2000] [--scenarios 4] [--duration 5]
+Run: python bench/bench_live.py [--instances 2000] [--scenarios 4] [--duration 5] [--seed 0]
 Simulates a real AVP campaign (198 columns a row), trains a forest KPI monitor and a
 forest approximate NMPC with the `train` job kind, starts `exampc api`, then streams the
 campaign's rows into two live runs, in alternating blocks: one answered by the monitor
@@ -70,6 +70,7 @@ def main() -> None:
     parser.add_argument("--instances", type=int, default=2000, help="appends per run")
     parser.add_argument("--scenarios", type=int, default=4, help="AVP scenarios simulated")
     parser.add_argument("--duration", type=float, default=5.0, help="s per scenario")
+    parser.add_argument("--seed", type=int, default=0, help="of the AVP scenarios")
     args = parser.parse_args()
     os.environ["OMP_NUM_THREADS"] = "1"
     from exampc.ingest import read_log
@@ -79,7 +80,7 @@ def main() -> None:
         data_dir = Path(tmp)
         log_path = data_dir / "avp.parquet"
         print(f"simulating {args.scenarios} AVP scenarios of {args.duration:g} s ...", flush=True)
-        run_campaign(args.scenarios, args.duration, seed=0).write_parquet(log_path)
+        run_campaign(args.scenarios, args.duration, seed=args.seed).write_parquet(log_path)
         _, monitor_id, _, _ = build_store(data_dir, log_path, args.scenarios, args.duration)
         log = read_log(log_path)
         frame = log.to_frame().drop(columns=["run"])
