@@ -58,13 +58,23 @@ def test_path_frame_on_a_curve_heading_error_grows_when_going_straight():
     assert d[0] == pytest.approx(4.0) and d[2] == pytest.approx(-0.4)
 
 
-def test_curvature_window_interpolates_and_holds_its_end():
+def test_curvature_window_passes_through_its_samples_smoothly_and_levels_off():
     s = ca.SX.sym("s")
-    samples = ca.DM([0.0, 0.1, 0.2])
-    f = ca.Function("k", [s], [curvature_at(s, samples, 2.0)])
-    assert float(f(1.0)) == pytest.approx(0.05)
-    assert float(f(3.0)) == pytest.approx(0.15)
-    assert float(f(50.0)) == pytest.approx(0.2)
+    samples = ca.DM([0.0, 0.1, 0.2, 0.05, -0.1])
+    kappa = curvature_at(s, samples, 2.0)
+    f = ca.Function("k", [s], [kappa])
+    slope = ca.Function("dk", [s], [ca.jacobian(kappa, s)])
+    values = [float(f(2.0 * i)) for i in range(5)]
+    np.testing.assert_allclose(values, np.array(samples).ravel(), atol=1e-12)
+    # Between samples close to the straight lines (corners rounded); the slope has no jump
+    # at a sample, where the straight lines' jumps from +0.05 to -0.075 per m.
+    assert float(f(1.0)) == pytest.approx(0.05, abs=0.01)
+    assert float(f(5.0)) == pytest.approx(0.125, abs=0.015)
+    left, right = float(slope(4.0 - 1e-6)), float(slope(4.0 + 1e-6))
+    assert left == pytest.approx(right, abs=1e-4) and abs(left) < 0.05
+    # Beyond the window it tends to the end values (the slope dies away).
+    assert float(f(60.0)) == pytest.approx(-0.1, abs=0.025)
+    assert abs(float(slope(60.0))) < 1e-4 and abs(float(slope(-60.0))) < 1e-4
 
 
 def drive(plant, state, steer, throttle, seconds):

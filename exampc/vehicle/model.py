@@ -16,7 +16,10 @@ vx = 0. Every function here takes and returns CasADi expressions (SX or MX).
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
+import numpy as np
 
 from exampc.vehicle.params import GRAVITY, VehicleParams
 
@@ -115,12 +118,35 @@ def model_function(p: VehicleParams) -> ca.Function:
     return ca.Function("path_dynamics", [x, u, kappa], [path_dynamics(p, x, u, kappa)])
 
 
+# Half width of the rounding of the curvature window's corners, in sample spacings.
+CURVATURE_ROUNDING = 0.25
+
+
 def curvature_at(s, samples, spacing):
-    """kappa(s) (1/m) interpolated linearly in curvature samples taken every `spacing` m.
+    """kappa(s) (1/m) through curvature samples taken every `spacing` m, smooth in s.
 
     samples: CasADi vector of kappa at s = 0, spacing, 2 spacing, ... (relative
-    progress, the window the NMPC sees); s beyond the window holds the end value.
+    progress, the window the NMPC sees); s beyond the window tends to the end value.
+    kappa(u) = a + sum_i c_i sqrt((u - i)^2 + e^2), u = s / spacing and
+    e = CURVATURE_ROUNDING, with sum_i c_i = 0, through every sample: the straight
+    lines between the samples (which are a + sum_i c_i |u - i|) with their corners
+    rounded, so the dynamics' Jacobian is continuous in s. With sharp corners it
+    jumps at every sample, and the SQP was seen to cycle between two iterates with
+    collocation points either side of one (AVP: 7 % of the steps of a replayed
+    campaign ran to the iteration limit).
     """
     n = int(samples.shape[0])
-    u = ca.fmin(ca.fmax(s / spacing, 0.0), n - 1)
-    return sum(samples[i] * ca.fmax(0.0, 1.0 - ca.fabs(u - i)) for i in range(n))
+    weights = ca.mtimes(ca.DM(_rounded_weights(n)), samples)  # a, c_0 .. c_n-1
+    u, e2 = s / spacing, CURVATURE_ROUNDING**2
+    return weights[0] + sum(weights[1 + i] * ca.sqrt((u - i) ** 2 + e2) for i in range(n))
+
+
+@functools.lru_cache(maxsize=8)
+def _rounded_weights(n: int) -> np.ndarray:
+    """(n + 1, n) map from n samples to a, c_0 .. c_n-1 of `curvature_at`."""
+    k = np.arange(n)
+    system = np.zeros((n + 1, n + 1))
+    system[:n, 0] = 1.0
+    system[:n, 1:] = np.sqrt((k[:, None] - k[None, :]) ** 2 + CURVATURE_ROUNDING**2)
+    system[n, 1:] = 1.0  # sum c_i = 0: level beyond both ends
+    return np.linalg.solve(system, np.vstack([np.eye(n), np.zeros((1, n))]))
