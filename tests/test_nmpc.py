@@ -249,3 +249,52 @@ def test_a_failed_budgeted_solve_hands_out_the_fallback_and_keeps_its_iterate(mo
     assert plan.fallback and plan.sqp_iter == 1
     np.testing.assert_allclose(plan.coefs, nmpc.shifted(first.coefs), atol=1e-12)
     assert not np.allclose(nmpc.previous, plan.coefs, atol=1e-6)  # the iterate, kept
+
+
+def test_the_equalities_are_eliminated_section_by_section_as_one_dense_solve_would():
+    tr = Transcription(double_integrator())
+    fun = solvers.NlpFunctions(tr)
+    elim = fun.elimination
+    # One block per section: its initial or continuity rows and its collocation rows.
+    assert [len(rows) for rows, _ in elim.blocks] == [2 + 4 * 2, 3 + 4 * 2, 3 + 4 * 2]
+    rng = np.random.default_rng(0)
+    *_, jac, _ = fun.evaluate(rng.normal(size=tr.nz), [0.3, 0.1, 1.0], np.zeros(tr.ng))
+    jac_eq = jac[: fun.n_eq].copy()
+    dense = jac_eq[:, fun.dependent]
+    rhs = rng.normal(size=(fun.n_eq, 3))
+    assert elim.factor(jac_eq)
+    np.testing.assert_allclose(elim.solve(rhs), np.linalg.solve(dense, rhs), atol=1e-10)
+    r = rng.normal(size=fun.n_eq)
+    np.testing.assert_allclose(elim.solve_transposed(r), np.linalg.solve(dense.T, r), atol=1e-10)
+    # A singular block is reported, not solved.
+    jac_eq[:, fun.dependent[0]] = 0.0
+    assert not elim.factor(jac_eq)
+    # A pattern that does not split by section is one block: a dense LU.
+    pattern = np.ones((fun.n_eq, tr.nz), bool)
+    section = (np.arange(tr.nz) // tr.m1) % tr.ns
+    whole = solvers.Elimination(pattern, fun.dependent, section)
+    assert len(whole.blocks) == 1 and whole.factor(jac[: fun.n_eq])
+    np.testing.assert_allclose(whole.solve(rhs), np.linalg.solve(dense, rhs), atol=1e-10)
+
+
+def test_the_sqp_stops_when_its_contracting_steps_leave_an_error_under_the_tolerance():
+    tol = 1e-3
+    assert solvers._converged(5e-4, 1.0, np.inf, tol)  # a step under the tolerance
+    assert not solvers._converged(5e-3, 1.0, np.inf, tol)  # the first step: no rate yet
+    # 6e-2 then 5e-3: rate 0.083, error left at most 0.083 / 0.917 * 5e-3 = 4.5e-4.
+    assert solvers._converged(5e-3, 1.0, 6e-2, tol)
+    assert not solvers._converged(5e-3, 1.0, 8e-3, tol)  # contracting too slowly
+    assert not solvers._converged(5e-3, 0.5, 6e-2, tol)  # a damped step says nothing
+    assert not solvers._converged(2e-2, 1.0, 6e-2, tol)  # error left 1e-2
+
+
+def test_the_sparse_outputs_share_the_dense_ones_buffers():
+    tr = Transcription(double_integrator())
+    fun = solvers.NlpFunctions(tr)
+    rng = np.random.default_rng(1)
+    for _ in range(2):  # the second evaluation overwrites what the first gave
+        z, lam = rng.normal(size=tr.nz), rng.normal(size=tr.ng)
+        _, _, _, jac, hess = fun.evaluate(z, [0.3, 0.1, 1.0], lam)
+        jac_s, hess_s = fun.sparse()
+        np.testing.assert_array_equal(jac_s.toarray(), jac)
+        np.testing.assert_array_equal(hess_s.toarray(), hess)

@@ -11,8 +11,13 @@
   curvature and the SQP converges only linearly; the reduced Hessian is
   positive definite near a solution and full steps converge quadratically.
   QP backends: `OsqpQp` (ADMM, the paper's QP solver, through the `osqp`
-  package: set up once, then updated and warm-started) and `ConicQp` (an
-  active-set QP shipped in CasADi's wheel: qpOASES, hot-started, or DAQP).
+  package: set up once, then updated and warm-started), `DaqpQp` (DAQP, a dual
+  active-set QP, through the `daqp` package) and `ConicQp` (an active-set QP
+  shipped in CasADi's wheel: qpOASES, hot-started, or DAQP).
+  The equalities are eliminated section by section (`Elimination`), and the
+  products with the null-space basis use the sparse Jacobian and Hessian.
+  Converged when the last step was under tol_step or, after two contracting full
+  steps, the error they leave is estimated under it (`_converged`).
 - `Ipopt`: CasADi's IPOPT interior-point solver, warm-started.
 
 All work on the scaled decision vector of a `Transcription`; z and lam are the
@@ -42,6 +47,9 @@ CLOCKS = {"wall": time.perf_counter, "cpu": time.thread_time}
 # Scaled units: 0.05 of a variable's scale (0.15 m of w). The racing lap with two iterations
 # per step left the track by 1.2 m at 0.3 and 0.1 m at 0.1, and touched its edge at 0.05.
 RTI_TOL_FEAS = 0.05
+# A small step is trusted while the steps contract at least this much (near a solution full
+# steps converge superlinearly); one that does not is checked on the merit function.
+CONTRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -94,6 +102,11 @@ class NlpFunctions:
             raise ValueError(
                 f"{self.n_eq} equality rows but {len(self.dependent)} dependent coefficients"
             )
+        pattern = np.zeros((tr.ng, tr.nz), bool)
+        rows, cols = jac.sparsity().get_triplet()
+        pattern[rows, cols] = True
+        section = (np.arange(tr.nz) // tr.m1) % tr.ns  # of every coefficient
+        self.elimination = Elimination(pattern[: self.n_eq], self.dependent, section)
 
     def evaluate(self, z, par, lam):
         """Objective, gradient, constraints, dense Jacobian, dense Lagrangian Hessian."""
@@ -101,10 +114,84 @@ class NlpFunctions:
         # jac and hess are overwritten by the next evaluation (the SQP uses them once)
         return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy(), jac, hess
 
+    def sparse(self) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """The last evaluation's Jacobian and Lagrangian Hessian as sparse matrices (for
+        products with dense blocks: 7 and 13 % of their entries are nonzero on AVP)."""
+        return self._step.sparse(3), self._step.sparse(4)
+
     def objective(self, z, par) -> tuple[float, np.ndarray]:
         """Objective and constraints at z."""
         f, g = self._objective(z, par)
         return float(f[0, 0]), g.ravel().copy()
+
+
+class Elimination:
+    """Solves with the equality Jacobian's dependent block D (rows: initial state,
+    continuity, collocation; columns: the dependent coefficients), section by section.
+
+    A section's collocation rows hold only its own coefficients, and continuity ties it
+    to the section before, so D is block lower triangular by section: a block's rows are
+    those whose latest dependent coefficient lies on its section. Factoring the blocks
+    (about 40 x 40 each) costs a tenth of one LU of D (124 x 124 on the AVP problem).
+    One block of all rows when the pattern does not split so (then it is one dense LU).
+    """
+
+    def __init__(self, pattern: np.ndarray, dependent: np.ndarray, section: np.ndarray):
+        d = pattern[:, dependent]
+        col_section = section[dependent]
+        row_section = np.array([col_section[r].max() if r.any() else -1 for r in d])
+        self.blocks = []  # (rows, columns) in D, section by section
+        for i in np.unique(col_section):
+            rows, cols = np.flatnonzero(row_section == i), np.flatnonzero(col_section == i)
+            if len(rows) != len(cols):
+                self.blocks = [(np.arange(len(d)), np.arange(len(d)))]
+                break
+            self.blocks.append((rows, cols))
+        # Flat places in the equality Jacobian (rows x all coefficients) of every block and
+        # of its coupling to the blocks before: gathered by one take each.
+        nz, done = pattern.shape[1], np.zeros(0, int)
+        self._places = []
+        for rows, cols in self.blocks:
+            block = (rows[:, None] * nz + dependent[cols][None, :]).ravel()
+            coupling = (rows[:, None] * nz + dependent[done][None, :]).ravel()
+            self._places.append((block, (len(rows), len(cols)), coupling, done))
+            done = np.concatenate([done, cols])
+        self._getrf, self._getrs = sla.get_lapack_funcs(("getrf", "getrs"), (d.astype(float),))
+
+    def factor(self, jac_eq: np.ndarray) -> bool:
+        """Factor D of this Jacobian's equality rows; False when a block is singular."""
+        flat = jac_eq.ravel()
+        self._factors, self._couplings = [], []
+        for block, shape, coupling, done in self._places:
+            lu, piv, info = self._getrf(flat.take(block).reshape(shape), overwrite_a=True)
+            pivots = np.abs(lu.diagonal())
+            if info != 0 or not pivots.min() >= 1e-12:  # also false for nan
+                return False
+            self._factors.append((lu, piv))
+            self._couplings.append((flat.take(coupling).reshape(shape[0], len(done)), done))
+        return True
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """X with D X = rhs (rows of D by rows of rhs), forward block by block."""
+        out = np.empty(rhs.shape)
+        for (rows, cols), (lu, piv), (coupling, done) in zip(
+            self.blocks, self._factors, self._couplings, strict=True
+        ):
+            b = rhs[rows] - coupling @ out[done] if len(done) else rhs[rows]
+            out[cols] = self._getrs(lu, piv, b)[0]
+        return out
+
+    def solve_transposed(self, rhs: np.ndarray) -> np.ndarray:
+        """y with D' y = rhs (rhs by the columns of D), backward block by block."""
+        out = np.empty(len(rhs))
+        b = np.array(rhs, dtype=float)
+        for (rows, cols), (lu, piv), (coupling, done) in reversed(
+            list(zip(self.blocks, self._factors, self._couplings, strict=True))
+        ):
+            out[rows] = self._getrs(lu, piv, b[cols], trans=1)[0]
+            if len(done):
+                b[done] -= coupling.T @ out[rows]
+        return out
 
 
 class DenseCall:
@@ -115,6 +202,7 @@ class DenseCall:
     """
 
     def __init__(self, function: ca.Function):
+        self._function = function
         self._buffer, self._trigger = function.buffer()
         self._names = function.name_in()
         self._inputs = [np.zeros(function.nnz_in(i)) for i in range(function.n_in())]
@@ -131,6 +219,20 @@ class DenseCall:
             cols = np.repeat(np.arange(sp.size2()), np.diff(colind))
             self._places.append((sp.shape, np.asarray(row, dtype=int) * sp.size2() + cols))
         self._dense = [np.zeros(shape) for shape, _ in self._places]  # reused by every call
+        self._sparse = {}
+
+    def sparse(self, i: int) -> sp.csc_matrix:
+        """Output i as a sparse matrix on the output's own buffer: it holds the last call's
+        values (as the dense outputs do) without a copy."""
+        if i not in self._sparse:
+            sparsity = self._function.sparsity_out(i)
+            colind, row = sparsity.get_ccs()
+            self._sparse[i] = sp.csc_matrix(
+                (self._outputs[i], np.asarray(row), np.asarray(colind)), shape=sparsity.shape
+            )
+            if not np.shares_memory(self._sparse[i].data, self._outputs[i]):
+                raise RuntimeError("the sparse matrix does not share the output buffer")
+        return self._sparse[i]
 
     def stats(self) -> dict:
         """The function's statistics of the last call (for a solver: its outcome)."""
@@ -210,6 +312,33 @@ class OsqpQp:
 
 
 @dataclass
+class DaqpQp:
+    """DAQP (a dual active-set QP) on the dense reduced QP, through its own Python package:
+    half the time of the same solver behind CasADi's conic interface (0.28 against 0.57 ms
+    on the AVP problem, the same solutions), most of it DAQP's own setup."""
+
+    name: str = "daqp"
+
+    def prepare(self, n: int, m: int) -> None:
+        import daqp
+
+        self._solve = daqp.solve
+        self._sense = np.zeros(m, dtype=np.int32)  # every row an inequality, none active
+
+    def reset(self) -> None:
+        """DAQP keeps nothing between solves."""
+
+    def solve(self, h, g, a, lo, hi, lam0) -> QpResult:
+        self._sense[:] = 0  # DAQP writes the active set into it
+        x, _, flag, info = self._solve(h, g, np.ascontiguousarray(a), hi, lo, self._sense)
+        # exit flags: 1 optimal, 2 optimal with soft constraints, -1 primal infeasible
+        return QpResult(
+            np.asarray(x, dtype=float), np.asarray(info["lam"], dtype=float), flag in (1, 2),
+            flag == -1, int(info["iterations"]),
+        )  # fmt: skip
+
+
+@dataclass
 class ConicQp:
     """An active-set QP from CasADi's wheel on the dense reduced QP: 'qpoases' or 'daqp'."""
 
@@ -259,7 +388,7 @@ class Sqp:
     A step that raises the l1 merit function is halved up to `backtracks` times.
     """
 
-    qp: OsqpQp | ConicQp
+    qp: OsqpQp | ConicQp | DaqpQp
     max_iter: int = 15
     tol_step: float = 1e-3
     tol_feas: float = 1e-3
@@ -313,6 +442,9 @@ class Sqp:
         clock = CLOCKS[self.clock]
         start = last_start = clock()
         slowest = 0.0  # s, the longest iteration of this solve so far
+        previous = np.inf  # the last step's largest entry
+        previous_full = np.inf  # the same, when that step was a full one
+        self._mu = 0.0  # the merit function's penalty
         for it in range(1, self.max_iter + 1):
             if self.budget is not None and it > 1:
                 now = clock()
@@ -328,14 +460,17 @@ class Sqp:
             if basis is None:
                 status = SolveStatus.FAILED
                 break
-            dz_p, null, lu = basis
-            h = null.T @ hess @ null
+            dz_p, null = basis
+            jac_s, hess_s = fun.sparse()
+            hess_null = (hess_s @ null).T
+            h = hess_null @ null
             w, v = np.linalg.eigh(0.5 * (h + h.T))
             h = (v * np.maximum(w, self.hessian_floor)) @ v.T
             a_in = jac[ne:]
+            a_null = (jac_s @ null)[ne:]
             shift = g[ne:] + a_in @ dz_p
             res = self.qp.solve(
-                h, null.T @ (grad + hess @ dz_p), a_in @ null, lbg[ne:] - shift,
+                h, null.T @ grad + hess_null @ dz_p, a_null, lbg[ne:] - shift,
                 ubg[ne:] - shift, lam[ne:],
             )  # fmt: skip
             qp_iter += res.iterations
@@ -345,30 +480,36 @@ class Sqp:
             dz = dz_p + null @ res.y
             # Equality multipliers from stationarity on the dependent coefficients.
             residual = -(grad + hess @ dz + a_in.T @ res.lam)
-            lam_eq = sla.lu_solve(lu, residual[fun.dependent], trans=1, check_finite=False)
+            lam_eq = fun.elimination.solve_transposed(residual[fun.dependent])
             lam_qp = np.concatenate([lam_eq, res.lam])
-            step, last = self._step_length(z, dz, f, g, lam_qp, par, lbg, ubg)
+            size = float(np.max(np.abs(dz)))
+            trusted = size <= self.trusted_step and size <= CONTRACTION * previous
+            step, last = self._step_length(z, dz, f, g, lam_qp, par, lbg, ubg, trusted)
+            previous = step * size
             z, lam = z + step * dz, lam + step * (lam_qp - lam)
             if not np.all(np.isfinite(z)):
                 status = SolveStatus.FAILED
                 break
-            if np.max(np.abs(dz)) <= self.tol_step:
+            if _converged(size, step, previous_full, self.tol_step):
                 status = SolveStatus.SOLVED
                 break
+            previous_full = size if step == 1.0 else np.inf
         if last is None or not np.array_equal(last[0], z):
             last = (z, *fun.objective(z, par))
         return _finish(last, lam, lbg, ubg, status, it, qp_iter, self.tol_feas)
 
-    def _step_length(self, z, dz, f0, g, lam, par, lbg, ubg):
+    def _step_length(self, z, dz, f0, g, lam, par, lbg, ubg, trusted):
         """1 (the full step) unless it raises the l1 merit f + mu |violation|_1; then halve.
 
         A safeguard, not a line search: steps under `trusted_step` (scaled units) are
         taken as they are (near a solution), and so is a step that lands feasible.
         Returns the step length and (z, f, g) at the new point when it was evaluated.
         """
-        if np.max(np.abs(dz)) <= self.trusted_step:
+        if trusted:
             return 1.0, None
-        mu = 1.1 * float(np.max(np.abs(lam), initial=1.0))
+        # The penalty only grows within a solve: with one of each iteration's multipliers,
+        # two points can each have the lower merit (a 2-cycle of full steps was seen).
+        self._mu = mu = max(self._mu, 1.1 * float(np.max(np.abs(lam), initial=1.0)))
         merit0 = f0 + mu * _l1(g, lbg, ubg)
         step = 1.0
         for _ in range(self.backtracks):
@@ -383,15 +524,15 @@ class Sqp:
 
 
 def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
-    """dz_p, Z and the LU factors of the dependent block: J dz = rhs iff dz = dz_p + Z y.
+    """dz_p and Z: J dz = rhs iff dz = dz_p + Z y (with `fun.elimination` factored).
 
     Eliminates the dependent coefficients (states, control offsets) against the free
     ones; None when the dependent block is singular.
     """
-    lu = sla.lu_factor(jac_eq[:, fun.dependent], check_finite=False)
-    if not np.all(np.isfinite(lu[0])) or np.min(np.abs(np.diag(lu[0]))) < 1e-12:
+    elim = fun.elimination
+    if not elim.factor(jac_eq):
         return None
-    solved = sla.lu_solve(lu, np.column_stack([rhs, jac_eq[:, fun.free]]), check_finite=False)
+    solved = elim.solve(np.column_stack([rhs, jac_eq[:, fun.free]]))
     dz_p = np.zeros(fun.nz)
     dz_p[fun.dependent] = solved[:, 0]
     null = np.zeros((fun.nz, len(fun.free)))
@@ -403,7 +544,21 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
     gram = solved[:, 1:].T @ solved[:, 1:]
     gram[np.diag_indices_from(gram)] += 1.0
     chol = np.linalg.cholesky(gram)
-    return dz_p, sla.solve_triangular(chol, null.T, lower=True, check_finite=False).T, lu
+    return dz_p, sla.solve_triangular(chol, null.T, lower=True, check_finite=False).T
+
+
+def _converged(size: float, step: float, previous: float, tol: float) -> bool:
+    """Whether the iterate after a step of largest entry `size` (length `step`) is within
+    tol of the solution: the step itself was under tol, or two full steps in a row contract
+    at a rate q < 1/2 and the error left, at most q / (1 - q) times the last step when
+    the steps go on contracting at that rate (they contract faster near a solution, where
+    full steps converge quadratically), is under tol."""
+    if step * size <= tol:
+        return True
+    if step != 1.0 or not np.isfinite(previous) or not size < CONTRACTION * previous:
+        return False
+    q = size / previous
+    return q / (1.0 - q) * size <= tol
 
 
 def _check_budget(budget: float, clock: str) -> None:
@@ -486,7 +641,7 @@ SOLVERS = {
     # OSQP at real-time-iteration tolerances: cheaper QPs, one more SQP iteration or so.
     "sqp-osqp-rti": lambda: Sqp(OsqpQp(eps_abs=1e-4, eps_rel=1e-4)),
     "sqp-qpoases": lambda: Sqp(ConicQp("qpoases")),
-    "sqp-daqp": lambda: Sqp(ConicQp("daqp")),
+    "sqp-daqp": lambda: Sqp(DaqpQp()),
     "ipopt": Ipopt,
 }
 
