@@ -53,6 +53,11 @@ RTI_TOL_FEAS = 0.05
 # A small step is trusted while the steps contract at least this much (near a solution full
 # steps converge superlinearly); one that does not is checked on the merit function.
 CONTRACTION = 0.5
+# After a step cut below a quarter by the merit safeguard, the reduced Hessian's eigenvalues
+# gain DAMPING (scaled units), ten times more after each such step, a tenth after a full
+# one: shorter steps where the quadratic model has stopped describing the problem (AVP,
+# 14 runs of 20 s of three seeds: 12 -> 6 failed steps of 5600).
+DAMPING = 1e-2
 
 
 @dataclass(frozen=True)
@@ -448,6 +453,7 @@ class Sqp:
         previous = np.inf  # the last step's largest entry
         previous_full = np.inf  # the same, when that step was a full one
         self._mu = 0.0  # the merit function's penalty
+        damping = 0.0  # added to the reduced Hessian's eigenvalues after short steps
         for it in range(1, self.max_iter + 1):
             if self.budget is not None and it > 1:
                 now = clock()
@@ -468,7 +474,7 @@ class Sqp:
             hess_null = (hess_s @ null).T
             h = hess_null @ null
             w, v = np.linalg.eigh(0.5 * (h + h.T))
-            h = (v * np.maximum(np.abs(w), self.hessian_floor)) @ v.T
+            h = (v * (np.maximum(np.abs(w), self.hessian_floor) + damping)) @ v.T
             a_in = jac[ne:]
             a_null = (jac_s @ null)[ne:]
             shift = g[ne:] + a_in @ dz_p
@@ -488,6 +494,10 @@ class Sqp:
             size = float(np.max(np.abs(dz)))
             trusted = size <= self.trusted_step and size <= CONTRACTION * previous
             step, last = self._step_length(z, dz, f, g, lam_qp, par, lbg, ubg, trusted)
+            if step < 0.25:
+                damping = max(DAMPING, 10.0 * damping)
+            elif step == 1.0:
+                damping = 0.1 * damping if damping > DAMPING else 0.0
             previous = step * size
             z, lam = z + step * dz, lam + step * (lam_qp - lam)
             if not np.all(np.isfinite(z)):
@@ -538,16 +548,25 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
     solved = elim.solve(np.column_stack([rhs, jac_eq[:, fun.free]]))
     dz_p = np.zeros(fun.nz)
     dz_p[fun.dependent] = solved[:, 0]
-    null = np.zeros((fun.nz, len(fun.free)))
-    null[fun.dependent] = -solved[:, 1:]
-    null[fun.free, np.arange(len(fun.free))] = 1.0
+    s = solved[:, 1:]  # Z = [-S; I] on the dependent and the free coefficients
     # An orthonormal basis keeps the reduced QP as well conditioned as the problem. Z'Z =
-    # I + S'S (S: the dependent rows) is >= I, so its Cholesky factor L gives one as Z L^-T
-    # at half the cost of a QR of Z (0.08 against 0.2 ms on the AVP problem).
-    gram = solved[:, 1:].T @ solved[:, 1:]
-    gram[np.diag_indices_from(gram)] += 1.0
-    chol = np.linalg.cholesky(gram)
-    return dz_p, sla.solve_triangular(chol, null.T, lower=True, check_finite=False).T
+    # I + S'S is >= I, so its Cholesky factor L gives one as Z L^-T at half the cost of a
+    # QR of Z (0.08 against 0.2 ms on the AVP problem). LAPACK is called directly: numpy's
+    # and scipy's wrappers took as long as the arithmetic on matrices this small.
+    gram = s.T @ s
+    gram.flat[:: len(gram) + 1] += 1.0
+    chol, info = _POTRF(gram, lower=1, overwrite_a=1)
+    inverse, info_inverse = _TRTRI(chol, lower=1, overwrite_c=1)
+    if info or info_inverse:
+        return None
+    inverse_t = np.tril(inverse).T  # L^-T (the strict upper part of the buffer is garbage)
+    null = np.empty((fun.nz, len(fun.free)))
+    null[fun.dependent] = -(s @ inverse_t)
+    null[fun.free] = inverse_t
+    return dz_p, null
+
+
+_POTRF, _TRTRI = sla.get_lapack_funcs(("potrf", "trtri"), (np.zeros((1, 1)),))
 
 
 def _converged(size: float, step: float, previous: float, tol: float) -> bool:
