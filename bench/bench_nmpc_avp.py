@@ -1,7 +1,8 @@
 """NMPC solver benchmark on a seeded AVP campaign: every solver on the same instances.
 
 Run: OMP_NUM_THREADS=1 python bench/bench_nmpc_avp.py [--scenarios 3] [--duration 20]
-     [--seed 0] [--solvers sqp-osqp sqp-daqp sqp-daqp+codegen ipopt ...] [--campaign]
+     [--seed 0] [--solvers sqp-osqp sqp-daqp sqp-daqp+codegen ipopt ...]
+     [--starts shift cold] [--campaign]
 
 1. A reference closed loop (the AVP default solver with IPOPT rescue) records, at
    every control step, the NMPC's state estimate and parameters.
@@ -19,7 +20,9 @@ Run: OMP_NUM_THREADS=1 python bench/bench_nmpc_avp.py [--scenarios 3] [--duratio
 Per configuration: step time (the whole control step, `Plan.solve_time`) median /
 p99 / max (ms), its CPU time median (ms), mean SQP and QP iterations, the share of
 steps with an accepted plan (SOLVED or ITERATION_LIMIT within the feasibility
-tolerance) and of steps rescued by IPOPT; then the medians' ratios to warm-started
+tolerance) and of steps rescued by IPOPT, how far its plans are from IPOPT's (the median,
+over the steps both accepted, of the largest coefficient difference in scaled units: the
+solvers' tolerances, 1e-3 for the SQP, 1e-6 for IPOPT); then the medians' ratios to warm-started
 IPOPT and of each "+codegen" configuration to its interpreted twin. The control
 period is 50 ms.
 
@@ -77,18 +80,19 @@ def record(n: int, duration: float, seed: int) -> list[list[tuple[np.ndarray, np
     return runs
 
 
-def replay(runs, configs) -> dict[tuple[str, str], dict[str, list]]:
+def replay(runs, configs, starts=("shift", "cold")) -> dict[tuple[str, str], dict[str, list]]:
     ocp = avp.avp_ocp()
     nmpcs = {}
     for c in configs:
         rescue, codegen = RESCUE in c, CODEGEN in c
         solver = c.replace(RESCUE, "").replace(CODEGEN, "")
-        for w in ("shift",) if rescue else ("shift", "cold"):
+        for w in [w for w in starts if w == "shift" or not rescue]:
             nmpcs[c, w] = Nmpc(
                 ocp, solver, avp.CONTROL_PERIOD, warm_start=w, bootstrap=w == "shift",
                 rescue=rescue, codegen=codegen,
             )  # fmt: skip
-    fields = ("time", "cpu", "sqp", "qp", "ok", "rescued")
+    scale = next(iter(nmpcs.values())).transcription.scale[:, None, None]
+    fields = ("time", "cpu", "sqp", "qp", "ok", "rescued", "coefs")
     out = {k: {f: [] for f in fields} for k in nmpcs}
     for instances in runs:
         for nmpc in nmpcs.values():
@@ -105,6 +109,7 @@ def replay(runs, configs) -> dict[tuple[str, str], dict[str, list]]:
                 rec["qp"].append(plan.qp_iter)
                 rec["ok"].append(plan.status in ACCEPTED)
                 rec["rescued"].append(plan.rescued)
+                rec["coefs"].append(plan.coefs / scale)
     return out
 
 
@@ -134,6 +139,16 @@ def campaign(n: int, duration: float, seed: int) -> None:
           f"{sorted(set(log.meta['end_reasons'].values()))}")  # fmt: skip
 
 
+def _apart(rec, ipopt) -> str:
+    """Median over the steps both accepted of the largest scaled coefficient difference."""
+    if ipopt is None or rec is ipopt:
+        return "-"
+    both = np.array(rec["ok"]) & np.array(ipopt["ok"])
+    pairs = zip(rec["coefs"], ipopt["coefs"], both, strict=True)
+    gaps = [np.max(np.abs(a - b)) for a, b, k in pairs if k]
+    return f"{np.median(gaps):.1e}" if gaps else "-"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--scenarios", type=int, default=3)
@@ -142,6 +157,7 @@ def main() -> None:
     sqps = [s for s in sorted(SOLVERS) if s.startswith("sqp")]
     choices = sorted(SOLVERS) + [s + x for s in sqps for x in (RESCUE, CODEGEN, CODEGEN + RESCUE)]
     ap.add_argument("--solvers", nargs="+", default=list(CONFIGS), choices=choices)
+    ap.add_argument("--starts", nargs="+", default=["shift", "cold"], choices=["shift", "cold"])
     ap.add_argument("--campaign", action="store_true", help="the production closed loop")
     args = ap.parse_args()
     print(f"load average {os.getloadavg()[0]:.2f} at the start")
@@ -154,9 +170,9 @@ def main() -> None:
     n = sum(len(r) for r in runs)
     print(f"recorded {n} instances from {args.scenarios} AVP runs of <= {args.duration:g} s "
           f"(seed {args.seed}) in {time.perf_counter() - tic:.0f} s")  # fmt: skip
-    results = replay(runs, args.solvers)
+    results = replay(runs, args.solvers, args.starts)
     head = f"{'solver':<24}{'start':<7}{'median ms':>10}{'p99 ms':>9}{'max ms':>9}{'CPU ms':>8}"
-    print(head + f"{'SQP it':>8}{'QP it':>9}{'accepted':>10}{'rescued':>9}")
+    print(head + f"{'SQP it':>8}{'QP it':>9}{'accepted':>10}{'rescued':>9}{'vs IPOPT':>10}")
     medians = {}
     for (config, warm), rec in results.items():
         t = 1000 * np.array(rec["time"])
@@ -166,8 +182,11 @@ def main() -> None:
             f"{t.max():>9.1f}{1000 * np.median(rec['cpu']):>8.2f}"
             f"{np.mean(rec['sqp']):>8.2f}{np.mean(rec['qp']):>9.1f}"
             f"{100 * np.mean(rec['ok']):>9.1f}%{100 * np.mean(rec['rescued']):>8.1f}%"
+            f"{_apart(rec, results.get(('ipopt', warm))):>10}"
         )
-    print(f"control period {1000 * avp.CONTROL_PERIOD:g} ms; IPOPT's QP it = its iterations")
+    print(f"control period {1000 * avp.CONTROL_PERIOD:g} ms; IPOPT's QP it = its iterations; "
+          "vs IPOPT: median over the steps both accepted of the plans' largest coefficient "
+          "difference (scaled units)")  # fmt: skip
     for (config, warm), m in medians.items():
         ipopt = medians.get(("ipopt", warm))
         if config.startswith("sqp") and ipopt:
