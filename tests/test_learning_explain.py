@@ -167,6 +167,15 @@ def test_artifacts_round_trip_every_kind(kpi_split, monitor, formula_model):
         assert back_meta == meta
     assert read_metadata(blob)["kind"] == "DomainIndicator"
     assert read_metadata(dump_model(net))["kind"] == "SequenceNet"
+    # A formula of the Pareto front that diverged on the validation runs (inf) is stored
+    # with a null MSE, not refused as JSON that is not.
+    diverged = {"pareto": [{"validation_mse": np.inf, "validation_diverged": True}]}
+    meta = model_metadata(kpi_split.train, {"normalized_mse": np.nan, **diverged})
+    _, back_meta = load_model(dump_model(formula_model, meta))
+    assert back_meta["metrics"] == {
+        "normalized_mse": None,
+        "pareto": [{"validation_mse": None, "validation_diverged": True}],
+    }
     with pytest.raises(ArtifactError, match="not an ExAMPC model"):
         load_model(b"\x80\x04 anything else")
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 from exampc.store.models import Explanation, Formula, Model
 from exampc.store.repository import read_dataset
 from exampc.workers.jobs import JobContext, job_kind, job_params
@@ -22,7 +21,7 @@ from exampc.learning import DEFAULT_EPOCHS, DEFAULT_TREES
 from exampc.learning.explain import explain
 from exampc.learning.forest import Forest
 from exampc.learning.monitor import DomainIndicator
-from exampc.learning.serialize import dump_model
+from exampc.learning.serialize import dump_model, json_safe
 from exampc.learning.symbolic import SymbolicRegressor
 from exampc.learning.train import TrainResult, train
 
@@ -138,8 +137,8 @@ def _add_model(session, ctx, kind, name, params, metrics, artifact) -> int:
         job_id=ctx.job_id,
         kind=kind,
         name=name,
-        params=_json_safe(params),
-        metrics=_json_safe(metrics),
+        params=json_safe(params),
+        metrics=json_safe(metrics),
         artifact=artifact,
     )
     session.add(row)
@@ -194,17 +193,6 @@ def _add_formulas(session: Session, model_id: int, result: TrainResult) -> None:
                 kpi=kpi,
                 expression=str(formula.expression),
                 complexity=formula.complexity,
-                metrics=_json_safe(metrics),
+                metrics=json_safe(metrics),
             )
         )
-
-
-def _json_safe(value):
-    """JSON without NaN or inf (they become null), at any depth."""
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value

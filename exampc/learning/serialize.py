@@ -40,9 +40,20 @@ def model_metadata(data: Dataset, metrics: dict | None = None, **extra) -> dict[
         "layout": data.layout.to_dict() if data.layout is not None else None,
         "variables": list(data.variables),
         "bounds": {k: _finite(b) for k, b in data.bounds.items()},
-        "metrics": metrics or {},
+        "metrics": json_safe(metrics or {}),
         **extra,
     }
+
+
+def json_safe(value):
+    """JSON without NaN or inf (they become null), at any depth."""
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
 
 
 def _net_payload(model: SequenceNet) -> bytes:

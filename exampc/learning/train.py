@@ -219,7 +219,9 @@ def train(
             {
                 "complexity": f.complexity,
                 "loss": f.loss,
-                "validation_mse": f.validation_mse,
+                "validation_mse": f.validation_mse,  # null in JSON where it is not finite
+                "validation_diverged": f.validation_mse is not None
+                and not np.isfinite(f.validation_mse),
                 "formula": str(f),
                 "latex": f.latex,
             }
