@@ -452,7 +452,10 @@ class Sqp:
         slowest = 0.0  # s, the longest iteration of this solve so far
         previous = np.inf  # the last step's largest entry
         previous_full = np.inf  # the same, when that step was a full one
-        self._mu = 0.0  # the merit function's penalty
+        # The merit function's penalty, which only grows within a solve: with each
+        # iteration's own multipliers, two points can each have the lower merit (a 2-cycle
+        # of full steps was seen).
+        mu = 0.0
         damping = 0.0  # added to the reduced Hessian's eigenvalues after short steps
         for it in range(1, self.max_iter + 1):
             if self.budget is not None and it > 1:
@@ -493,7 +496,11 @@ class Sqp:
             lam_qp = np.concatenate([lam_eq, res.lam])
             size = float(np.max(np.abs(dz)))
             trusted = size <= self.trusted_step and size <= CONTRACTION * previous
-            step, last = self._step_length(z, dz, f, g, lam_qp, par, lbg, ubg, trusted)
+            if trusted:
+                step, last = 1.0, None
+            else:
+                mu = max(mu, 1.1 * float(np.max(np.abs(lam_qp), initial=1.0)))
+                step, last = self._step_length(z, dz, f, g, mu, par, lbg, ubg)
             if step < 0.25:
                 damping = max(DAMPING, 10.0 * damping)
             elif step == 1.0:
@@ -511,18 +518,14 @@ class Sqp:
             last = (z, *fun.objective(z, par))
         return _finish(last, lam, lbg, ubg, status, it, qp_iter, self.tol_feas)
 
-    def _step_length(self, z, dz, f0, g, lam, par, lbg, ubg, trusted):
+    def _step_length(self, z, dz, f0, g, mu, par, lbg, ubg):
         """1 (the full step) unless it raises the l1 merit f + mu |violation|_1; then halve.
 
-        A safeguard, not a line search: steps under `trusted_step` (scaled units) are
-        taken as they are (near a solution), and so is a step that lands feasible.
-        Returns the step length and (z, f, g) at the new point when it was evaluated.
+        A safeguard, not a line search, for the steps the SQP does not trust (those over
+        `trusted_step`, scaled units, or that stopped contracting); a step that lands
+        feasible is taken as it is. Returns the step length and (z, f, g) at the new point
+        when it was evaluated.
         """
-        if trusted:
-            return 1.0, None
-        # The penalty only grows within a solve: with one of each iteration's multipliers,
-        # two points can each have the lower merit (a 2-cycle of full steps was seen).
-        self._mu = mu = max(self._mu, 1.1 * float(np.max(np.abs(lam), initial=1.0)))
         merit0 = f0 + mu * _l1(g, lbg, ubg)
         step = 1.0
         for _ in range(self.backtracks):
