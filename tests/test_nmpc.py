@@ -16,6 +16,7 @@ from exampc.hull import dense_violation
 from exampc.logformat import SolveStatus
 from exampc.nmpc import ACCEPTED, SOLVERS, Nmpc, OcpDefinition, ProblemError, Transcription, solvers
 from exampc.nmpc.controller import PATIENCE
+from exampc.scenarios import avp, racing
 from exampc.spline import SplineLayout, decode, fit
 
 LAYOUT = SplineLayout(horizon=2.0, sections=3, order=4, regions=2)
@@ -288,13 +289,40 @@ def test_the_sqp_stops_when_its_contracting_steps_leave_an_error_under_the_toler
     assert not solvers._converged(2e-2, 1.0, 6e-2, tol)  # error left 1e-2
 
 
-def test_the_sparse_outputs_share_the_dense_ones_buffers():
+def test_the_sparse_jacobian_shares_the_dense_ones_buffer():
     tr = Transcription(double_integrator())
     fun = solvers.NlpFunctions(tr)
     rng = np.random.default_rng(1)
     for _ in range(2):  # the second evaluation overwrites what the first gave
         z, lam = rng.normal(size=tr.nz), rng.normal(size=tr.ng)
-        _, _, _, jac, hess = fun.evaluate(z, [0.3, 0.1, 1.0], lam)
-        jac_s, hess_s = fun.sparse()
-        np.testing.assert_array_equal(jac_s.toarray(), jac)
-        np.testing.assert_array_equal(hess_s.toarray(), hess)
+        _, _, _, jac, _ = fun.evaluate(z, [0.3, 0.1, 1.0], lam)
+        np.testing.assert_array_equal(fun.jacobian_sparse().toarray(), jac)
+
+
+@pytest.mark.parametrize("task", ["avp", "racing", "double integrator"])
+def test_the_hessian_assembled_from_the_points_is_the_lagrangians(task):
+    ocp = {
+        "avp": lambda: avp.avp_ocp(),
+        "racing": lambda: racing.racing_ocp(),
+        "double integrator": lambda: double_integrator(
+            path_constraints=lambda x, u, p, t: ca.vertcat(0.3 - x[1] ** 2, x[0] * u[0] + t),
+            terminal_cost=lambda x, p: x[0] ** 2 * x[1] * p[0],
+            soft_bounds={"v": 10.0},
+        ),
+    }[task]()
+    tr = Transcription(ocp)
+    fun = solvers.NlpFunctions(tr)
+    lam = ca.SX.sym("lam", tr.ng)
+    lagrangian = tr.f + ca.dot(lam, tr.g)
+    whole = ca.Function("h", [tr.z, tr.parameters, lam], [ca.hessian(lagrangian, tr.z)[0]])
+    rng = np.random.default_rng(2)
+    for _ in range(2):
+        z = rng.normal(size=tr.nz) * 0.3
+        par = rng.uniform(0.5, 1.5, tr.nx + tr.np)
+        mult = rng.normal(size=tr.ng)
+        *_, hess = fun.evaluate(z, par, mult)
+        want = whole(z, par, mult).full()
+        assert np.max(np.abs(want)) > 1.0  # a Hessian with curvature, not zeros
+        np.testing.assert_allclose(hess.dense(), want, rtol=0, atol=1e-11 * np.max(np.abs(want)))
+        v = rng.normal(size=(tr.nz, 3))
+        np.testing.assert_allclose(hess @ v, want @ v, rtol=0, atol=1e-10 * np.abs(want).max())

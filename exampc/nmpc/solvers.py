@@ -82,23 +82,32 @@ def violation(g: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> float:
 
 
 class NlpFunctions:
-    """The CasADi functions an SQP needs, evaluated numerically, from one transcription."""
+    """The CasADi functions an SQP needs, evaluated numerically, from one transcription.
+
+    The Lagrangian Hessian is not CasADi's Hessian of the whole NLP: it is assembled
+    block by block (one dense block per section, `Transcription.section_blocks`) from the
+    Hessians of each point's part of the Lagrangian in the point's values
+    (`Transcription.point_hessians`), spread by the points' basis rows with one matrix
+    product. On the AVP problem that is 91k instructions to evaluate instead of 157k,
+    most of the difference the second derivatives in the coefficients.
+    """
 
     def __init__(self, tr: Transcription, codegen: bool = False):
         z, par = tr.z, tr.parameters
         lam = ca.SX.sym("lam", tr.ng)
         jac = ca.jacobian(tr.g, z)
-        hess = ca.hessian(tr.f + ca.dot(lam, tr.g), z)[0]
-        outputs = [tr.f, ca.gradient(tr.f, z), tr.g, jac, hess]
-        # Common subexpressions merged: the Lagrangian Hessian repeats many (190k -> 148k
-        # instructions on the AVP problem, 3x faster to evaluate interpreted).
+        y, point_hess = tr.point_hessians(lam)
+        # Common subexpressions merged (the points' Hessians repeat many).
         cse = {"cse": True}
-        step = ca.Function("sqp_step", [z, par, lam], outputs, cse)
+        step = ca.Function("sqp_step", [z, par], [tr.f, ca.gradient(tr.f, z), tr.g, jac], cse)
+        hessians = ca.Function("point_hessians", [y, par, lam], [point_hess], cse)
         objective = ca.Function("objective", [z, par], [tr.f, tr.g], cse)
         if codegen:
-            step, objective = compiled(step), compiled(objective)
+            step, hessians, objective = compiled(step), compiled(hessians), compiled(objective)
         self._step, self._objective = DenseCall(step), DenseCall(objective)
+        self._hessians = DenseCall(hessians)
         self.nz, self.ng = tr.nz, tr.ng
+        self._hessian = _SectionHessian(tr)
         self.n_eq = tr.rows.dynamics.stop  # initial, continuity and collocation rows
         # The equalities fix every state coefficient and, through continuity, each
         # control's offset on sections 1.. : those are the dependent variables.
@@ -117,20 +126,77 @@ class NlpFunctions:
         self.elimination = Elimination(pattern[: self.n_eq], self.dependent, section)
 
     def evaluate(self, z, par, lam):
-        """Objective, gradient, constraints, dense Jacobian, dense Lagrangian Hessian."""
-        f, grad, g, jac, hess = self._step(z, par, lam)
-        # jac and hess are overwritten by the next evaluation (the SQP uses them once)
-        return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy(), jac, hess
+        """Objective, gradient, constraints, dense Jacobian, and the Lagrangian Hessian (a
+        `_SectionHessian`, holding this evaluation's blocks)."""
+        f, grad, g, jac = self._step(z, par)
+        self._hessian.update(self._hessians(self._hessian.point_values(z), par, lam)[0])
+        # jac and the Hessian are overwritten by the next evaluation (the SQP uses them once)
+        return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy(), jac, self._hessian
 
-    def sparse(self) -> tuple[sp.csc_matrix, sp.csc_matrix]:
-        """The last evaluation's Jacobian and Lagrangian Hessian as sparse matrices (for
-        products with dense blocks: 7 and 13 % of their entries are nonzero on AVP)."""
-        return self._step.sparse(3), self._step.sparse(4)
+    def jacobian_sparse(self) -> sp.csc_matrix:
+        """The last evaluation's Jacobian as a sparse matrix (for products with dense
+        blocks: 7 % of its entries are nonzero on AVP)."""
+        return self._step.sparse(3)
 
     def objective(self, z, par) -> tuple[float, np.ndarray]:
         """Objective and constraints at z."""
         f, g = self._objective(z, par)
         return float(f[0, 0]), g.ravel().copy()
+
+
+class _SectionHessian:
+    """The Lagrangian Hessian as one dense block per section, assembled from the points'
+    Hessians (see `NlpFunctions`): products with it, and the dense matrix for checks."""
+
+    def __init__(self, tr: Transcription):
+        points = tr.points
+        self.nz, nv, ns, m1 = tr.nz, tr.nv, tr.ns, tr.m1
+        self._ncoef, self._shape = tr.ncoef, (nv, ns, m1)
+        self._scale = tr.scale
+        self._section = np.array([p.section for p in points], int)
+        self._basis = np.array([p.basis for p in points])  # (points, m1)
+        # Block i's entry (v, c), (w, d) is sum over its points of basis_c basis_d H[v, w]
+        # scale_v scale_w: one product of a constant (sections * m1^2, points) matrix with
+        # the points' scaled Hessians (points, nv^2).
+        spread = np.zeros((ns, m1, m1, len(points)))
+        for k, p in enumerate(points):
+            spread[p.section, :, :, k] = np.outer(p.basis, p.basis)
+        self._spread = spread.reshape(ns * m1 * m1, len(points))
+        self._scale2 = np.outer(tr.scale, tr.scale).ravel()
+        self.blocks_index = tr.section_blocks()  # z indices of block i, in (v, c) order
+        self.blocks = np.zeros((ns, nv * m1, nv * m1))
+        self._nv, self._ns, self._m1, self._np = nv, ns, m1, len(points)
+
+    def point_values(self, z: np.ndarray) -> np.ndarray:
+        """Y, the variables' unscaled values at every point (nv x points)."""
+        coefs = np.asarray(z)[: self._ncoef].reshape(self._shape) * self._scale[:, None, None]
+        return np.einsum("vkc,kc->vk", coefs[:, self._section, :], self._basis)
+
+    def update(self, point_hessians: np.ndarray) -> None:
+        """Assemble the blocks from the points' Hessians (nv x nv * points)."""
+        nv, ns, m1 = self._nv, self._ns, self._m1
+        h = point_hessians.reshape(nv, self._np, nv).transpose(1, 0, 2).reshape(self._np, -1)
+        out = self._spread @ (h * self._scale2)  # (ns * m1 * m1, nv * nv)
+        self.blocks[:] = (
+            out.reshape(ns, m1, m1, nv, nv).transpose(0, 3, 1, 4, 2).reshape(self.blocks.shape)
+        )
+
+    def __matmul__(self, other: np.ndarray) -> np.ndarray:
+        """H @ other, other a vector or a matrix of nz rows."""
+        out = np.zeros(other.shape)
+        for index, block in zip(self.blocks_index, self.blocks, strict=True):
+            out[index] = block @ other[index]
+        return out
+
+    def dense(self) -> np.ndarray:
+        """The whole nz x nz matrix."""
+        out = np.zeros((self.nz, self.nz))
+        for index, block in zip(self.blocks_index, self.blocks, strict=True):
+            out[np.ix_(index, index)] = block
+        return out
+
+    def finite(self) -> bool:
+        return bool(np.all(np.isfinite(self.blocks)))
 
 
 class Elimination:
@@ -465,7 +531,7 @@ class Sqp:
                     it -= 1
                     break
             f, grad, g, jac, hess = fun.evaluate(z, par, lam)
-            if not (np.all(np.isfinite(g)) and np.all(np.isfinite(hess))):
+            if not (np.all(np.isfinite(g)) and hess.finite()):
                 status = SolveStatus.FAILED
                 break
             basis = _null_space(fun, jac[:ne], lbg[:ne] - g[:ne])
@@ -473,8 +539,8 @@ class Sqp:
                 status = SolveStatus.FAILED
                 break
             dz_p, null = basis
-            jac_s, hess_s = fun.sparse()
-            hess_null = (hess_s @ null).T
+            jac_s = fun.jacobian_sparse()
+            hess_null = (hess @ null).T
             h = hess_null @ null
             w, v = np.linalg.eigh(0.5 * (h + h.T))
             h = (v * (np.maximum(np.abs(w), self.hessian_floor) + damping)) @ v.T

@@ -21,8 +21,15 @@ region), the soft path constraints g + slack >= 0 (one slack per section,
 shared by all of them), and the cost gains weight * slack (an exact penalty).
 
 The running cost is integrated by (M + 1)-point Gauss-Legendre quadrature per
-section. The NLP parameters are P = [x0, p]. The Lagrangian Hessian is
-block-diagonal by section, which the SQP exploits (`section_blocks`).
+section. The NLP parameters are P = [x0, p].
+
+Everything nonlinear in the NLP is a function of the variables' values at one
+point of one section (a collocation, quadrature or path point, or the horizon's
+end), and those values are linear in the section's coefficients. So the
+Lagrangian Hessian is block-diagonal by section (`section_blocks`), and each
+block is a sum over the section's points of the Hessian in the point's values,
+spread by the basis row (`points`, `point_hessians`): what the SQP evaluates,
+instead of differentiating the whole NLP twice.
 """
 
 from __future__ import annotations
@@ -94,6 +101,20 @@ class _Grid:
         )
 
 
+@dataclass(frozen=True)
+class Point:
+    """A point where the NLP is nonlinear: the values y of all variables (unscaled) at
+    tau of section `section` are y_v = basis @ alpha[v, section] (alpha unscaled
+    coefficients). terms: what the Lagrangian takes from there, each as (kind, where):
+    ("dynamics", rows of g), ("path", rows of g), ("stage", weight), ("terminal", 1.0)."""
+
+    section: int
+    tau: float
+    basis: np.ndarray
+    t: float
+    terms: tuple[tuple[str, slice | float], ...]
+
+
 @dataclass
 class _HullRows:
     """The hull rows being built: expressions, and per row its bounds (scaled), variable,
@@ -158,6 +179,7 @@ class Transcription:
         alpha = self._coefs(self.z)
         grid = _Grid.of(self.layout)
         slack = self.z[self.ncoef :]
+        self._point_terms = {}  # (section, tau) -> (basis, t, [(kind, local place)])
         dynamics, path, cost_terms = [], [], []
         for i in range(self.ns):
             dynamics += self._dynamics(alpha, grid, i)
@@ -175,6 +197,51 @@ class Transcription:
         groups = [self._initial(alpha, grid), self._continuity(alpha, grid)]
         groups += [ca.vertcat(*dynamics), ca.vertcat(*hull.points), ca.vertcat(*path), slack]
         self._assemble(groups, cost, hull)
+        self.points = self._resolve_points()
+
+    def _note(self, i: int, grid: _Grid, tau: float, basis, kind: str, where) -> None:
+        """Record a nonlinear term at tau of section i (rows local to their group)."""
+        key = (i, float(tau))
+        entry = self._point_terms.setdefault(key, (basis, self._time(grid, i, tau), []))
+        entry[2].append((kind, where))
+
+    def _resolve_points(self) -> tuple[Point, ...]:
+        """The recorded points, with their rows placed in g."""
+        offset = {"dynamics": self.rows.dynamics.start, "path": self.rows.path.start}
+        points = []
+        for (i, tau), (basis, t, terms) in self._point_terms.items():
+            placed = []
+            for kind, where in terms:
+                if kind in offset:
+                    start, size = where
+                    where = slice(offset[kind] + start, offset[kind] + start + size)
+                placed.append((kind, where))
+            points.append(Point(i, tau, np.asarray(basis, float), t, tuple(placed)))
+        del self._point_terms
+        return tuple(points)
+
+    def point_hessians(self, lam: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """Y (nv x points) and, as one nv x (nv * points) matrix, the Hessian in y of each
+        point's part of the Lagrangian f + lam' g (see `Point`), by the points' order."""
+        ocp, nx = self.ocp, self.nx
+        ys, blocks = [], []
+        for point in self.points:
+            y = ca.SX.sym(f"y{len(ys)}", self.nv)
+            x, u = y[:nx], y[nx:]
+            part = 0.0
+            for kind, where in point.terms:
+                if kind == "dynamics":
+                    f = ocp.dynamics(x, u, self.p, point.t)
+                    part -= ca.dot(lam[where], f / self.scale[:nx])
+                elif kind == "path":
+                    part += ca.dot(lam[where], ocp.path_constraints(x, u, self.p, point.t))
+                elif kind == "stage":
+                    part += where * ocp.stage_cost(x, u, self.p, point.t)
+                else:
+                    part += ocp.terminal_cost(x, self.p)
+            ys.append(y)
+            blocks.append(ca.hessian(part, y)[0])
+        return ca.horzcat(*ys), ca.horzcat(*blocks)
 
     def _time(self, grid: _Grid, i: int, tau: float) -> float:
         """The time (s) of the point tau in [-1, 1] of section i."""
@@ -200,6 +267,8 @@ class Transcription:
         rows = []
         h = grid.h[i]
         for j in range(self.layout.order):
+            local = ((i * self.layout.order) + j) * self.nx
+            self._note(i, grid, grid.tau_c[j], grid.b_c[j], "dynamics", (local, self.nx))
             xu = self._eval(alpha, i, grid.b_c[j])
             x, u = xu[: self.nx], xu[self.nx :]
             rate = ca.vertcat(
@@ -216,7 +285,9 @@ class Transcription:
             xu = self._eval(alpha, i, grid.b_q[q])
             t = self._time(grid, i, grid.tau_q[q])
             stage = self.ocp.stage_cost(xu[: self.nx], xu[self.nx :], self.p, t)
-            terms.append(0.5 * grid.h[i] * grid.w_q[q] * stage)
+            weight = 0.5 * grid.h[i] * grid.w_q[q]
+            self._note(i, grid, grid.tau_q[q], grid.b_q[q], "stage", weight)
+            terms.append(weight * stage)
         return terms
 
     def _path(self, alpha, grid: _Grid, i: int, slack) -> tuple[list[ca.SX], list]:
@@ -228,6 +299,8 @@ class Transcription:
             terms.append(ocp.path_penalty * soft)
         rows = []
         for j, tau in enumerate(grid.tau_g):
+            local = (i * len(grid.tau_g) + j) * self.n_path
+            self._note(i, grid, tau, grid.b_g[j], "path", (local, self.n_path))
             xu = self._eval(alpha, i, grid.b_g[j])
             t = self._time(grid, i, tau)
             rows.append(ocp.path_constraints(xu[: self.nx], xu[self.nx :], self.p, t) + soft)
@@ -237,6 +310,7 @@ class Transcription:
         """The terminal cost at the horizon's end, if the OCP has one."""
         if self.ocp.terminal_cost is None:
             return []
+        self._note(self.ns - 1, grid, 1.0, grid.end, "terminal", 1.0)
         xu_end = self._eval(alpha, self.ns - 1, grid.end)
         return [self.ocp.terminal_cost(xu_end[: self.nx], self.p)]
 
