@@ -326,3 +326,21 @@ def test_the_hessian_assembled_from_the_points_is_the_lagrangians(task):
         np.testing.assert_allclose(hess.dense(), want, rtol=0, atol=1e-11 * np.max(np.abs(want)))
         v = rng.normal(size=(tr.nz, 3))
         np.testing.assert_allclose(hess @ v, want @ v, rtol=0, atol=1e-10 * np.abs(want).max())
+
+
+def test_the_reduced_hessian_is_made_positive_as_its_eigenvalues_say():
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    floor, damping = 1e-4, 0.5
+    # curved (above the floor), with a slack's zero row, below the floor, negative
+    for w in ([3.0, 2.0, 1.0, 0.5, 0.2, 1e-2], [3.0, 2.0, 1.0, 0.5, 0.2, 0.0],
+              [3.0, 2.0, 1.0, 0.5, 0.2, 1e-6], [3.0, -2.0, 1.0, 1e-6, -1e-7, 0.0]):  # fmt: skip
+        basis = q.copy()
+        if w[-1] == 0.0:  # an eigenvector along a coordinate: the zero row of a slack
+            basis[:, :5], _ = np.linalg.qr(np.vstack([q[:5, :5], np.zeros((1, 5))]))
+            basis[:, 5] = np.eye(6)[5]
+        h = (basis * np.array(w)) @ basis.T
+        h[0, 1] += 1e-9  # not quite symmetric: symmetrized first
+        got = solvers._positive(h, floor, damping)
+        want = (basis * (np.maximum(np.abs(w), floor) + damping)) @ basis.T
+        np.testing.assert_allclose(got, want, atol=1e-9)

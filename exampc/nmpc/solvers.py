@@ -541,9 +541,7 @@ class Sqp:
             dz_p, null = basis
             jac_s = fun.jacobian_sparse()
             hess_null = (hess @ null).T
-            h = hess_null @ null
-            w, v = np.linalg.eigh(0.5 * (h + h.T))
-            h = (v * (np.maximum(np.abs(w), self.hessian_floor) + damping)) @ v.T
+            h = _positive(hess_null @ null, self.hessian_floor, damping)
             a_in = jac[ne:]
             a_null = (jac_s @ null)[ne:]
             shift = g[ne:] + a_in @ dz_p
@@ -636,6 +634,28 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
 
 
 _POTRF, _TRTRI = sla.get_lapack_funcs(("potrf", "trtri"), (np.zeros((1, 1)),))
+
+
+def _positive(h: np.ndarray, floor: float, damping: float) -> np.ndarray:
+    """h symmetrized, with its eigenvalues w made max(|w|, floor) + damping.
+
+    Near a solution the eigenvalues are above the floor but for the slacks' directions,
+    whose rows of h are exactly zero (w = 0, decoupled): then a Cholesky factor of the
+    rest minus floor I says so, and h changes only on the diagonal, as the
+    eigendecomposition would change it: 0.02 against 0.2 ms on the AVP problem's 41 x 41
+    reduced Hessian.
+    """
+    h = 0.5 * (h + h.T)
+    curved = h.any(axis=0)
+    rest = h[np.ix_(curved, curved)]
+    rest.flat[:: len(rest) + 1] -= floor
+    _, info = _POTRF(rest, lower=1, overwrite_a=1)
+    if info == 0:
+        diagonal = h.flat[:: len(h) + 1]
+        h.flat[:: len(h) + 1] = np.where(curved, diagonal, floor) + damping
+        return h
+    w, v = np.linalg.eigh(h)
+    return (v * (np.maximum(np.abs(w), floor) + damping)) @ v.T
 
 
 def _converged(size: float, step: float, previous: float, tol: float) -> bool:
