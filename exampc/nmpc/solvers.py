@@ -58,6 +58,9 @@ CONTRACTION = 0.5
 # one: shorter steps where the quadratic model has stopped describing the problem (AVP,
 # 14 runs of 20 s of three seeds: 12 -> 6 failed steps of 5600).
 DAMPING = 1e-2
+# An inequality is active (for the convexification of the reduced Hessian) when its
+# multiplier is over this share of the largest (at least 1).
+ACTIVE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -142,6 +145,15 @@ class NlpFunctions:
         """Objective and constraints at z."""
         f, g = self._objective(z, par)
         return float(f[0, 0]), g.ravel().copy()
+
+    def correction(self, lbg: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """The move of the dependent coefficients that makes the equalities, as linearized
+        at the last factored Jacobian (`elimination`), hold where they are g."""
+        out = np.zeros(self.nz)
+        out[self.dependent] = self.elimination.solve((lbg[: self.n_eq] - g[: self.n_eq])[:, None])[
+            :, 0
+        ]
+        return out
 
 
 class _SectionHessian:
@@ -541,9 +553,10 @@ class Sqp:
             dz_p, null = basis
             jac_s = fun.jacobian_sparse()
             hess_null = (hess @ null).T
-            h = _positive(hess_null @ null, self.hessian_floor, damping)
             a_in = jac[ne:]
             a_null = (jac_s @ null)[ne:]
+            active = a_null[np.abs(lam[ne:]) > ACTIVE * max(1.0, float(np.max(np.abs(lam[ne:]))))]
+            h = _positive(hess_null @ null, self.hessian_floor, damping, active)
             shift = g[ne:] + a_in @ dz_p
             res = self.qp.solve(
                 h, null.T @ grad + hess_null @ dz_p, a_null, lbg[ne:] - shift,
@@ -564,7 +577,7 @@ class Sqp:
                 step, last = 1.0, None
             else:
                 mu = max(mu, 1.1 * float(np.max(np.abs(lam_qp), initial=1.0)))
-                step, last = self._step_length(z, dz, f, g, mu, par, lbg, ubg)
+                step, dz, last = self._step_length(z, dz, f, g, mu, par, lbg, ubg)
             if step < 0.25:
                 damping = max(DAMPING, 10.0 * damping)
             elif step == 1.0:
@@ -575,8 +588,12 @@ class Sqp:
                 status = SolveStatus.FAILED
                 break
             if _converged(size, step, previous_full, self.tol_step):
-                status = SolveStatus.SOLVED
-                break
+                # Converged in z, and done when the constraints hold there (else go on).
+                if last is None or not np.array_equal(last[0], z):
+                    last = (z, *fun.objective(z, par))
+                if violation(last[2], lbg, ubg) <= self.tol_feas:
+                    status = SolveStatus.SOLVED
+                    break
             previous_full = size if step == 1.0 else np.inf
         if last is None or not np.array_equal(last[0], z):
             last = (z, *fun.objective(z, par))
@@ -587,20 +604,31 @@ class Sqp:
 
         A safeguard, not a line search, for the steps the SQP does not trust (those over
         `trusted_step`, scaled units, or that stopped contracting); a step that lands
-        feasible is taken as it is. Returns the step length and (z, f, g) at the new point
-        when it was evaluated.
+        feasible is taken as it is. A full step the merit rejects is tried once more with
+        a second-order correction: the dependent coefficients moved so the equalities,
+        linearized where the step started, hold at its end (the nonlinear dynamics'
+        error, which makes the l1 merit reject steps that converge: the Maratos effect;
+        seen on AVP as steps cut to 1/8 for 15 iterations). Returns the step length, the
+        step taken and (z, f, g) at the new point when it was evaluated.
         """
         merit0 = f0 + mu * _l1(g, lbg, ubg)
         step = 1.0
-        for _ in range(self.backtracks):
+        for attempt in range(self.backtracks):
             trial = z + step * dz
             f, g_new = self._fun.objective(trial, par)
-            if violation(g_new, lbg, ubg) <= self.tol_feas or f + mu * _l1(g_new, lbg, ubg) <= (
-                merit0
-            ):
-                return step, (trial, f, g_new)
+            if self._accept(f, g_new, merit0, mu, lbg, ubg):
+                return step, dz, (trial, f, g_new)
+            if attempt == 0:
+                corrected = dz + self._fun.correction(lbg, g_new)
+                trial = z + corrected
+                f, g_new = self._fun.objective(trial, par)
+                if self._accept(f, g_new, merit0, mu, lbg, ubg):
+                    return step, corrected, (trial, f, g_new)
             step *= 0.5
-        return step, None
+        return step, dz, None
+
+    def _accept(self, f, g, merit0, mu, lbg, ubg) -> bool:
+        return violation(g, lbg, ubg) <= self.tol_feas or f + mu * _l1(g, lbg, ubg) <= merit0
 
 
 def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
@@ -636,26 +664,46 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
 _POTRF, _TRTRI = sla.get_lapack_funcs(("potrf", "trtri"), (np.zeros((1, 1)),))
 
 
-def _positive(h: np.ndarray, floor: float, damping: float) -> np.ndarray:
-    """h symmetrized, with its eigenvalues w made max(|w|, floor) + damping.
+def _positive(h: np.ndarray, floor: float, damping: float, active=None) -> np.ndarray:
+    """h symmetrized and made positive definite for the QP, eigenvalues >= floor + damping.
 
     Near a solution the eigenvalues are above the floor but for the slacks' directions,
     whose rows of h are exactly zero (w = 0, decoupled): then a Cholesky factor of the
     rest minus floor I says so, and h changes only on the diagonal, as the
     eigendecomposition would change it: 0.02 against 0.2 ms on the AVP problem's 41 x 41
     reduced Hessian.
+
+    With negative curvature, h is first convexified along `active` (rows of the reduced
+    inequality Jacobian whose constraints are active, or None): h + rho A'A with the
+    rows normalized and rho ten times the most negative eigenvalue. Where the active
+    constraints hold, A y is fixed, so the QP keeps its solution and the SQP its Newton
+    steps: a reduced Hessian that is indefinite on the equalities' null space but
+    positive on the active constraints' (AVP, at a barrier: eigenvalues -2.7 and -0.2)
+    made the mirrored steps converge linearly, at a rate of 0.56, for 10-15 iterations.
+    What negative curvature is left has its eigenvalues mirrored: max(|w|, floor).
     """
     h = 0.5 * (h + h.T)
+    if _floored(h, floor):
+        curved = h.any(axis=0)
+        h.flat[:: len(h) + 1] = np.where(curved, h.diagonal(), floor) + damping
+        return h
+    w, v = np.linalg.eigh(h)
+    if active is not None and len(active) and w[0] < 0.0:
+        rows = active / np.maximum(np.linalg.norm(active, axis=1), 1e-12)[:, None]
+        convex = h + 10.0 * abs(w[0]) * (rows.T @ rows)
+        if _floored(convex, floor):
+            convex.flat[:: len(h) + 1] = convex.diagonal() + damping
+            return convex
+        w, v = np.linalg.eigh(convex)
+    return (v * (np.maximum(np.abs(w), floor) + damping)) @ v.T
+
+
+def _floored(h: np.ndarray, floor: float) -> bool:
+    """Whether h's eigenvalues are all above floor but for exactly zero rows (by Cholesky)."""
     curved = h.any(axis=0)
     rest = h[np.ix_(curved, curved)]
     rest.flat[:: len(rest) + 1] -= floor
-    _, info = _POTRF(rest, lower=1, overwrite_a=1)
-    if info == 0:
-        diagonal = h.flat[:: len(h) + 1]
-        h.flat[:: len(h) + 1] = np.where(curved, diagonal, floor) + damping
-        return h
-    w, v = np.linalg.eigh(h)
-    return (v * (np.maximum(np.abs(w), floor) + damping)) @ v.T
+    return _POTRF(rest, lower=1, overwrite_a=1)[1] == 0
 
 
 def _converged(size: float, step: float, previous: float, tol: float) -> bool:
