@@ -19,6 +19,7 @@ COPY migrations migrations
 RUN pip install --no-cache-dir -e ".[all]"
 
 ENV EXAMPC_DATA_DIR=/data \
+    EXAMPC_CODEGEN_DIR=/data/codegen \
     OMP_NUM_THREADS=1
 VOLUME /data
 EXPOSE 8000 8050 8786

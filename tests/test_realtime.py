@@ -133,7 +133,8 @@ def test_compiled_functions_give_the_interpreted_plans_and_a_second_start_compil
     interpreted = Nmpc(ocp, "sqp-daqp", 0.1, codegen=False)
     built = Nmpc(ocp, "sqp-daqp", 0.1, codegen=True)
     libraries = sorted(codegen_cache.glob("*.so"))
-    assert [p.name.split("-")[0] for p in libraries] == ["objective", "sqp_step"]
+    names = ["objective", "point_hessians", "sqp_step"]
+    assert [p.name.split("-")[0] for p in libraries] == names
     first = None
     for x0 in ([0.0, 0.0], [0.1, 0.7], [0.3, 0.9]):  # the last breaks the soft bound on v
         plans = interpreted.solve(x0, [1.0]), built.solve(x0, [1.0])
@@ -146,7 +147,7 @@ def test_compiled_functions_give_the_interpreted_plans_and_a_second_start_compil
     def no_compiler(*args, **kwargs):
         raise AssertionError(f"compiled again: {args}")
 
-    monkeypatch.setattr(codegen.subprocess, "run", no_compiler)
+    monkeypatch.setattr(codegen.subprocess, "Popen", no_compiler)
     again = Nmpc(ocp, "sqp-daqp", 0.1, codegen=True)
     assert sorted(codegen_cache.glob("*.so")) == libraries
     assert [p.stat().st_mtime_ns for p in libraries] == stamps

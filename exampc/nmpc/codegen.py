@@ -1,8 +1,8 @@
 """CasADi functions as compiled C: generated, built with the system C compiler, cached.
 
-`compiled(function)` writes the function's C code (CasADi's code generator, the
-code `Function.generate` writes), compiles it into a shared library and loads it
-with `casadi.external`. Libraries are cached on disk by a hash of the generated
+`compiled(*functions)` writes each function's C code (CasADi's code generator,
+the code `Function.generate` writes), compiles it into a shared library (the
+functions at once, a compiler process each) and loads it with `casadi.external`. Libraries are cached on disk by a hash of the generated
 code, the compiler command and CasADi's version, so a second start of the same
 problem compiles nothing; a library is written under a temporary name and
 renamed into place, so processes building the same problem at once never load a
@@ -43,10 +43,11 @@ def cache_dir() -> Path:
     return Path(base) / "exampc" / "codegen"
 
 
-def compiled(function: ca.Function) -> ca.Function:
-    """`function` evaluated by compiled C code, built once per distinct function and machine.
+def compiled(*functions: ca.Function) -> list[ca.Function]:
+    """`functions` evaluated by compiled C code, each built once per distinct function
+    and machine; the ones not cached yet are compiled at once, one compiler process each.
 
-    Returns the function itself, with a CodegenWarning, when no C compiler is found
+    Returns a function itself, with a CodegenWarning, when no C compiler is found
     or it fails on the generated code.
     """
     compiler = shutil.which(os.environ.get("CC", "gcc"))
@@ -57,27 +58,40 @@ def compiled(function: ca.Function) -> ca.Function:
             CodegenWarning,
             stacklevel=2,
         )
-        return function
-    name = function.name()
+        return list(functions)
     folder = cache_dir()
     folder.mkdir(parents=True, exist_ok=True)
+    out = list(functions)
     with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as build:
-        generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-        generator.add(function)
-        source = Path(generator.generate(f"{build}/"))
-        digest = hashlib.sha256(source.read_bytes())
-        digest.update(" ".join((compiler, *CFLAGS, ca.__version__)).encode())
-        library = folder / f"{name}-{digest.hexdigest()[:20]}.so"
-        if not library.exists():
-            partial = Path(build) / library.name
-            cmd = [compiler, *CFLAGS, str(source), "-o", str(partial), "-lm"]
-            done = subprocess.run(cmd, capture_output=True, text=True, check=False)
-            if done.returncode != 0:
+        libraries, running = [], []
+        for i, function in enumerate(functions):
+            name = function.name()
+            generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+            generator.add(function)
+            source = Path(generator.generate(f"{build}/"))
+            digest = hashlib.sha256(source.read_bytes())
+            digest.update(" ".join((compiler, *CFLAGS, ca.__version__)).encode())
+            library = folder / f"{name}-{digest.hexdigest()[:20]}.so"
+            libraries.append(library)
+            if not library.exists():
+                partial = Path(build) / library.name
+                cmd = [compiler, *CFLAGS, str(source), "-o", str(partial), "-lm"]
+                job = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+                running.append((i, job, partial))
+        failed = set()
+        for i, job, partial in running:
+            _, err = job.communicate()
+            if job.returncode != 0:
+                failed.add(i)
                 warnings.warn(
-                    f"compiling {name} failed ({done.stderr.strip()[:400]}): it stays interpreted",
+                    f"compiling {functions[i].name()} failed ({err.strip()[:400]}): it stays "
+                    "interpreted",
                     CodegenWarning,
                     stacklevel=2,
                 )
-                return function
-            os.replace(partial, library)  # atomic: a reader sees no library or a whole one
-    return ca.external(name, str(library))
+            else:
+                os.replace(partial, libraries[i])  # atomic: a reader sees none or a whole one
+    for i, (function, library) in enumerate(zip(functions, libraries, strict=True)):
+        if i not in failed:
+            out[i] = ca.external(function.name(), str(library))
+    return out

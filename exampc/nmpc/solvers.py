@@ -106,7 +106,7 @@ class NlpFunctions:
         hessians = ca.Function("point_hessians", [y, par, lam], [point_hess], cse)
         objective = ca.Function("objective", [z, par], [tr.f, tr.g], cse)
         if codegen:
-            step, hessians, objective = compiled(step), compiled(hessians), compiled(objective)
+            step, hessians, objective = compiled(step, hessians, objective)
         self._step, self._objective = DenseCall(step), DenseCall(objective)
         self._hessians = DenseCall(hessians)
         self.nz, self.ng = tr.nz, tr.ng
