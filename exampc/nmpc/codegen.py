@@ -2,9 +2,10 @@
 
 `compiled(*functions)` writes each function's C code (CasADi's code generator,
 the code `Function.generate` writes), compiles it into a shared library (the
-functions at once, a compiler process each) and loads it with `casadi.external`. Libraries are cached on disk by a hash of the generated
-code, the compiler command and CasADi's version, so a second start of the same
-problem compiles nothing; a library is written under a temporary name and
+functions at once, a compiler process each) and loads it with `casadi.external`.
+Libraries are cached on disk by a hash of the generated code, the compiler
+command and CasADi's version, so a second start of the same problem compiles
+nothing; a library is written under a temporary name and
 renamed into place, so processes building the same problem at once never load a
 half-written one. Where no compiler is found or compiling fails, the function
 is returned as it is (interpreted by CasADi's virtual machine) with a warning.
