@@ -127,6 +127,13 @@ class NlpFunctions:
         pattern[rows, cols] = True
         section = (np.arange(tr.nz) // tr.m1) % tr.ns  # of every coefficient
         self.elimination = Elimination(pattern[: self.n_eq], self.dependent, section)
+        # Free variables in an equality (control coefficients) and the others (slacks),
+        # whose columns of the null-space basis are unit vectors.
+        in_equality = pattern[: self.n_eq, self.free].any(axis=0)
+        self.coupled, self.coupled_columns = self.free[in_equality], np.flatnonzero(in_equality)
+        self.null_template = np.zeros((tr.nz, len(self.free)))
+        uncoupled = np.flatnonzero(~in_equality)
+        self.null_template[self.free[uncoupled], uncoupled] = 1.0
 
     def evaluate(self, z, par, lam):
         """Objective, gradient, constraints, dense Jacobian, and the Lagrangian Hessian (a
@@ -635,15 +642,16 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
     """dz_p and Z: J dz = rhs iff dz = dz_p + Z y (with `fun.elimination` factored).
 
     Eliminates the dependent coefficients (states, control offsets) against the free
-    ones; None when the dependent block is singular.
+    ones; None when the dependent block is singular. Free variables no equality holds
+    (the slacks) are their own columns of Z.
     """
     elim = fun.elimination
     if not elim.factor(jac_eq):
         return None
-    solved = elim.solve(np.column_stack([rhs, jac_eq[:, fun.free]]))
+    solved = elim.solve(np.column_stack([rhs, jac_eq[:, fun.coupled]]))
     dz_p = np.zeros(fun.nz)
     dz_p[fun.dependent] = solved[:, 0]
-    s = solved[:, 1:]  # Z = [-S; I] on the dependent and the free coefficients
+    s = solved[:, 1:]  # Z = [-S; I] on the dependent and the (coupled) free coefficients
     # An orthonormal basis keeps the reduced QP as well conditioned as the problem. Z'Z =
     # I + S'S is >= I, so its Cholesky factor L gives one as Z L^-T at half the cost of a
     # QR of Z (0.08 against 0.2 ms on the AVP problem). LAPACK is called directly: numpy's
@@ -655,9 +663,9 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
     if info or info_inverse:
         return None
     inverse_t = np.tril(inverse).T  # L^-T (the strict upper part of the buffer is garbage)
-    null = np.empty((fun.nz, len(fun.free)))
-    null[fun.dependent] = -(s @ inverse_t)
-    null[fun.free] = inverse_t
+    null = fun.null_template.copy()  # the uncoupled columns: unit vectors
+    null[np.ix_(fun.dependent, fun.coupled_columns)] = -(s @ inverse_t)
+    null[np.ix_(fun.coupled, fun.coupled_columns)] = inverse_t
     return dz_p, null
 
 
