@@ -134,6 +134,9 @@ class NlpFunctions:
         self.null_template = np.zeros((tr.nz, len(self.free)))
         uncoupled = np.flatnonzero(~in_equality)
         self.null_template[self.free[uncoupled], uncoupled] = 1.0
+        width, cc = len(self.free), self.coupled_columns
+        self.null_places = [(rows[:, None] * width + cc[None, :]).ravel() for rows in
+                            (self.dependent, self.coupled)]  # fmt: skip
 
     def evaluate(self, z, par, lam):
         """Objective, gradient, constraints, dense Jacobian, and the Lagrangian Hessian (a
@@ -664,8 +667,8 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
         return None
     inverse_t = np.tril(inverse).T  # L^-T (the strict upper part of the buffer is garbage)
     null = fun.null_template.copy()  # the uncoupled columns: unit vectors
-    null[np.ix_(fun.dependent, fun.coupled_columns)] = -(s @ inverse_t)
-    null[np.ix_(fun.coupled, fun.coupled_columns)] = inverse_t
+    null.put(fun.null_places[0], -(s @ inverse_t))  # flat places: faster than np.ix_
+    null.put(fun.null_places[1], inverse_t)
     return dz_p, null
 
 
@@ -708,8 +711,8 @@ def _positive(h: np.ndarray, floor: float, damping: float, active=None) -> np.nd
 
 def _floored(h: np.ndarray, floor: float) -> bool:
     """Whether h's eigenvalues are all above floor but for exactly zero rows (by Cholesky)."""
-    curved = h.any(axis=0)
-    rest = h[np.ix_(curved, curved)]
+    curved = np.flatnonzero(h.any(axis=0))
+    rest = h.take(curved, axis=0).take(curved, axis=1)
     rest.flat[:: len(rest) + 1] -= floor
     return _POTRF(rest, lower=1, overwrite_a=1)[1] == 0
 
