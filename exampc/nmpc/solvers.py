@@ -173,10 +173,6 @@ class _SectionHessian:
     def __init__(self, tr: Transcription):
         points = tr.points
         self.nz, nv, ns, m1 = tr.nz, tr.nv, tr.ns, tr.m1
-        self._ncoef, self._shape = tr.ncoef, (nv, ns, m1)
-        self._scale = tr.scale
-        self._section = np.array([p.section for p in points], int)
-        self._basis = np.array([p.basis for p in points])  # (points, m1)
         # Block i's entry (v, c), (w, d) is sum over its points of basis_c basis_d H[v, w]
         # scale_v scale_w: one product of a constant (sections * m1^2, points) matrix with
         # the points' scaled Hessians (points, nv^2).
@@ -188,11 +184,18 @@ class _SectionHessian:
         self.blocks_index = tr.section_blocks()  # z indices of block i, in (v, c) order
         self.blocks = np.zeros((ns, nv * m1, nv * m1))
         self._nv, self._ns, self._m1, self._np = nv, ns, m1, len(points)
+        # Y = values @ z, by points then variables: y_v at point k is scale_v times the
+        # basis row dotted with v's coefficients on the point's section.
+        self._values = np.zeros((len(points), nv, tr.nz))
+        for k, p in enumerate(points):
+            for v in range(nv):
+                first = (v * ns + p.section) * m1
+                self._values[k, v, first : first + m1] = tr.scale[v] * p.basis
+        self._values = self._values.reshape(len(points) * nv, tr.nz)
 
     def point_values(self, z: np.ndarray) -> np.ndarray:
         """Y, the variables' unscaled values at every point (nv x points)."""
-        coefs = np.asarray(z)[: self._ncoef].reshape(self._shape) * self._scale[:, None, None]
-        return np.einsum("vkc,kc->vk", coefs[:, self._section, :], self._basis)
+        return (self._values @ z).reshape(self._np, self._nv).T
 
     def update(self, point_hessians: np.ndarray) -> None:
         """Assemble the blocks from the points' Hessians (nv x nv * points)."""
