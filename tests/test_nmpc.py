@@ -344,3 +344,22 @@ def test_the_reduced_hessian_is_made_positive_as_its_eigenvalues_say():
         got = solvers._positive(h, floor, damping)
         want = (basis * (np.maximum(np.abs(w), floor) + damping)) @ basis.T
         np.testing.assert_allclose(got, want, atol=1e-9)
+
+
+def test_negative_curvature_the_active_constraints_explain_is_convexified_along_them():
+    h = np.diag([2.0, -1.0, 3.0])
+    # The active row holds the negative direction: h + 10 |w_min| a a', exact where a y is fixed.
+    got = solvers._positive(h, 1e-4, 0.0, active=np.array([[0.0, 2.0, 0.0]]))
+    np.testing.assert_allclose(got, np.diag([2.0, 9.0, 3.0]), atol=1e-12)
+    # An active row elsewhere leaves it negative: then mirrored, as without active rows.
+    got = solvers._positive(h, 1e-4, 0.0, active=np.array([[1.0, 0.0, 0.0]]))
+    np.testing.assert_allclose(got, np.diag([12.0, 1.0, 3.0]), atol=1e-12)
+    np.testing.assert_allclose(solvers._positive(h, 1e-4, 0.0), np.diag([2.0, 1.0, 3.0]))
+
+
+def test_the_convexification_is_an_option_of_the_nmpc_its_budgeted_solver_keeps():
+    for convexify in (True, False):
+        nmpc = Nmpc(double_integrator(), "sqp-daqp", 0.1, budget=0.01, convexify=convexify)
+        assert nmpc.solver.convexify is convexify and nmpc._warm.convexify is convexify
+    assert Nmpc(double_integrator(), "sqp-daqp", 0.1).solver.convexify  # on by default
+    assert racing.racing_nmpc(racing.builtin_track(0)).solver.convexify is False

@@ -497,6 +497,10 @@ class Sqp:
     budget: float | None = None
     clock: str = "wall"  # of the budget: a key of CLOCKS
     codegen: bool = False  # evaluate the NLP functions as compiled C (`exampc.nmpc.codegen`)
+    # Convexify the reduced Hessian along the active constraints (see `_positive`): where
+    # the negative curvature is the active constraints' (AVP's barriers). Off, it is only
+    # mirrored (racing, where the constraints deemed active do not explain it).
+    convexify: bool = True
 
     @property
     def name(self) -> str:
@@ -568,7 +572,10 @@ class Sqp:
             hess_null = (hess @ null).T
             a_in = jac[ne:]
             a_null = (jac_s @ null)[ne:]
-            active = a_null[np.abs(lam[ne:]) > ACTIVE * max(1.0, float(np.max(np.abs(lam[ne:]))))]
+            active = None
+            if self.convexify:
+                largest = max(1.0, float(np.max(np.abs(lam[ne:]), initial=0.0)))
+                active = a_null[np.abs(lam[ne:]) > ACTIVE * largest]
             h = _positive(hess_null @ null, self.hessian_floor, damping, active)
             shift = g[ne:] + a_in @ dz_p
             res = self.qp.solve(

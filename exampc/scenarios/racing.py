@@ -554,10 +554,13 @@ def racing_nmpc(
     width = (float(track.width_right.min()), float(track.width_left.min()))
     ocp = racing_ocp(car, tuning, width=width)
     # IPOPT starts a run (cold) and rescues a failed SQP solve before the plan falls back.
+    # The SQP mirrors negative curvature without convexifying along the active constraints:
+    # on 1000 recorded steps of circuit 0, median iterations 15 -> 7, iteration limits
+    # 286 -> 131, IPOPT rescues 228 -> 163 (the AVP problem needs it, see `Sqp.convexify`).
     return Nmpc(
         ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True,
         real_time=real_time, budget=budget,
-        fallback=functools.partial(lift_throttle, car=car, tuning=tuning),
+        fallback=functools.partial(lift_throttle, car=car, tuning=tuning), convexify=False,
     )  # fmt: skip
 
 
