@@ -362,4 +362,3 @@ def test_the_convexification_is_an_option_of_the_nmpc_its_budgeted_solver_keeps(
         nmpc = Nmpc(double_integrator(), "sqp-daqp", 0.1, budget=0.01, convexify=convexify)
         assert nmpc.solver.convexify is convexify and nmpc._warm.convexify is convexify
     assert Nmpc(double_integrator(), "sqp-daqp", 0.1).solver.convexify  # on by default
-    assert racing.racing_nmpc(racing.builtin_track(0)).solver.convexify is False

@@ -497,9 +497,9 @@ class Sqp:
     budget: float | None = None
     clock: str = "wall"  # of the budget: a key of CLOCKS
     codegen: bool = False  # evaluate the NLP functions as compiled C (`exampc.nmpc.codegen`)
-    # Convexify the reduced Hessian along the active constraints (see `_positive`): where
-    # the negative curvature is the active constraints' (AVP's barriers). Off, it is only
-    # mirrored (racing, where the constraints deemed active do not explain it).
+    # Convexify the reduced Hessian along the active constraints (see `_positive`), where
+    # the negative curvature is the active constraints' (AVP's barriers); off, it is only
+    # mirrored (see `exampc.scenarios.racing.racing_nmpc` for what that does on racing).
     convexify: bool = True
 
     @property

@@ -554,13 +554,14 @@ def racing_nmpc(
     width = (float(track.width_right.min()), float(track.width_left.min()))
     ocp = racing_ocp(car, tuning, width=width)
     # IPOPT starts a run (cold) and rescues a failed SQP solve before the plan falls back.
-    # The SQP mirrors negative curvature without convexifying along the active constraints:
-    # on 1000 recorded steps of circuit 0, median iterations 15 -> 7, iteration limits
-    # 286 -> 131, IPOPT rescues 228 -> 163 (the AVP problem needs it, see `Sqp.convexify`).
+    # Convexify=False (negative curvature only mirrored) halves the SQP's iterations here (1000
+    # recorded steps of circuit 0: median 15 -> 7, iteration limits 286 -> 131), but on the
+    # short circuit 0 lap it fell back 90 times instead of 26 and lapped in 1.07x the QSS
+    # lap instead of 1.03x (though inside the width, 0.35 m, where it left it by 0.85 m).
     return Nmpc(
         ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True,
         real_time=real_time, budget=budget,
-        fallback=functools.partial(lift_throttle, car=car, tuning=tuning), convexify=False,
+        fallback=functools.partial(lift_throttle, car=car, tuning=tuning),
     )  # fmt: skip
 
 
