@@ -91,8 +91,8 @@ class NlpFunctions:
     block by block (one dense block per section, `Transcription.section_blocks`) from the
     Hessians of each point's part of the Lagrangian in the point's values
     (`Transcription.point_hessians`), spread by the points' basis rows with one matrix
-    product. On the AVP problem that is 91k instructions to evaluate instead of 157k,
-    most of the difference the second derivatives in the coefficients.
+    product. On the AVP problem the step and the points' Hessians are 41k + 30k
+    instructions to evaluate, against 157k with CasADi's Hessian of the whole NLP.
     """
 
     def __init__(self, tr: Transcription, codegen: bool = False):
@@ -160,9 +160,7 @@ class NlpFunctions:
         """The move of the dependent coefficients that makes the equalities, as linearized
         at the last factored Jacobian (`elimination`), hold where they are g."""
         out = np.zeros(self.nz)
-        out[self.dependent] = self.elimination.solve((lbg[: self.n_eq] - g[: self.n_eq])[:, None])[
-            :, 0
-        ]
+        out[self.dependent] = self.elimination.solve(lbg[: self.n_eq] - g[: self.n_eq])
         return out
 
 
@@ -609,15 +607,12 @@ class Sqp:
                 break
             if _converged(size, step, previous_full, self.tol_step):
                 # Converged in z, and done when the constraints hold there (else go on).
-                if last is None or not np.array_equal(last[0], z):
-                    last = (z, *fun.objective(z, par))
+                last = _at(z, last, fun, par)
                 if violation(last[2], lbg, ubg) <= self.tol_feas:
                     status = SolveStatus.SOLVED
                     break
             previous_full = size if step == 1.0 else np.inf
-        if last is None or not np.array_equal(last[0], z):
-            last = (z, *fun.objective(z, par))
-        return _finish(last, lam, lbg, ubg, status, it, qp_iter, self.tol_feas)
+        return _finish(_at(z, last, fun, par), lam, lbg, ubg, status, it, qp_iter, self.tol_feas)
 
     def _step_length(self, z, dz, f0, g, mu, par, lbg, ubg):
         """1 (the full step) unless it raises the l1 merit f + mu |violation|_1; then halve.
@@ -649,6 +644,13 @@ class Sqp:
 
     def _accept(self, f, g, merit0, mu, lbg, ubg) -> bool:
         return violation(g, lbg, ubg) <= self.tol_feas or f + mu * _l1(g, lbg, ubg) <= merit0
+
+
+def _at(z, last, fun: NlpFunctions, par):
+    """(z, f, g) at z: `last` when it was evaluated there, else evaluated."""
+    if last is not None and np.array_equal(last[0], z):
+        return last
+    return (z, *fun.objective(z, par))
 
 
 def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
@@ -704,27 +706,29 @@ def _positive(h: np.ndarray, floor: float, damping: float, active=None) -> np.nd
     What negative curvature is left has its eigenvalues mirrored: max(|w|, floor).
     """
     h = 0.5 * (h + h.T)
-    if _floored(h, floor):
-        curved = h.any(axis=0)
-        h.flat[:: len(h) + 1] = np.where(curved, h.diagonal(), floor) + damping
+    if _floor_diagonal(h, floor, damping):
         return h
     w, v = np.linalg.eigh(h)
     if active is not None and len(active) and w[0] < 0.0:
         rows = active / np.maximum(np.linalg.norm(active, axis=1), 1e-12)[:, None]
         convex = h + 10.0 * abs(w[0]) * (rows.T @ rows)
-        if _floored(convex, floor):
-            convex.flat[:: len(h) + 1] = convex.diagonal() + damping
+        if _floor_diagonal(convex, floor, damping):
             return convex
         w, v = np.linalg.eigh(convex)
     return (v * (np.maximum(np.abs(w), floor) + damping)) @ v.T
 
 
-def _floored(h: np.ndarray, floor: float) -> bool:
-    """Whether h's eigenvalues are all above floor but for exactly zero rows (by Cholesky)."""
-    curved = np.flatnonzero(h.any(axis=0))
-    rest = h.take(curved, axis=0).take(curved, axis=1)
+def _floor_diagonal(h: np.ndarray, floor: float, damping: float) -> bool:
+    """Whether h's eigenvalues are all above floor but for exactly zero rows (by Cholesky);
+    if so, h gets those rows' diagonal at floor and damping on its whole diagonal."""
+    curved = h.any(axis=0)
+    index = np.flatnonzero(curved)
+    rest = h.take(index, axis=0).take(index, axis=1)
     rest.flat[:: len(rest) + 1] -= floor
-    return _POTRF(rest, lower=1, overwrite_a=1)[1] == 0
+    if _POTRF(rest, lower=1, overwrite_a=1)[1] != 0:
+        return False
+    h.flat[:: len(h) + 1] = np.where(curved, h.diagonal(), floor) + damping
+    return True
 
 
 def _converged(size: float, step: float, previous: float, tol: float) -> bool:
