@@ -189,12 +189,16 @@ def test_links_chain_upload_training_and_predictions(api_schema):
             # model does not take, and its 422 is right
             case.validate_response(response, checks=CHECKS)
 
+    # No example database: a run saved against another store state replays as a different
+    # draw (a second local run failed with FlakyStrategyDefinition); each run starts fresh,
+    # as on a clean CI clone.
     Workflow.run(
         settings=settings(
             max_examples=30,
             stateful_step_count=6,
             deadline=None,
             suppress_health_check=list(HealthCheck),
+            database=None,
         )
     )
 
