@@ -265,6 +265,18 @@ def fit_operator(layout: SplineLayout, t: np.ndarray, continuity: int | None = 0
     return null @ np.linalg.pinv(basis_matrix(layout, t) @ null)
 
 
+def shift_operator(layout: SplineLayout, dt: float) -> np.ndarray:
+    """Linear map (n_coef x n_coef) of one variable's coefficients: its plan over [dt, T + dt].
+
+    Beyond T the plan holds its end value. Least-squares fit with C0 continuity on a
+    dense grid, so the shifted plan is again a valid spline. What a warm start moves
+    the previous plan on by (dt: the control period).
+    """
+    t = np.linspace(0.0, layout.horizon, 40 * layout.n_coef)
+    moved = basis_matrix(layout, np.minimum(t + dt, layout.horizon))
+    return fit_operator(layout, t, continuity=0) @ moved
+
+
 def step_fit_operator(
     layout: SplineLayout, edges: np.ndarray, continuity: int | None = 0
 ) -> np.ndarray:

@@ -98,8 +98,9 @@ def test_a_learner_that_sees_the_nmpcs_parameters_beats_one_that_sees_the_papers
 
 
 def test_a_learner_that_sees_the_warm_start_beats_one_that_does_not(avp_logs):
-    """The NMPC's SQP starts from its previous plan and stops after a few iterations, so the
-    plan depends on that warm start too; a forest that sees it has more skill."""
+    """With obstacles the OCP has more than one local solution (pass left or right), and the
+    SQP converges to the one its warm start, the previous plan moved on, leads to: the plan
+    depends on that start, which a forest that sees it learns the correction to."""
     log = avp_logs["baseline"]
     skills = {}
     for previous in (False, True):

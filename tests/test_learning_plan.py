@@ -3,6 +3,7 @@ and skill against the training runs' mean, on SYNTHETIC logs (tests/fixtures_lea
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 
 import numpy as np
@@ -163,8 +164,12 @@ def test_a_forest_pickled_before_plans_existed_still_predicts(split):
     np.testing.assert_array_equal(old.predict(tr.X[:5]), forest.predict(tr.X[:5]))
 
 
-def test_a_net_is_trained_on_its_projected_plans_and_serves_them(split):
+@pytest.mark.parametrize("previous", [False, True], ids=["plain", "warm-started"])
+def test_a_net_is_trained_on_its_projected_plans_and_serves_them(split, previous):
+    if previous:  # the warm start is part of the affine map the net is trained through
+        split = split_by_run(from_log(synthetic_log(n_runs=12, steps=40), previous_plan=True))
     tr, va, te = split.train, split.validation, split.test
+    assert bool(plan_space(tr).previous) is previous
     lo, hi = tr.bound_arrays()
     net = SequenceNet(loss="resafe", layout=LAYOUT, lower=lo, upper=hi, epochs=3,
                       hidden=(32, 16), lstm_units=8, plan=plan_space(tr))  # fmt: skip
@@ -222,3 +227,88 @@ def test_the_previous_plan_is_each_step_s_warm_start_from_the_whole_log():
     assert not np.allclose(previous[firsts[0]], rel[0])  # the mean warm start, not its own
     with pytest.raises(TrainingError, match="previous plans are features of approximate"):
         check_training("kpi", "forest", has_coefs=True, kpi_names=("cost",), previous_plan=True)
+
+
+def test_the_warm_start_is_the_nmpc_s_own_shifted_previous_plan():
+    """PlanSpace.warm moves a previous plan on exactly as the NMPC's warm start does
+    (Transcription.shift_operator, then the relative progress re-zeroed)."""
+    from exampc.nmpc.transcription import Transcription
+    from exampc.scenarios import avp
+    from exampc.spline import coef_names
+
+    tr = Transcription(avp.avp_ocp())
+    variables, layout = avp.avp_ocp().variables, avp.LAYOUT
+    names = ["prev_plan_" + n.removeprefix("coef_") for n in coef_names(layout, variables)]
+    rng = np.random.default_rng(5)
+    coefs, _ = to_relative(layout, rng.normal(size=(4, len(variables), 3, 5)), variables)
+    X = np.hstack([rng.normal(size=(4, 2)), coefs.reshape(4, -1)])  # two other features first
+    space = PlanSpace.fit(layout, variables, ("a", "b", *names), X, coefs.reshape(4, -1),
+                          period=avp.CONTROL_PERIOD)  # fmt: skip
+    assert space.previous == tuple(range(2, 2 + len(names)))
+    shift = tr.shift_operator(avp.CONTROL_PERIOD)
+    nmpc = [tr.rezero((c.reshape(tr.nv, -1) @ shift.T).reshape(c.shape)) for c in coefs]
+    np.testing.assert_allclose(space.warm(X), np.reshape(nmpc, (4, -1)), atol=1e-12)
+    assert origin(layout, space.warm(X).reshape(coefs.shape)[:, 0]) == pytest.approx(0, abs=1e-12)
+
+
+def steady_log(n_runs: int = 8, steps: int = 30, seed: int = 1):
+    """SYNTHETIC runs whose every plan is the previous one moved on by a control period plus
+    a small function of the features: the warm start carries what the features do not."""
+    from exampc.spline import shift_operator
+
+    log = synthetic_log(n_runs=n_runs, steps=steps, seed=seed)
+    rng = np.random.default_rng(seed)
+    shift = shift_operator(LAYOUT, 0.1)
+    coefs = np.array(log.coefs, copy=True)
+    for r in range(n_runs):
+        rows = np.flatnonzero(log.run == r)
+        coefs[rows[0]] += rng.normal(0, 0.5, coefs.shape[1:])[:, :, :1]  # a run's own offset
+        for k, j in itertools.pairwise(rows):
+            moved = (coefs[k].reshape(2, -1) @ shift.T).reshape(coefs.shape[1:])
+            coefs[j] = moved + 0.01 * (log.coefs[j] - log.coefs[k])
+    return replace(log, coefs=coefs)
+
+
+def test_a_forest_with_the_warm_start_learns_the_correction_and_still_explains_exactly():
+    log = steady_log()
+    skills = {}
+    for previous in (False, True):
+        split = split_by_run(from_log(log, previous_plan=previous), seed=0)
+        tr, te = split.train, split.test
+        space = plan_space(tr)
+        assert bool(space.previous) is previous and (space.period == 0.1) is previous
+        forest = Forest(n_estimators=10, plan=space, extra=True).fit(tr.X, tr.Y)
+        pred = forest.predict(te.X)
+        if previous:
+            # the plan served is the warm start plus the trees' correction, projected
+            expected = space.project(forest.predict_raw(te.X), te.X)
+            np.testing.assert_allclose(pred, expected, atol=1e-12)
+            np.testing.assert_allclose(joins(te.coefs(pred)), 0.0, atol=1e-10)
+            shap = explain(forest, te.X[:20])
+            assert shap.additivity_error() < 1e-9
+            np.testing.assert_allclose(shap.prediction, pred[:20], atol=1e-12)
+            loaded, _ = load_model(dump_model(forest))
+            assert loaded.plan == space
+            np.testing.assert_array_equal(loaded.predict(te.X), pred)
+        later = te.t > 0  # a run's first step has no previous plan: its offset is unknown
+        metrics = trajectory_metrics(
+            te.subset(later), pred[later], Normalizer().fit(tr.Y), tr.Y.mean(0)
+        )
+        skills[previous] = metrics.skill
+    # every run drifts from an offset of its own that only the previous plan carries
+    assert skills[True] > 0.99 > skills[False], skills
+
+
+def test_a_warm_start_needs_a_period_inside_the_horizon_and_every_previous_coefficient(split):
+    tr = split.train
+    data = from_log(synthetic_log(n_runs=4, steps=10), previous_plan=True)
+    space = plan_space(data)
+    assert space.previous and space.period == 0.1
+    with pytest.raises(PlanError, match="period must be in"):
+        replace(space, period=LAYOUT.horizon)
+    with pytest.raises(PlanError, match="needs 16 previous-plan features"):
+        replace(space, previous=space.previous[:-1])
+    one_step = replace(data, run=np.arange(len(data)))  # no run has two steps: no period
+    assert plan_space(one_step).previous == ()
+    partial = data.select_features(data.feature_names[:-1])  # one coefficient missing
+    assert plan_space(partial).previous == () and plan_space(tr).previous == ()

@@ -12,13 +12,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from exampc.learning.plan import from_relative, to_relative
+from exampc.learning.plan import PREVIOUS_PLAN, from_relative, to_relative
 from exampc.logformat import ClosedLoopLog, SolveStatus
 from exampc.spline import SplineLayout, coef_names, decode
 
 # what a KPI monitor forecasts by default: cost, wall and CPU solve time (s), SQP iterations
 DEFAULT_KPIS = ("cost", "solve_time", "solve_cpu", "sqp_iter")
-PREVIOUS_PLAN = "prev_plan_"  # feature name prefix of a coefficient of the run's previous plan
 
 
 class DatasetError(ValueError):

@@ -24,7 +24,8 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
 
     plan: for an approximate NMPC, the `PlanSpace` of its outputs: predictions
     are projected onto it (continuous, started where known) and its
-    normalization weighs the outputs. extra: extremely randomized trees
+    normalization weighs the outputs; with a warm start (`PlanSpace.warm`) the
+    trees learn the correction to it. extra: extremely randomized trees
     (random split thresholds) instead of the best split of each feature.
     """
 
@@ -66,6 +67,8 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
         Y = np.asarray(Y, dtype=float)
         self.single_output_ = Y.ndim == 1
         Y2 = Y.reshape(len(Y), -1)
+        if self.plan is not None and self.plan.previous:
+            Y2 = Y2 - self.plan.warm(X)
         self.x_norm_ = Normalizer().fit(X)
         groups = None if self.plan is None else self.plan.output_groups()
         self.y_norm_ = Normalizer(groups).fit(Y2)
@@ -91,7 +94,8 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
         return self.flat_.mean(self.x_norm_.transform(X).reshape(-1, self.n_features_in_))
 
     def predict_raw(self, X) -> np.ndarray:
-        """Outputs in physical units as the trees give them, before any plan projection."""
+        """Outputs in physical units as the trees give them, before any plan projection
+        (with a warm start: the correction to it)."""
         return self.y_norm_.inverse_transform(self.predict_normalized(X))
 
     def predict(self, X) -> np.ndarray:

@@ -317,4 +317,5 @@ class SequenceNet(RegressorMixin, BaseEstimator):
 
     def predict(self, X) -> np.ndarray:
         out = self.y_norm_.inverse_transform(self.predict_normalized(X))
-        return out if self.plan is None else self.plan.project(out, X)
+        # the net's plans are projected already (in float32): once more, exactly
+        return out if self.plan is None else self.plan.reproject(out, X)

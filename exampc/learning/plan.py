@@ -12,6 +12,15 @@ pinned only for variables whose training plans start at a feature's value
 (checked, not assumed: an uploaded log's features may be measurements the plan
 does not start at).
 
+Where the features hold the run's previous plan (`prev_plan_*`, what the NMPC is
+warm-started from), the learners fit the NMPC's correction to that plan moved on
+by one control period (`PlanSpace.warm`): the plan the NMPC returns is a converged
+solve from that start, and with obstacles the start decides which local solution
+it converges to (which side it passes on), which no other feature carries
+(AVP, 100 runs x 60 s, extra trees: coefficient skill 0.87 learning the plan
+from the same features, 0.94 for the moved plan alone, 0.986 for the two).
+The warm start is linear in the features, so projection and SHAP stay affine.
+
 Relative variables (progress s) are learned from their value at t = 0 (the
 frame repeats along a path); `to_relative` / `from_relative` are the one pair of
 functions that take a plan into that frame and back.
@@ -29,8 +38,9 @@ from functools import cached_property
 
 import numpy as np
 
-from exampc.spline import SplineLayout, basis_matrix, projection
+from exampc.spline import SplineLayout, basis_matrix, coef_names, projection, shift_operator
 
+PREVIOUS_PLAN = "prev_plan_"  # feature name prefix of a coefficient of the run's previous plan
 NORMALIZATIONS = ("coefficient", "variable")
 DEFAULT_NORMALIZATION = "coefficient"
 RELATIVE = ("s",)  # variables learned relative to their value at t = 0
@@ -92,6 +102,9 @@ class PlanSpace:
     features on the training data (what SHAP's base value holds for them).
     scale: (V * C,) each coefficient's half range on the training data, the metric
     of the projection (None: the trajectory's L2 norm).
+    previous: feature index of each output coefficient's value in the run's previous
+    plan (empty: the features hold none); period: s, the control period the warm
+    start moves it on by; previous_mean: those features' training means (SHAP's base).
     """
 
     layout: SplineLayout
@@ -101,20 +114,36 @@ class PlanSpace:
     starts: dict[int, int] = field(default_factory=dict)
     start_mean: dict[int, float] = field(default_factory=dict)
     scale: tuple[float, ...] | None = None
+    previous: tuple[int, ...] = ()
+    period: float | None = None
+    previous_mean: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if self.normalization not in NORMALIZATIONS:
             raise PlanError(
                 f"normalization must be one of {NORMALIZATIONS}, got {self.normalization!r}"
             )
+        if self.previous:
+            n_out = len(self.variables) * self.layout.n_coef
+            if len(self.previous) != n_out or len(self.previous_mean) != n_out:
+                raise PlanError(f"a warm start needs {n_out} previous-plan features")
+            if self.period is None or not 0.0 < self.period < self.layout.horizon:
+                raise PlanError(
+                    f"the warm start's period must be in (0, {self.layout.horizon}) s, "
+                    f"got {self.period}"
+                )
 
     @classmethod
-    def fit(cls, layout, variables, feature_names, X, Y, continuity=0, normalization=None):
+    def fit(
+        cls, layout, variables, feature_names, X, Y, continuity=0, normalization=None, period=None
+    ):
         """The space of training plans Y (n, V * S * (M + 1)) seen with features X (n, F).
 
         A variable's start is pinned to a feature (START_FEATURES) when START_SHARE of
         the training plans start at it within START_TOLERANCE of the variable's range,
-        or to 0 for a relative variable that as many start at 0.
+        or to 0 for a relative variable that as many start at 0. With a control period
+        (s) and every coefficient of the previous plan among the features, the plans are
+        learned as corrections to that plan moved on by the period (`warm`).
         """
         variables = tuple(variables)
         coefs = np.asarray(Y, dtype=float).reshape(len(Y), len(variables), layout.n_sections, -1)
@@ -141,7 +170,40 @@ class PlanSpace:
         # range (AVP 32 x 30 s: w's coefficient skill 0.36 -> -11)
         scale = tuple(map(float, Normalizer().fit(np.asarray(Y, dtype=float)).scale_))
         normalization = normalization or DEFAULT_NORMALIZATION
-        return cls(layout, variables, continuity, normalization, starts, means, scale)
+        names = [PREVIOUS_PLAN + n.removeprefix("coef_") for n in coef_names(layout, variables)]
+        previous, previous_mean = (), ()
+        if period is not None and all(n in feature_names for n in names):
+            previous = tuple(list(feature_names).index(n) for n in names)
+            previous_mean = tuple(map(float, X[:, list(previous)].mean(axis=0)))
+        else:
+            period = None
+        return cls(
+            layout, variables, continuity, normalization, starts, means, scale,
+            previous, None if period is None else float(period), previous_mean,
+        )  # fmt: skip
+
+    @cached_property
+    def _warm_map(self) -> np.ndarray:
+        """Per variable the map (V, C, C) of its previous plan to the warm start: moved on by
+        the period, a relative variable's start taken back to 0."""
+        C = self.layout.n_coef
+        shift = shift_operator(self.layout, self.period)
+        at_zero = basis_matrix(self.layout, np.array([0.0]))[0]
+        offsets = np.zeros(C)
+        offsets[:: self.layout.order + 1] = 1.0  # a constant moves every section's offset
+        rezero = np.eye(C) - np.outer(offsets, at_zero)
+        return np.array([rezero @ shift if v in RELATIVE else shift for v in self.variables])
+
+    def warm(self, X: np.ndarray) -> np.ndarray:
+        """The warm start of each instance (n, V * C): the previous plan among its features
+        moved on by one period; zeros where the features hold no previous plan."""
+        X = np.asarray(X, dtype=float)
+        X = X.reshape(-1, X.shape[-1])
+        V, C = len(self.variables), self.layout.n_coef
+        if not self.previous:
+            return np.zeros((len(X), V * C))
+        plans = X[:, list(self.previous)].reshape(len(X), V, C)
+        return np.einsum("vij,nvj->nvi", self._warm_map, plans).reshape(len(X), -1)
 
     @cached_property
     def _maps(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -160,20 +222,30 @@ class PlanSpace:
         return P, G, feat
 
     def project(self, Y: np.ndarray, X: np.ndarray) -> np.ndarray:
-        """Predicted plans Y (n, V * C) made continuous and started where the start is known."""
+        """Predicted plans Y (n, V * C) made continuous and started where the start is known;
+        with a warm start, Y are the learners' corrections to it (the plan is warm + Y)."""
         P, G, feat = self._maps
         n = len(Y)
-        coefs = np.asarray(Y, dtype=float).reshape(n, len(self.variables), -1)
+        Y = np.asarray(Y, dtype=float).reshape(n, -1)
+        if self.previous:
+            Y = Y + self.warm(X)
+        coefs = Y.reshape(n, len(self.variables), -1)
         out = np.einsum("vij,nvj->nvi", P, coefs)
         X = np.asarray(X, dtype=float).reshape(n, -1)
         for v in np.flatnonzero(feat >= 0):
             out[:, v] += X[:, feat[v], None] * G[v][None, :]
         return out.reshape(n, -1)
 
+    def reproject(self, Y: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """Plans Y (n, V * C), not corrections, projected: idempotent, so a plan already in the
+        space (up to rounding) stays where it is."""
+        Y = np.asarray(Y, dtype=float).reshape(len(Y), -1)
+        return self.project(Y - self.warm(X) if self.previous else Y, X)
+
     def explain_maps(self) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, float]]]:
-        """The projection as one linear map on all outputs (O, O) and, per start feature, the
-        outputs it adds per unit (O,) with its training mean: what maps SHAP values of the
-        raw outputs onto the projected ones."""
+        """The projection as one linear map on all outputs (O, O) and, per start or
+        previous-plan feature, the outputs it adds per unit (O,) with its training mean:
+        what maps SHAP values of the raw outputs onto the projected ones."""
         P, G, feat = self._maps
         V, C = P.shape[:2]
         full = np.zeros((V * C, V * C))
@@ -185,6 +257,13 @@ class PlanSpace:
                 vector = added.get(f, (np.zeros(V * C), self.start_mean[v]))[0]
                 vector[v * C : (v + 1) * C] += G[v]
                 added[f] = (vector, self.start_mean[v])
+        if self.previous:
+            warm = np.zeros((V * C, V * C))
+            for v in range(V):
+                warm[v * C : (v + 1) * C, v * C : (v + 1) * C] = self._warm_map[v]
+            through = full @ warm  # column j: what a unit of previous coefficient j adds
+            for j, f in enumerate(self.previous):
+                added[f] = (through[:, j].copy(), self.previous_mean[j])
         return full, added
 
     def output_groups(self) -> np.ndarray | None:
@@ -202,6 +281,9 @@ class PlanSpace:
             "starts": [[int(v), int(f)] for v, f in self.starts.items()],
             "start_mean": [[int(v), float(m)] for v, m in self.start_mean.items()],
             "scale": None if self.scale is None else list(self.scale),
+            "previous": list(self.previous),
+            "period": self.period,
+            "previous_mean": list(self.previous_mean),
         }
 
     @classmethod
@@ -214,4 +296,7 @@ class PlanSpace:
             {int(v): int(f) for v, f in d["starts"]},
             {int(v): float(m) for v, m in d["start_mean"]},
             None if d.get("scale") is None else tuple(d["scale"]),
+            tuple(int(f) for f in d.get("previous", ())),
+            None if d.get("period") is None else float(d["period"]),
+            tuple(float(m) for m in d.get("previous_mean", ())),
         )

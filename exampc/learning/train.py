@@ -26,7 +26,7 @@ from exampc.learning.net import SequenceNet
 from exampc.learning.plan import PlanSpace
 from exampc.learning.serialize import model_metadata
 from exampc.learning.symbolic import SymbolicRegressor
-from exampc.logformat import ClosedLoopLog
+from exampc.logformat import ClosedLoopLog, control_period
 
 
 class TrainingError(ValueError):
@@ -124,10 +124,11 @@ def make_model(
 
 
 def plan_space(data: Dataset, normalization: str | None = None) -> PlanSpace:
-    """The plans' space, its known starts checked on the (training) dataset's instances."""
+    """The plans' space, its known starts checked on the (training) dataset's instances;
+    with the previous plan among the features, warm-started at the log's control period."""
     return PlanSpace.fit(
         data.layout, data.variables, data.feature_names, data.X, data.Y,
-        normalization=normalization,
+        normalization=normalization, period=control_period(data.run, data.t),
     )  # fmt: skip
 
 

@@ -44,7 +44,7 @@ from numpy.polynomial import legendre as npleg
 
 from exampc.hull import hull_matrices
 from exampc.nmpc.problem import OcpDefinition
-from exampc.spline import basis_matrix, fit_operator, legendre_basis
+from exampc.spline import basis_matrix, legendre_basis, shift_operator
 
 # variable -> (lower, upper), each of shape (sections, regions), in the variable's units
 RegionBounds = Mapping[str, tuple[np.ndarray, np.ndarray]]
@@ -440,15 +440,9 @@ class Transcription:
         return coefs
 
     def shift_operator(self, dt: float) -> np.ndarray:
-        """Linear map of flattened per-variable coefficients: plan over [dt, T + dt].
-
-        Beyond T the plan holds its end value. Least-squares fit with C0 continuity
-        on a dense grid, so the shifted plan is again a valid spline.
-        """
-        lay = self.layout
-        t = np.linspace(0.0, lay.horizon, 40 * self.ns * self.m1)
-        moved = basis_matrix(lay, np.minimum(t + dt, lay.horizon))
-        return fit_operator(lay, t, continuity=0) @ moved
+        """Linear map of flattened per-variable coefficients: plan over [dt, T + dt]
+        (`exampc.spline.shift_operator`)."""
+        return shift_operator(self.layout, dt)
 
     def rezero(self, coefs: np.ndarray) -> np.ndarray:
         """Subtract each relative state's starting value, so the plan starts at 0 in it."""
