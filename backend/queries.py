@@ -10,6 +10,9 @@ from exampc.store.repository import instance_arrays
 from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
 
+from exampc.learning.dataset import previous_plan_names, previous_plan_values
+from exampc.spline import SplineLayout
+
 
 def page(session: Session, query: Select, params: PageParams, convert=None) -> dict:
     """One page of query (already ordered) with the total over all pages, as a `Page`.
@@ -54,8 +57,29 @@ def instances_query(
     return query.order_by(Instance.step)
 
 
-def instance_values(dataset: Dataset, instance: Instance, with_coefs: bool) -> dict:
-    """An instance row's arrays as named values (coefficients per variable when asked)."""
+def previous_instance(session: Session, instance: Instance) -> Instance | None:
+    """The step before an instance in its run (None at a run's first step)."""
+    same_run = Instance.run_id == instance.run_id
+    return session.scalar(select(Instance).where(same_run, Instance.step == instance.step - 1))
+
+
+def previous_plan(dataset: Dataset, previous: Instance | None) -> dict[str, float] | None:
+    """A step's previous-plan features (`prev_plan_*`, what a warm-started approximate NMPC
+    takes beside the instance's own features) from the step before it; None where there is
+    none (a run's first step) or it holds no plan."""
+    if previous is None or previous.coefs is None:
+        return None
+    coefs = instance_arrays(dataset, previous).coefs
+    layout, variables = SplineLayout.from_dict(dataset.layout), tuple(dataset.variables)
+    values = previous_plan_values(layout, variables, coefs)
+    return dict(zip(previous_plan_names(layout, variables), values.tolist(), strict=True))
+
+
+def instance_values(
+    dataset: Dataset, instance: Instance, with_coefs: bool, session: Session | None = None
+) -> dict:
+    """An instance row's arrays as named values (coefficients per variable when asked; with a
+    session, its `previous_plan` features from the step before it)."""
     arrays = instance_arrays(dataset, instance)
     out = {
         "id": instance.id,
@@ -68,7 +92,10 @@ def instance_values(dataset: Dataset, instance: Instance, with_coefs: bool) -> d
         "extra": {},
         "coefs": None,
         "forecast": None,
+        "previous_plan": None,
     }
+    if session is not None:
+        out["previous_plan"] = previous_plan(dataset, previous_instance(session, instance))
     if arrays.extra is not None:
         finite = np.isfinite(arrays.extra).tolist()
         out["extra"] = {

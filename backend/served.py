@@ -148,12 +148,39 @@ class Served:
         hi = np.array([side(v, 1, np.inf) for v in self.variables])
         return lo, hi
 
+    @cached_property
+    def first_step(self) -> dict[str, float]:
+        """A warm-started approximate NMPC's previous-plan features at their training means:
+        what an instance without a previous plan (a run's first step) takes, as in
+        training; empty for other models."""
+        plan = getattr(self.estimator, "plan", None)
+        if plan is None or not getattr(plan, "previous", ()):
+            return {}
+        names = [self.feature_names[i] for i in plan.previous]
+        return dict(zip(names, plan.previous_mean, strict=True))
+
+    def warm_starts(self, instances: list[dict[str, float]]) -> list[str | None]:
+        """Per instance, what a warm-started model starts from ("previous_plan" given, or
+        "training_mean" where it gave none); None for other models."""
+        first = self.first_step
+        if not first:
+            return [None] * len(instances)
+        return [
+            "training_mean" if first.keys().isdisjoint(row) else "previous_plan"
+            for row in instances
+        ]
+
     def matrix(self, instances: list[dict[str, float]]) -> np.ndarray:
-        """Named feature values as the (n, F) matrix the estimator takes."""
+        """Named feature values as the (n, F) matrix the estimator takes; a warm-started
+        approximate NMPC's instance given none of the previous plan's features takes
+        `first_step`'s."""
         names = self.feature_names
         wanted = frozenset(names)
         X = np.empty((len(instances), len(names)))
+        first = self.first_step
         for i, row in enumerate(instances):
+            if first and first.keys().isdisjoint(row):
+                row = {**row, **first}
             if len(row) == len(names) and wanted.issuperset(row):
                 X[i] = [row[n] for n in names]
                 continue

@@ -126,10 +126,14 @@ class ApiClient:
             params["monitor_id"] = monitor_id
         return list(self._pages(path, limit, **params))
 
-    def instance_at(self, dataset_id: int, run_id: int, step: int) -> dict | None:
-        """The step-th instance of a run (0 first), with its OL coefficients; None past the end."""
+    def instance_at(
+        self, dataset_id: int, run_id: int, step: int, previous_plan: bool = False
+    ) -> dict | None:
+        """The step-th instance of a run (0 first), with its OL coefficients (and the previous
+        step's plan as `prev_plan_*` features, when asked); None past the end."""
         path = f"/datasets/{dataset_id}/runs/{run_id}/instances"
-        items = self._get(path, limit=1, offset=step, coefs=True)["items"]
+        options = {"previous_plan": True} if previous_plan else {}
+        items = self._get(path, limit=1, offset=step, coefs=True, **options)["items"]
         return items[0] if items else None
 
     def instance(self, instance_id: int, coefs: bool = True) -> dict:

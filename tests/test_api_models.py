@@ -11,6 +11,7 @@ from fastapi.testclient import TestClient
 from fixtures_api import (
     AUTH,
     log_file_fixture,  # noqa: F401
+    train_via_api,
     trained_fixture,  # noqa: F401
 )
 from test_api_datasets import assert_error
@@ -363,3 +364,53 @@ def test_a_run_s_instances_come_with_a_monitor_s_forecasts_when_asked(trained):
     assert [item["id"] for item in items] == [item["id"] for item in plain]
     assert_error(c.get(path, params={"monitor_id": trained.approx_id}), 422, "not a KPI monitor")
     assert_error(c.get(path, params={"monitor_id": 999999}), 404, "999999")
+
+
+def test_a_warm_started_approximation_takes_the_previous_step_s_plan(trained, log):
+    """An approximate NMPC trained with previous_plan learns the correction to the previous
+    plan moved on: the API hands out each stored step's previous plan, predicts and explains
+    with it, and says where an instance gave none (the training mean, as at a run's start)."""
+    from exampc.learning.dataset import previous_plan_names, previous_plan_values
+
+    c, settings = trained.client, trained.settings
+    (warm_id,) = train_via_api(c, settings, dataset_id=trained.dataset_id, target="trajectory",
+                               algo="forest", previous_plan=True, trees=5)  # fmt: skip
+    model = c.get(f"/api/v1/models/{warm_id}").json()
+    names = previous_plan_names(log.layout, log.variables)
+    assert model["params"]["feature_names"] == [*log.feature_names, *names]
+    run = c.get(f"/api/v1/datasets/{trained.dataset_id}/runs").json()["items"][0]
+    path = f"/api/v1/datasets/{trained.dataset_id}/runs/{run['id']}/instances"
+    items = c.get(path, params={"limit": 6, "coefs": True, "previous_plan": True}).json()["items"]
+    assert items[0]["previous_plan"] is None  # a run's first step has none
+    before = np.array([items[4]["coefs"][v] for v in log.variables])
+    expected = previous_plan_values(log.layout, log.variables, before)
+    assert list(items[5]["previous_plan"]) == list(names)
+    np.testing.assert_allclose(list(items[5]["previous_plan"].values()), expected, atol=1e-12)
+    one = c.get(f"/api/v1/instances/{items[5]['id']}", params={"previous_plan": True}).json()
+    assert one["previous_plan"] == items[5]["previous_plan"]
+    assert c.get(path, params={"limit": 2}).json()["items"][1]["previous_plan"] is None
+
+    url = f"/api/v1/models/{warm_id}/predictions"
+    given = {**items[5]["features"], **items[5]["previous_plan"]}
+    answer = c.post(url, json={"instances": [given, items[5]["features"]]}).json()["predictions"]
+    assert [p["warm_start"] for p in answer] == ["previous_plan", "training_mean"]
+    forest = estimator(trained, warm_id)
+    x = np.array([[*items[5]["features"].values(), *expected]])
+    coefs = forest.predict(x).reshape(len(log.variables), log.layout.n_sections, -1)
+    np.testing.assert_allclose(answer[0]["coefs"]["vx"], coefs[log.variables.index("vx")])
+    assert answer[0]["coefs"] != answer[1]["coefs"]
+    plain = c.post(f"/api/v1/models/{trained.approx_id}/predictions",
+                   json={"instances": [items[5]["features"]]}).json()  # fmt: skip
+    assert plain["predictions"][0]["warm_start"] is None
+    partial = dict(list(given.items())[:-1])
+    assert_error(c.post(url, json={"instances": [partial]}), 422, names[-1])
+
+    # SHAP of a stored instance sees its previous step's plan, and adds up to the prediction
+    output = "coef_vx_0_0"
+    by_id = c.get(f"/api/v1/models/{warm_id}/explanations/instances/{items[5]['id']}",
+                  params={"output": output}).json()["outputs"][0]  # fmt: skip
+    by_vector = c.post(f"/api/v1/models/{warm_id}/explanations",
+                       json={"features": given}).json()  # fmt: skip
+    assert by_id == next(o for o in by_vector["outputs"] if o["output"] == output)
+    assert by_id["base_value"] + sum(by_id["shap"].values()) == pytest.approx(by_id["prediction"])
+    assert by_id["prediction"] == pytest.approx(answer[0]["coefs"]["vx"][0][0])

@@ -23,6 +23,13 @@ router = APIRouter(tags=["datasets"], route_class=Route)
 # statistics by (dataset id, instances): a dataset only grows, so its size names its content
 _statistics = Lru(64)
 WithCoefs = Annotated[bool, Query(description="include the OL coefficients")]
+WithPrevious = Annotated[
+    bool,
+    Query(
+        description="include the previous step's plan as the `prev_plan_*` features a "
+        "warm-started approximate NMPC takes"
+    ),
+]
 
 
 @router.get("/datasets", response_model=Page[DatasetOut])
@@ -92,6 +99,7 @@ def list_instances(
     t_after: Annotated[float | None, Query(description="only t > t_after (s)")] = None,
     t_before: Annotated[float | None, Query(description="only t < t_before (s)")] = None,
     coefs: WithCoefs = False,
+    previous_plan: WithPrevious = False,
     monitor_id: Annotated[
         int | None, Query(ge=1, le=2**62, description="each with this KPI monitor's forecast")
     ] = None,
@@ -103,7 +111,13 @@ def list_instances(
     get_run(session, dataset_id, run_id)
     monitor = None if monitor_id is None else _monitor_of(models, monitor_id, dataset)
     query = instances_query(run_id, t_after, t_before)
-    values = page(session, query, paging, partial(instance_values, dataset, with_coefs=coefs))
+    with_previous = session if previous_plan else None  # one more read per instance
+    values = page(
+        session,
+        query,
+        paging,
+        partial(instance_values, dataset, with_coefs=coefs, session=with_previous),
+    )
     if monitor is not None and values["items"]:
         X = np.array([list(i["features"].values()) for i in values["items"]])
         for item, forecast in zip(values["items"], monitor.forecasts(X), strict=True):
@@ -128,6 +142,12 @@ def _monitor_of(models: ModelCache, monitor_id: int, dataset: Dataset) -> Served
 
 
 @router.get("/instances/{instance_id}", response_model=InstanceOut)
-def read_instance(instance_id: RowId, session: SessionDep, coefs: WithCoefs = True):
+def read_instance(
+    instance_id: RowId,
+    session: SessionDep,
+    coefs: WithCoefs = True,
+    previous_plan: WithPrevious = False,
+):
     instance = get_row(session, Instance, instance_id, "instance")
-    return instance_values(session.get(Dataset, instance.dataset_id), instance, coefs)
+    dataset = session.get(Dataset, instance.dataset_id)
+    return instance_values(dataset, instance, coefs, session if previous_plan else None)

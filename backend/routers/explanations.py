@@ -9,7 +9,7 @@ from typing import Annotated
 import numpy as np
 from exampc.backend.deps import ModelsDep, PageDep, RowId, SessionDep, StoreDep
 from exampc.backend.errors import NotFound, Unprocessable
-from exampc.backend.queries import get_row, page
+from exampc.backend.queries import get_row, page, previous_instance, previous_plan
 from exampc.backend.routing import Route
 from exampc.backend.schemas.common import Page
 from exampc.backend.schemas.models import (
@@ -112,15 +112,22 @@ async def explain_instance(
 
 
 def _instance_features(store: Store, served: Served, instance_id: int) -> np.ndarray:
+    """The model's features of a stored instance: the dataset's, and for a warm-started
+    approximate NMPC the previous step's plan (`prev_plan_*`) after them."""
     with store.read() as session:
         instance = get_row(session, Instance, instance_id, "instance")
         dataset = session.get(Dataset, instance.dataset_id)
-        if tuple(dataset.feature_names) != served.feature_names:
+        own, first = tuple(dataset.feature_names), served.first_step
+        if (*own, *first) != served.feature_names:
             raise Unprocessable(
                 f"instance {instance_id} has the features {dataset.feature_names}; "
                 f"model {served.model_id} takes {list(served.feature_names)}"
             )
-        return from_blob(instance.features)
+        features = from_blob(instance.features)
+        if not first:
+            return features
+        previous = previous_plan(dataset, previous_instance(session, instance)) or first
+        return np.concatenate([features, [previous[n] for n in first]])
 
 
 @router.get("/models/{model_id}/explanations/global", response_model=Page[GlobalExplanationOut])

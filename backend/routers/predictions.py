@@ -86,6 +86,7 @@ def _plans(served: Served, body: PredictionRequest) -> dict:
         v for v, lo, hi in zip(variables, lower, upper, strict=True) if np.isfinite([lo, hi]).any()
     ]
     in_domain, ratio = served.in_domain(X)
+    warm = served.warm_starts(body.instances)
     predictions = []
     for i in range(len(X)):
         certified = {v: bool(proven[i, j]) for j, v in enumerate(variables) if v in bounded}
@@ -101,6 +102,7 @@ def _plans(served: Served, body: PredictionRequest) -> dict:
                 "not_certified": [v for v, ok in certified.items() if not ok],
                 "in_domain": bool(in_domain[i]),
                 "domain_ratio": _finite(ratio[i]),
+                "warm_start": warm[i],
             }
         )
     return {

@@ -51,7 +51,10 @@ class InstanceOut(BaseModel):
     coefs: variable -> sections x (order + 1) Legendre coefficients. forecast: a KPI
     monitor's forecast of its features, where the listing asked for one. extra: the
     log's further columns at this step (plant_x, plant_y in m, plant_psi in rad, ...;
-    null where the log held no finite value).
+    null where the log held no finite value). previous_plan: where asked for, the
+    previous step's plan as the `prev_plan_*` features a warm-started approximate NMPC
+    takes beside `features` (null at a run's first step: such a model then takes its
+    training mean, as it did in training).
     """
 
     id: int
@@ -64,6 +67,7 @@ class InstanceOut(BaseModel):
     extra: dict[str, float | None] = {}
     coefs: dict[str, list[list[float]]] | None = None
     forecast: Forecast | None = None
+    previous_plan: dict[str, float] | None = None
 
 
 class Spread(BaseModel):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from exampc.backend.schemas.common import UtcTime
 from exampc.backend.served import MAX_BATCH
@@ -55,6 +55,10 @@ class Prediction(BaseModel):
     horizon; not_certified lists the bounded variables they do not (a possible
     violation in continuous time). in_domain / domain_ratio: nearest-neighbour
     distance to the training features over its threshold (<= 1 is in domain).
+    warm_start: of a warm-started approximate NMPC (it learned the correction to the
+    previous plan, `prev_plan_*`), "previous_plan" where the instance gave that plan,
+    "training_mean" where it gave none and the model took its training mean, as it did
+    for a run's first step; null for other models.
     """
 
     coefs: dict[str, list[list[float]]]
@@ -64,6 +68,7 @@ class Prediction(BaseModel):
     not_certified: list[str]
     in_domain: bool
     domain_ratio: float | None
+    warm_start: Literal["previous_plan", "training_mean"] | None = None
 
 
 class PredictionOut(BaseModel):

@@ -17,7 +17,7 @@ from exampc.dashboard.client import ApiError
 from exampc.dashboard.components import dataset_options, failure, field, graph, message, model_label
 
 from exampc.hull import envelope, region_times
-from exampc.learning.plan import to_relative
+from exampc.learning.plan import PREVIOUS_PLAN, to_relative
 from exampc.spline import SplineLayout, decode
 
 dash.register_page(__name__, path="/approx", name="Approximate NMPC", order=2, graphs=True)
@@ -214,7 +214,7 @@ def _plans_view(step, model_ids, shown, run_id, dataset_id):
     client = api()
     try:
         dataset = client.dataset(dataset_id)
-        instance = client.instance_at(dataset_id, run_id, step or 0)
+        instance = client.instance_at(dataset_id, run_id, step or 0, previous_plan=True)
     except ApiError as exc:
         return figures.message_figure(f"No plan: {exc.message}"), failure(exc, "read the instance")
     if instance is None or not instance.get("coefs"):
@@ -230,7 +230,8 @@ def _plans_view(step, model_ids, shown, run_id, dataset_id):
     notes = []
     for model_id in model_ids or []:
         try:
-            answer = client.predict(model_id, [instance["features"]], times=t.tolist())
+            features = _features_of(client.model(model_id), instance)
+            answer = client.predict(model_id, [features], times=t.tolist())
         except ApiError as exc:
             notes.append(failure(exc, f"predict with model {model_id}"))
             continue
@@ -271,6 +272,16 @@ def _plans_view(step, model_ids, shown, run_id, dataset_id):
         "info",
     )
     return fig, html.Div([head, *notes])
+
+
+def _features_of(model: dict, instance: dict) -> dict[str, float]:
+    """What a model takes of an instance: its features, and for a warm-started approximate
+    NMPC the previous step's plan (none at a run's first step: the model's training mean)."""
+    takes = (model.get("params") or {}).get("feature_names") or ()
+    warm = any(name.startswith(PREVIOUS_PLAN) for name in takes)
+    if not warm:
+        return instance["features"]
+    return {**instance["features"], **(instance.get("previous_plan") or {})}
 
 
 def sampling_notes(meta: dict) -> list[str]:

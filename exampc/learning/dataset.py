@@ -191,6 +191,18 @@ def previous_rows(run: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return previous, first
 
 
+def previous_plan_names(layout: SplineLayout, variables) -> tuple[str, ...]:
+    """The features `prev_plan_<var>_<section>_<k>` of a run's previous plan, in output order."""
+    return tuple(PREVIOUS_PLAN + n.removeprefix("coef_") for n in coef_names(layout, variables))
+
+
+def previous_plan_values(layout: SplineLayout, variables, coefs: np.ndarray) -> np.ndarray:
+    """The previous-plan features (V * S * (M + 1),) of one plan (V, S, M + 1) in the log's
+    frame: its coefficients in the relative frame the learners see it in."""
+    relative, _ = to_relative(layout, np.asarray(coefs, dtype=float)[None], tuple(variables))
+    return relative.reshape(-1)
+
+
 def previous_plan_features(
     log: ClosedLoopLog, X: np.ndarray, feature_names: tuple[str, ...], plans: np.ndarray
 ) -> tuple[np.ndarray, tuple[str, ...]]:
@@ -201,7 +213,7 @@ def previous_plan_features(
     previous, first = previous_rows(np.asarray(log.run), np.asarray(log.t, dtype=float))
     columns = plans[previous].copy()
     columns[first] = plans[previous[~first]].mean(axis=0) if (~first).any() else plans.mean(0)
-    names = [PREVIOUS_PLAN + n.removeprefix("coef_") for n in coef_names(log.layout, log.variables)]
+    names = previous_plan_names(log.layout, log.variables)
     return np.hstack([X, columns]), (*feature_names, *names)
 
 

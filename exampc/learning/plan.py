@@ -171,7 +171,7 @@ class PlanSpace:
         scale = tuple(map(float, Normalizer().fit(np.asarray(Y, dtype=float)).scale_))
         normalization = normalization or DEFAULT_NORMALIZATION
         names = [PREVIOUS_PLAN + n.removeprefix("coef_") for n in coef_names(layout, variables)]
-        previous, previous_mean = (), ()
+        previous, previous_mean = (), ()  # names as `dataset.previous_plan_names` gives them
         if period is not None and all(n in feature_names for n in names):
             previous = tuple(list(feature_names).index(n) for n in names)
             previous_mean = tuple(map(float, X[:, list(previous)].mean(axis=0)))
