@@ -136,7 +136,7 @@ def approximations(log: ClosedLoopLog, args, stages: dict) -> dict:
     """Forest, MSE net, RESAFE net (paper's loss and service default) on the trajectory."""
     data = from_log(log, target="trajectory")
     split = split_by_run(data, seed=args.seed)
-    tr, va, te = split.train, split.validation, split.test
+    tr, te = split.train, split.test
     y_norm = Normalizer().fit(tr.Y)
     mean = trajectory_metrics(te, np.tile(tr.Y.mean(axis=0), (len(te), 1)), y_norm)
     variants = {
@@ -160,15 +160,19 @@ def approximations(log: ClosedLoopLog, args, stages: dict) -> dict:
         _, fit_s = timed(lambda m=model, a=a_tr: m.fit(a.X, a.Y))
         stages[f"{args.label} train {name}"] = fit_s
         out[name] = _scored(trajectory_metrics(a_te, model.predict(a_te.X), y_norm), mean)
-    for name, (algo, params) in variants.items():
-        model = make_model(algo, data, seed=args.seed, epochs=args.epochs, trees=args.trees)
+    # the nets warm-started too: the correction to the previous plan moved on
+    warm_variants = {f"{n} +previous plan": v for n, v in variants.items() if n != "forest"}
+    for name, (algo, params) in {**variants, **warm_variants}.items():
+        part = warm if name.endswith("+previous plan") else split
+        model = make_model(algo, part.train, seed=args.seed, epochs=args.epochs, trees=args.trees)
         model.set_params(**params)
+        p_tr, p_va, p_te = part.train, part.validation, part.test
         if algo == "forest":
-            _, fit_s = timed(lambda m=model: m.fit(tr.X, tr.Y))
+            _, fit_s = timed(lambda m=model, d=p_tr: m.fit(d.X, d.Y))
         else:
-            _, fit_s = timed(lambda m=model: m.fit(tr.X, tr.Y, va.X, va.Y))
+            _, fit_s = timed(lambda m=model, d=p_tr, v=p_va: m.fit(d.X, d.Y, v.X, v.Y))
         stages[f"{args.label} train {name}"] = fit_s
-        out[name] = _scored(trajectory_metrics(te, model.predict(te.X), y_norm), mean)
+        out[name] = _scored(trajectory_metrics(p_te, model.predict(p_te.X), y_norm), mean)
     return out
 
 
@@ -234,7 +238,8 @@ def report_approx(name: str, a: dict) -> None:
           + (f" (paper: {PAPER['test instances']})" if name == "AVP" else ""))  # fmt: skip
     rows = []
     models = ("forest", "forest paper features", "forest +previous plan", "net-mse",
-              "net-resafe paper", "net-resafe default")  # fmt: skip
+              "net-resafe paper", "net-resafe default", "net-mse +previous plan",
+              "net-resafe paper +previous plan", "net-resafe default +previous plan")  # fmt: skip
     for model in models:
         m = a[model]["metrics"]
         algo = model.split(" ")[0]  # the paper's figures are of its AVP dataset only
@@ -247,8 +252,9 @@ def report_approx(name: str, a: dict) -> None:
                  a["mean"].violation_max, None])  # fmt: skip
     table(["model", "coef MSE", "paper", "skill", "violating", "paper", "max exceed",
            "total exceed"], rows)  # fmt: skip
-    mse = a["net-mse"]
-    for variant in ("net-resafe paper", "net-resafe default"):
+    for variant in ("net-resafe paper", "net-resafe default", "net-resafe paper +previous plan",
+                    "net-resafe default +previous plan"):  # fmt: skip
+        mse = a["net-mse +previous plan" if variant.endswith("+previous plan") else "net-mse"]
         r = a[variant]
         fewer = 100 * (1 - r["metrics"].violating / max(mse["metrics"].violating, 1))
         smaller = 100 * (1 - r["total_violation"] / mse["total_violation"]) if mse[
@@ -258,7 +264,8 @@ def report_approx(name: str, a: dict) -> None:
         if name == "AVP":
             keys = ("violation reduction %", "magnitude reduction %")
             paper = tuple(f" (paper {PAPER[k]:g} %)" for k in keys)
-        print(f"  {variant} vs net-mse: {fewer:.1f} % fewer violating{paper[0]}, magnitude "
+        against = "net-mse" + (" +previous plan" if variant.endswith("plan") else "")
+        print(f"  {variant} vs {against}: {fewer:.1f} % fewer violating{paper[0]}, magnitude "
               f"{'-' if smaller is None else f'{smaller:.2f}'} % smaller{paper[1]}, "
               f"coef MSE x{ratio:.2f}")  # fmt: skip
 

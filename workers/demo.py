@@ -47,8 +47,11 @@ class DemoTraining:
     trees: int = DEFAULT_TREES
     epochs: int = DEFAULT_EPOCHS
     only: tuple[str, ...] | None = None  # the campaigns it trains on (None: every one)
+    previous_plan: bool = False  # an approximate NMPC warm-started from the previous plan
 
     def params(self, dataset_id: int, campaign: str) -> dict:
+        name = f"{campaign}/{self.target}/{self.algo}" + ("/warm" if self.previous_plan else "")
+        extra = {"previous_plan": True} if self.previous_plan else {}
         return {
             "dataset_id": dataset_id,
             "target": self.target,
@@ -57,7 +60,8 @@ class DemoTraining:
             "seed": 0,
             "trees": self.trees,
             "epochs": self.epochs,
-            "demo": f"{campaign}/{self.target}/{self.algo}",
+            "demo": name,
+            **extra,
         }
 
 
@@ -91,6 +95,8 @@ PLANS = {
         ),
         trainings=(
             DemoTraining("trajectory", "forest"),
+            # the faithful approximation: the correction to the NMPC's warm start
+            DemoTraining("trajectory", "forest", previous_plan=True),
             DemoTraining("kpi", "forest"),
             DemoTraining("kpi", "symbolic"),
             # the nets take minutes: the MSE vs RESAFE comparison on one dataset

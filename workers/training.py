@@ -112,6 +112,8 @@ def _store(session: Session, ctx: JobContext, result: TrainResult, job_result: d
         )
     kind = model_kind(p["target"], p["algo"])
     outputs = "+".join(meta["output_names"]) if p["target"] == "kpi" else p["target"]
+    if p.get("previous_plan"):
+        outputs += " warm-started from the previous plan"
     params = {**p, **{k: meta[k] for k in ("feature_names", "output_names", "runs")}}
     params["domain_id"] = job_result["domain_id"]
     model_id = _add_model(
