@@ -174,3 +174,39 @@ def test_a_kpi_some_steps_lack_is_left_out_of_the_default_and_refused_by_name():
     assert "prev_kpi_solve_cpu" not in data.feature_names and np.isfinite(data.X).all()
     log.kpis["solve_cpu"] = np.full(len(log), 0.01)  # timed on every step: forecast too
     assert "kpi_solve_cpu" in from_log(log, target="kpi").output_names
+
+
+def test_a_forest_per_kpi_keeps_a_noisy_kpi_from_taking_the_others_splits():
+    """Solve time that no feature explains (machine noise) shares no splits with the cost
+    in a forest per KPI: the cost is forecast better than by one forest of both, and the
+    compiled walk and SHAP give each KPI's own forest exactly."""
+    from exampc.learning.explain import explain
+
+    rng = np.random.default_rng(7)
+    X = rng.uniform(-1.0, 1.0, (4000, 6))
+    cost = np.sin(3.0 * X[:, 0]) + 0.5 * X[:, 1]
+    noise = rng.lognormal(-4.0, 1.0, len(X))  # s, independent of every feature
+    Y = np.column_stack([cost, noise])
+    train, test = slice(0, 3000), slice(3000, None)
+    fitted = {
+        per: MonitorForest(output_names=NAMES, per_output=per, random_state=0).fit(
+            X[train], Y[train]
+        )
+        for per in (False, True)
+    }
+    error = {
+        per: np.mean((m.predict(X[test])[:, 0] - cost[test]) ** 2) for per, m in fitted.items()
+    }
+    assert error[True] < 0.5 * error[False], error
+    monitor = fitted[True]
+    assert len(monitor.forests_) == 2 and monitor.forest_ is None
+    own = [f.predict(monitor.x_norm_.transform(X[test])) for f in monitor.forests_]
+    np.testing.assert_allclose(
+        monitor.predict_normalized(X[test]), np.column_stack(own), atol=1e-12
+    )
+    shap = explain(monitor, X[test][:40], output_names=NAMES)
+    assert shap.additivity_error() < 1e-9
+    assert shap.importance("kpi_cost")[0][0] == "x0"
+    assert monitor.n_nodes_ == sum(
+        t.tree_.node_count for f in monitor.forests_ for t in f.estimators_
+    )

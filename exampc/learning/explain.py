@@ -27,15 +27,16 @@ class ExplainError(ValueError):
     """A model or output that cannot be explained."""
 
 
-def tree_explainer(model: Forest) -> shap.TreeExplainer:
-    """The cached TreeExplainer of a fitted Forest."""
+def tree_explainer(model: Forest) -> tuple[shap.TreeExplainer, ...]:
+    """The cached TreeExplainers of a fitted Forest: one, or one per output for a forest per
+    output (`Forest.per_output`)."""
     if not isinstance(model, Forest) or not hasattr(model, "forest_"):
         raise ExplainError(f"SHAP TreeExplainer needs a fitted Forest, got {type(model).__name__}")
-    explainer = _EXPLAINERS.get(model)
-    if explainer is None:
-        explainer = shap.TreeExplainer(model.forest_)
-        _EXPLAINERS[model] = explainer
-    return explainer
+    explainers = _EXPLAINERS.get(model)
+    if explainers is None:
+        explainers = tuple(shap.TreeExplainer(f) for f in model.ensembles_)
+        _EXPLAINERS[model] = explainers
+    return explainers
 
 
 @dataclass(frozen=True)
@@ -92,15 +93,25 @@ def explain(
     max_instances: explain an evenly spaced subset of at most this many rows
     (enough for a global ranking and a beeswarm).
     """
-    explainer = tree_explainer(model)
+    explainers = tree_explainer(model)
     X = np.asarray(X, dtype=float).reshape(-1, model.n_features_in_)
     if max_instances is not None and len(X) > max_instances:
         X = X[np.linspace(0, len(X) - 1, max_instances).astype(int)]
-    raw = np.asarray(explainer.shap_values(model.x_norm_.transform(X), check_additivity=False))
-    raw = raw.reshape(len(X), model.n_features_in_, model.n_outputs_)
+    Z, n_out = model.x_norm_.transform(X), model.n_outputs_
+    per = n_out // len(explainers)  # outputs of each explainer's forest: all, or one
+    raw = np.concatenate(
+        [
+            np.asarray(e.shap_values(Z, check_additivity=False)).reshape(
+                len(X), model.n_features_in_, per
+            )
+            for e in explainers
+        ],
+        axis=2,
+    )
     scale, center = model.y_norm_.scale_, model.y_norm_.center_
-    base = np.asarray(explainer.expected_value, dtype=float).reshape(model.n_outputs_)
-    n_out = model.n_outputs_
+    base = np.concatenate(
+        [np.asarray(e.expected_value, dtype=float).reshape(per) for e in explainers]
+    )
     names = tuple(output_names or (f"y{j}" for j in range(n_out)))
     logged = getattr(model, "logged_", np.zeros(n_out, dtype=bool))
     values, base = raw * scale[None, None, :], base * scale + center

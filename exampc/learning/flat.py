@@ -45,8 +45,25 @@ class FlatForest:
         return cls._of(estimators, lambda v: (v[:, 0, column] / v[:, 0, :].sum(axis=1))[:, None])
 
     @classmethod
-    def _of(cls, estimators, leaf_value) -> FlatForest:
+    def of_regressors(cls, forests) -> FlatForest:
+        """The trees of one single-output regression forest per output, as one ensemble of
+        (nodes, O) leaves: a tree of output j holds O times its value in column j and 0
+        elsewhere, so the mean over every tree is each output's own forest's mean."""
+        n_out = len(forests)
+        column = [j for j, f in enumerate(forests) for _ in f.estimators_]
+
+        def leaf_value(k, v):
+            out = np.zeros((len(v), n_out))
+            out[:, column[k]] = n_out * v[:, 0, 0]
+            return out
+
+        return cls._of([e for f in forests for e in f.estimators_], leaf_value, by_tree=True)
+
+    @classmethod
+    def _of(cls, estimators, leaf_value, by_tree: bool = False) -> FlatForest:
         trees = [e.tree_ for e in estimators]
+        values = [leaf_value(k, t.value) if by_tree else leaf_value(t.value)
+                  for k, t in enumerate(trees)]  # fmt: skip
         sizes = np.array([t.node_count for t in trees])
         offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
 
@@ -62,7 +79,7 @@ class FlatForest:
             left=np.concatenate([children(t.children_left, o) for t, o in placed]),
             right=np.concatenate([children(t.children_right, o) for t, o in placed]),
             missing_left=np.concatenate([t.missing_go_to_left for t in trees]).astype(bool),
-            value=np.ascontiguousarray(np.concatenate([leaf_value(t.value) for t in trees])),
+            value=np.ascontiguousarray(np.concatenate(values)),
             trees=tuple(trees),
         )
 
@@ -85,11 +102,16 @@ class FlatForest:
 
 
 class Flattened:
-    """For an estimator whose fitted scikit-learn ensemble is `forest_`: its trees as
-    `flat_`, built on first use, built again after a refit, never pickled (the trees are)."""
+    """For an estimator whose fitted scikit-learn ensemble is `forest_` (or `forests_`, one
+    per output): its trees as `flat_`, built on first use, built again after a refit, never
+    pickled (the trees are)."""
 
     def _flatten(self) -> FlatForest:
         raise NotImplementedError
+
+    def _first_tree(self):
+        forests = self.__dict__.get("_forests")  # `Forest.forests_`
+        return (forests[0] if forests else self.forest_).estimators_[0].tree_
 
     def __getstate__(self) -> dict:
         state = super().__getstate__()
@@ -99,7 +121,7 @@ class Flattened:
     @property
     def flat_(self) -> FlatForest:
         flat = self.__dict__.get("flat_")
-        if flat is None or flat.trees[0] is not self.forest_.estimators_[0].tree_:
+        if flat is None or flat.trees[0] is not self._first_tree():
             flat = self.__dict__["flat_"] = self._flatten()
         return flat
 

@@ -22,6 +22,11 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
     nodes, each storing O float64 outputs, so 20 trees of 1000 leaves and 120
     outputs are at most 38 MB whatever the dataset size.
 
+    per_output: one forest per output instead of one multi-output forest (a KPI
+    monitor: a noisy output, such as solve time, then takes no splits from the others;
+    AVP 60 x 60 s: cost skill 0.989 in one forest with the solve times, 0.998 on its
+    own); `forests_` then holds them and `forest_` is None.
+
     plan: for an approximate NMPC, the `PlanSpace` of its outputs: predictions
     are projected onto it (continuous, started where known) and its
     normalization weighs the outputs; with a warm start (`PlanSpace.warm`) the
@@ -40,6 +45,7 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
         n_jobs: int = 1,
         plan: PlanSpace | None = None,
         extra: bool = False,
+        per_output: bool = False,
     ):
         self.n_estimators = n_estimators
         self.max_leaf_nodes = max_leaf_nodes
@@ -50,6 +56,7 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
         self.n_jobs = n_jobs
         self.plan = plan
         self.extra = extra
+        self.per_output = per_output
 
     def __setstate__(self, state: dict) -> None:
         # an artifact pickled before a hyperparameter existed gets that parameter's default
@@ -61,7 +68,19 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
         super().__setstate__({**defaults, **state})
 
     def _flatten(self) -> FlatForest:
+        if self.forests_:
+            return FlatForest.of_regressors(self.forests_)
         return FlatForest.of_regressor(self.forest_.estimators_)
+
+    @property
+    def forests_(self) -> list:
+        """The per-output forests (empty for one multi-output forest, as before they existed)."""
+        return self.__dict__.get("_forests", [])
+
+    @property
+    def ensembles_(self) -> list:
+        """Every fitted scikit-learn forest: the per-output ones, or the one."""
+        return self.forests_ or [self.forest_]
 
     def fit(self, X, Y) -> Forest:
         Y = np.asarray(Y, dtype=float)
@@ -72,18 +91,27 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
         self.x_norm_ = Normalizer().fit(X)
         groups = None if self.plan is None else self.plan.output_groups()
         self.y_norm_ = Normalizer(groups).fit(Y2)
-        target = self.y_norm_.transform(Y2)  # one column goes in 1-d: sklearn warns on (n, 1)
+        target = self.y_norm_.transform(Y2)
         trees = ExtraTreesRegressor if self.extra else RandomForestRegressor
-        self.forest_ = trees(
-            n_estimators=self.n_estimators,
-            max_leaf_nodes=self.max_leaf_nodes,
-            max_depth=self.max_depth,
-            min_samples_leaf=self.min_samples_leaf,
-            max_features=self.max_features,
-            random_state=self.random_state,
-            n_jobs=self.n_jobs,
-        ).fit(self.x_norm_.transform(X), target[:, 0] if target.shape[1] == 1 else target)
-        self.n_features_in_ = self.forest_.n_features_in_
+
+        def forest():
+            return trees(
+                n_estimators=self.n_estimators,
+                max_leaf_nodes=self.max_leaf_nodes,
+                max_depth=self.max_depth,
+                min_samples_leaf=self.min_samples_leaf,
+                max_features=self.max_features,
+                random_state=self.random_state,
+                n_jobs=self.n_jobs,
+            )
+
+        Z = self.x_norm_.transform(X)
+        if self.per_output and target.shape[1] > 1:
+            self.forest_, self._forests = None, [forest().fit(Z, y) for y in target.T]
+        else:  # one column goes in 1-d: sklearn warns on (n, 1)
+            self._forests = []
+            self.forest_ = forest().fit(Z, target[:, 0] if target.shape[1] == 1 else target)
+        self.n_features_in_ = Z.shape[1]
         self.n_outputs_ = Y2.shape[1]
         return self
 
@@ -107,4 +135,4 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
     @property
     def n_nodes_(self) -> int:
         """Nodes over all trees: what the model's size grows with."""
-        return int(sum(t.tree_.node_count for t in self.forest_.estimators_))
+        return int(sum(t.tree_.node_count for f in self.ensembles_ for t in f.estimators_))

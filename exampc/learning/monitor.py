@@ -35,8 +35,8 @@ class MonitorForest(Forest):
     median); output_names names the columns of Y. When kpi_solve_time is among
     them and `fit` gets the time t, an `OverBudget` classifier of `budget` (s;
     None: the control period) is fitted too, as `over_budget_` (else None).
-    Everything else is `Forest`'s. predict_normalized, and SHAP on it, is in the
-    learned (log) space.
+    Everything else is `Forest`'s, with one forest per KPI (`per_output`). predict_normalized,
+    and SHAP on it, is in the learned (log) space.
     """
 
     def __init__(
@@ -51,6 +51,7 @@ class MonitorForest(Forest):
         max_features: float | str | None = 1.0,
         random_state: int = 0,
         n_jobs: int = 1,
+        per_output: bool = True,
     ):
         super().__init__(
             n_estimators=n_estimators,
@@ -60,6 +61,7 @@ class MonitorForest(Forest):
             max_features=max_features,
             random_state=random_state,
             n_jobs=n_jobs,
+            per_output=per_output,
         )
         self.output_names = output_names
         self.log_outputs = log_outputs
