@@ -12,6 +12,8 @@ Run: OMP_NUM_THREADS=1 python bench/bench_learning.py [--sizes 1000 10000 100000
    NMPC's median solve time (goal: >= 20x faster), SHAP latency per instance,
    MSE vs RESAFE net violations on the test runs, and warm-start SQP iterations
    (cold / shifted / approximate) on a held-out scenario.
+4. --determinism [I ...]: only this, every step of scenarios I re-solved cold (IPOPT)
+   and from its logged plan (SQP): is the plan a function of the features?
 Timings are medians of --repeat runs. --resafe-only: only the MSE vs RESAFE
 comparison (both nets: same seed, epochs and batches; the RESAFE options set
 the RESAFE net, defaults those of SequenceNet), with the violating instances
@@ -21,6 +23,7 @@ on the training and validation runs beside the test runs.
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
 
 import numpy as np
@@ -126,6 +129,51 @@ def warm_start(model, duration: float) -> None:
     rows = [[label, start, r["cases"], r["converged"], r["sqp_iter"], r["solve_time"] * 1e3]
             for (label, start), r in summary.items()]  # fmt: skip
     table(["step", "start", "cases", "converged", "SQP iter", "solve ms"], rows, width=18)
+
+
+def determinism(scenarios: list[int], duration: float, seed: int) -> None:
+    """Is the NMPC's plan a function of what it sees? Each step of the scenarios' closed loop
+    solved again: by IPOPT from a cold start (the features alone), and by the SQP from the
+    plan logged there (it must return that plan: the logged plans are converged solves)."""
+    from exampc.closedloop import ClosedLoop
+    from exampc.nmpc import Nmpc
+    from exampc.scenarios import avp
+    from exampc.vehicle import AVP_PROTOTYPE
+    from exampc.vehicle.plant import Plant
+
+    ocp, period = avp.avp_ocp(), avp.CONTROL_PERIOD
+    production = Nmpc(ocp, avp.DEFAULT_SOLVER, period, bootstrap=True, rescue=True,
+                      budget=avp.BUDGET, budget_clock=avp.BUDGET_CLOCK)  # fmt: skip
+    cold = Nmpc(ocp, "ipopt", period)
+    again = Nmpc(ocp, avp.DEFAULT_SOLVER, period, bootstrap=True)
+    flags = [avp.FEATURES.index(f) for f in avp.FEATURES if f.endswith("_on")]
+    logged, solved, obstacle = [], {"IPOPT cold": [], "SQP from the logged plan": []}, []
+    for i in scenarios:
+        scenario = avp.sample_scenarios(i + 1, seed)[i]
+        loop = ClosedLoop(Plant(AVP_PROTOTYPE, seed=scenario.seed), production)
+        task = avp.AvpTask(scenario, avp.TUNINGS["baseline"])
+        cases = recorded_cases(loop, task, avp.start_state(scenario), duration, ())
+        for case, after in itertools.pairwise(cases):
+            plan = after.previous  # what the loop logged at this step
+            for name, nmpc, guess in (("IPOPT cold", cold, None),
+                                      ("SQP from the logged plan", again, plan)):  # fmt: skip
+                nmpc.reset()
+                solved[name].append(nmpc.solve(case.x0, case.params, guess=guess).coefs.ravel())
+            logged.append(plan.ravel())
+            obstacle.append(case.features[flags].sum() > 0)
+    Y, obstacle = np.array(logged), np.array(obstacle)
+    norm = Normalizer().fit(Y)
+    spread = np.mean((norm.transform(Y) - norm.transform(Y).mean(axis=0)) ** 2)
+    print(f"\n4. determinism: {len(Y)} steps of scenarios {scenarios} (seed {seed}, "
+          f"{duration:g} s), {obstacle.mean():.0%} with an obstacle in view")  # fmt: skip
+    rows = []
+    for name, plans in solved.items():
+        err = np.mean((norm.transform(np.array(plans)) - norm.transform(Y)) ** 2, axis=1)
+        parts = [1 - err[m].mean() / spread if m.any() else None for m in (obstacle, ~obstacle)]
+        rows.append([name, float(np.mean(err < 1e-4 * spread)), 1 - err.mean() / spread, *parts])
+    print("    share of steps that give the logged plan; ceiling skill (1 - MSE / spread of the")
+    print("    logged plans, per-coefficient normalized) of a learner that imitated this solve")
+    table(["solve", "same plan", "skill", "obstacle", "no obstacle"], rows, width=26)
 
 
 # AVP: the state features, and the distance to the spot shrinking as the relative progress s grows
@@ -252,6 +300,9 @@ def main() -> None:
         help="forest variants of the fidelity table (none: skip it)",
     )
     parser.add_argument("--fidelity-only", action="store_true", help="only the fidelity table")
+    parser.add_argument("--determinism", type=int, nargs="*", default=None,
+                        help="only re-solve the steps of these scenarios (seed --seed, "
+                        "--duration s): is the plan a function of the features?")  # fmt: skip
     parser.add_argument(
         "--fidelity-nets", nargs="*", choices=NETS, default=(), help="nets in that table too"
     )
@@ -266,6 +317,9 @@ def main() -> None:
         k: getattr(args, k) for k in ("gamma", "margin", "augment", "noise", "warmup", "scaled")
     }
 
+    if args.determinism is not None:
+        determinism(args.determinism or [3, 7], args.duration, args.seed)
+        return
     if args.sizes:
         scaling(args.sizes, args.features, args.variables, args.scaling_epochs)
     log = campaign(args)
