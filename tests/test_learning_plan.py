@@ -310,5 +310,7 @@ def test_a_warm_start_needs_a_period_inside_the_horizon_and_every_previous_coeff
         replace(space, previous=space.previous[:-1])
     one_step = replace(data, run=np.arange(len(data)))  # no run has two steps: no period
     assert plan_space(one_step).previous == ()
+    sparse = replace(data, t=data.t * 50)  # steps of 5 s, longer than the 4 s horizon
+    assert plan_space(sparse).previous == ()
     partial = data.select_features(data.feature_names[:-1])  # one coefficient missing
     assert plan_space(partial).previous == () and plan_space(tr).previous == ()

@@ -172,7 +172,9 @@ class PlanSpace:
         normalization = normalization or DEFAULT_NORMALIZATION
         names = [PREVIOUS_PLAN + n.removeprefix("coef_") for n in coef_names(layout, variables)]
         previous, previous_mean = (), ()  # names as `dataset.previous_plan_names` gives them
-        if period is not None and all(n in feature_names for n in names):
+        # a log sampled a horizon apart or more has no plan left to move on: no warm start
+        moves = period is not None and 0.0 < period < layout.horizon
+        if moves and all(n in feature_names for n in names):
             previous = tuple(list(feature_names).index(n) for n in names)
             previous_mean = tuple(map(float, X[:, list(previous)].mean(axis=0)))
         else:
