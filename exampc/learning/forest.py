@@ -24,8 +24,8 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
 
     per_output: one forest per output instead of one multi-output forest (a KPI
     monitor: a noisy output, such as solve time, then takes no splits from the others;
-    AVP 60 x 60 s: cost skill 0.989 in one forest with the solve times, 0.998 on its
-    own); `forests_` then holds them and `forest_` is None.
+    AVP 200 x 60 s with the previous KPIs: cost skill 0.9926 in one forest with the solve
+    times, 0.9951 on its own); `forests_` then holds them and `forest_` is None.
 
     plan: for an approximate NMPC, the `PlanSpace` of its outputs: predictions
     are projected onto it (continuous, started where known) and its
