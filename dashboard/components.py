@@ -8,6 +8,8 @@ import binascii
 from dash import dcc, html
 from exampc.dashboard.client import ApiError
 
+from exampc.learning.plan import PREVIOUS_PLAN
+
 
 def message(text: str, kind: str = "error") -> html.Div:
     """A message on the page: kind error, info or ok."""
@@ -43,6 +45,13 @@ def model_label(model: dict, dataset_names: dict[int, str] | None = None) -> str
     """A model as a person picks it: its name, id and kind, and its dataset's name if known."""
     on = (dataset_names or {}).get(model.get("dataset_id"))
     return f"{model['name']} (#{model['id']}, {model['kind']})" + (f" on {on}" if on else "")
+
+
+def warm_started(model: dict) -> bool:
+    """Whether an approximate NMPC is warm-started: it takes the run's previous plan
+    (`prev_plan_*` features) beside the instance's own."""
+    takes = (model.get("params") or {}).get("feature_names") or ()
+    return any(name.startswith(PREVIOUS_PLAN) for name in takes)
 
 
 def uploaded_bytes(contents: str | None) -> bytes:

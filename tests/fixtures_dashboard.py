@@ -182,6 +182,9 @@ def seed(api_url: str, data_dir: Path) -> Seeded:
         datasets[tuning] = answer.json()["id"]
     trainings = {
         "approx_forest": {"target": "trajectory", "algo": "forest"},
+        # warm-started from the previous plan: newer than the plain forest, so the approx
+        # page draws it by default, with each step's previous plan from the API
+        "approx_forest_warm": {"target": "trajectory", "algo": "forest", "previous_plan": True},
         "approx_net_mse": {"target": "trajectory", "algo": "net-mse", "epochs": 15},
         "approx_net_resafe": {"target": "trajectory", "algo": "net-resafe", "epochs": 15},
         "monitor": {"target": "kpi", "algo": "forest", "kpis": ["cost", "solve_time"]},

@@ -9,6 +9,7 @@ Screenshots of every page go to tests/screenshots/ (git-ignored).
 
 from __future__ import annotations
 
+import re
 import shutil
 import time
 from pathlib import Path
@@ -330,7 +331,13 @@ def test_approximate_nmpc_shows_plans_hulls_and_mse_vs_resafe(services, page):
     page.get(f"{url}/approx?dataset={seeded.datasets['baseline']}")
     counts = graph_with(page, "ap-plans", "NMPC", 50)
     assert "NMPC hull" in counts
-    assert any(name.startswith("forest #") for name in counts)
+    # the newest forest, warm-started: drawn from the step's features and previous plan
+    assert f"forest #{seeded.models['approx_forest_warm']}" in counts, counts
+    # a later step of the run (not its first, which has no previous plan): the page handed
+    # the model that plan, or it would say it started from its training mean
+    status = text_of(page, "#ap-status")
+    assert float(re.search(r"at t = ([0-9.]+) s", status).group(1)) > 0, status
+    assert "started from its training mean" not in status, status
     assert any(name.startswith("net_resafe #") and "hull" in name for name in counts)
     compare = graph_with(page, "ap-compare")
     assert len(compare) == 3  # violating instances, coefficient MSE, skill

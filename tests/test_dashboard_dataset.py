@@ -51,3 +51,15 @@ def test_the_approximate_nmpc_page_says_how_the_log_gave_its_plans(pages):
     assert held.startswith("a: held over each interval in the log")
     assert fit == "Fit of the logged samples, RMS of the worst row: p 0.0006, a 0.244."
     assert approx.sampling_notes({"kind": "avp"}) == []  # plans given as coefficients
+
+
+def test_the_approx_page_hands_a_warm_started_model_the_previous_plan_only():
+    from exampc.dashboard.pages import approx
+
+    instance = {"features": {"input_vx": 1.0}, "previous_plan": {"prev_plan_vx_0_0": 0.5}}
+    warm = {"params": {"feature_names": ["input_vx", "prev_plan_vx_0_0"]}}
+    plain = {"params": {"feature_names": ["input_vx"]}}
+    assert approx._features_of(warm, instance) == {"input_vx": 1.0, "prev_plan_vx_0_0": 0.5}
+    assert approx._features_of(plain, instance) == {"input_vx": 1.0}
+    first = {**instance, "previous_plan": None}  # a run's first step: the model's mean
+    assert approx._features_of(warm, first) == {"input_vx": 1.0}

@@ -14,10 +14,18 @@ from dash import Input, Output, State, callback, dcc, html
 from exampc.dashboard import figures
 from exampc.dashboard.app import api
 from exampc.dashboard.client import ApiError
-from exampc.dashboard.components import dataset_options, failure, field, graph, message, model_label
+from exampc.dashboard.components import (
+    dataset_options,
+    failure,
+    field,
+    graph,
+    message,
+    model_label,
+    warm_started,
+)
 
 from exampc.hull import envelope, region_times
-from exampc.learning.plan import PREVIOUS_PLAN, to_relative
+from exampc.learning.plan import to_relative
 from exampc.spline import SplineLayout, decode
 
 dash.register_page(__name__, path="/approx", name="Approximate NMPC", order=2, graphs=True)
@@ -254,6 +262,14 @@ def _plans_view(step, model_ids, shown, run_id, dataset_id):
             notes.append(
                 message(f"{label}: this instance is outside the model's training domain.", "info")
             )
+        if pred.get("warm_start") == "training_mean":
+            notes.append(
+                message(
+                    f"{label}: warm-started from the previous plan, which a run's first step "
+                    "does not have; it started from its training mean.",
+                    "info",
+                )
+            )
     bounds = {
         v: tuple(np.inf if b is None else b for b in lohi) for v, lohi in dataset["bounds"].items()
     }
@@ -277,9 +293,7 @@ def _plans_view(step, model_ids, shown, run_id, dataset_id):
 def _features_of(model: dict, instance: dict) -> dict[str, float]:
     """What a model takes of an instance: its features, and for a warm-started approximate
     NMPC the previous step's plan (none at a run's first step: the model's training mean)."""
-    takes = (model.get("params") or {}).get("feature_names") or ()
-    warm = any(name.startswith(PREVIOUS_PLAN) for name in takes)
-    if not warm:
+    if not warm_started(model):
         return instance["features"]
     return {**instance["features"], **(instance.get("previous_plan") or {})}
 

@@ -17,7 +17,15 @@ from dash import Input, Output, State, callback, ctx, dcc, html, no_update
 from exampc.dashboard import figures
 from exampc.dashboard.app import api
 from exampc.dashboard.client import TICK_MS, ApiError
-from exampc.dashboard.components import dataset_options, failure, field, graph, message, model_label
+from exampc.dashboard.components import (
+    dataset_options,
+    failure,
+    field,
+    graph,
+    message,
+    model_label,
+    warm_started,
+)
 from exampc.dashboard.scene import lap_summary, scenario_of, scene_at
 
 dash.register_page(__name__, path="/live", name="Live monitor", order=1, graphs=True)
@@ -72,9 +80,10 @@ def layout(dataset=None, job=None, **_):
     chosen = int(dataset) if dataset else (datasets[0]["id"] if datasets else None)
     names = {d["id"]: d["name"] for d in datasets}
     monitors = [m for m in models if m["kind"].startswith("monitor_forest")]
-    # the forest first: the most accurate plans for the lookahead
+    # the forest first: the most accurate plans for the lookahead; not a warm-started one,
+    # which needs each step's previous plan, and the lookahead's steps ahead have none
     approximations = sorted(
-        (m for m in models if m["kind"].startswith("approx_")),
+        (m for m in models if m["kind"].startswith("approx_") and not warm_started(m)),
         key=lambda m: m["kind"] != "approx_forest",
     )
     monitor_options = [{"label": model_label(m, names), "value": m["id"]} for m in monitors]
