@@ -145,7 +145,9 @@ def approximations(log: ClosedLoopLog, args, stages: dict) -> dict:
         "net-resafe paper": ("net-resafe", PAPER_RESAFE),
         "net-resafe default": ("net-resafe", {}),
     }
-    out = {"instances": len(te), "mean": mean}
+    # the NMPC's own plans: where its soft constraints let them leave the bounds
+    out = {"instances": len(te), "mean": mean,
+           "NMPC itself": _scored(trajectory_metrics(te, te.Y, y_norm), mean)}  # fmt: skip
     # ablations of the forest's features: the paper's named features only; and the previous
     # plan (the NMPC's warm start) added
     module = importlib.import_module(f"exampc.scenarios.{args.label.lower()}")
@@ -248,6 +250,9 @@ def report_approx(name: str, a: dict) -> None:
         viol = PAPER.get(f"violating {algo}") if name == "AVP" else None
         rows.append([label, m.coef_mse, paper, a[model]["skill"], m.violating, viol,
                      m.violation_max, a[model]["total_violation"]])  # fmt: skip
+    nmpc = a["NMPC itself"]
+    rows.append(["NMPC itself", 0.0, None, 1.0, nmpc["metrics"].violating, None,
+                 nmpc["metrics"].violation_max, nmpc["total_violation"]])  # fmt: skip
     rows.append(["mean", a["mean"].coef_mse, None, 0.0, a["mean"].violating, None,
                  a["mean"].violation_max, None])  # fmt: skip
     table(["model", "coef MSE", "paper", "skill", "violating", "paper", "max exceed",
