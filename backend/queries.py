@@ -10,7 +10,7 @@ from exampc.store.repository import instance_arrays
 from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
 
-from exampc.learning.dataset import previous_plan_names, previous_plan_values
+from exampc.learning.plan import previous_plan_names, previous_plan_values
 from exampc.spline import SplineLayout
 
 

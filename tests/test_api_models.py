@@ -370,7 +370,7 @@ def test_a_warm_started_approximation_takes_the_previous_step_s_plan(trained, lo
     """An approximate NMPC trained with previous_plan learns the correction to the previous
     plan moved on: the API hands out each stored step's previous plan, predicts and explains
     with it, and says where an instance gave none (the training mean, as at a run's start)."""
-    from exampc.learning.dataset import previous_plan_names, previous_plan_values
+    from exampc.learning.plan import previous_plan_names, previous_plan_values
 
     c, settings = trained.client, trained.settings
     (warm_id,) = train_via_api(c, settings, dataset_id=trained.dataset_id, target="trajectory",

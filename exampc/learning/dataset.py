@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from exampc.learning.plan import PREVIOUS_PLAN, from_relative, to_relative
+from exampc.learning.plan import from_relative, previous_plan_names, to_relative
 from exampc.logformat import ClosedLoopLog, SolveStatus
 from exampc.spline import SplineLayout, coef_names, decode
 
@@ -189,18 +189,6 @@ def previous_rows(run: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarra
     previous[order[0]] = order[0]
     previous[first] = np.flatnonzero(first)
     return previous, first
-
-
-def previous_plan_names(layout: SplineLayout, variables) -> tuple[str, ...]:
-    """The features `prev_plan_<var>_<section>_<k>` of a run's previous plan, in output order."""
-    return tuple(PREVIOUS_PLAN + n.removeprefix("coef_") for n in coef_names(layout, variables))
-
-
-def previous_plan_values(layout: SplineLayout, variables, coefs: np.ndarray) -> np.ndarray:
-    """The previous-plan features (V * S * (M + 1),) of one plan (V, S, M + 1) in the log's
-    frame: its coefficients in the relative frame the learners see it in."""
-    relative, _ = to_relative(layout, np.asarray(coefs, dtype=float)[None], tuple(variables))
-    return relative.reshape(-1)
 
 
 def previous_plan_features(

@@ -37,12 +37,12 @@ class FlatForest:
     @classmethod
     def of_regressor(cls, estimators) -> FlatForest:
         """The trees of a (multi-output) regression forest: leaf values as they predict."""
-        return cls._of(estimators, lambda v: v[:, :, 0])
+        return cls._of(estimators, lambda k, v: v[:, :, 0])
 
     @classmethod
     def of_classifier(cls, estimators, column: int) -> FlatForest:
         """The trees of a classifier: each leaf's share of class `column` (one output)."""
-        return cls._of(estimators, lambda v: (v[:, 0, column] / v[:, 0, :].sum(axis=1))[:, None])
+        return cls._of(estimators, lambda k, v: (v[:, 0, column] / v[:, 0, :].sum(axis=1))[:, None])
 
     @classmethod
     def of_regressors(cls, forests) -> FlatForest:
@@ -57,13 +57,13 @@ class FlatForest:
             out[:, column[k]] = n_out * v[:, 0, 0]
             return out
 
-        return cls._of([e for f in forests for e in f.estimators_], leaf_value, by_tree=True)
+        return cls._of([e for f in forests for e in f.estimators_], leaf_value)
 
     @classmethod
-    def _of(cls, estimators, leaf_value, by_tree: bool = False) -> FlatForest:
+    def _of(cls, estimators, leaf_value) -> FlatForest:
+        """leaf_value(k, value): the (nodes, O) leaf values of tree k from its sklearn values."""
         trees = [e.tree_ for e in estimators]
-        values = [leaf_value(k, t.value) if by_tree else leaf_value(t.value)
-                  for k, t in enumerate(trees)]  # fmt: skip
+        values = [leaf_value(k, t.value) for k, t in enumerate(trees)]
         sizes = np.array([t.node_count for t in trees])
         offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]])
 
@@ -102,16 +102,17 @@ class FlatForest:
 
 
 class Flattened:
-    """For an estimator whose fitted scikit-learn ensemble is `forest_` (or `forests_`, one
-    per output): its trees as `flat_`, built on first use, built again after a refit, never
-    pickled (the trees are)."""
+    """For an estimator whose fitted scikit-learn ensembles are `ensembles_` (its `forest_`,
+    unless it says otherwise): their trees as `flat_`, built on first use, built again after
+    a refit, never pickled (the trees are)."""
 
     def _flatten(self) -> FlatForest:
         raise NotImplementedError
 
-    def _first_tree(self):
-        forests = self.__dict__.get("_forests")  # `Forest.forests_`
-        return (forests[0] if forests else self.forest_).estimators_[0].tree_
+    @property
+    def ensembles_(self) -> list:
+        """Every fitted scikit-learn ensemble whose trees `flat_` holds."""
+        return [self.forest_]
 
     def __getstate__(self) -> dict:
         state = super().__getstate__()
@@ -121,7 +122,7 @@ class Flattened:
     @property
     def flat_(self) -> FlatForest:
         flat = self.__dict__.get("flat_")
-        if flat is None or flat.trees[0] is not self._first_tree():
+        if flat is None or flat.trees[0] is not self.ensembles_[0].estimators_[0].tree_:
             flat = self.__dict__["flat_"] = self._flatten()
         return flat
 

@@ -25,7 +25,8 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
     per_output: one forest per output instead of one multi-output forest (a KPI
     monitor: a noisy output, such as solve time, then takes no splits from the others;
     AVP 200 x 60 s with the previous KPIs: cost skill 0.9926 in one forest with the solve
-    times, 0.9951 on its own); `forests_` then holds them and `forest_` is None.
+    times, 0.9951 on its own); `forests_` then holds them (else it is empty) and
+    `forest_` is None.
 
     plan: for an approximate NMPC, the `PlanSpace` of its outputs: predictions
     are projected onto it (continuous, started where known) and its
@@ -65,17 +66,12 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
             for name, p in inspect.signature(type(self).__init__).parameters.items()
             if p.default is not inspect.Parameter.empty
         }
-        super().__setstate__({**defaults, **state})
+        super().__setstate__({**defaults, "forests_": [], **state})
 
     def _flatten(self) -> FlatForest:
         if self.forests_:
             return FlatForest.of_regressors(self.forests_)
         return FlatForest.of_regressor(self.forest_.estimators_)
-
-    @property
-    def forests_(self) -> list:
-        """The per-output forests (empty for one multi-output forest, as before they existed)."""
-        return self.__dict__.get("_forests", [])
 
     @property
     def ensembles_(self) -> list:
@@ -107,9 +103,9 @@ class Forest(Flattened, RegressorMixin, BaseEstimator):
 
         Z = self.x_norm_.transform(X)
         if self.per_output and target.shape[1] > 1:
-            self.forest_, self._forests = None, [forest().fit(Z, y) for y in target.T]
+            self.forest_, self.forests_ = None, [forest().fit(Z, y) for y in target.T]
         else:  # one column goes in 1-d: sklearn warns on (n, 1)
-            self._forests = []
+            self.forests_ = []
             self.forest_ = forest().fit(Z, target[:, 0] if target.shape[1] == 1 else target)
         self.n_features_in_ = Z.shape[1]
         self.n_outputs_ = Y2.shape[1]

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
+from scipy.linalg import block_diag
 
 from exampc.spline import SplineLayout, basis_matrix, coef_names, projection, shift_operator
 
@@ -87,6 +88,18 @@ def from_relative(coefs: np.ndarray, shift: np.ndarray) -> np.ndarray:
     out = np.array(coefs, dtype=float, copy=True)
     out[..., 0] += shift[:, :, None]
     return out
+
+
+def previous_plan_names(layout: SplineLayout, variables) -> tuple[str, ...]:
+    """The features `prev_plan_<var>_<section>_<k>` of a run's previous plan, in output order."""
+    return tuple(PREVIOUS_PLAN + n.removeprefix("coef_") for n in coef_names(layout, variables))
+
+
+def previous_plan_values(layout: SplineLayout, variables, coefs: np.ndarray) -> np.ndarray:
+    """The previous-plan features (V * S * (M + 1),) of one plan (V, S, M + 1) in the log's
+    frame: its coefficients in the relative frame the learners see it in."""
+    relative, _ = to_relative(layout, np.asarray(coefs, dtype=float)[None], tuple(variables))
+    return relative.reshape(-1)
 
 
 def _share(held: np.ndarray) -> bool:
@@ -170,8 +183,8 @@ class PlanSpace:
         # range (AVP 32 x 30 s: w's coefficient skill 0.36 -> -11)
         scale = tuple(map(float, Normalizer().fit(np.asarray(Y, dtype=float)).scale_))
         normalization = normalization or DEFAULT_NORMALIZATION
-        names = [PREVIOUS_PLAN + n.removeprefix("coef_") for n in coef_names(layout, variables)]
-        previous, previous_mean = (), ()  # names as `dataset.previous_plan_names` gives them
+        names = previous_plan_names(layout, variables)
+        previous, previous_mean = (), ()
         # a log sampled a horizon apart or more has no plan left to move on: no warm start
         moves = period is not None and 0.0 < period < layout.horizon
         if moves and all(n in feature_names for n in names):
@@ -226,23 +239,20 @@ class PlanSpace:
     def project(self, Y: np.ndarray, X: np.ndarray) -> np.ndarray:
         """Predicted plans Y (n, V * C) made continuous and started where the start is known;
         with a warm start, Y are the learners' corrections to it (the plan is warm + Y)."""
+        Y = np.asarray(Y, dtype=float).reshape(len(Y), -1)
+        return self.reproject(Y + self.warm(X) if self.previous else Y, X)
+
+    def reproject(self, Y: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """Plans Y (n, V * C), not corrections, projected: idempotent, so a plan already in the
+        space (up to rounding) stays where it is."""
         P, G, feat = self._maps
         n = len(Y)
-        Y = np.asarray(Y, dtype=float).reshape(n, -1)
-        if self.previous:
-            Y = Y + self.warm(X)
-        coefs = Y.reshape(n, len(self.variables), -1)
+        coefs = np.asarray(Y, dtype=float).reshape(n, len(self.variables), -1)
         out = np.einsum("vij,nvj->nvi", P, coefs)
         X = np.asarray(X, dtype=float).reshape(n, -1)
         for v in np.flatnonzero(feat >= 0):
             out[:, v] += X[:, feat[v], None] * G[v][None, :]
         return out.reshape(n, -1)
-
-    def reproject(self, Y: np.ndarray, X: np.ndarray) -> np.ndarray:
-        """Plans Y (n, V * C), not corrections, projected: idempotent, so a plan already in the
-        space (up to rounding) stays where it is."""
-        Y = np.asarray(Y, dtype=float).reshape(len(Y), -1)
-        return self.project(Y - self.warm(X) if self.previous else Y, X)
 
     def explain_maps(self) -> tuple[np.ndarray, dict[int, tuple[np.ndarray, float]]]:
         """The projection as one linear map on all outputs (O, O) and, per start or
@@ -260,10 +270,7 @@ class PlanSpace:
                 vector[v * C : (v + 1) * C] += G[v]
                 added[f] = (vector, self.start_mean[v])
         if self.previous:
-            warm = np.zeros((V * C, V * C))
-            for v in range(V):
-                warm[v * C : (v + 1) * C, v * C : (v + 1) * C] = self._warm_map[v]
-            through = full @ warm  # column j: what a unit of previous coefficient j adds
+            through = full @ block_diag(*self._warm_map)  # column j: a unit of coefficient j
             for j, f in enumerate(self.previous):
                 added[f] = (through[:, j].copy(), self.previous_mean[j])
         return full, added
