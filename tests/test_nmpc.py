@@ -5,6 +5,7 @@ estimate, obeys the dynamics at the collocation points and its bounds on dense s
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import casadi as ca
@@ -289,6 +290,36 @@ def test_the_sqp_stops_when_its_contracting_steps_leave_an_error_under_the_toler
     assert not solvers._converged(2e-2, 1.0, 6e-2, tol)  # error left 1e-2
 
 
+def test_on_a_nearly_flat_cost_the_sqp_stops_when_its_step_would_gain_under_tol_cost():
+    # Curvature well under the Hessian floor: the floored steps crawl to the optimum, for
+    # all 15 iterations; the QP's model says early on that what is left is worth less.
+    ocp = dataclasses.replace(
+        double_integrator(),
+        stage_cost=lambda x, u, p, t: 1e-3 * (x[1] - p[0]) ** 2 + 1e-6 * u[0] ** 2,
+    )
+    plans = {}
+    for tol in (None, 1e-4):
+        nmpc = Nmpc(ocp, "sqp-daqp", 0.1, solver_options={"tol_cost": tol})
+        plans[tol] = nmpc.solve([0.0, 0.0], [1.0], guess=nmpc.transcription.hold(np.zeros(2)))
+        assert plans[tol].status == SolveStatus.SOLVED
+    assert plans[None].sqp_iter >= 10 and plans[1e-4].sqp_iter <= 3
+    assert abs(plans[1e-4].cost - plans[None].cost) <= 1e-4  # tol_cost x max(1, |cost|)
+    assert plans[1e-4].cost > plans[None].cost  # stopped short: the converged plan is better
+
+
+def test_the_qp_hot_started_from_the_multipliers_finds_the_same_steps_in_fewer_changes():
+    runs = {}
+    for hot in (False, True):
+        nmpc = Nmpc(double_integrator(), "sqp-daqp", 0.1)
+        nmpc.solver.qp.hot_start = hot
+        nmpc.solve([0.0, 0.0], [1.0])
+        runs[hot] = [nmpc.solve([0.1 * k, 0.4], [1.5]) for k in range(3)]  # v at its bound
+    for cold, warm in zip(runs[False], runs[True], strict=True):
+        assert cold.status == warm.status == SolveStatus.SOLVED
+        np.testing.assert_allclose(warm.coefs, cold.coefs, atol=1e-9)
+    assert sum(p.qp_iter for p in runs[True]) < sum(p.qp_iter for p in runs[False])
+
+
 def test_the_sparse_jacobian_shares_the_dense_ones_buffer():
     tr = Transcription(double_integrator())
     fun = solvers.NlpFunctions(tr)
@@ -357,8 +388,14 @@ def test_negative_curvature_the_active_constraints_explain_is_convexified_along_
     np.testing.assert_allclose(solvers._positive(h, 1e-4, 0.0), np.diag([2.0, 1.0, 3.0]))
 
 
-def test_the_convexification_is_an_option_of_the_nmpc_its_budgeted_solver_keeps():
+def test_solver_options_of_the_nmpc_reach_its_budgeted_and_real_time_solvers():
     for convexify in (True, False):
-        nmpc = Nmpc(double_integrator(), "sqp-daqp", 0.1, budget=0.01, convexify=convexify)
+        options = {"convexify": convexify, "max_iter": 7}
+        nmpc = Nmpc(double_integrator(), "sqp-daqp", 0.1, budget=0.01, solver_options=options)
         assert nmpc.solver.convexify is convexify and nmpc._warm.convexify is convexify
+        assert nmpc.solver.max_iter == nmpc._warm.max_iter == 7
+    rti = Nmpc(double_integrator(), "sqp-daqp", 0.1, real_time=2, solver_options={"tol_cost": 1e-4})
+    assert rti._warm.max_iter == 2 and rti._warm.tol_cost == rti.solver.tol_cost == 1e-4
     assert Nmpc(double_integrator(), "sqp-daqp", 0.1).solver.convexify  # on by default
+    with pytest.raises(ValueError, match="no setting 'max_iterations'"):
+        Nmpc(double_integrator(), "sqp-daqp", 0.1, solver_options={"max_iterations": 3})

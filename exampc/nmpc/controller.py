@@ -105,8 +105,9 @@ class Nmpc:
     built with gcc on the first start of a problem, about 12 s for the AVP or racing
     problem, then loaded from the disk cache; 5-8x faster to evaluate than interpreted);
     None: unless the environment has EXAMPC_CODEGEN=0. IPOPT stays interpreted.
-    convexify: whether the SQP convexifies its reduced Hessian along the active
-    constraints (`Sqp.convexify`); None keeps the solver's default (on).
+    solver_options: settings of the solver, by field name (for the SQP `max_iter`,
+    `convexify`, `tol_cost`, ...: see `exampc.nmpc.solvers.Sqp`); the budgeted and
+    real-time solvers built from it share them. A name the solver lacks is a ValueError.
     """
 
     def __init__(
@@ -122,7 +123,7 @@ class Nmpc:
         fallback: Callable[[np.ndarray], np.ndarray] | None = None,
         codegen: bool | None = None,
         budget_clock: str = "wall",
-        convexify: bool | None = None,
+        solver_options: dict | None = None,
     ):
         if warm_start not in WARM_STARTS:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {warm_start!r}")
@@ -139,8 +140,10 @@ class Nmpc:
             codegen = os.environ.get("EXAMPC_CODEGEN", "1") != "0"
         if codegen and hasattr(self.solver, "codegen"):
             self.solver.codegen = True
-        if convexify is not None and hasattr(self.solver, "convexify"):
-            self.solver.convexify = bool(convexify)
+        for name, value in (solver_options or {}).items():
+            if name not in getattr(self.solver, "__dataclass_fields__", {}):
+                raise ValueError(f"solver {solver!r} has no setting {name!r}")
+            setattr(self.solver, name, value)
         self.solver.prepare(self.transcription)
         if real_time and not hasattr(self.solver, "real_time"):
             raise ValueError(f"real-time iteration needs an SQP solver, got {solver!r}")

@@ -412,8 +412,16 @@ class OsqpQp:
 class DaqpQp:
     """DAQP (a dual active-set QP) on the dense reduced QP, through its own Python package:
     half the time of the same solver behind CasADi's conic interface (0.28 against 0.57 ms
-    on the AVP problem, the same solutions), most of it DAQP's own setup."""
+    on the AVP problem, the same solutions), most of it DAQP's own setup.
 
+    hot_start: start from the active set of the multipliers handed in (the SQP's last
+    iterate's): on the AVP replay of `bench_nmpc_avp.py` 2.7 instead of 38 active-set
+    changes per solve. iter_limit: a QP that takes more changes is a failed one (at
+    DAQP's own limit, 10 000, a QP of the racing problem broken by huge multipliers took
+    100-250 ms)."""
+
+    hot_start: bool = True
+    iter_limit: int = 1000
     name: str = "daqp"
 
     def prepare(self, n: int, m: int) -> None:
@@ -427,7 +435,11 @@ class DaqpQp:
 
     def solve(self, h, g, a, lo, hi, lam0) -> QpResult:
         self._sense[:] = 0  # DAQP writes the active set into it
-        x, _, flag, info = self._solve(h, g, np.ascontiguousarray(a), hi, lo, self._sense)
+        start = {"dual_start": np.asarray(lam0, dtype=float)} if self.hot_start else {}
+        x, _, flag, info = self._solve(
+            h, g, np.ascontiguousarray(a), hi, lo, self._sense, iter_limit=self.iter_limit,
+            **start,
+        )  # fmt: skip
         # exit flags: 1 optimal, 2 optimal with soft constraints, -1 primal infeasible
         return QpResult(
             np.asarray(x, dtype=float), np.asarray(info["lam"], dtype=float), flag in (1, 2),
@@ -499,6 +511,10 @@ class Sqp:
     # the negative curvature is the active constraints' (AVP's barriers); off, it is only
     # mirrored (see `exampc.scenarios.racing.racing_nmpc` for what that does on racing).
     convexify: bool = True
+    # Converged also when, from a point within tol_feas of the constraints, the QP's step
+    # would gain less than tol_cost times max(1, |cost|) (None: by the step's size only):
+    # for a cost normalized to about 1 that is flat in some directions (racing's).
+    tol_cost: float | None = None
 
     @property
     def name(self) -> str:
@@ -576,14 +592,20 @@ class Sqp:
                 active = a_null[np.abs(lam[ne:]) > ACTIVE * largest]
             h = _positive(hess_null @ null, self.hessian_floor, damping, active)
             shift = g[ne:] + a_in @ dz_p
-            res = self.qp.solve(
-                h, null.T @ grad + hess_null @ dz_p, a_null, lbg[ne:] - shift,
-                ubg[ne:] - shift, lam[ne:],
-            )  # fmt: skip
+            qp_grad = null.T @ grad + hess_null @ dz_p
+            res = self.qp.solve(h, qp_grad, a_null, lbg[ne:] - shift, ubg[ne:] - shift, lam[ne:])
             qp_iter += res.iterations
             if not res.ok:
                 status = SolveStatus.INFEASIBLE if res.infeasible else SolveStatus.FAILED
                 break
+            if self.tol_cost is not None and violation(g, lbg, ubg) <= self.tol_feas:
+                # The cost the step would gain on the QP's model: under tol_cost (relative,
+                # from a point that holds the constraints), z is stationary to it, and
+                # what steps are left wander along directions the cost is flat in.
+                gain = -(grad @ dz_p + res.y @ (0.5 * (h @ res.y) + qp_grad))
+                if gain <= self.tol_cost * max(1.0, abs(f)):
+                    status, last = SolveStatus.SOLVED, (z, f, g)
+                    break
             dz = dz_p + null @ res.y
             # Equality multipliers from stationarity on the dependent coefficients.
             residual = -(grad + hess @ dz + a_in.T @ res.lam)

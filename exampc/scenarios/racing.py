@@ -70,6 +70,7 @@ RELAX_TIME = 1.0  # s over which the plan must come back within the constraints 
 N_PATH = 8  # path constraints (see grip_constraints)
 # A race team identifies its car closely: half the AVP prototype's model mismatch.
 RACE_MISMATCH = Mismatch(mass=1.03, mu=0.975, stiffness=0.95, drag=1.05)
+SQP_OPTIONS = {"tol_cost": 1e-4, "max_iter": 30}  # see racing_nmpc
 PAD_S = 5.0  # m of track either side of a hull region's guessed stretch for its width bound
 _NODES, _WEIGHTS = npleg.leggauss(LAYOUT.order)
 _START, _WIDTH = LAYOUT.section_times[:-1, None], np.diff(LAYOUT.section_times)[:, None]
@@ -554,14 +555,20 @@ def racing_nmpc(
     width = (float(track.width_right.min()), float(track.width_left.min()))
     ocp = racing_ocp(car, tuning, width=width)
     # IPOPT starts a run (cold) and rescues a failed SQP solve before the plan falls back.
+    # The SQP stops where its step would gain under 1e-4 of the cost (6 cm of progress):
+    # the lap-time cost is flat in many directions, where steps crawl or zig-zag. Given 30
+    # iterations (the SQP converges slowly far from a solution: on 600 recorded steps of
+    # circuit 0, 60 iterations solve 96 % of them, 15 solve 70 %), IPOPT rescues less.
     # Convexify=False (negative curvature only mirrored) halves the SQP's iterations here (1000
     # recorded steps of circuit 0: median 15 -> 7, iteration limits 286 -> 131), but on the
     # short circuit 0 lap it fell back 90 times instead of 26 and lapped in 1.07x the QSS
-    # lap instead of 1.03x (though inside the width, 0.35 m, where it left it by 0.85 m).
+    # lap instead of 1.03x (though inside the width, 0.35 m, where it left it by 0.85 m);
+    # with the cost tolerance it stopped after 2 s of failed solves on that lap.
     return Nmpc(
         ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True,
         real_time=real_time, budget=budget,
         fallback=functools.partial(lift_throttle, car=car, tuning=tuning),
+        solver_options=SQP_OPTIONS if solver.startswith("sqp") else None,
     )  # fmt: skip
 
 
