@@ -307,6 +307,26 @@ def test_on_a_nearly_flat_cost_the_sqp_stops_when_its_step_would_gain_under_tol_
     assert plans[1e-4].cost > plans[None].cost  # stopped short: the converged plan is better
 
 
+def test_multipliers_past_the_cap_are_reset_before_they_blow_up_the_hessian():
+    # A nonlinear path constraint: its multipliers weigh in the Lagrangian Hessian.
+    def path(x, u, p, t):
+        return ca.vertcat(0.8 - x[1] ** 2 - 0.5 * x[0] ** 2)
+
+    for cap in (None, 1e5):
+        options = {"max_multiplier": cap}
+        nmpc = Nmpc(double_integrator(path), "sqp-daqp", 0.1, solver_options=options)
+        start = nmpc.transcription.hold(np.zeros(2))
+        ref = nmpc.solve([0.0, 0.0], [1.0], guess=start)
+        nmpc._lam = np.full(nmpc.transcription.ng, 1e8)  # as a diverged solve leaves them
+        plan = nmpc.solve([0.0, 0.0], [1.0], guess=start)
+        assert ref.status == plan.status == SolveStatus.SOLVED
+        gap = np.max(np.abs(plan.coefs - ref.coefs))
+        if cap is None:  # the steps so short that the first is taken for convergence
+            assert plan.sqp_iter == 1 and gap > 0.1
+        else:
+            assert gap < 1e-6 and np.max(np.abs(nmpc._lam)) < cap
+
+
 def test_the_qp_hot_started_from_the_multipliers_finds_the_same_steps_in_fewer_changes():
     runs = {}
     for hot in (False, True):

@@ -20,7 +20,8 @@
   The equalities are eliminated section by section (`Elimination`), and the
   products with the null-space basis use the sparse Jacobian and Hessian.
   Converged when the last step was under tol_step or, after two contracting full
-  steps, the error they leave is estimated under it (`_converged`).
+  steps, the error they leave is estimated under it (`_converged`), or, with
+  `tol_cost`, when the QP's step would gain less than that share of the cost.
 - `Ipopt`: CasADi's IPOPT interior-point solver, warm-started.
 
 All work on the scaled decision vector of a `Transcription`; z and lam are the
@@ -493,7 +494,9 @@ class Sqp:
     """Reduced-space SQP with full steps (see the module docstring).
 
     Converged when the step's largest entry is under tol_step (scaled units)
-    and the constraints then hold to tol_feas; max_iter caps the iterations.
+    and the constraints then hold to tol_feas, or (with tol_cost) when the QP's step
+    would gain less than tol_cost of the cost from a point that holds them;
+    max_iter caps the iterations.
     A step that raises the l1 merit function is halved up to `backtracks` times.
     """
 
@@ -515,6 +518,13 @@ class Sqp:
     # would gain less than tol_cost times max(1, |cost|) (None: by the step's size only):
     # for a cost normalized to about 1 that is flat in some directions (racing's).
     tol_cost: float | None = None
+    # Multipliers past this (scaled units) are reset to zero before the Hessian is built.
+    # Far from a solution they feed back through the Lagrangian Hessian (a Hessian grown by
+    # large multipliers gives QP multipliers larger still): on racing steps they reached
+    # 1e10 within 10 iterations, the reduced Hessian's eigenvalues 1e12-1e15, and DAQP
+    # called the QP infeasible where it is not; a huge Hessian also makes the steps so
+    # short that the step test calls any point converged. None: never reset.
+    max_multiplier: float | None = 1e5
 
     @property
     def name(self) -> str:
@@ -573,6 +583,8 @@ class Sqp:
                 if now - start + slowest > self.budget:  # one more might end past the budget
                     it -= 1
                     break
+            if self.max_multiplier is not None and np.max(np.abs(lam)) > self.max_multiplier:
+                lam = np.zeros_like(lam)  # this Hessian is the cost's alone
             f, grad, g, jac, hess = fun.evaluate(z, par, lam)
             if not (np.all(np.isfinite(g)) and hess.finite()):
                 status = SolveStatus.FAILED
