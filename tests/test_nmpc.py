@@ -16,7 +16,7 @@ from numpy.polynomial import legendre as npleg
 from exampc.hull import dense_violation
 from exampc.logformat import SolveStatus
 from exampc.nmpc import ACCEPTED, SOLVERS, Nmpc, OcpDefinition, ProblemError, Transcription, solvers
-from exampc.nmpc.controller import PATIENCE
+from exampc.nmpc.controller import PATIENCE, RESTART
 from exampc.scenarios import avp, racing
 from exampc.spline import SplineLayout, decode, fit
 
@@ -253,6 +253,31 @@ def test_a_failed_budgeted_solve_hands_out_the_fallback_and_keeps_its_iterate(mo
     assert not np.allclose(nmpc.previous, plan.coefs, atol=1e-6)  # the iterate, kept
 
 
+def test_after_restart_fallbacks_in_a_row_a_solve_also_tries_a_cold_start(monkeypatch):
+    nmpc = Nmpc(double_integrator(), "sqp-daqp", 0.1, bootstrap=True, rescue=True)
+    tr = nmpc.transcription
+    assert not nmpc.solve([0.0, 0.0], [1.0]).fallback  # the bootstrap
+    cold = tr.from_coefs(tr.hold(np.zeros(2)))
+    ipopt = nmpc._ipopt.solve
+    starts = []
+
+    def failed(z, lam, *args):
+        return solvers.SolverResult(z, lam, SolveStatus.FAILED, 1, 1, np.nan, np.inf)
+
+    def cold_only(z, lam, *args):  # injected: every start but the cold one fails
+        starts.append("cold" if np.array_equal(z, cold) else "shifted")
+        return ipopt(z, lam, *args) if starts[-1] == "cold" else failed(z, lam)
+
+    monkeypatch.setattr(nmpc.solver, "solve", failed)
+    monkeypatch.setattr(nmpc._ipopt, "solve", cold_only)
+    plans = [nmpc.solve([0.0, 0.0], [1.0]) for _ in range(RESTART + 1)]
+    assert [p.fallback for p in plans] == [True] * RESTART + [False]
+    assert starts == ["shifted"] * (RESTART + 1) + ["cold"]  # last, after the rescue
+    assert plans[-1].rescued and plans[-1].status == SolveStatus.SOLVED
+    assert nmpc.solve([0.0, 0.0], [1.0]).fallback  # counted afresh: no cold start yet
+    assert starts[-1] == "shifted"
+
+
 def test_the_equalities_are_eliminated_section_by_section_as_one_dense_solve_would():
     tr = Transcription(double_integrator())
     fun = solvers.NlpFunctions(tr)
@@ -312,7 +337,7 @@ def test_multipliers_past_the_cap_are_reset_before_they_blow_up_the_hessian():
     def path(x, u, p, t):
         return ca.vertcat(0.8 - x[1] ** 2 - 0.5 * x[0] ** 2)
 
-    for cap in (None, 1e5):
+    for cap in (None, 1e7):
         options = {"max_multiplier": cap}
         nmpc = Nmpc(double_integrator(path), "sqp-daqp", 0.1, solver_options=options)
         start = nmpc.transcription.hold(np.zeros(2))

@@ -19,6 +19,7 @@ from exampc.spline import decode
 ACCEPTED = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
 CARRY_VIOLATION = 1.0  # scaled units: a failed budgeted iterate closer than this is kept
 SLACK_ACTIVE = 1e-4  # scaled units: a slack above this breaks its soft constraint
+RESTART = 5  # solves in a row that fell back before one also tries a cold start
 PATIENCE = 12  # budgeted solves in a row that may fall back before one runs over the budget
 WARM_STARTS = ("shift", "cold")
 DEFAULT_WARM_START = "shift"  # the previous plan moved on by one control period
@@ -76,7 +77,10 @@ class Nmpc:
     (states held at the estimate, controls zero) when no guess is handed in.
     bootstrap: solve cold starts (no previous plan and no guess, e.g. the first
     step of a run) with IPOPT: full-step SQP from a car held at rest diverges,
-    IPOPT's globalization does not (measured on the AVP problem).
+    IPOPT's globalization does not (measured on the AVP problem). After RESTART
+    solves in a row fell back, an unbudgeted solve also tries it last from the
+    estimate held (cold): the shifted fallback plans drift away from the car, and
+    a converged racing lap stopped after 2 s of solves failing from them.
     rescue: when the solver fails, solve again with IPOPT from the same start
     before falling back to the shifted plan (`Plan.rescued` says it happened;
     the KPIs then cover both attempts).
@@ -233,9 +237,14 @@ class Nmpc:
             chain.append(self.solver)  # a real-time iteration that fails: converge the SQP
         if self._rescue is not None and all(self._rescue is not a for a in chain) and not budgeted:
             chain.append(self._rescue)
+        starts = [(tr.from_coefs(start), self._lam)] * len(chain)
+        if self._failed >= RESTART and not budgeted and self._bootstrap not in (None, solver):
+            # The shifted plans have drifted from the car: start over from it, cold.
+            chain.append(self._bootstrap)
+            starts.append((tr.from_coefs(tr.hold(x0)), np.zeros(tr.ng)))
         res, rescued, spent = None, False, np.zeros(2, int)
-        for k, attempt in enumerate(chain):
-            res = _attempt(attempt, tr.from_coefs(start), self._lam, par, lbg, ubg)
+        for k, (attempt, (z0, lam0)) in enumerate(zip(chain, starts, strict=True)):
+            res = _attempt(attempt, z0, lam0, par, lbg, ubg)
             if res is not None:
                 spent += (res.sqp_iter, res.qp_iter)
                 res = replace(res, sqp_iter=int(spent[0]), qp_iter=int(spent[1]))

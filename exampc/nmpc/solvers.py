@@ -523,8 +523,10 @@ class Sqp:
     # large multipliers gives QP multipliers larger still): on racing steps they reached
     # 1e10 within 10 iterations, the reduced Hessian's eigenvalues 1e12-1e15, and DAQP
     # called the QP infeasible where it is not; a huge Hessian also makes the steps so
-    # short that the step test calls any point converged. None: never reset.
-    max_multiplier: float | None = 1e5
+    # short that the step test calls any point converged. Converged racing plans have
+    # multipliers up to 1e5-1e6: reset at 1e5, a converged lap of circuit 0 stopped after
+    # 9 s of failed solves. None: never reset.
+    max_multiplier: float | None = 1e7
 
     @property
     def name(self) -> str:
