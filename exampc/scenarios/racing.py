@@ -557,8 +557,9 @@ def racing_nmpc(
     # IPOPT starts a run (cold) and rescues a failed SQP solve before the plan falls back.
     # The SQP stops where its step would gain under 1e-4 of the cost (6 cm of progress):
     # the lap-time cost is flat in many directions, where steps crawl or zig-zag. Given 30
-    # iterations (the SQP converges slowly far from a solution: on 600 recorded steps of
-    # circuit 0, 60 iterations solve 96 % of them, 15 solve 70 %), IPOPT rescues less.
+    # iterations (it converges slowly far from a solution), IPOPT rescues less: on 600
+    # recorded steps of circuit 0 (`bench/bench_racing_solver.py`) the SQP accepts 93.7 %,
+    # where with 15 iterations and neither the cost test nor the multiplier reset 74.7 %.
     # Convexify=False (negative curvature only mirrored) halves the SQP's iterations here (1000
     # recorded steps of circuit 0: median 15 -> 7, iteration limits 286 -> 131), but on the
     # short circuit 0 lap it fell back 90 times instead of 26 and lapped in 1.07x the QSS
