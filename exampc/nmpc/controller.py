@@ -238,9 +238,10 @@ class Nmpc:
         if self._rescue is not None and all(self._rescue is not a for a in chain) and not budgeted:
             chain.append(self._rescue)
         starts = [(tr.from_coefs(start), self._lam)] * len(chain)
-        if self._failed >= RESTART and not budgeted and self._bootstrap not in (None, solver):
+        cold = self._bootstrap
+        if self._failed >= RESTART and not budgeted and cold is not None and cold is not solver:
             # The shifted plans have drifted from the car: start over from it, cold.
-            chain.append(self._bootstrap)
+            chain.append(cold)
             starts.append((tr.from_coefs(tr.hold(x0)), np.zeros(tr.ng)))
         res, rescued, spent = None, False, np.zeros(2, int)
         for k, (attempt, (z0, lam0)) in enumerate(zip(chain, starts, strict=True)):
