@@ -540,17 +540,25 @@ def _accelerate(car: VehicleParams, kappa: np.ndarray, v_cap: np.ndarray, step: 
     return v
 
 
-def qss_lap(track: Track, car: VehicleParams, step: float = QSS_STEP) -> QssLap:
+def qss_lap(
+    track: Track, car: VehicleParams, step: float = QSS_STEP, keep: float | None = None
+) -> QssLap:
     """The quasi-steady-state lap of a point mass `car` on the centerline of `track`.
 
     The speed at each point is the lowest of the cornering limit there
     (`cornering_speed`), what the car can accelerate to from behind (forward
     pass) and what it can brake down from ahead (backward pass). The lap is a
     flying one: both passes start and end at the slowest corner, at its limit.
+    keep: if given (m), the centerline's radius is widened by the room the track
+    leaves beside the car, its narrower side's width minus keep: a bound on what
+    a car that uses the width can drive (`exampc.scenarios.racing.speed_caps`).
     """
     n = max(int(np.ceil(track.length / step)), MIN_POINTS)
     s = np.linspace(0.0, track.length, n + 1)
     kappa = track.curvature(s)
+    if keep is not None:
+        room = np.maximum(np.minimum(track.left(s), track.right(s)) - keep, 0.0)
+        kappa = np.abs(kappa) / (1.0 + np.abs(kappa) * room)
     cap = cornering_speed(car, kappa)
     first = int(np.argmin(cap[:-1]))
     order = np.append(np.arange(first, first + n) % n, first)  # from the slowest corner round

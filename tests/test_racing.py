@@ -56,7 +56,7 @@ def test_curvature_parameters_on_a_ring(ring):
     params = racing.curvature_parameters(ring, 30.0, constant_speed_plan(40.0))
     n = len(racing.COLLOCATION_TIMES)
     assert params.shape == (3 * n,)
-    assert len(racing.racing_ocp().parameters) == 3 * n + racing.N_PATH + n  # + relax, caps
+    assert len(racing.racing_ocp().parameters) == 3 * n + racing.N_PATH + 2 * n  # + relax, caps
     np.testing.assert_allclose(params[:n], 40.0 * racing.COLLOCATION_TIMES, atol=1e-6)
     np.testing.assert_allclose(params[n : 2 * n], 1.0 / RADIUS, rtol=1e-3)
     np.testing.assert_allclose(params[2 * n :], 0.0, atol=1e-6)
@@ -104,13 +104,22 @@ def test_yaw_rate_bounds_allow_cornering_at_every_planned_speed():
         assert high.ravel()[k] >= min(need.max(), tuning.max_yaw_rate) - 1e-3
 
 
+def n_points() -> int:
+    return len(racing.COLLOCATION_TIMES)
+
+
+def envelope_of(track):
+    lap = qss_lap(track, RACE_CAR, keep=0.5 * RACE_CAR.width + racing.RacingTuning().margin)
+    return lap.s, lap.speed
+
+
 def test_speed_caps_see_a_chicane_late_in_the_horizon():
     track = circuit_track(1, short=True)
     s = np.arange(0.0, track.length, 1.0)
     chicane = s[np.flatnonzero(np.abs(track.curvature(s)) > 0.01)[0]]
     # At 60 m/s, 250 m before the chicane: it lies in the horizon's last section.
     start, plan = chicane - 250.0, constant_speed_plan(60.0)
-    caps = racing.speed_caps(track, RACE_CAR, racing.RacingTuning(), start, plan)
+    caps = racing.speed_caps(envelope_of(track), RACE_CAR, start, plan)[: n_points()]
     last = racing.COLLOCATION_TIMES >= racing.LAYOUT.section_times[-2]
     np.testing.assert_array_equal(caps[~last], RACE_CAR.max_speed)
     n = len(racing.COLLOCATION_TIMES)
@@ -120,10 +129,50 @@ def test_speed_caps_see_a_chicane_late_in_the_horizon():
     assert caps[last].min() < 1.2 * cornering_speed(RACE_CAR, tightest)
     assert cornering_speed(RACE_CAR, np.abs(mean[last]).max()) > 1.3 * caps[last].min()
     # On a ring: the cornering speed on the radius widened by the room beside the car.
-    ring_caps = racing.speed_caps(track_ring(), RACE_CAR, racing.RacingTuning(), 0.0, plan)
+    ring_caps = racing.speed_caps(envelope_of(track_ring()), RACE_CAR, 0.0, plan)[: n_points()]
     room = 5.0 - 0.5 * RACE_CAR.width - racing.RacingTuning().margin
     widened = cornering_speed(RACE_CAR, 1.0 / (RADIUS + room))
     np.testing.assert_allclose(ring_caps[last], widened, rtol=0.02)
+
+
+def test_speed_caps_move_continuously_with_the_guessed_plan():
+    """The plans flipped between two solutions every step while a cap jumped from the top
+    speed to a corner's as the stretch it is taken over reached the corner."""
+    track = circuit_track(1, short=True)
+    s = np.arange(0.0, track.length, 1.0)
+    chicane = s[np.flatnonzero(np.abs(track.curvature(s)) > 0.01)[0]]
+    envelope, last = envelope_of(track), racing.COLLOCATION_TIMES >= racing.LAYOUT.section_times[-2]
+    speeds = np.arange(40.0, 70.0, 0.1)  # guessed plans whose last stretches sweep the chicane
+    caps = np.array([racing.speed_caps(envelope, RACE_CAR, chicane - 250.0,
+                                       constant_speed_plan(v))[:n_points()][last]
+                     for v in speeds])  # fmt: skip
+    assert np.abs(np.diff(caps, axis=0)).max() < 1.0  # m/s per 0.1 m/s of the guess
+    # The slope the OCP linearizes the cap with is the caps' as the stretches move on.
+    n, plan = n_points(), constant_speed_plan(55.0)
+    at = [racing.speed_caps(envelope, RACE_CAR, chicane - 250.0 + d, plan) for d in (-1, 0, 1)]
+    np.testing.assert_allclose(at[1][n:], 0.5 * (at[2][:n] - at[0][:n]), atol=0.05)
+    assert np.abs(at[1][n:][last]).max() > 0.1  # it is braking for the chicane
+    assert caps.min() < 0.5 * RACE_CAR.max_speed  # the chicane is in reach: the caps see it
+    # The cornering speed of the tightest curvature over the same stretches jumps.
+    tightest = []
+    for v in speeds:
+        _, lo, hi = racing._stretches(constant_speed_plan(v))
+        where = chicane - 250.0 + lo[:, None] + (hi - lo)[:, None] * np.linspace(0, 1, 17)
+        tightest.append(cornering_speed(RACE_CAR, np.abs(track.curvature(where)).max(axis=1))[last])
+    assert np.abs(np.diff(np.array(tightest), axis=0)).max() > 10.0
+
+
+def test_the_ocp_caps_speed_linearized_in_progress_at_the_collocation_points():
+    ocp, n = racing.racing_ocp(), n_points()
+    last = int(np.flatnonzero(racing.COLLOCATION_TIMES >= racing.LAYOUT.section_times[-2])[0])
+    p, caps = np.zeros(len(ocp.parameters)), 3 * n + racing.N_PATH
+    p[:n], p[caps : caps + n], p[caps + n : caps + 2 * n] = 400.0, 40.0, -0.5  # guess, cap, slope
+    x = np.zeros(len(racing.STATES))
+    x[0], x[3] = 410.0, 30.0  # 10 m past the guess: the cap is 35 m/s there
+    row = ocp.path_constraints(x, np.zeros(2), p, racing.COLLOCATION_TIMES[last])[-1]
+    assert float(row) == pytest.approx((35.0 - 30.0) / 40.0)
+    end = racing.LAYOUT.section_times[-1]  # a path point of its own: the cap as it is
+    assert float(ocp.path_constraints(x, np.zeros(2), p, end)[-1]) == pytest.approx(0.25)
 
 
 def test_throttle_bounds_keep_braking_within_friction():

@@ -294,10 +294,14 @@ def racing_ocp(
     def path_constraints(x, u, p, t):
         # What the estimate already breaks is relaxed, the relaxation fading over RELAX_TIME.
         fade = max(0.0, 1.0 - float(t) / RELAX_TIME)
-        # the cap of the collocation point nearest (path constraints have points of their own)
-        cap = p[3 * n + N_PATH + int(np.argmin(np.abs(COLLOCATION_TIMES - float(t))))]
+        # The cap of the collocation point nearest (path constraints have points of their
+        # own), linearized in s about the guessed progress there at the collocation points.
+        k = int(np.argmin(np.abs(COLLOCATION_TIMES - float(t))))
+        cap, slope = p[3 * n + N_PATH + k], p[4 * n + N_PATH + k]
+        if abs(COLLOCATION_TIMES[k] - float(t)) < 1e-9:
+            cap = cap + slope * (x[0] - p[k])
         grip = grip_constraints(car, tuning, x) + fade * p[3 * n : 3 * n + N_PATH]
-        return ca.vertcat(grip, 1.0 - x[3] / cap)
+        return ca.vertcat(grip, (cap - x[3]) / p[3 * n + N_PATH + k])
 
     keep = 0.5 * car.width + tuning.margin
     return OcpDefinition(
@@ -307,6 +311,7 @@ def racing_ocp(
             *(f"{name}_{k}" for name in ("s_guess", "kappa", "dkappa") for k in range(n)),
             *(f"relax_{k}" for k in range(N_PATH)),
             *(f"vcap_{k}" for k in range(n)),
+            *(f"dvcap_{k}" for k in range(n)),
         ),
         dynamics=dynamics,
         stage_cost=stage_cost,
@@ -367,25 +372,39 @@ def _stretches(s_plan: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def speed_caps(
-    track: Track, car: VehicleParams, tuning: RacingTuning, s: float, s_plan: np.ndarray
+    envelope: tuple[np.ndarray, np.ndarray], car: VehicleParams, s: float, s_plan: np.ndarray
 ) -> np.ndarray:
-    """Highest speed (m/s) at each collocation point for the car at arc length s (m).
+    """Highest speed (m/s) at each collocation point for the car at arc length s (m), and
+    its slope in the point's progress (1/s): the OCP's cap, linearized in s about the
+    guessed plan s_plan (relative progress coefficients, m).
 
-    In the horizon's last section a collocation point stands for a second or more
-    of driving, 30 to 90 m of track, and the curvature averaged over it all but
-    hides a chicane (left and right within 100 m) or a hairpin's apex: the plans
-    saw them only once they were a few seconds ahead and braked too late into
-    them. There the cap is the cornering speed (`cornering_speed`) of the
-    tightest curvature over the stretch, on a radius widened by the room the track
-    leaves beside the car; elsewhere the top speed (no cap).
+    envelope: (arc lengths, speeds) round the lap, the car's QSS lap on the
+    centerline's radius widened by the room beside the car (`qss_lap` with keep,
+    `RacingTask.envelope`). In the horizon's last section a collocation point stands
+    for a second or more of driving, 30 to 90 m of track, and the curvature averaged
+    over it all but hides a chicane (left and right within 100 m) or a hairpin's apex:
+    the plans saw them only once they were a few seconds ahead and braked too late
+    into them. There the cap is the lowest of the envelope over the stretch; elsewhere
+    the top speed (no cap). The envelope changes along the track no faster than the car
+    brakes and accelerates, so the cap moves continuously with the plan, and with its
+    slope the OCP sees that going further means braking sooner. The cap was the
+    cornering speed of the tightest curvature over the stretch, which jumps from the
+    top speed to a corner's as the stretch reaches the corner, held fixed at the
+    guess: the plans flipped between two solutions every step (capped, the plan fell
+    short of the corner, and the next step's stretch no longer reached it; 150 m of
+    progress apart on circuit 0). Continuous but fixed at the guess, the caps still
+    flipped, by 10-30 m/s, the flips growing.
     """
     _, lo, hi = _stretches(s_plan)
+    grid, speed = envelope
     where = s + lo[:, None] + (hi - lo)[:, None] * _FRAC
-    tightest = np.abs(track.curvature(where)).max(axis=1)
-    left, right = track.min_widths(s + lo, s + hi)
-    room = np.maximum(np.minimum(left, right) - 0.5 * car.width - tuning.margin, 0.0)
-    caps = cornering_speed(car, tightest / (1.0 + tightest * room))
-    return np.where(_LAST_SECTION, caps, car.max_speed)
+    caps = [np.interp(where + d, grid, speed, period=grid[-1]).min(axis=1) for d in _NUDGE]
+    slope = (caps[2] - caps[0]) / (_NUDGE[2] - _NUDGE[0])
+    return np.concatenate([np.where(_LAST_SECTION, caps[1], car.max_speed),
+                           np.where(_LAST_SECTION, slope, 0.0)])  # fmt: skip
+
+
+_NUDGE = (-2.0, 0.0, 2.0)  # m: the stretches moved by, for the caps' slope
 
 
 def width_bounds(
@@ -465,6 +484,9 @@ class RacingTask:
         self.s = 0.0
         self.feature_names = seen_feature_names(self.nmpc.ocp.parameters)
         self._relax = relaxation(self.car, self.tuning)
+        keep = 0.5 * self.car.width + self.tuning.margin
+        lap = qss_lap(self.track, self.car, keep=keep)  # what a car using the width can drive
+        self.envelope = (lap.s, lap.speed)
 
     def observe(self, t: float, measured: PlantState, command: np.ndarray) -> Observation:
         centerline, length = self.track.centerline, self.track.length
@@ -482,7 +504,7 @@ class RacingTask:
             guess = self.nmpc.shifted(previous)
             s_plan, vx_plan = guess[0], guess[3]
         relax = np.asarray(self._relax(x0)).ravel()
-        caps = speed_caps(self.track, self.car, self.tuning, self.s, s_plan)
+        caps = speed_caps(self.envelope, self.car, self.s, s_plan)
         params = np.concatenate([curvature_parameters(self.track, self.s, s_plan), relax, caps])
         keep = 0.5 * self.car.width + self.tuning.margin
         lower, upper = width_bounds(self.track, self.s, s_plan, keep)
