@@ -2,6 +2,7 @@
 
 Run: OMP_NUM_THREADS=1 python bench/bench_paper.py [--quick] [--scenarios 200] [--duration 60]
      [--circuits 4] [--racing-duration S] [--epochs 200] [--workers 1] [--cache out/paper]
+     [--only AVP|racing]
 
 The paper's dataset: 200 AVP scenarios of 60 s (a run ends when parked, as the
 scenarios do), and racing laps, here one lap on each of >= 4 built-in circuits
@@ -327,6 +328,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1, help="processes that simulate")
     parser.add_argument("--cache", type=Path, default=Path("out/paper"))
+    parser.add_argument("--only", choices=["AVP", "racing"], help="one dataset of the two")
     args = parser.parse_args()
     if args.quick:
         args.scenarios, args.duration, args.racing_duration = 12, 20.0, 15.0
@@ -340,6 +342,8 @@ def main() -> None:
         "racing": [Run("racing", c, c, args.racing_duration) for c in range(args.circuits)],
     }
     for label, runs in datasets.items():
+        if args.only not in (None, label):
+            continue
         (log, sim_s, simulated), wall = timed(lambda r=runs: campaign(r, args.cache, args.workers))
         stages[f"{label} simulate ({simulated} of {len(runs)} runs new)"] = wall
         print(f"\n{label}: {len(log)} instances of {len(runs)} runs "
