@@ -297,11 +297,11 @@ def racing_ocp(
         # The cap of the collocation point nearest (path constraints have points of their
         # own), linearized in s about the guessed progress there at the collocation points.
         k = int(np.argmin(np.abs(COLLOCATION_TIMES - float(t))))
-        cap, slope = p[3 * n + N_PATH + k], p[4 * n + N_PATH + k]
+        at_guess = cap = p[3 * n + N_PATH + k]
         if abs(COLLOCATION_TIMES[k] - float(t)) < 1e-9:
-            cap = cap + slope * (x[0] - p[k])
+            cap = at_guess + p[4 * n + N_PATH + k] * (x[0] - p[k])
         grip = grip_constraints(car, tuning, x) + fade * p[3 * n : 3 * n + N_PATH]
-        return ca.vertcat(grip, (cap - x[3]) / p[3 * n + N_PATH + k])
+        return ca.vertcat(grip, (cap - x[3]) / at_guess)
 
     keep = 0.5 * car.width + tuning.margin
     return OcpDefinition(
@@ -484,8 +484,8 @@ class RacingTask:
         self.s = 0.0
         self.feature_names = seen_feature_names(self.nmpc.ocp.parameters)
         self._relax = relaxation(self.car, self.tuning)
-        keep = 0.5 * self.car.width + self.tuning.margin
-        lap = qss_lap(self.track, self.car, keep=keep)  # what a car using the width can drive
+        self._keep = 0.5 * self.car.width + self.tuning.margin  # from each edge (m)
+        lap = qss_lap(self.track, self.car, keep=self._keep)  # what a car using the width drives
         self.envelope = (lap.s, lap.speed)
 
     def observe(self, t: float, measured: PlantState, command: np.ndarray) -> Observation:
@@ -506,8 +506,7 @@ class RacingTask:
         relax = np.asarray(self._relax(x0)).ravel()
         caps = speed_caps(self.envelope, self.car, self.s, s_plan)
         params = np.concatenate([curvature_parameters(self.track, self.s, s_plan), relax, caps])
-        keep = 0.5 * self.car.width + self.tuning.margin
-        lower, upper = width_bounds(self.track, self.s, s_plan, keep)
+        lower, upper = width_bounds(self.track, self.s, s_plan, self._keep)
         v_ref = float(speed_reference(self.car, self.track.curvature(self.s)))
         named = np.array([measured.vx, measured.r, w, theta, *command, measured.vx - v_ref])
         bounds = {
