@@ -2,6 +2,7 @@
 
 import io
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -11,7 +12,7 @@ from click.testing import CliRunner
 from exampc.cli import main
 
 from exampc.hull import dense_violation
-from exampc.logformat import METADATA_KEY
+from exampc.logformat import METADATA_KEY, SolveStatus
 from exampc.scenarios import racing
 from exampc.spline import decode, fit
 from exampc.tracks import (
@@ -390,3 +391,30 @@ def test_campaign_scenarios_take_a_generated_circuit_by_seed():
     assert racing.RacingScenario.from_dict(old).track_kind == "builtin"  # stored before
     with pytest.raises(racing.TrackError, match="circuit:<seed>"):
         racing.sample_scenarios(1, seed=5, track="circuit:three")
+
+
+def recorded_slack_jump():
+    """A converged racing step recorded on built-in track 1 (seed 1, step 693 of its lap):
+    the state, parameters, region bounds, the last plan and its multipliers."""
+    data = np.load(Path(__file__).parent / "data" / "racing_slack_jump.npz")
+    bounds = {k: (data[f"bound_{k}_lo"], data[f"bound_{k}_hi"]) for k in ("w", "r", "t_r")}
+    return data, bounds
+
+
+@pytest.mark.parametrize("rescue", [False, True])
+def test_a_plan_whose_slack_jumps_goes_to_the_rescue(rescue):
+    """From the last plan and its multipliers the SQP converges to a point of its penalty 10
+    (scaled) off the soft width bound at the horizon's end, at a cost of 559; IPOPT finds
+    the plan of the steps around it, -0.59, without slack. The controller keeps that one."""
+    data, bounds = recorded_slack_jump()
+    nmpc = racing.racing_nmpc(builtin_track(1))
+    if not rescue:
+        nmpc._rescue = None  # the SQP alone
+    nmpc._lam = data["lam"].copy()  # what the last solve left
+    plan = nmpc.solve(data["x0"], data["params"], guess=nmpc.shifted(data["last"]),
+                      bounds=bounds)  # fmt: skip
+    assert not plan.fallback and plan.status == SolveStatus.SOLVED
+    if rescue:
+        assert plan.rescued and plan.slack < 1e-3 and plan.cost < 0.0
+    else:
+        assert not plan.rescued and plan.slack > 5.0 and plan.cost > 100.0

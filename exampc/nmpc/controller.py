@@ -21,6 +21,9 @@ CARRY_VIOLATION = 1.0  # scaled units: a failed budgeted iterate closer than thi
 SLACK_ACTIVE = 1e-4  # scaled units: a slack above this breaks its soft constraint
 RESTART = 5  # solves in a row that fell back before one also tries a cold start
 PATIENCE = 12  # budgeted solves in a row that may fall back before one runs over the budget
+# Scaled units: an accepted solve whose largest slack is this much over the last plan's is
+# checked by the next solver of the chain (the rescue), and the cheaper of the two kept.
+SLACK_JUMP = 1.0
 WARM_STARTS = ("shift", "cold")
 DEFAULT_WARM_START = "shift"  # the previous plan moved on by one control period
 
@@ -179,6 +182,7 @@ class Nmpc:
         self._last: np.ndarray | None = None
         self._lam = np.zeros(self.transcription.ng)
         self._failed = 0  # solves in a row that fell back
+        self._slack = 0.0  # largest slack of the last accepted plan
         self.solver.reset()
 
     def shifted(self, coefs: np.ndarray) -> np.ndarray:
@@ -243,15 +247,28 @@ class Nmpc:
             # The shifted plans have drifted from the car: start over from it, cold.
             chain.append(cold)
             starts.append((tr.from_coefs(tr.hold(x0)), np.zeros(tr.ng)))
-        res, rescued, spent = None, False, np.zeros(2, int)
+        res, rescued, spent, suspect = None, False, np.zeros(2, int), None
         for k, (attempt, (z0, lam0)) in enumerate(zip(chain, starts, strict=True)):
             res = _attempt(attempt, z0, lam0, par, lbg, ubg)
             if res is not None:
                 spent += (res.sqp_iter, res.qp_iter)
                 res = replace(res, sqp_iter=int(spent[0]), qp_iter=int(spent[1]))
                 if res.status in ACCEPTED:
+                    # The SQP can converge to a point of its penalty far off the soft
+                    # constraints (built-in track 1: slack 10, cost 559, where IPOPT finds
+                    # -0.59 without slack, one step in every three or four); such a jump
+                    # from the last plan's slack goes on to the rescue.
+                    if k + 1 < len(chain) and _slack(tr, res) > self._slack + SLACK_JUMP:
+                        suspect = res
+                        continue
                     rescued = k > 0
                     break
+        if suspect is not None:
+            if res is None or res.status not in ACCEPTED or res.cost >= suspect.cost:
+                res = replace(suspect, sqp_iter=res.sqp_iter if res else suspect.sqp_iter,
+                              qp_iter=res.qp_iter if res else suspect.qp_iter)  # fmt: skip
+            else:
+                rescued = True
         if res is not None and res.status in ACCEPTED:
             coefs, fallback = tr.to_coefs(res.z), False
             self._lam = res.lam
@@ -268,7 +285,9 @@ class Nmpc:
                 self._last, self._lam = tr.to_coefs(res.z), res.lam
         if res is None:
             return Plan(coefs, SolveStatus.FAILED, np.nan, 0.0, 0, 0, True, slack=np.nan)
-        slack = float(np.max(res.z[tr.ncoef :], initial=0.0))
+        slack = _slack(tr, res)
+        if not fallback:
+            self._slack = slack
         return Plan(
             coefs, res.status, res.cost, 0.0, res.sqp_iter, res.qp_iter, fallback, rescued,
             slack=slack,
@@ -277,6 +296,11 @@ class Nmpc:
     def trajectory(self, plan: Plan, name: str, t) -> np.ndarray:
         """Samples of one planned variable at prediction times t (s)."""
         return decode(self.layout, plan.coefs[self.variables.index(name)], np.asarray(t))
+
+
+def _slack(tr: Transcription, res) -> float:
+    """The largest slack of a solve's result (scaled units; 0 without soft constraints)."""
+    return float(np.max(res.z[tr.ncoef :], initial=0.0))
 
 
 def _attempt(solver, z, lam, par, lbg, ubg):
