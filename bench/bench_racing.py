@@ -14,7 +14,9 @@ the longest stretch at the minimum speed (s, goal <= 1) and wall against driven 
 For each seed (of the built-in track and of the start), solver and mode, one
 closed-loop run: the median and p99 of the
 per-step solve time against the 20 ms control period, the median and largest
-SQP and QP iterations, the solver statuses and IPOPT rescues, the lap time(s),
+SQP and QP iterations, the solver statuses and IPOPT rescues, the cost spikes (steps
+whose cost is over 10 above both neighbours': a plan far off its soft constraints for
+one step, which a converged SQP gave before `Nmpc` checked slack jumps), the lap time(s),
 the top speed, the closest approach of the car's side to a track edge at the
 logged steps (< 0: off track), and the wall time against the simulated time
 (goal: p99 < 20 ms, and a lap simulated faster than it is driven).
@@ -51,6 +53,12 @@ def centre_room(track, log) -> float:
     """Least distance (m) from the car's centre to a track edge over the run (< 0: off track)."""
     s, w, _ = track.centerline.to_frenet(log.extra["plant_x"], log.extra["plant_y"])
     return float(np.min(np.minimum(track.left(s) - w, w + track.right(s))))
+
+
+def cost_spikes(log, jump: float = 10.0) -> int:
+    """Steps whose cost is over `jump` above both neighbours' (the run is one lap)."""
+    cost = log.kpis["cost"]
+    return int(np.sum((cost[1:-1] - np.maximum(cost[:-2], cost[2:])) > jump))
 
 
 def longest_crawl(log, slack: float = 0.5) -> float:
@@ -122,7 +130,8 @@ def run(args: argparse.Namespace, seed: int) -> list[str]:
                 f"{solver} {mode}: solve median {p50:.1f} ms, p99 {p99:.1f} ms, over budget"
                 f" {np.mean(solve > period):.1%}; SQP iterations median {np.median(sqp):g}"
                 f" max {sqp.max():g}; QP iterations median {np.median(qp):g} max {qp.max():g};"
-                f" statuses {status}, rescued {int(log.extra['solver_rescued'].sum())}"
+                f" statuses {status}, rescued {int(log.extra['solver_rescued'].sum())},"
+                f" cost spikes {cost_spikes(log)}"
             )
             laps = ", ".join(f"{t:.2f} s" for t in log.meta["lap_times"]) or "none completed"
             print(
