@@ -265,8 +265,7 @@ class Nmpc:
                     break
         if suspect is not None:
             if res is None or res.status not in ACCEPTED or res.cost >= suspect.cost:
-                res = replace(suspect, sqp_iter=res.sqp_iter if res else suspect.sqp_iter,
-                              qp_iter=res.qp_iter if res else suspect.qp_iter)  # fmt: skip
+                res = replace(suspect, sqp_iter=int(spent[0]), qp_iter=int(spent[1]))
             else:
                 rescued = True
         if res is not None and res.status in ACCEPTED:
