@@ -19,10 +19,15 @@ from exampc.backend.errors import ApiError, Unprocessable
 from exampc.backend.served import Lru, ModelCache, Served
 from exampc.store.db import Store
 from exampc.store.models import Dataset, Model, Run
-from exampc.store.repository import LiveRows, StoreError, control_period, newest_model
+from exampc.store.repository import LiveRows, StoreError, control_period, kpis_at, newest_model
 from sqlalchemy.orm import Session
 
-from exampc.learning.monitor import lookahead_features, over_budget_probability
+from exampc.learning.monitor import (
+    PREVIOUS_PREFIX,
+    lookahead_features,
+    over_budget_probability,
+    previous_kpi_inputs,
+)
 from exampc.logformat import KPI_PREFIX, ClosedLoopLog, moved_features
 
 log = logging.getLogger("exampc.api")
@@ -87,20 +92,36 @@ def _model(session, dataset: Dataset, model_id, default_kind: str, prefix: str) 
     if not model.kind.startswith(prefix):
         raise Unprocessable(f"model {model_id} is a {model.kind} model, not a {prefix}* one")
     takes = list((model.params or {}).get("feature_names") or [])
-    if takes != list(dataset.feature_names):
+    previous = previous_kpi_inputs(takes, dataset.feature_names)
+    if previous is None or (previous and prefix != "monitor_"):
         raise Unprocessable(
             f"model {model_id} takes {takes}; dataset {dataset.id} has {dataset.feature_names}"
+        )
+    lacking = [k for k in previous if k not in dataset.kpi_names]
+    if lacking:
+        raise Unprocessable(
+            f"model {model_id} takes the previous step's kpi_{lacking[0]}; dataset "
+            f"{dataset.id} has the KPIs {list(dataset.kpi_names)}"
         )
     return model
 
 
 @dataclass(frozen=True)
 class Watched:
-    """A live run as its appends need it: its dataset's row reader, and its watch."""
+    """A live run as its appends need it: its dataset's row reader, and its watch.
+    last: the seq and KPIs of the last row this process appended ({} before any), for a
+    monitor that takes the previous step's KPIs."""
 
     rows: LiveRows
     run_id: int
     watch: Watch
+    last: dict[str, Any] = field(default_factory=dict)
+
+    def remember(self, first_seq: int, rows: ClosedLoopLog) -> None:
+        """Keep the KPIs of the last of rows (sequence numbers first_seq, ...)."""
+        if len(rows):
+            kpis = {k: float(v[-1]) for k, v in rows.kpis.items()}
+            self.last.update(seq=first_seq + len(rows) - 1, kpis=kpis)
 
 
 class LiveRuns:
@@ -129,6 +150,19 @@ class LiveRuns:
             rows = LiveRows(session.get(Dataset, dataset_id))
             return Watched(rows, run_id, Watch.of(run.options))
 
+    def kpis_before(self, watched: Watched, first_seq: int) -> dict[str, float] | None:
+        """The KPIs of the run's step before first_seq (None for its first step, or when the
+        store holds none): kept from this process's last append, else read from the store."""
+        if first_seq == 0:
+            return None
+        if watched.last.get("seq") == first_seq - 1:
+            return watched.last["kpis"]
+        with self.store.read() as session:
+            values = kpis_at(session, watched.run_id, first_seq - 1)
+        if values is None:
+            return None
+        return dict(zip(watched.rows.kpi_names, values.tolist(), strict=True))
+
     def served(self, model_id: int | None) -> Served | None:
         """A model of a watch, or None when it is gone (the instances are stored all the same)."""
         if model_id is None:
@@ -146,9 +180,15 @@ def expect(
     approx: Served | None,
     rows: ClosedLoopLog,
     first_seq: int,
+    before: dict[str, float] | None = None,
 ) -> tuple[dict, list[dict]]:
     """What is expected of the solve after rows (an ExpectedOut; the plan when approx is
-    given) and the alerts rows raise ({step, t, kind, message, detail})."""
+    given) and the alerts rows raise ({step, t, kind, message, detail}).
+
+    A monitor that takes the previous step's KPIs (`prev_kpi_*`) gets each row's
+    predecessor's, the next solve the last row's; the first row gets before (the KPIs of
+    the step before the rows), its training fill on a run's first step (first_seq 0), and
+    no forecast, so no alert, when neither is known."""
     names, variables = rows.feature_names, rows.variables
     moved = moved_features(names, variables) if rows.coefs is not None and watch.period else {}
     x_next = rows.features[-1:]
@@ -174,16 +214,19 @@ def expect(
         "plan": None,
     }
     alerts: list[dict] = []
-    forecast = _forecast(monitor, np.vstack([rows.features, x_next]))
+    X = np.vstack([rows.features, x_next])
+    if monitor is not None:
+        X = _with_previous_kpis(monitor, rows, first_seq, before, X)
+    forecast = _forecast(monitor, X)
     if forecast is not None:
         kpis = [o.removeprefix(KPI_PREFIX) for o in monitor.output_names]
         alerts += _far(watch, rows, first_seq, kpis, forecast[:-1])
         expected["kpis"] = dict(zip(kpis, forecast[-1].tolist(), strict=True))
-        in_domain, ratio = monitor.in_domain(x_next)
+        in_domain, ratio = monitor.in_domain(X[-1:])
         if not np.isnan(ratio[0]):  # NaN: the monitor has no domain indicator
             expected["in_domain"] = bool(in_domain[0])
             expected["domain_ratio"] = float(ratio[0]) if np.isfinite(ratio[0]) else None
-        chance = _over_budget(monitor, x_next)
+        chance = _over_budget(monitor, X[-1:])
         if chance is not None:
             expected["over_budget_probability"], expected["probability_budget"] = chance
         alerts += _ahead(expected, t_next if t_next is not None else float(rows.t[-1]))
@@ -191,6 +234,28 @@ def expect(
         coefs = approx.predict(x_next).reshape(len(approx.variables), approx.layout.n_sections, -1)
         expected["plan"] = {v: coefs[j].tolist() for j, v in enumerate(approx.variables)}
     return expected, alerts
+
+
+def takes_previous(monitor: Served | None) -> bool:
+    """Whether a monitor takes the previous step's KPIs (`prev_kpi_*` features)."""
+    return monitor is not None and any(n.startswith(PREVIOUS_PREFIX) for n in monitor.feature_names)
+
+
+def _with_previous_kpis(
+    monitor: Served, rows: ClosedLoopLog, first_seq: int, before, X: np.ndarray
+) -> np.ndarray:
+    """X (the rows' features, then the next solve's) with the previous-step KPIs the monitor
+    takes (see `expect`); X itself when it takes none. A row whose are unknown is NaN."""
+    wanted = previous_kpi_inputs(monitor.feature_names, rows.feature_names) or ()
+    if not wanted:
+        return X
+    if first_seq == 0:
+        fill = monitor.meta.get("previous_kpi_fill") or {}
+        first = [fill.get(k, np.nan) for k in wanted]
+    else:
+        first = [(before or {}).get(k, np.nan) for k in wanted]
+    measured = np.column_stack([np.asarray(rows.kpis[k], dtype=float) for k in wanted])
+    return np.hstack([X, np.vstack([first, measured])])
 
 
 def _over_budget(monitor: Served, X: np.ndarray) -> tuple[float, float] | None:
@@ -207,8 +272,13 @@ def _forecast(monitor: Served | None, X: np.ndarray) -> np.ndarray | None:
     (the instances are stored all the same; the answer says no forecast)."""
     if monitor is None:
         return None
+    known = np.isfinite(X).all(axis=1)  # a row without its previous step's KPIs: no forecast
     try:
-        return monitor.predict(X)
+        if known.all():
+            return monitor.predict(X)
+        out = np.full((len(X), len(monitor.output_names)), np.nan)
+        out[known] = monitor.predict(X[known])
+        return out
     except ApiError as exc:
         log.info("live forecast of model %s refused: %s", monitor.model_id, exc.message)
         return None

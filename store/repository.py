@@ -505,6 +505,7 @@ class LiveRows:
     def __init__(self, dataset: Dataset) -> None:
         self.dataset_id = dataset.id
         self.schema = DatasetSchema.of_row(dataset)
+        self.kpi_names = tuple(dataset.kpi_names)
         kpis = [KPI_PREFIX + k for k in dataset.kpi_names]
         self.columns = ("t", *dataset.feature_names, *kpis, *dataset.extra_names)
         self.wanted = frozenset(self.columns)
@@ -629,6 +630,15 @@ _HELD_ALERTS = select(_alerts.c.step, _alerts.c.kind).where(
     _alerts.c.step.between(bindparam("first"), bindparam("last")),
 )
 _INSERT_INSTANCES, _INSERT_ALERTS = _instances.insert(), _alerts.insert()
+_KPIS_AT = select(_instances.c.kpis).where(
+    _instances.c.run_id == bindparam("run"), _instances.c.step == bindparam("step")
+)
+
+
+def kpis_at(session: Session, run_id: int, step: int) -> np.ndarray | None:
+    """The KPIs (K,) stored for one step of a run, in its dataset's order; None if it holds none."""
+    blob = session.execute(_KPIS_AT, {"run": run_id, "step": step}).scalar()
+    return None if blob is None else from_blob(blob)
 
 
 def append_live(

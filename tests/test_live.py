@@ -40,7 +40,8 @@ from fixtures_store import empty_url_fixture, store_fixture  # noqa: F401
 
 from exampc.client import LiveRun, LiveRunError
 from exampc.ingest import RecordReader, read_log, read_records
-from exampc.learning.monitor import lookahead_features
+from exampc.learning.dataset import from_log
+from exampc.learning.monitor import lookahead_features, previous_kpi_features, previous_kpi_fill
 from exampc.logformat import ClosedLoopLog, moved_features
 
 DECLARATION = {
@@ -370,6 +371,89 @@ def test_alerts_are_raised_stored_once_and_posted_to_the_webhook(watched):
     finally:
         server.shutdown()
     assert monitor_id == run.run["options"]["monitor_id"]
+
+
+def test_a_monitor_of_the_previous_kpis_forecasts_from_the_run_s_measured_ones(
+    tmp_path_factory, log_file
+):
+    """A monitor trained on the previous step's KPIs (prev_kpi_*): each row's forecast takes
+    its predecessor's measured KPIs, the next solve's the last row's, a run's first step the
+    training fill; a batch's first row reads its predecessor from the store when another
+    API process appended it."""
+    settings = api_settings(tmp_path_factory.mktemp("previous"))
+    log = read_log(log_file)
+    data = previous_kpi_features(from_log(log, target="kpi"), log.kpis)
+    fill = previous_kpi_fill(data)
+    with TestClient(create_app(settings)) as c:
+        dataset_id = upload(c, log_file)["id"]
+        (monitor_id,) = train_via_api(
+            c, settings, dataset_id=dataset_id, target="kpi", algo="forest", trees=5,
+            previous_kpis=True,
+        )  # fmt: skip
+        takes = c.get(f"/api/v1/models/{monitor_id}").json()["params"]["feature_names"]
+        assert takes == list(data.feature_names) and len(takes) > len(log.feature_names)
+
+        def forecast(features: np.ndarray, previous: dict[str, float]) -> dict[str, float]:
+            instance = dict(zip(log.feature_names, features.tolist(), strict=True))
+            instance |= {f"prev_kpi_{k}": v for k, v in previous.items()}
+            answer = c.post(
+                f"/api/v1/models/{monitor_id}/forecasts", json={"instances": [instance]}
+            )
+            assert answer.status_code == 200, answer.text
+            return {
+                k.removeprefix("kpi_"): v for k, v in answer.json()["forecasts"][0]["kpis"].items()
+            }
+
+        def measured(i: int) -> dict[str, float]:
+            return {k: float(v[i]) for k, v in log.kpis.items() if k in fill}
+
+        run = LiveRun("", TOKEN, dataset_id, monitor_id=monitor_id, label="prev", http=c)
+        first = np.flatnonzero(log.run == log.runs[0])
+        rows = log_rows(log, first[:6])
+        for row in rows:
+            row["kpi_cost"] += 1e6  # every row far from its forecast: the alerts show them
+        answer = run.send_rows(rows[:2])
+        far = {
+            a["seq"]: a["detail"]["cost"]["forecast"]
+            for a in answer["alerts"]
+            if a["kind"] == "kpi_far"
+        }
+        assert far[0] == pytest.approx(forecast(log.features[first[0]], fill)["cost"])
+        cost_0 = {**measured(first[0]), "cost": rows[0]["kpi_cost"]}
+        assert far[1] == pytest.approx(forecast(log.features[first[1]], cost_0)["cost"])
+        # the next solve: the states moved along the last plan, and the last row's KPIs
+        moved = moved_features(log.feature_names, log.variables)
+        period = log.meta["control_period"]
+        ahead = lookahead_features(
+            log.features[first[1] : first[1] + 1], log.coefs[first[1] : first[1] + 1],
+            log.layout, log.variables, log.feature_names, moved, [period],
+        )[0, 0]  # fmt: skip
+        cost_1 = {**measured(first[1]), "cost": rows[1]["kpi_cost"]}
+        assert answer["expected"]["kpis"] == pytest.approx(forecast(ahead, cost_1))
+        # the next batch sent through another API process: its first row's predecessor is
+        # read from the store
+        with TestClient(create_app(settings)) as other:
+            again = LiveRun("", TOKEN, dataset_id, monitor_id=monitor_id, label="prev", http=other)
+            assert again.next_seq == 2
+            alerts = again.send_rows(rows[2:4])["alerts"]
+        far = {a["seq"]: a["detail"]["cost"]["forecast"] for a in alerts if a["kind"] == "kpi_far"}
+        assert far[2] == pytest.approx(forecast(log.features[first[2]], cost_1)["cost"])
+        # and back on the first process, whose own last append is seq 1: the store again
+        run.next_seq = again.next_seq
+        alerts = run.send_rows(rows[4:6])["alerts"]
+        cost_3 = {**measured(first[3]), "cost": rows[3]["kpi_cost"]}
+        far = {a["seq"]: a["detail"]["cost"]["forecast"] for a in alerts if a["kind"] == "kpi_far"}
+        assert far[4] == pytest.approx(forecast(log.features[first[4]], cost_3)["cost"])
+
+
+def test_a_model_of_other_features_is_refused_for_a_live_run(watched):
+    c, dataset_id, approx_id, *_ = watched
+    refused = c.post(
+        f"/api/v1/datasets/{dataset_id}/runs",
+        json={"label": "wrong", "monitor_id": approx_id},
+        headers=AUTH,
+    )
+    assert "not a monitor_* one" in error_of(refused, 422)
 
 
 def test_the_client_gives_up_with_the_apis_refusal(watched):

@@ -9,7 +9,14 @@ from typing import Annotated
 
 from exampc.backend.deps import RowId, SessionDep, StoreDep, require_write
 from exampc.backend.errors import ErrorBody
-from exampc.backend.live import LiveRuns, expect, new_label, post_alerts, watch_for
+from exampc.backend.live import (
+    LiveRuns,
+    expect,
+    new_label,
+    post_alerts,
+    takes_previous,
+    watch_for,
+)
 from exampc.backend.queries import get_row, get_run
 from exampc.backend.routing import Route
 from exampc.backend.schemas.datasets import DatasetOut
@@ -130,10 +137,12 @@ def _append(dataset_id, run_id, body: AppendRequest, store, live: LiveRuns, back
     watch = watched.watch
     monitor = live.served(watch.monitor_id)
     approx = live.served(watch.approx_id) if body.plan else None
-    expected, alerts = expect(watch, monitor, approx, rows, body.first_seq)
+    before = live.kpis_before(watched, body.first_seq) if takes_previous(monitor) else None
+    expected, alerts = expect(watch, monitor, approx, rows, body.first_seq, before)
     with store.append() as connection:
         appended = append_live(connection, run_id, body.first_seq, rows, watched.rows)
         new = add_alerts(connection, run_id, alerts)
+    watched.remember(body.first_seq, rows)
     if new and watch.webhook_url:
         posted = [AlertOut.model_validate(a).model_dump() for a in new]
         payload = {"dataset_id": dataset_id, "run_id": run_id, "alerts": posted}

@@ -177,6 +177,29 @@ def over_budget_probability(monitor, X) -> np.ndarray | None:
     return None if classifier is None else classifier.predict_proba(X)[:, 1]
 
 
+def previous_kpi_inputs(feature_names, base_names) -> tuple[str, ...] | None:
+    """The KPIs (without kpi_) a monitor taking feature_names wants from the run's previous
+    step, in its feature order: () when it takes base_names alone, None when its features
+    are not base_names followed by `prev_kpi_*` ones (a monitor of other data)."""
+    names, base = tuple(feature_names), tuple(base_names)
+    extra = names[len(base) :]
+    if names[: len(base)] != base or not all(n.startswith(PREVIOUS_PREFIX) for n in extra):
+        return None
+    return tuple(n.removeprefix(PREVIOUS_PREFIX) for n in extra)
+
+
+def previous_kpi_fill(data: Dataset) -> dict[str, float]:
+    """The previous-KPI features a run's first step takes (it has no previous step): per KPI
+    (without kpi_), the value `previous_kpi_features` gave the dataset's first steps."""
+    _, first = previous_rows(data.run, data.t)
+    row = int(np.flatnonzero(first)[0])
+    return {
+        n.removeprefix(PREVIOUS_PREFIX): float(data.X[row, j])
+        for j, n in enumerate(data.feature_names)
+        if n.startswith(PREVIOUS_PREFIX)
+    }
+
+
 def previous_kpi_features(data: Dataset, kpis: dict[str, np.ndarray]) -> Dataset:
     """The dataset with each KPI of the run's previous step added as a feature `prev_kpi_<name>`.
 

@@ -21,6 +21,7 @@ from exampc.learning.monitor import (
     MonitorForest,
     over_budget_probability,
     previous_kpi_features,
+    previous_kpi_fill,
 )
 from exampc.learning.net import SequenceNet
 from exampc.learning.plan import PlanSpace
@@ -237,4 +238,6 @@ def train(
         for name, part in zip(("train", "validation", "test"), (tr, va, te), strict=True)
     }
     meta = model_metadata(data, metrics, algo=algo, seed=seed, runs=runs)
+    if previous_kpis:  # what a served run's first step takes (`previous_kpi_fill`)
+        meta["previous_kpi_fill"] = previous_kpi_fill(data)
     return TrainResult(model=model, metrics=metrics, baseline=baseline, metadata=meta, split=split)
