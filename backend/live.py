@@ -246,16 +246,11 @@ def _with_previous_kpis(
 ) -> np.ndarray:
     """X (the rows' features, then the next solve's) with the previous-step KPIs the monitor
     takes (see `expect`); X itself when it takes none. A row whose are unknown is NaN."""
-    wanted = previous_kpi_inputs(monitor.feature_names, rows.feature_names) or ()
-    if not wanted:
+    if not takes_previous(monitor):
         return X
-    if first_seq == 0:
-        fill = monitor.meta.get("previous_kpi_fill") or {}
-        first = [fill.get(k, np.nan) for k in wanted]
-    else:
-        first = [(before or {}).get(k, np.nan) for k in wanted]
-    measured = np.column_stack([np.asarray(rows.kpis[k], dtype=float) for k in wanted])
-    return np.hstack([X, np.vstack([first, measured])])
+    first = None if first_seq == 0 else (before if before is not None else {})
+    measured = [{k: float(v[i]) for k, v in rows.kpis.items()} for i in range(len(rows))]
+    return monitor.with_previous_kpis(X, [first, *measured], rows.feature_names)
 
 
 def _over_budget(monitor: Served, X: np.ndarray) -> tuple[float, float] | None:

@@ -20,7 +20,7 @@ from exampc.store.db import Store
 from exampc.store.models import Model
 from starlette.concurrency import run_in_threadpool
 
-from exampc.learning.monitor import DomainIndicator, over_budget_probability
+from exampc.learning.monitor import DomainIndicator, over_budget_probability, previous_kpi_inputs
 from exampc.learning.serialize import load_model
 from exampc.spline import SplineLayout, basis_matrix
 
@@ -135,6 +135,21 @@ class Served:
         basis = self.bases.get_or_make(times.tobytes(), lambda: basis_matrix(self.layout, times))
         flat = coefs.reshape(*coefs.shape[:-2], -1)
         return flat @ basis.T
+
+    def previous_kpis(self, base_names) -> tuple[str, ...] | None:
+        """The KPIs (without kpi_) this model takes from a run's previous step after the
+        features base_names (`prev_kpi_*`): () for none, None when it takes other features."""
+        return previous_kpi_inputs(self.feature_names, base_names)
+
+    def with_previous_kpis(self, X: np.ndarray, previous: list[dict | None], base_names):
+        """X (rows of the features base_names) with the previous-step KPIs this model takes:
+        row i gets previous[i] (KPI -> value), a run's first step (None) the training fill."""
+        wanted = self.previous_kpis(base_names) or ()
+        if not wanted:
+            return X
+        fill = self.meta.get("previous_kpi_fill") or {}
+        extra = [[(p if p is not None else fill).get(k, np.nan) for k in wanted] for p in previous]
+        return np.hstack([X, np.array(extra, dtype=float).reshape(len(X), len(wanted))])
 
     def bound_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper bound per variable, +-inf where a variable has none."""

@@ -15,9 +15,10 @@ from exampc.backend.schemas.common import Page
 from exampc.backend.schemas.datasets import DatasetOut, DatasetStatisticsOut, InstanceOut, RunOut
 from exampc.backend.served import Lru, ModelCache, Served
 from exampc.store.models import Dataset, Instance, Run
-from exampc.store.repository import from_blobs
+from exampc.store.repository import from_blobs, kpis_at
 from fastapi import APIRouter, Query, Response
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 router = APIRouter(tags=["datasets"], route_class=Route)
 # statistics by (dataset id, instances): a dataset only grows, so its size names its content
@@ -119,21 +120,45 @@ def list_instances(
         partial(instance_values, dataset, with_coefs=coefs, session=with_previous),
     )
     if monitor is not None and values["items"]:
-        X = np.array([list(i["features"].values()) for i in values["items"]])
-        for item, forecast in zip(values["items"], monitor.forecasts(X), strict=True):
-            item["forecast"] = forecast
+        items = values["items"]
+        X = np.array([list(i["features"].values()) for i in items])
+        previous = _previous_kpis(session, dataset, items)
+        X = monitor.with_previous_kpis(X, previous, dataset.feature_names)
+        known = np.isfinite(X).all(axis=1)  # a step without its predecessor's KPIs: none
+        forecasts = iter(monitor.forecasts(X[known]) if known.any() else ())
+        for item, ok in zip(items, known, strict=True):
+            item["forecast"] = next(forecasts) if ok else None
     # written straight from the values: validating a thousand instances against the schema
     # held the interpreter for milliseconds, while a live run's appends waited (the live
     # page asks this twice a second); the tests and the schemathesis run hold it to the schema
     return Response(orjson.dumps(values), media_type="application/json")
 
 
+def _previous_kpis(session: Session, dataset: Dataset, items: list[dict]) -> list[dict | None]:
+    """Per listed instance (of one run, in step order), its run's previous step's KPIs: the
+    item before it, else read from the store; None for a run's first step."""
+    out: list[dict | None] = []
+    for i, item in enumerate(items):
+        step = item["step"]
+        if step == 0:
+            out.append(None)
+        elif i and items[i - 1]["step"] == step - 1:
+            out.append(items[i - 1]["kpis"])
+        else:
+            values = kpis_at(session, item["run_id"], step - 1)
+            names = dataset.kpi_names
+            out.append({} if values is None else dict(zip(names, values.tolist(), strict=True)))
+    return out
+
+
 def _monitor_of(models: ModelCache, monitor_id: int, dataset: Dataset) -> Served:
-    """The KPI monitor monitor_id, which must take the dataset's features (422 otherwise)."""
+    """The KPI monitor monitor_id, which must take the dataset's features, and maybe the
+    previous step's KPIs of the dataset's (422 otherwise)."""
     monitor = models.get(monitor_id)
     if monitor.target != "kpi":
         raise Unprocessable(f"model {monitor_id} ({monitor.kind}) is not a KPI monitor")
-    if monitor.feature_names != tuple(dataset.feature_names):
+    previous = monitor.previous_kpis(dataset.feature_names)
+    if previous is None or not set(previous) <= set(dataset.kpi_names):
         raise Unprocessable(
             f"monitor {monitor_id} takes other features than dataset {dataset.id}: "
             f"{list(monitor.feature_names)[:5]}..., not {list(dataset.feature_names)[:5]}..."
