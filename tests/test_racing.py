@@ -312,12 +312,6 @@ def test_a_generated_circuit_with_noise_laps_near_the_limit():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="open (issue 14): converged, the lap is 48.34 s against a 48.55 s QSS lap, but the "
-    "plant slides out of the first chicane and its centre leaves the width by 0.36 m at "
-    "s = 572 m",
-)
 def test_a_public_format_track_file_with_noise_and_a_chicane_laps_near_the_limit(tmp_path):
     rows = np.loadtxt(io.StringIO(circuit_track(2, short=True).to_csv()), delimiter=",")
     rows[:, :2] += np.random.default_rng(0).uniform(-0.2, 0.2, (len(rows), 2))  # digitized

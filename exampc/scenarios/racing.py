@@ -87,8 +87,11 @@ class RacingTuning:
     """Weights and limits of the racing OCP.
 
     margin: distance kept from each track edge, beyond half the car's width (m):
-    the plant, richer than the model, strays up to about half a metre past a plan
-    braking from 300 km/h (0.5 m put the car off by 0.1 m on the built-in lap).
+    the plant, richer than the model, strays past its plans, most where it slides
+    through a chicane it came into at the limit (generated circuit 2: the centre 2.6 m
+    past the plans' bound, 0.56 m off the track at a margin of 1 m; at 1.5 m nine of
+    the ten generated circuits stayed inside, at 1.75 m all ten and the noisy
+    public-format file of the tests, within 0.95-1.05x their QSS laps).
     progress: weight of -s(T) / (T v_max) (-). steer_rate, throttle_rate: weights
     of the squared control rates normalized by their limits, averaged over the
     horizon (-); the steering one damps the weave of the plant at 300 km/h.
@@ -106,7 +109,7 @@ class RacingTuning:
     progress is 1 / (T v_max) = 0.0016), so the plan keeps them where it can.
     """
 
-    margin: float = 1.0
+    margin: float = 1.75
     progress: float = 1.0
     steer_rate: float = 0.5
     throttle_rate: float = 0.01
