@@ -122,8 +122,9 @@ def list_instances(
     if monitor is not None and values["items"]:
         items = values["items"]
         X = np.array([list(i["features"].values()) for i in items])
-        previous = _previous_kpis(session, dataset, items)
-        X = monitor.with_previous_kpis(X, previous, dataset.feature_names)
+        if monitor.previous_kpis(dataset.feature_names):  # read only for a monitor of them
+            previous = _previous_kpis(session, dataset, items)
+            X = monitor.with_previous_kpis(X, previous, dataset.feature_names)
         known = np.isfinite(X).all(axis=1)  # a step without its predecessor's KPIs: none
         forecasts = iter(monitor.forecasts(X[known]) if known.any() else ())
         for item, ok in zip(items, known, strict=True):

@@ -137,12 +137,14 @@ def _append(dataset_id, run_id, body: AppendRequest, store, live: LiveRuns, back
     watch = watched.watch
     monitor = live.served(watch.monitor_id)
     approx = live.served(watch.approx_id) if body.plan else None
-    before = live.kpis_before(watched, body.first_seq) if takes_previous(monitor) else None
+    previous = takes_previous(monitor)  # only then is the step before the rows needed
+    before = live.kpis_before(watched, body.first_seq) if previous else None
     expected, alerts = expect(watch, monitor, approx, rows, body.first_seq, before)
     with store.append() as connection:
         appended = append_live(connection, run_id, body.first_seq, rows, watched.rows)
         new = add_alerts(connection, run_id, alerts)
-    watched.remember(body.first_seq, rows)
+    if previous:
+        watched.remember(body.first_seq, rows)
     if new and watch.webhook_url:
         posted = [AlertOut.model_validate(a).model_dump() for a in new]
         payload = {"dataset_id": dataset_id, "run_id": run_id, "alerts": posted}
