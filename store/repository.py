@@ -113,7 +113,7 @@ def instance_arrays(dataset: Dataset, instance: Instance) -> InstanceArrays:
     """Decode an instance row of `dataset`."""
     coefs = None
     if instance.coefs is not None:
-        order = _order(tuple(sorted(dataset.layout.items())))
+        order = _order(_hashable(dataset.layout))
         coefs = from_blob(instance.coefs).reshape(len(dataset.variables), -1, order + 1)
     return InstanceArrays(
         from_blob(instance.features),
@@ -121,6 +121,11 @@ def instance_arrays(dataset: Dataset, instance: Instance) -> InstanceArrays:
         None if instance.extra is None else from_blob(instance.extra),
         coefs,
     )
+
+
+def _hashable(layout: dict) -> tuple:
+    """A stored layout's items, lists (a layout's uneven section bounds) as tuples."""
+    return tuple(sorted((k, tuple(v) if isinstance(v, list) else v) for k, v in layout.items()))
 
 
 @functools.lru_cache(maxsize=64)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -21,6 +22,7 @@ from exampc.store.repository import (
     get_dataset,
     get_instance,
     ingest_file,
+    instance_arrays,
     instances_to_log,
     list_instances,
     list_runs,
@@ -29,7 +31,9 @@ from exampc.store.repository import (
 )
 from fixtures_store import (
     BAD_UPLOADS,
+    OL_STEP,
     UPLOAD_LIMIT,
+    VARIABLES,
     assert_same_log,
     empty_url_fixture,  # noqa: F401
     make_log,
@@ -38,6 +42,7 @@ from fixtures_store import (
 from sqlalchemy import create_engine, inspect
 
 from exampc.ingest import LogError
+from exampc.spline import SplineLayout, fit
 
 TABLES = {
     "datasets",
@@ -118,6 +123,23 @@ def test_a_log_stored_as_a_dataset_reads_back_exactly(store):
         run_ids = [r.id for r in list_runs(session, dataset_id)]
         second = read_dataset(session, dataset_id, run_ids=[run_ids[1]])
     np.testing.assert_array_equal(second.run, np.ones(40, dtype=int))
+
+
+def test_instances_of_a_layout_with_uneven_sections_decode(store):
+    """Racing's layout has uneven sections (a list of breakpoints in the stored layout):
+    its instances decode to the plans stored, as the listings read them."""
+    log = make_log(n_runs=1, steps=5)
+    uneven = SplineLayout(horizon=2.0, sections=(-1.0, -0.6, 1.0), order=3, regions=2)
+    tau = uneven.grid(OL_STEP)
+    samples = np.random.default_rng(1).normal(size=(len(log), len(VARIABLES), 1)) * tau
+    log = replace(log, layout=uneven, coefs=fit(uneven, tau, samples, continuity=0).coefs)
+    with store.write() as session:
+        dataset_id = add_dataset(session, log, "uneven", "made in a test")
+    with store.read() as session:
+        dataset = get_dataset(session, dataset_id)
+        assert isinstance(dataset.layout["sections"], list)
+        coefs = [instance_arrays(dataset, i).coefs for i in list_instances(session, dataset_id)]
+    np.testing.assert_array_equal(np.stack(coefs), log.coefs)
 
 
 def test_text_run_labels_read_back_as_text(store):
