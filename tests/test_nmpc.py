@@ -433,6 +433,23 @@ def test_negative_curvature_the_active_constraints_explain_is_convexified_along_
     np.testing.assert_allclose(solvers._positive(h, 1e-4, 0.0), np.diag([2.0, 1.0, 3.0]))
 
 
+def test_the_damping_grows_after_cut_steps_and_decays_after_full_ones():
+    step = solvers._next_damping
+    d = solvers.DAMPING
+    assert step(0.0, 0.125, 0.1, d) == d and step(d, 0.125, 0.1, d) == 10 * d
+    assert step(10 * d, 0.5, 0.1, d) == 10 * d  # a step cut by half keeps it
+    # The default: a tenth after each full step, zero once under DAMPING.
+    assert step(100 * d, 1.0, 0.1, d) == pytest.approx(10 * d)
+    assert step(d, 1.0, 0.1, d) == 0.0
+    # Racing's: halved, so a few full steps in a row keep some of it.
+    dampings = [10 * d]
+    while dampings[-1] > 0.0:
+        dampings.append(step(dampings[-1], 1.0, 0.5, 1e-4))
+    assert dampings[1:4] == pytest.approx([5 * d, 2.5 * d, 1.25 * d])
+    assert 1e-4 <= dampings[-2] < 2e-4 and len(dampings) == 11
+    assert racing.SQP_OPTIONS["damping_decay"] == 0.5
+
+
 def test_solver_options_of_the_nmpc_reach_its_budgeted_and_real_time_solvers():
     for convexify in (True, False):
         options = {"convexify": convexify, "max_iter": 7}

@@ -527,6 +527,14 @@ class Sqp:
     # multipliers up to 1e5-1e6: reset at 1e5, a converged lap of circuit 0 stopped after
     # 9 s of failed solves. None: never reset.
     max_multiplier: float | None = 1e7
+    # After a full step the damping (see DAMPING) shrinks by damping_decay, and drops to
+    # zero under damping_off. Reset to zero after one full step, the damping let the QP's
+    # long steps back at once: on racing, where the cost is flat in directions that the
+    # dynamics bend, full steps then alternated with steps cut to 1/8-1/32 (a cycle per
+    # 2-4 iterations); halved instead (`racing.SQP_OPTIONS`), 4.3 % of the recorded
+    # converged solves of circuit 8 stop at the iteration limit instead of 6.7 %.
+    damping_decay: float = 0.1
+    damping_off: float = DAMPING
 
     @property
     def name(self) -> str:
@@ -632,10 +640,7 @@ class Sqp:
             else:
                 mu = max(mu, 1.1 * float(np.max(np.abs(lam_qp), initial=1.0)))
                 step, dz, last = self._step_length(z, dz, f, g, mu, par, lbg, ubg)
-            if step < 0.25:
-                damping = max(DAMPING, 10.0 * damping)
-            elif step == 1.0:
-                damping = 0.1 * damping if damping > DAMPING else 0.0
+            damping = _next_damping(damping, step, self.damping_decay, self.damping_off)
             previous = step * size
             z, lam = z + step * dz, lam + step * (lam_qp - lam)
             if not np.all(np.isfinite(z)):
@@ -765,6 +770,17 @@ def _floor_diagonal(h: np.ndarray, floor: float, damping: float) -> bool:
         return False
     h.flat[:: len(h) + 1] = np.where(curved, h.diagonal(), floor) + damping
     return True
+
+
+def _next_damping(damping: float, step: float, decay: float, off: float) -> float:
+    """The damping after a step of length `step`: ten times more (at least DAMPING) after one
+    cut below a quarter, `decay` times as much after a full one (zero under `off`)."""
+    if step < 0.25:
+        return max(DAMPING, 10.0 * damping)
+    if step == 1.0:
+        damping *= decay
+        return damping if damping >= off else 0.0
+    return damping
 
 
 def _converged(size: float, step: float, previous: float, tol: float) -> bool:
