@@ -10,9 +10,11 @@ from exampc.store.models import Model
 from fastapi.testclient import TestClient
 from fixtures_api import (
     AUTH,
+    api_settings,
     log_file_fixture,  # noqa: F401
     train_via_api,
     trained_fixture,  # noqa: F401
+    upload,
 )
 from test_api_datasets import assert_error
 
@@ -20,6 +22,7 @@ from exampc.hull import certify
 from exampc.ingest import read_log
 from exampc.learning.dataset import DEFAULT_KPIS
 from exampc.learning.metrics import LOG_KPIS
+from exampc.learning.monitor import LOOKAHEAD_SWEEPS
 from exampc.learning.serialize import load_model
 from exampc.spline import decode
 
@@ -170,6 +173,60 @@ def test_lookahead_feeds_the_monitor_the_features_along_the_approximate_plan(tra
     wrong = {**body, "approx_id": trained.monitor_id}
     assert_error(c.post(url, json=wrong), 422, "forecasts")
     assert_error(c.post(url, json={**body, "approx_id": 999999}), 404, "999999")
+
+
+def test_a_monitor_of_the_previous_kpis_looks_ahead_on_its_own_forecasts(
+    tmp_path_factory, log_file, log
+):
+    """Ahead, the step before is not measured: a monitor of the previous step's KPIs is fed
+    its own forecast there, LOOKAHEAD_SWEEPS times at each time from the one before (at the
+    first time from the measured KPIs the instance carries)."""
+    settings = api_settings(tmp_path_factory.mktemp("previous-lookahead"))
+    with TestClient(create_app(settings)) as c:
+        dataset_id = upload(c, log_file)["id"]
+        common = {"dataset_id": dataset_id, "algo": "forest", "trees": 5}
+        (approx_id,) = train_via_api(c, settings, target="trajectory", **common)
+        (monitor_id,) = train_via_api(c, settings, target="kpi", previous_kpis=True, **common)
+        takes = c.get(f"/api/v1/models/{monitor_id}").json()["params"]["feature_names"]
+        previous = [n.removeprefix("prev_kpi_") for n in takes[len(log.feature_names) :]]
+        assert previous and takes[: len(log.feature_names)] == list(log.feature_names)
+        rows, times = [40, 200], [0.5, 1.5, 3.0]
+        instances = [
+            named(log, r) | {f"prev_kpi_{k}": float(log.kpis[k][r - 1]) for k in previous}
+            for r in rows
+        ]
+        url = f"/api/v1/models/{monitor_id}/lookahead"
+        answer = c.post(url, json={"approx_id": approx_id, "instances": instances, "times": times})
+        assert answer.status_code == 200, answer.text
+        out = answer.json()
+
+        forest = load_model(_artifact(settings, approx_id))[0]
+        monitor = load_model(_artifact(settings, monitor_id))[0]
+        outputs = c.get(f"/api/v1/models/{monitor_id}").json()["params"]["output_names"]
+        shape = (len(rows), len(log.variables), log.layout.n_sections, log.layout.order + 1)
+        plans = decode(log.layout, forest.predict(log.features[rows]).reshape(shape), [0, *times])
+        for i, ahead in enumerate(out["lookaheads"]):
+            X = np.tile(log.features[rows[i]], (len(times), 1))
+            for f, (variable, gain) in out["moved"].items():
+                j, v = log.feature_names.index(f), log.variables.index(variable)
+                X[:, j] += gain * (plans[i, v, 1:] - plans[i, v, 0])
+            prev = np.array([log.kpis[k][rows[i] - 1] for k in previous], dtype=float)
+            for step in range(len(times)):
+                for _ in range(LOOKAHEAD_SWEEPS):
+                    y = monitor.predict(np.hstack([X[step], prev])[None])[0]
+                    for j, k in enumerate(previous):
+                        if f"kpi_{k}" in outputs:
+                            prev[j] = y[outputs.index(f"kpi_{k}")]
+                for o, name in enumerate(outputs):
+                    assert ahead["kpis"][name][step] == pytest.approx(y[o])
+        # without the measured KPIs it cannot start
+        bare = {"approx_id": approx_id, "instances": [named(log, 40)], "times": times}
+        assert_error(c.post(url, json=bare), 422, f"missing features ['prev_kpi_{previous[0]}'")
+
+
+def _artifact(settings, model_id: int) -> bytes:
+    with open_store(settings.url).read() as session:
+        return session.get(Model, model_id).artifact
 
 
 def test_a_repeated_explanation_is_served_from_the_models_cache(trained, log):

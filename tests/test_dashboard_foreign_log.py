@@ -24,6 +24,13 @@ TRAININGS = {
     "approx": {"target": "trajectory", "algo": "forest"},
     "monitor": {"target": "kpi", "algo": "forest", "kpis": ["cost", "solve_time"]},
     "symbolic": {"target": "kpi", "algo": "symbolic", "kpis": ["cost"]},
+    # the newest, so the live page takes it: its lookahead feeds it its own forecasts ahead
+    "previous": {
+        "target": "kpi",
+        "algo": "forest",
+        "kpis": ["cost", "solve_time"],
+        "previous_kpis": True,
+    },
 }
 
 
@@ -83,8 +90,13 @@ def test_a_non_vehicle_log_is_uploaded_trained_and_shown_on_every_page(cart, pag
     assert_no_error_box(page, "overview")
     shot(page, "cart-overview")
 
+    monitors = httpx.get(f"{api_url}/models", params={"kind": "monitor_forest"}).json()["items"]
+    takes = [any(n.startswith("prev_kpi_") for n in m["params"]["feature_names"]) for m in monitors]
+    assert takes == [True, False]
     page.get(f"{url}/live?dataset={dataset['id']}")
     counts = graph_with(page, "lm-solve-time", "measured", 5)
+    chosen = page.find_element(By.ID, "lm-monitor").text
+    assert f"#{monitors[0]['id']}" in chosen, chosen
     assert "lookahead forecast" in counts  # asked within the 1 s horizon, so answered
     budget = page.find_element(By.ID, "lm-budget").get_attribute("value")
     assert float(budget) == 100.0  # ms: the log's control period

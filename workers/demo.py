@@ -48,10 +48,13 @@ class DemoTraining:
     epochs: int = DEFAULT_EPOCHS
     only: tuple[str, ...] | None = None  # the campaigns it trains on (None: every one)
     previous_plan: bool = False  # an approximate NMPC warm-started from the previous plan
+    previous_kpis: bool = False  # a KPI monitor of the previous step's KPIs too
 
     def params(self, dataset_id: int, campaign: str) -> dict:
         name = f"{campaign}/{self.target}/{self.algo}" + ("/warm" if self.previous_plan else "")
+        name += "/previous" if self.previous_kpis else ""
         extra = {"previous_plan": True} if self.previous_plan else {}
+        extra |= {"previous_kpis": True} if self.previous_kpis else {}
         return {
             "dataset_id": dataset_id,
             "target": self.target,
@@ -99,6 +102,8 @@ PLANS = {
             DemoTraining("trajectory", "forest", previous_plan=True),
             DemoTraining("kpi", "forest"),
             DemoTraining("kpi", "symbolic"),
+            # the live page's monitor (the newest): the next solve from the last one's KPIs
+            DemoTraining("kpi", "forest", previous_kpis=True),
             # the nets take minutes: the MSE vs RESAFE comparison on one dataset
             DemoTraining("trajectory", "net-mse", epochs=40, only=("demo-avp-baseline",)),
             DemoTraining("trajectory", "net-resafe", epochs=40, only=("demo-avp-baseline",)),

@@ -114,6 +114,8 @@ def _store(session: Session, ctx: JobContext, result: TrainResult, job_result: d
     outputs = "+".join(meta["output_names"]) if p["target"] == "kpi" else p["target"]
     if p.get("previous_plan"):
         outputs += " warm-started from the previous plan"
+    if p.get("previous_kpis"):
+        outputs += " from the previous step's KPIs"
     params = {**p, **{k: meta[k] for k in ("feature_names", "output_names", "runs")}}
     params["domain_id"] = job_result["domain_id"]
     model_id = _add_model(

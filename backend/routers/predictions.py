@@ -19,7 +19,7 @@ from exampc.backend.served import Served, compute
 from fastapi import APIRouter, Response
 
 from exampc.hull import envelope, region_times
-from exampc.learning.monitor import lookahead_features
+from exampc.learning.monitor import lookahead_features, rolled_forecast
 from exampc.logformat import moved_features
 
 router = APIRouter(tags=["predictions"], route_class=Route)
@@ -146,10 +146,12 @@ async def lookahead(
     _check_size(settings, len(body.instances), len(body.times))
     monitor = await _served(models, model_id, "kpi")
     approx = await _served(models, body.approx_id, "trajectory")
-    if monitor.feature_names != approx.feature_names:
+    previous = monitor.previous_kpis(approx.feature_names)
+    if previous is None:
         raise Unprocessable(
             f"model {model_id} takes {list(monitor.feature_names)} but the approximate NMPC "
-            f"{body.approx_id} takes {list(approx.feature_names)}; lookahead needs the same"
+            f"{body.approx_id} takes {list(approx.feature_names)}; lookahead needs the same, "
+            "or those followed by the previous step's KPIs (prev_kpi_*)"
         )
     horizon = approx.layout.horizon
     times = np.asarray(body.times)
@@ -158,18 +160,29 @@ async def lookahead(
             f"times ahead must increase within (0, {horizon:g}] s, the approximate NMPC's "
             f"horizon; got {body.times}"
         )
-    return await compute(lambda: _lookahead(monitor, approx, body, times), len(body.instances))
+    return await compute(
+        lambda: _lookahead(monitor, approx, body, times, previous), len(body.instances)
+    )
 
 
-def _lookahead(monitor: Served, approx: Served, body: LookaheadRequest, times) -> dict:
-    names, variables = monitor.feature_names, approx.variables
+def _lookahead(monitor: Served, approx: Served, body: LookaheadRequest, times, previous) -> dict:
+    """previous: the KPIs the monitor takes from the step before (`Served.previous_kpis`),
+    which the instances carry as prev_kpi_* (the last measured ones)."""
+    names, variables = approx.feature_names, approx.variables
     moved = moved_features(names, variables)
     X = monitor.matrix(body.instances)
-    coefs = approx.predict(X).reshape(len(X), len(variables), approx.layout.n_sections, -1)
-    ahead = lookahead_features(X, coefs, approx.layout, variables, names, moved, times)
+    base = X[:, : len(names)]
+    coefs = approx.predict(base).reshape(len(X), len(variables), approx.layout.n_sections, -1)
+    ahead = lookahead_features(base, coefs, approx.layout, variables, names, moved, times)
     n, L, F = ahead.shape
-    flat = ahead.reshape(n * L, F)
-    Y = monitor.predict(flat).reshape(n, L, -1)
+    if previous:
+        Y, fed = rolled_forecast(
+            monitor.predict, ahead, X[:, len(names) :], previous, monitor.output_names
+        )
+        flat = fed.reshape(n * L, -1)
+    else:
+        flat = ahead.reshape(n * L, F)
+        Y = monitor.predict(flat).reshape(n, L, -1)
     in_domain, ratio = (a.reshape(n, L) for a in monitor.in_domain(flat))
     columns = {f: names.index(f) for f in moved}
     return {

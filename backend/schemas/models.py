@@ -116,7 +116,9 @@ class ForecastOut(BaseModel):
 
 class LookaheadRequest(BaseModel):
     """Feature vectors now, an approximate NMPC (same features) whose plans carry them ahead,
-    and the times ahead (s, within its horizon, increasing) to forecast at."""
+    and the times ahead (s, within its horizon, increasing) to forecast at. A monitor of the
+    previous step's KPIs also takes them (prev_kpi_*, the last measured) in each instance:
+    ahead, its own forecasts stand for them (`exampc.learning.monitor.rolled_forecast`)."""
 
     model_config = ConfigDict(extra="forbid")
 

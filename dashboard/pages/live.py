@@ -28,6 +28,8 @@ from exampc.dashboard.components import (
 )
 from exampc.dashboard.scene import lap_summary, scenario_of, scene_at
 
+from exampc.learning.monitor import PREVIOUS_PREFIX
+
 dash.register_page(__name__, path="/live", name="Live monitor", order=1, graphs=True)
 
 AHEAD_POINTS = 5  # times ahead the lookahead forecasts, evenly spread over the plan's horizon
@@ -341,6 +343,7 @@ def _append(state: dict, new: list[dict]) -> None:
         state["in_domain"].append(forecast["in_domain"] if forecast else True)
     if new:
         state["features"] = new[-1]["features"]
+        state["kpis_now"] = new[-1]["kpis"]  # the step before the next solve's
 
 
 def lookahead_times(horizon: float, points: int = AHEAD_POINTS) -> list[float]:
@@ -358,12 +361,24 @@ def _ahead_s(state: dict, approx_id) -> list[float]:
     return state["ahead_s"]
 
 
+def _previous_kpis(state: dict, monitor_id) -> dict[str, float]:
+    """The last instance's measured KPIs as the prev_kpi_* features a monitor of the previous
+    step's KPIs takes (its feature names read once per monitor); {} for a plain monitor."""
+    if state.get("takes_for") != monitor_id:
+        names = api().model(monitor_id)["params"]["feature_names"]
+        state["takes"] = [n for n in names if n.startswith(PREVIOUS_PREFIX)]
+        state["takes_for"] = monitor_id
+    now = state.get("kpis_now") or {}
+    return {n: now.get(n.removeprefix(PREVIOUS_PREFIX)) for n in state["takes"]}
+
+
 def _lookahead(state: dict, monitor_id, approx_id) -> dict:
     """KPI forecasts of the coming seconds from the last instance, by KPI name."""
     if not (monitor_id and approx_id and state["features"]):
         return {}
     times = _ahead_s(state, approx_id)
-    ahead = api().lookahead(monitor_id, approx_id, [state["features"]], times)[0]
+    instance = state["features"] | _previous_kpis(state, monitor_id)
+    ahead = api().lookahead(monitor_id, approx_id, [instance], times)[0]
     by_kpi = {_kpi(n): v for n, v in ahead["kpis"].items()}
     t_now = state["t"][-1]
     return {kpi.name: Ahead([t_now + s for s in times], by_kpi.get(kpi.name)) for kpi in KPIS}

@@ -314,6 +314,35 @@ def lookahead_features(
     return out
 
 
+LOOKAHEAD_SWEEPS = 3  # the monitor's own forecast fed back as the previous step's KPIs
+
+
+def rolled_forecast(predict, ahead, previous, wanted, output_names):
+    """KPI forecasts (n, L, O) at the lookahead's times of a monitor of the previous step's
+    KPIs, and the features it was fed there (n, L, F + K).
+
+    ahead: (n, L, F) the features along the plans (`lookahead_features`); previous: (n, K)
+    the KPIs of the step before now (the last measured ones), K = `wanted`, KPI names
+    without kpi_. At a time ahead the step before has not been measured: as a KPI changes
+    little in one control period, it is taken as the forecast there, the monitor's fixed
+    point, approached by LOOKAHEAD_SWEEPS sweeps from the forecast at the time before (at
+    the first time, from `previous`). A KPI the monitor takes but does not forecast is held.
+    """
+    ahead, prev = np.asarray(ahead, dtype=float), np.array(previous, dtype=float)
+    n, L, F = ahead.shape
+    fed = [(j, output_names.index(f"kpi_{k}")) for j, k in enumerate(wanted)
+           if f"kpi_{k}" in output_names]  # fmt: skip
+    Y = np.zeros((n, L, len(output_names)))
+    features = np.zeros((n, L, F + len(wanted)))
+    for step in range(L):
+        for _ in range(LOOKAHEAD_SWEEPS):
+            features[:, step] = np.hstack([ahead[:, step], prev])
+            Y[:, step] = predict(features[:, step])
+            for j, o in fed:
+                prev[:, j] = Y[:, step, o]
+    return Y, features
+
+
 def lookahead_forecast(
     monitor, approximator, data: Dataset, plan_data: Dataset, feature_map, times
 ) -> np.ndarray:
