@@ -9,6 +9,7 @@ formula. The in-domain indicator of the training runs is a model row of kind
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -89,18 +90,28 @@ def train_job(ctx: JobContext) -> dict:
             budget=p.budget,
             previous_plan=p.previous_plan,
         )
-        ctx.record_part(
-            part, lambda session, job_result, r=result: _store(session, ctx, r, job_result)
-        )
+        # Computed before the write: inside it, the SHAP values held SQLite's write lock for
+        # over its 30 s busy timeout, and `exampc up` following the demo seed died of it.
+        prepared = _prepared(result)
+        ctx.record_part(part, functools.partial(_store, ctx=ctx, result=result, prepared=prepared))
     return ctx.result()
 
 
-def _store(session: Session, ctx: JobContext, result: TrainResult, job_result: dict) -> dict:
+def _prepared(result: TrainResult) -> dict:
+    """What a trained model's write needs that takes time to compute: the domain indicator
+    and, of a forest, its global explanations."""
+    train_part = result.split.train
+    out = {"domain": DomainIndicator().fit(train_part.X, groups=train_part.run)}
+    if isinstance(result.model, Forest):
+        out["explanations"] = _global_explanations(result)
+    return out
+
+
+def _store(session: Session, job_result: dict, *, ctx, result: TrainResult, prepared: dict) -> dict:
     """Write one trained model (and the domain indicator, once per job); returns the part."""
     p, meta = ctx.params, result.metadata
     if "domain_id" not in job_result:
-        train_part = result.split.train
-        domain = DomainIndicator().fit(train_part.X, groups=train_part.run)
+        domain = prepared["domain"]
         job_result["domain_id"] = _add_model(
             session,
             ctx,
@@ -127,8 +138,10 @@ def _store(session: Session, ctx: JobContext, result: TrainResult, job_result: d
         {"test": result.metrics, "baseline": result.baseline},
         dump_model(result.model, meta),
     )
-    if isinstance(result.model, Forest):
-        _add_global_explanations(session, model_id, result)
+    for output, payload in prepared.get("explanations", ()):
+        session.add(
+            Explanation(model_id=model_id, instance_id=None, target=output, payload=payload)
+        )
     if isinstance(result.model, SymbolicRegressor):
         _add_formulas(session, model_id, result)
     job_result["model_ids"] = [*job_result.get("model_ids", []), model_id]
@@ -150,7 +163,7 @@ def _add_model(session, ctx, kind, name, params, metrics, artifact) -> int:
     return row.id
 
 
-def _add_global_explanations(session: Session, model_id: int, result: TrainResult) -> None:
+def _global_explanations(result: TrainResult) -> list[tuple[str, dict]]:
     """Mean |SHAP| per feature of every output on the test runs, with the beeswarm values."""
     test, meta = result.split.test, result.metadata
     shap = explain(
@@ -160,6 +173,7 @@ def _add_global_explanations(session: Session, model_id: int, result: TrainResul
         meta["output_names"],
         max_instances=EXPLAINED_INSTANCES,
     )
+    out = []
     for output in shap.output_names:
         j = shap.output_index(output)
         share = shap.share(output)
@@ -174,9 +188,8 @@ def _add_global_explanations(session: Session, model_id: int, result: TrainResul
             "space": "log" if output in shap.log_outputs else "units",
             "beeswarm": {k: v.tolist() for k, v in shap.beeswarm(output).items()},
         }
-        session.add(
-            Explanation(model_id=model_id, instance_id=None, target=output, payload=payload)
-        )
+        out.append((output, payload))
+    return out
 
 
 def _add_formulas(session: Session, model_id: int, result: TrainResult) -> None:
