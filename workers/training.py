@@ -92,16 +92,18 @@ def train_job(ctx: JobContext) -> dict:
         )
         # Computed before the write: inside it, the SHAP values held SQLite's write lock for
         # over its 30 s busy timeout, and `exampc up` following the demo seed died of it.
-        prepared = _prepared(result)
+        prepared = _prepared(result, domain="domain_id" not in ctx.result())
         ctx.record_part(part, functools.partial(_store, ctx=ctx, result=result, prepared=prepared))
     return ctx.result()
 
 
-def _prepared(result: TrainResult) -> dict:
+def _prepared(result: TrainResult, domain: bool) -> dict:
     """What a trained model's write needs that takes time to compute: the domain indicator
-    and, of a forest, its global explanations."""
-    train_part = result.split.train
-    out = {"domain": DomainIndicator().fit(train_part.X, groups=train_part.run)}
+    (when the job has none yet) and, of a forest, its global explanations."""
+    out = {}
+    if domain:
+        train_part = result.split.train
+        out["domain"] = DomainIndicator().fit(train_part.X, groups=train_part.run)
     if isinstance(result.model, Forest):
         out["explanations"] = _global_explanations(result)
     return out

@@ -591,7 +591,7 @@ def racing_nmpc(
     # lap instead of 1.03x (though inside the width, 0.35 m, where it left it by 0.85 m);
     # with the cost tolerance it stopped after 2 s of failed solves on that lap.
     # The Hessian's damping after a cut step halves after each full step instead of
-    # dropping to zero (`Sqp.damping_decay`): converged laps of circuits 0, 2, 5, 8 and 11
+    # dropping to zero (`Sqp.damping_decay`): converged laps of circuits 0, 3, 5 and 11
     # side by side stop at the iteration limit 30-40 % less often (e.g. 243 -> 182).
     return Nmpc(
         ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True,
