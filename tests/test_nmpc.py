@@ -422,6 +422,21 @@ def test_the_reduced_hessian_is_made_positive_as_its_eigenvalues_say():
         np.testing.assert_allclose(got, want, atol=1e-9)
 
 
+def test_mirroring_from_the_eigenpairs_under_the_floor_is_the_whole_decomposition():
+    # A racing-sized reduced Hessian: negative eigenvalues, a pair within the floor, one at
+    # it, and a cluster of equal ones (the partial decomposition must not split it wrongly).
+    rng = np.random.default_rng(7)
+    q, _ = np.linalg.qr(rng.normal(size=(41, 41)))
+    floor, damping = 1e-4, 3e-3
+    w = np.concatenate([[-40.0, -2.0, -2.0, -1e-3, 1e-6, 1e-4], rng.uniform(1e-3, 50.0, 35)])
+    h = (q * w) @ q.T
+    want = (q * (np.maximum(np.abs(w), floor) + damping)) @ q.T
+    np.testing.assert_allclose(solvers._mirrored(h, floor, damping), want, atol=1e-11)
+    got = solvers._positive(h, floor, damping, active=np.zeros((0, 41)))
+    np.testing.assert_allclose(got, want, atol=1e-11)
+    assert np.linalg.eigvalsh(got).min() >= floor + damping - 1e-12
+
+
 def test_negative_curvature_the_active_constraints_explain_is_convexified_along_them():
     h = np.diag([2.0, -1.0, 3.0])
     # The active row holds the negative direction: h + 10 |w_min| a a', exact where a y is fixed.

@@ -725,7 +725,7 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
     return dz_p, null
 
 
-_POTRF, _TRTRI = sla.get_lapack_funcs(("potrf", "trtri"), (np.zeros((1, 1)),))
+_POTRF, _TRTRI, _SYEVR = sla.get_lapack_funcs(("potrf", "trtri", "syevr"), (np.zeros((1, 1)),))
 
 
 def _positive(h: np.ndarray, floor: float, damping: float, active=None) -> np.ndarray:
@@ -749,14 +749,30 @@ def _positive(h: np.ndarray, floor: float, damping: float, active=None) -> np.nd
     h = 0.5 * (h + h.T)
     if _floor_diagonal(h, floor, damping):
         return h
-    w, v = np.linalg.eigh(h)
-    if active is not None and len(active) and w[0] < 0.0:
-        rows = active / np.maximum(np.linalg.norm(active, axis=1), 1e-12)[:, None]
-        convex = h + 10.0 * abs(w[0]) * (rows.T @ rows)
-        if _floor_diagonal(convex, floor, damping):
-            return convex
-        w, v = np.linalg.eigh(convex)
-    return (v * (np.maximum(np.abs(w), floor) + damping)) @ v.T
+    if active is not None and len(active):
+        lowest = _SYEVR(h, compute_v=0, range="I", il=1, iu=1)[0][0]
+        if lowest < 0.0:
+            rows = active / np.maximum(np.linalg.norm(active, axis=1), 1e-12)[:, None]
+            h = h + 10.0 * abs(lowest) * (rows.T @ rows)
+            if _floor_diagonal(h, floor, damping):
+                return h
+    return _mirrored(h, floor, damping)
+
+
+def _mirrored(h: np.ndarray, floor: float, damping: float) -> np.ndarray:
+    """V (max(|w|, floor) + damping) V' of h = V w V', from the eigenpairs under the floor
+    alone: h + sum over them of (max(|w|, floor) - w) v v', plus damping I. Racing's
+    reduced Hessian has about three (41 x 41): half the time of the whole decomposition,
+    which every racing iteration needed twice (convexifying almost never made it positive:
+    1 of 1316 on recorded steps of circuit 8)."""
+    bound = float(np.max(np.sum(np.abs(h), axis=1))) + 1.0  # Gershgorin: below every w
+    w, v, found, _, info = _SYEVR(h, compute_v=1, range="V", vl=-bound, vu=floor)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"the eigenvalues of the reduced Hessian failed ({info})")
+    w, v = w[:found], v[:, :found]
+    out = h + (v * (np.maximum(np.abs(w), floor) - w)) @ v.T
+    out.flat[:: len(out) + 1] += damping
+    return out
 
 
 def _floor_diagonal(h: np.ndarray, floor: float, damping: float) -> bool:
