@@ -265,15 +265,28 @@ def fit_operator(layout: SplineLayout, t: np.ndarray, continuity: int | None = 0
     return null @ np.linalg.pinv(basis_matrix(layout, t) @ null)
 
 
-def shift_operator(layout: SplineLayout, dt: float) -> np.ndarray:
+def shift_operator(layout: SplineLayout, dt: float, carry: bool = True) -> np.ndarray:
     """Linear map (n_coef x n_coef) of one variable's coefficients: its plan over [dt, T + dt].
 
-    Beyond T the plan holds its end value. Least-squares fit with C0 continuity on a
-    dense grid, so the shifted plan is again a valid spline. What a warm start moves
-    the previous plan on by (dt: the control period).
+    Least-squares fit with C0 continuity on a dense grid, so the shifted plan is again a
+    valid spline. What a warm start moves the previous plan on by (dt: the control period).
+    carry: each section's polynomial carried on by dt past its end (the last one past T),
+    so a section's new stretch is its own polynomial moved, and only the C0 fit joins
+    them; else the plan as it is over [dt, T + dt], holding its end value past T. A
+    collocated plan has rate jumps at the joints, which the fit across them spreads
+    over the whole section: on 1249 recorded racing solves of circuit 8 from the carried
+    shift, 23 instead of 40 stopped at the SQP's iteration limit (`bench_racing_solver.py`).
     """
     t = np.linspace(0.0, layout.horizon, 40 * layout.n_coef)
-    moved = basis_matrix(layout, np.minimum(t + dt, layout.horizon))
+    if carry:
+        sec, tau = layout.locate(t)
+        h = np.diff(layout.section_times)[sec]
+        moved = np.zeros((len(t), layout.n_coef))
+        m1 = layout.order + 1
+        cols = sec[:, None] * m1 + np.arange(m1)[None, :]
+        np.put_along_axis(moved, cols, legendre_basis(tau + 2.0 * dt / h, layout.order), axis=1)
+    else:
+        moved = basis_matrix(layout, np.minimum(t + dt, layout.horizon))
     return fit_operator(layout, t, continuity=0) @ moved
 
 

@@ -135,8 +135,8 @@ def test_the_shift_moves_a_trajectory_by_one_period():
     t = np.linspace(0, LAYOUT.horizon, 200)
     coefs = fit(LAYOUT, t, np.sin(t)).coefs
     moved = (coefs.reshape(1, -1) @ tr.shift_operator(0.1).T).reshape(coefs.shape)
-    inner = np.linspace(0.0, LAYOUT.horizon - 0.3, 50)  # the tail holds the end value
-    np.testing.assert_allclose(decode(LAYOUT, moved, inner), np.sin(inner + 0.1), atol=3e-3)
+    whole = np.linspace(0.0, LAYOUT.horizon, 50)  # the last section carried on past T
+    np.testing.assert_allclose(decode(LAYOUT, moved, whole), np.sin(whole + 0.1), atol=3e-3)
 
 
 def test_a_definition_that_does_not_fit_is_refused():

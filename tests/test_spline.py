@@ -1,5 +1,7 @@
 """Legendre splines: decode, fit and layout, checked against numpy and identities."""
 
+import itertools
+
 import numpy as np
 import pytest
 from numpy.polynomial import legendre as npleg
@@ -12,6 +14,7 @@ from exampc.spline import (
     decode,
     dimensionality,
     fit,
+    shift_operator,
 )
 
 RNG = np.random.default_rng(20261214)
@@ -186,3 +189,37 @@ def test_the_supported_layout_leaves_a_sample_to_spare_per_section():
     assert (supported_layout(7.0, [long]).sections, supported_layout(7.0, [long]).order) == (3, 4)
     assert supported_layout(1.0, [ten], sections=1).order == 4  # a given part is kept
     assert supported_layout(1.0, [np.array([0.0])]).n_coef == 1  # one sample: a constant
+
+
+def test_the_carried_shift_moves_each_section_s_own_polynomial():
+    """A plan whose sections are one polynomial is moved exactly, past the horizon too;
+    a collocated plan's rate jumps at the joints stay there instead of being spread over
+    the sections, as fitting the plan across its joints does."""
+    layout = SplineLayout(horizon=7.0, sections=(-1.0, -0.8, -0.3, 1.0), order=4)
+    dt, t = 0.02, np.linspace(0.0, 7.0, 400)
+    poly = np.polynomial.Polynomial([0.3, -1.2, 0.5, 0.08, -0.01])
+    coefs = fit(layout, t, poly(t), continuity=0).coefs
+    carried = coefs.ravel() @ shift_operator(layout, dt).T
+    np.testing.assert_allclose(decode(layout, carried.reshape(coefs.shape), t), poly(t + dt),
+                               atol=1e-9)  # fmt: skip
+    # Sections of their own polynomials, joined in value, not in rate.
+    m1, edges = layout.order + 1, layout.section_times
+    rng = np.random.default_rng(0)
+    pieces = [np.polynomial.Polynomial(rng.normal(0, 1, m1)) for _ in range(layout.n_sections)]
+    for i in range(1, layout.n_sections):  # C0 at the joint
+        pieces[i] = pieces[i] + (pieces[i - 1](edges[i]) - pieces[i](edges[i]))
+    sec, _ = layout.locate(t)
+    values = np.choose(sec, [p(t) for p in pieces])
+    coefs = fit(layout, t, values, continuity=0).coefs
+    inner = np.concatenate(
+        [np.linspace(a + 0.1, b - 0.1, 30) for a, b in itertools.pairwise(edges)]
+    )
+    want = np.choose(layout.locate(inner)[0], [p.deriv()(inner + dt) for p in pieces])
+    errors = {}
+    for carry in (True, False):
+        moved = (coefs.ravel() @ shift_operator(layout, dt, carry=carry).T).reshape(coefs.shape)
+        errors[carry] = np.max(np.abs(decode(layout, moved, inner, derivative=1) - want))
+    jump = max(abs(pieces[i].deriv()(edges[i]) - pieces[i - 1].deriv()(edges[i]))
+               for i in range(1, layout.n_sections))  # fmt: skip
+    # carried: the joints' value mismatch (a rate jump times dt) spread by the C0 fit (6 %)
+    assert errors[True] < 0.1 * jump and errors[False] > 0.5 * jump, (errors, jump)
