@@ -365,14 +365,20 @@ def test_the_qp_hot_started_from_the_multipliers_finds_the_same_steps_in_fewer_c
     assert sum(p.qp_iter for p in runs[True]) < sum(p.qp_iter for p in runs[False])
 
 
-def test_the_sparse_jacobian_shares_the_dense_ones_buffer():
-    tr = Transcription(double_integrator())
+@pytest.mark.parametrize("task", ["racing", "double integrator"])
+def test_the_sparse_inequality_rows_are_the_dense_jacobian_s_of_each_evaluation(task):
+    if task == "racing":
+        tr, par = Transcription(racing.racing_ocp()), None
+    else:
+        tr, par = Transcription(double_integrator()), [0.3, 0.1, 1.0]
     fun = solvers.NlpFunctions(tr)
     rng = np.random.default_rng(1)
     for _ in range(2):  # the second evaluation overwrites what the first gave
         z, lam = rng.normal(size=tr.nz), rng.normal(size=tr.ng)
-        _, _, _, jac, _ = fun.evaluate(z, [0.3, 0.1, 1.0], lam)
-        np.testing.assert_array_equal(fun.jacobian_sparse().toarray(), jac)
+        p = rng.normal(size=tr.parameters.numel()) if par is None else par
+        _, _, _, jac, _ = fun.evaluate(z, p, lam)
+        assert np.count_nonzero(jac[fun.n_eq :]) > 0
+        np.testing.assert_array_equal(fun.inequality_jacobian().toarray(), jac[fun.n_eq :])
 
 
 @pytest.mark.parametrize("task", ["avp", "racing", "double integrator"])

@@ -138,6 +138,17 @@ class NlpFunctions:
         width, cc = len(self.free), self.coupled_columns
         self.null_places = [(rows[:, None] * width + cc[None, :]).ravel() for rows in
                             (self.dependent, self.coupled)]  # fmt: skip
+        # The inequality rows of the Jacobian by rows: their places in its nonzeros (CCS).
+        colind, row = (np.asarray(a) for a in jac.sparsity().get_ccs())
+        col = np.repeat(np.arange(tr.nz), np.diff(colind))
+        places = np.flatnonzero(row >= self.n_eq)
+        places = places[np.lexsort((col[places], row[places]))]
+        counts = np.bincount(row[places] - self.n_eq, minlength=tr.ng - self.n_eq)
+        self._inequality = sp.csr_matrix(
+            (np.zeros(len(places)), col[places], np.concatenate([[0], np.cumsum(counts)])),
+            shape=(tr.ng - self.n_eq, tr.nz),
+        )
+        self._inequality_places = places
 
     def evaluate(self, z, par, lam):
         """Objective, gradient, constraints, dense Jacobian, and the Lagrangian Hessian (a
@@ -147,10 +158,13 @@ class NlpFunctions:
         # jac and the Hessian are overwritten by the next evaluation (the SQP uses them once)
         return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy(), jac, self._hessian
 
-    def jacobian_sparse(self) -> sp.csc_matrix:
-        """The last evaluation's Jacobian as a sparse matrix (for products with dense
-        blocks: 7 % of its entries are nonzero on AVP)."""
-        return self._step.sparse(3)
+    def inequality_jacobian(self) -> sp.csr_matrix:
+        """The last evaluation's Jacobian rows of the inequalities as a sparse matrix, for
+        its products with the null-space basis (7 % of the AVP Jacobian's entries are
+        nonzero): of those rows alone and by rows, half the time of the whole Jacobian's
+        product by columns on racing."""
+        self._inequality.data[:] = self._step.nonzeros(3).take(self._inequality_places)
+        return self._inequality
 
     def objective(self, z, par) -> tuple[float, np.ndarray]:
         """Objective and constraints at z."""
@@ -317,20 +331,10 @@ class DenseCall:
             cols = np.repeat(np.arange(sp.size2()), np.diff(colind))
             self._places.append((sp.shape, np.asarray(row, dtype=int) * sp.size2() + cols))
         self._dense = [np.zeros(shape) for shape, _ in self._places]  # reused by every call
-        self._sparse = {}
 
-    def sparse(self, i: int) -> sp.csc_matrix:
-        """Output i as a sparse matrix on the output's own buffer: it holds the last call's
-        values (as the dense outputs do) without a copy."""
-        if i not in self._sparse:
-            sparsity = self._function.sparsity_out(i)
-            colind, row = sparsity.get_ccs()
-            self._sparse[i] = sp.csc_matrix(
-                (self._outputs[i], np.asarray(row), np.asarray(colind)), shape=sparsity.shape
-            )
-            if not np.shares_memory(self._sparse[i].data, self._outputs[i]):
-                raise RuntimeError("the sparse matrix does not share the output buffer")
-        return self._sparse[i]
+    def nonzeros(self, i: int) -> np.ndarray:
+        """Output i's nonzeros of the last call (its buffer, column-major)."""
+        return self._outputs[i]
 
     def stats(self) -> dict:
         """The function's statistics of the last call (for a solver: its outcome)."""
@@ -604,10 +608,9 @@ class Sqp:
                 status = SolveStatus.FAILED
                 break
             dz_p, null = basis
-            jac_s = fun.jacobian_sparse()
             hess_null = (hess @ null).T
-            a_in = jac[ne:]
-            a_null = (jac_s @ null)[ne:]
+            a_in = fun.inequality_jacobian()
+            a_null = a_in @ null
             active = None
             if self.convexify:
                 largest = max(1.0, float(np.max(np.abs(lam[ne:]), initial=0.0)))
