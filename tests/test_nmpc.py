@@ -379,6 +379,7 @@ def test_the_sparse_inequality_rows_are_the_dense_jacobian_s_of_each_evaluation(
         _, _, _, jac, _ = fun.evaluate(z, p, lam)
         assert np.count_nonzero(jac[fun.n_eq :]) > 0
         np.testing.assert_array_equal(fun.inequality_jacobian().toarray(), jac[fun.n_eq :])
+        np.testing.assert_array_equal(fun.inequality_transposed.toarray(), jac[fun.n_eq :].T)
 
 
 @pytest.mark.parametrize("task", ["avp", "racing", "double integrator"])

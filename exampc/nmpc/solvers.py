@@ -149,6 +149,10 @@ class NlpFunctions:
             shape=(tr.ng - self.n_eq, tr.nz),
         )
         self._inequality_places = places
+        # Its transpose on the same arrays (built once: building it takes ten times its product).
+        self.inequality_transposed = self._inequality.T
+        if not np.shares_memory(self.inequality_transposed.data, self._inequality.data):
+            raise RuntimeError("the transposed inequality rows do not share their values")
 
     def evaluate(self, z, par, lam):
         """Objective, gradient, constraints, dense Jacobian, and the Lagrangian Hessian (a
@@ -162,7 +166,7 @@ class NlpFunctions:
         """The last evaluation's Jacobian rows of the inequalities as a sparse matrix, for
         its products with the null-space basis (7 % of the AVP Jacobian's entries are
         nonzero): of those rows alone and by rows, half the time of the whole Jacobian's
-        product by columns on racing."""
+        product by columns on racing. `inequality_transposed` holds its transpose."""
         self._inequality.data[:] = self._step.nonzeros(3).take(self._inequality_places)
         return self._inequality
 
@@ -633,7 +637,7 @@ class Sqp:
                     break
             dz = dz_p + null @ res.y
             # Equality multipliers from stationarity on the dependent coefficients.
-            residual = -(grad + hess @ dz + a_in.T @ res.lam)
+            residual = -(grad + hess @ dz + fun.inequality_transposed @ res.lam)
             lam_eq = fun.elimination.solve_transposed(residual[fun.dependent])
             lam_qp = np.concatenate([lam_eq, res.lam])
             size = float(np.max(np.abs(dz)))
