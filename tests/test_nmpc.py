@@ -455,6 +455,63 @@ def test_negative_curvature_the_active_constraints_explain_is_convexified_along_
     np.testing.assert_allclose(solvers._positive(h, 1e-4, 0.0), np.diag([2.0, 1.0, 3.0]))
 
 
+def pendulum() -> OcpDefinition:
+    """A swing-up: dynamics nonlinear enough that one or two SQP steps from the pendulum
+    held stay off them."""
+    return OcpDefinition(
+        states=("th", "om"),
+        controls=("u",),
+        parameters=("th_ref",),
+        dynamics=lambda x, u, p, t: ca.vertcat(x[1], -3.0 * ca.sin(x[0]) + u[0]),
+        stage_cost=lambda x, u, p, t: (x[0] - p[0]) ** 2 + 0.1 * u[0] ** 2,
+        layout=LAYOUT,
+        bounds={"u": (-4.0, 4.0)},
+    )
+
+
+def test_a_stopped_solve_s_iterate_is_restored_onto_the_dynamics_with_its_controls_held():
+    nmpc = Nmpc(pendulum(), solver="sqp-daqp", control_period=0.1)
+    tr, fun = nmpc.transcription, nmpc.solver._fun
+
+    def stopped(x0, iterations, restore):
+        rti = dataclasses.replace(nmpc.solver.real_time(iterations), restore=restore)
+        rti._fun = fun
+        x0 = np.array(x0)
+        lbg, ubg = tr.constraint_bounds(x0)
+        z0 = tr.from_coefs(tr.hold(x0))
+        return rti.solve(z0, np.zeros(tr.ng), np.concatenate([x0, [0.0]]), lbg, ubg)
+
+    for x0, iterations in (([2.5, 0.0], 2), ([1.5, 2.0], 1), ([1.5, 2.0], 2), ([3.0, -1.0], 2)):
+        left, restored = stopped(x0, iterations, 0), stopped(x0, iterations, 3)
+        assert left.status == SolveStatus.FAILED and left.violation > solvers.RTI_TOL_FEAS
+        assert restored.status == SolveStatus.ITERATION_LIMIT
+        assert restored.violation <= solvers.RTI_TOL_FEAS < left.violation
+        np.testing.assert_array_equal(restored.z[fun.free], left.z[fun.free])
+        assert restored.restored and not left.restored
+    # Where a correction would not lower the violation, the iterate stays as it was.
+    left, restored = stopped([2.5, 0.0], 1, 0), stopped([2.5, 0.0], 1, 3)
+    assert restored.status == left.status == SolveStatus.FAILED and not restored.restored
+    np.testing.assert_array_equal(restored.z, left.z)
+
+
+def test_an_accepted_restored_plan_goes_through_the_fallback_rule_and_no_other_does():
+    ruled = []
+
+    def rule(coefs):
+        ruled.append(coefs + 1.0)
+        return ruled[-1]
+
+    for start, restored in (([0.3, 0.5], False), ([0.8, 1.5], True)):
+        ruled.clear()
+        nmpc = Nmpc(pendulum(), solver="sqp-daqp", control_period=0.1, real_time=1, fallback=rule)
+        assert nmpc.solve([0.0, 0.0], [0.0]).status == SolveStatus.SOLVED and not ruled
+        plan = nmpc.solve(start, [0.0])  # one SQP iteration from the shifted plan
+        assert plan.status == SolveStatus.ITERATION_LIMIT and not plan.fallback
+        assert len(ruled) == int(restored)
+        if restored:
+            assert plan.coefs is ruled[0]
+
+
 def test_the_damping_grows_after_cut_steps_and_decays_after_full_ones():
     step = solvers._next_damping
     d = solvers.DAMPING

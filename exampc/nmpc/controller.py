@@ -107,7 +107,9 @@ class Nmpc:
     (a real-time target with a core of its own) or "cpu" (the solving thread's CPU
     time, which the load of a shared machine does not inflate), `solvers.CLOCKS`.
     fallback: coefficients -> coefficients, applied to the shifted previous plan
-    after a failed solve (for example: lift the throttle); None keeps it as it is.
+    after a failed solve (for example: lift the throttle), and to an accepted plan the
+    SQP restored onto the dynamics after it stopped (`SolverResult.restored`: controls
+    it had not finished with); None keeps them as they are.
     codegen: the SQP evaluates its NLP functions as compiled C (`exampc.nmpc.codegen`:
     built with gcc on the first start of a problem, about 12 s for the AVP or racing
     problem, then loaded from the disk cache; 5-8x faster to evaluate than interpreted);
@@ -270,6 +272,8 @@ class Nmpc:
                 rescued = True
         if res is not None and res.status in ACCEPTED:
             coefs, fallback = tr.to_coefs(res.z), False
+            if res.restored and self.fallback is not None:
+                coefs = self.fallback(coefs)  # the stopped SQP's controls: as cautious
             self._lam = res.lam
         else:
             prior = self._last if self._last is not None else tr.hold(x0)

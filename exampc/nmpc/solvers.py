@@ -67,7 +67,9 @@ ACTIVE = 1e-6
 @dataclass(frozen=True)
 class SolverResult:
     """Outcome of one NLP solve. z, lam: final iterates; cost: objective at z;
-    violation: largest constraint violation at z (scaled units)."""
+    violation: largest constraint violation at z (scaled units); restored: z is the
+    stopped solve's last iterate moved onto the equalities (`Sqp.restore`), a plan that
+    holds the dynamics with controls the SQP had not finished with."""
 
     z: np.ndarray
     lam: np.ndarray
@@ -76,6 +78,7 @@ class SolverResult:
     qp_iter: int
     cost: float
     violation: float
+    restored: bool = False
 
 
 def violation(g: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> float:
@@ -543,6 +546,12 @@ class Sqp:
     # converged solves of circuit 8 stop at the iteration limit instead of 6.7 %.
     damping_decay: float = 0.1
     damping_off: float = DAMPING
+    # A solve stopped (iteration limit or budget) off its constraints: its last iterate is
+    # moved onto the equalities up to this many times (`_restored`, 40-50 us each on
+    # racing) before it is judged. Where the SQP stops short, the iterate is mostly off
+    # the dynamics alone: on 949 recorded racing steps of circuit 8 stopped at 5
+    # iterations, 3.2 % instead of 6.7 % were left off the 0.05 of a budgeted solve.
+    restore: int = 3
 
     @property
     def name(self) -> str:
@@ -660,7 +669,13 @@ class Sqp:
                     status = SolveStatus.SOLVED
                     break
             previous_full = size if step == 1.0 else np.inf
-        return _finish(_at(z, last, fun, par), lam, lbg, ubg, status, it, qp_iter, self.tol_feas)
+        final = _at(z, last, fun, par)
+        restored = False
+        if status == SolveStatus.ITERATION_LIMIT and self.restore:
+            moved = _restored(fun, final, par, lbg, ubg, self.tol_feas, self.restore)
+            final, restored = moved, moved[0] is not final[0]
+        out = _finish(final, lam, lbg, ubg, status, it, qp_iter, self.tol_feas)
+        return replace(out, restored=True) if restored else out
 
     def _step_length(self, z, dz, f0, g, mu, par, lbg, ubg):
         """1 (the full step) unless it raises the l1 merit f + mu |violation|_1; then halve.
@@ -692,6 +707,24 @@ class Sqp:
 
     def _accept(self, f, g, merit0, mu, lbg, ubg) -> bool:
         return violation(g, lbg, ubg) <= self.tol_feas or f + mu * _l1(g, lbg, ubg) <= merit0
+
+
+def _restored(fun, final, par, lbg, ubg, tol_feas, sweeps):
+    """A stopped solve's iterate (z, f, g) moved onto the equalities, linearized at the last
+    factored Jacobian with the free coefficients (controls, slacks) held, while that lowers
+    its largest violation and it is over tol_feas, at most `sweeps` times."""
+    z, f, g = final
+    best = violation(g, lbg, ubg)
+    for _ in range(sweeps):
+        if best <= tol_feas:
+            break
+        trial = z + fun.correction(lbg, g)
+        f_t, g_t = fun.objective(trial, par)
+        v = violation(g_t, lbg, ubg)
+        if not v < best:
+            break
+        z, f, g, best = trial, f_t, g_t, v
+    return z, f, g
 
 
 def _at(z, last, fun: NlpFunctions, par):
