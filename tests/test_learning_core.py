@@ -267,6 +267,37 @@ def test_skill_is_one_minus_the_ratio_to_the_mean_predictors_error():
     assert skill(0.0, 0.0) == 1.0 and skill(0.1, 0.0) == -np.inf
 
 
+def test_a_coefficient_that_hardly_spreads_in_training_is_constant_to_the_metrics(split):
+    """A coefficient pinned (to a bound, within a solver's tolerance) in the training runs:
+    an error of 1e-4 on it leaves the per-coefficient skill where it is, where weighed by
+    its spread (1e-6) it swamped the pooled figure; the same error on a coefficient that
+    spreads is the error it is."""
+    from exampc.learning.metrics import CONSTANT_SHARE
+
+    tr, te = split.train, split.test
+    n = te.layout.n_coef
+    pinned, spread = n - 1, 0  # the first variable's last coefficient, and its first
+    rng = np.random.default_rng(0)
+    Y_tr, Y_te = tr.Y.copy(), te.Y.copy()
+    Y_tr[:, pinned] = 1.0 + 1e-6 * rng.uniform(-1, 1, len(Y_tr))
+    Y_te[:, pinned] = 1.0
+    tr, te = replace(tr, Y=Y_tr), replace(te, Y=Y_te)
+    y_norm = Normalizer().fit(tr.Y)
+    share = y_norm.scale_[pinned] / y_norm.scale_[:n].max()
+    assert share < CONSTANT_SHARE < y_norm.scale_[spread] / y_norm.scale_[:n].max()
+    mean = tr.Y.mean(axis=0)
+    exact = trajectory_metrics(te, te.Y, y_norm, mean)
+    assert exact.skill == 1.0
+    off = te.Y.copy()
+    off[:, pinned] += 1e-4
+    near = trajectory_metrics(te, off, y_norm, mean)
+    assert near.skill > 0.999 and near.coef_mse < 1e-8
+    off = te.Y.copy()
+    off[:, spread] += 0.5 * y_norm.scale_[spread]
+    far = trajectory_metrics(te, off, y_norm, mean)
+    assert far.coef_mse == pytest.approx(0.25 / te.Y.shape[1], rel=1e-9) and far.skill < near.skill
+
+
 def test_make_model_refuses_what_check_training_refuses(log):
     from exampc.learning.train import TrainingError, make_model
 

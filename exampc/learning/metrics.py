@@ -29,12 +29,23 @@ def skill(mse: np.ndarray | float, mse_mean: np.ndarray | float) -> np.ndarray |
     return float(out) if out.ndim == 0 else out
 
 
+# A plan coefficient whose training spread is under this share of the largest of its
+# variable's is constant to the metrics (scale 1, in units). On the demo's racing laps the
+# drive sits at its bound on the second section, within the solver's tolerance: t_r's and
+# throttle_rate's coefficients there spread 3e-6-1.2e-4 of their variables' largest (the
+# next is 0.12), and weighed by those spreads the warm-started forest's errors of 3e-4-3e-3
+# on them made its pooled skill -709 (per variable 0.990; with this rule 0.983). AVP's
+# smallest share on the demo's campaigns is 3e-3.
+CONSTANT_SHARE = 1e-3
+
+
 @dataclass(frozen=True)
 class TrajectoryMetrics:
     """How close predicted OL plans are to the NMPC's, and whether they keep the bounds.
 
     coef_mse: MSE of the coefficients normalized by the training normalizer
-    (per coefficient). coef_mse_variable: the same with one scale per variable
+    (per coefficient; one that hardly spreads in the training runs, under CONSTANT_SHARE
+    of its variable's largest, in units). coef_mse_variable: the same with one scale per variable
     (the largest of its coefficients'), where a small high-order term weighs by
     its size. rmse: variable -> RMSE of the decoded trajectory over the
     horizon, in the variable's units. violating: instances whose decoded plan
@@ -117,11 +128,15 @@ def trajectory_metrics(
     Y_mean: (O,) the training runs' mean outputs, for skill (None: no skill figures).
     """
     Y_pred = np.asarray(Y_pred, dtype=float)
-    nerr = y_norm.transform(Y_pred) - y_norm.transform(data.Y)
     layout = data.layout
     groups = np.repeat(np.arange(len(data.variables)), layout.n_coef)
     # one scale per variable, the largest of its coefficients'
-    scaled = y_norm.scale_ / np.array([y_norm.scale_[groups == g].max() for g in groups])
+    largest = np.array([y_norm.scale_[groups == g].max() for g in groups])
+    # Per coefficient, a coefficient that spreads under CONSTANT_SHARE of its variable's
+    # largest counts as constant (scale 1, as `Normalizer` takes a constant column).
+    per_coef = np.where(y_norm.scale_ < CONSTANT_SHARE * largest, 1.0, y_norm.scale_)
+    nerr = (Y_pred - data.Y) / per_coef
+    scaled = per_coef / largest
     rmse = np.sqrt(np.mean(_decoded_error(data, Y_pred, samples_per_section) ** 2, axis=(0, 2)))
     lo, hi = data.bound_arrays()
     viol = dense_violation(layout, data.coefs(Y_pred), lo, hi, samples_per_section)
@@ -130,7 +145,7 @@ def trajectory_metrics(
     skills = {}
     if Y_mean is not None:
         mean = np.tile(np.asarray(Y_mean, dtype=float), (len(data), 1))
-        nerr_mean = y_norm.transform(mean) - y_norm.transform(data.Y)
+        nerr_mean = (mean - data.Y) / per_coef
         err_mean = _decoded_error(data, mean, samples_per_section)
         rmse_mean = np.sqrt(np.mean(err_mean**2, axis=(0, 2)))
         skills = _skills(data, nerr, nerr_mean, rmse, rmse_mean)
