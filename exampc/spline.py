@@ -175,10 +175,13 @@ def _few_basis(layout: SplineLayout, t: bytes, derivative: int) -> np.ndarray:
     return out
 
 
-def _basis(layout: SplineLayout, t: np.ndarray, derivative: int) -> np.ndarray:
+def _basis(layout: SplineLayout, t: np.ndarray, derivative: int, carry: float = 0.0):
+    """carry: s by which each time's own section's polynomial is read later (past the
+    section's end too, `shift_operator`)."""
     sec, tau = layout.locate(t)
     m1 = layout.order + 1
     h = np.diff(layout.section_times)[sec]
+    tau = tau + 2.0 * carry / h
     local = legendre_basis(tau, layout.order, derivative) * ((2.0 / h) ** derivative)[:, None]
     out = np.zeros((len(sec), layout.n_coef))
     cols = sec[:, None] * m1 + np.arange(m1)[None, :]
@@ -279,12 +282,7 @@ def shift_operator(layout: SplineLayout, dt: float, carry: bool = True) -> np.nd
     """
     t = np.linspace(0.0, layout.horizon, 40 * layout.n_coef)
     if carry:
-        sec, tau = layout.locate(t)
-        h = np.diff(layout.section_times)[sec]
-        moved = np.zeros((len(t), layout.n_coef))
-        m1 = layout.order + 1
-        cols = sec[:, None] * m1 + np.arange(m1)[None, :]
-        np.put_along_axis(moved, cols, legendre_basis(tau + 2.0 * dt / h, layout.order), axis=1)
+        moved = _basis(layout, t, 0, carry=dt)
     else:
         moved = basis_matrix(layout, np.minimum(t + dt, layout.horizon))
     return fit_operator(layout, t, continuity=0) @ moved

@@ -669,13 +669,10 @@ class Sqp:
                     status = SolveStatus.SOLVED
                     break
             previous_full = size if step == 1.0 else np.inf
-        final = _at(z, last, fun, par)
-        restored = False
+        final, restored = _at(z, last, fun, par), False
         if status == SolveStatus.ITERATION_LIMIT and self.restore:
-            moved = _restored(fun, final, par, lbg, ubg, self.tol_feas, self.restore)
-            final, restored = moved, moved[0] is not final[0]
-        out = _finish(final, lam, lbg, ubg, status, it, qp_iter, self.tol_feas)
-        return replace(out, restored=True) if restored else out
+            final, restored = _restored(fun, final, par, lbg, ubg, self.tol_feas, self.restore)
+        return _finish(final, lam, lbg, ubg, status, it, qp_iter, self.tol_feas, restored)
 
     def _step_length(self, z, dz, f0, g, mu, par, lbg, ubg):
         """1 (the full step) unless it raises the l1 merit f + mu |violation|_1; then halve.
@@ -712,9 +709,10 @@ class Sqp:
 def _restored(fun, final, par, lbg, ubg, tol_feas, sweeps):
     """A stopped solve's iterate (z, f, g) moved onto the equalities, linearized at the last
     factored Jacobian with the free coefficients (controls, slacks) held, while that lowers
-    its largest violation and it is over tol_feas, at most `sweeps` times."""
+    its largest violation and it is over tol_feas, at most `sweeps` times. Returns the
+    iterate and whether it moved."""
     z, f, g = final
-    best = violation(g, lbg, ubg)
+    best, moved = violation(g, lbg, ubg), False
     for _ in range(sweeps):
         if best <= tol_feas:
             break
@@ -723,8 +721,8 @@ def _restored(fun, final, par, lbg, ubg, tol_feas, sweeps):
         v = violation(g_t, lbg, ubg)
         if not v < best:
             break
-        z, f, g, best = trial, f_t, g_t, v
-    return z, f, g
+        z, f, g, best, moved = trial, f_t, g_t, v, True
+    return (z, f, g), moved
 
 
 def _at(z, last, fun: NlpFunctions, par):
@@ -864,13 +862,15 @@ def _l1(g, lbg, ubg) -> float:
     return float(np.sum(np.maximum(lbg - g, 0.0)) + np.sum(np.maximum(g - ubg, 0.0)))
 
 
-def _finish(final, lam, lbg, ubg, status, sqp_iter, qp_iter, tol_feas) -> SolverResult:
+def _finish(
+    final, lam, lbg, ubg, status, sqp_iter, qp_iter, tol_feas, restored=False
+) -> SolverResult:
     """The final iterate (z, f, g); one that breaks the constraints is a FAILED solve."""
     z, f, g = final
     viol = violation(g, lbg, ubg)
     if status in (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT) and viol > tol_feas:
         status = SolveStatus.FAILED
-    return SolverResult(z, lam, status, sqp_iter, qp_iter, f, viol)
+    return SolverResult(z, lam, status, sqp_iter, qp_iter, f, viol, restored)
 
 
 @dataclass
