@@ -501,7 +501,7 @@ def test_an_accepted_restored_plan_goes_through_the_fallback_rule_and_no_other_d
         ruled.append(coefs + 1.0)
         return ruled[-1]
 
-    for start, restored in (([0.3, 0.5], False), ([0.8, 1.5], True)):
+    for start, restored in (([0.3, 0.5], False), ([1.0, 2.0], True)):
         ruled.clear()
         nmpc = Nmpc(pendulum(), solver="sqp-daqp", control_period=0.1, real_time=1, fallback=rule)
         assert nmpc.solve([0.0, 0.0], [0.0]).status == SolveStatus.SOLVED and not ruled
@@ -540,3 +540,62 @@ def test_solver_options_of_the_nmpc_reach_its_budgeted_and_real_time_solvers():
     assert Nmpc(double_integrator(), "sqp-daqp", 0.1).solver.convexify  # on by default
     with pytest.raises(ValueError, match="no setting 'max_iterations'"):
         Nmpc(double_integrator(), "sqp-daqp", 0.1, solver_options={"max_iterations": 3})
+
+
+def test_the_second_order_correction_holds_the_curved_inequalities_where_the_step_ends():
+    # Linear dynamics and a curved path constraint: a full step along its edge leaves it,
+    # and moving the states alone onto the (linear) dynamics cannot bring it back.
+    def path(x, u, p, t):
+        return ca.vertcat(0.8 - x[1] ** 2 - 0.5 * x[0] ** 2)
+
+    options = {"trusted_step": -1.0}  # every step through the merit test
+    nmpc = Nmpc(double_integrator(path), "sqp-daqp", 0.1, solver_options=options)
+    fun, ne = nmpc.solver._fun, nmpc.solver._fun.n_eq
+    steps = []
+
+    def spy(self, z, dz, f0, g, mu, width, par, lbg, ubg, model):
+        _, g_full = fun.objective(z + dz, par)
+        soc = self._corrected(model, dz, g_full, lbg, ubg)
+        if soc is not None:
+            states_only = dz + fun.correction(lbg, g_full)
+            # The corrected step holds the constraints linearized where the full one ended.
+            linear = g_full[ne:] + model.a_in @ (soc - dz)
+            assert solvers.violation(linear, lbg[ne:], ubg[ne:]) < 1e-9
+            ends = [fun.objective(z + d, par)[1] for d in (dz, soc, states_only)]
+            steps.append([solvers.violation(e[ne:], lbg[ne:], ubg[ne:]) for e in ends])
+        return step_length(self, z, dz, f0, g, mu, width, par, lbg, ubg, model)
+
+    step_length = solvers.Sqp._step_length
+    solvers.Sqp._step_length = spy
+    try:
+        plan = nmpc.solve([0.0, 0.0], [1.0])
+    finally:
+        solvers.Sqp._step_length = step_length
+    assert plan.status == SolveStatus.SOLVED
+    broken = [s for s in steps if s[0] > 1e-3]  # full steps that left the path constraint
+    assert len(broken) >= 2
+    for full, corrected, states_only in broken:
+        assert corrected < 1e-3 * full and states_only > 0.5 * full
+
+
+def test_the_funnel_takes_a_cheaper_step_the_merit_rejects_only_in_a_converging_solve():
+    nmpc = Nmpc(double_integrator(), "sqp-daqp", 0.1, budget=0.01, real_time=0)
+    sqp = nmpc.solver
+    lbg, ubg = np.zeros(3), np.zeros(3)
+    g0, g1 = np.array([0.0, 1e-4, 0.0]), np.array([0.0, 5e-3, 0.0])  # the step raises it
+    merit0 = 1.0 + 1e3 * solvers._l1(g0, lbg, ubg)  # a large penalty: the merit rejects it
+    assert 0.9 + 1e3 * solvers._l1(g1, lbg, ubg) > merit0
+    assert sqp.funnel == 1e-2
+    assert sqp._accept(0.9, g1, 1.0, merit0, 1e3, sqp.funnel, lbg, ubg)  # cheaper, inside
+    assert not sqp._accept(1.1, g1, 1.0, merit0, 1e3, sqp.funnel, lbg, ubg)  # dearer
+    assert not sqp._accept(0.9, 3 * g1, 1.0, merit0, 1e3, 1e-2, lbg, ubg)  # outside it
+    assert not sqp._accept(0.9, g1, 1.0, merit0, 1e3, None, lbg, ubg)  # no funnel
+    # A solve that may stop short must end near its constraints: no funnel there.
+    assert nmpc._warm.funnel is None and sqp.real_time(2).funnel is None
+    # The funnel changes the path to the solution, not the solution.
+    plans = []
+    for funnel in (None, 1e-2):
+        n = Nmpc(pendulum(), "sqp-daqp", 0.1, solver_options={"funnel": funnel})
+        plans.append(n.solve([2.5, 0.0], [0.0]))
+    assert all(p.status == SolveStatus.SOLVED for p in plans)
+    np.testing.assert_allclose(plans[0].coefs, plans[1].coefs, atol=1e-3)

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -500,6 +501,21 @@ class ConicQp:
         )
 
 
+class _StepModel(NamedTuple):
+    """An SQP iteration's QP, for its second-order correction: the step's particular
+    part, the null-space basis, the reduced Hessian as the QP had it, the Hessian's
+    product with the basis (transposed), the inequality Jacobian, the QP's multipliers
+    and the cost's gradient."""
+
+    dz_p: np.ndarray
+    null: np.ndarray
+    h: np.ndarray
+    hess_null: np.ndarray
+    a_in: sp.csr_matrix
+    lam: np.ndarray
+    grad: np.ndarray
+
+
 @dataclass
 class Sqp:
     """Reduced-space SQP with full steps (see the module docstring).
@@ -552,6 +568,17 @@ class Sqp:
     # the dynamics alone: on 949 recorded racing steps of circuit 8 stopped at 5
     # iterations, 3.2 % instead of 6.7 % were left off the 0.05 of a budgeted solve.
     restore: int = 3
+    # A step the merit rejects is still taken when it lowers the cost and its largest
+    # violation (scaled) stays under a funnel of this width, which narrows halfway to each
+    # new iterate's violation, no lower than tol_feas (the next step's Newton part on the
+    # equalities pulls the iterate back in); None: the merit test alone. With a penalty mu
+    # grown on one iteration's spurious multipliers (1e7-1e10 on racing), the merit took
+    # no step that raised the violation, so steps along the curved dynamics (the tyres'
+    # rows) were cut for 20-30 iterations: on 4626 recorded converged steps of circuit 8,
+    # 104 stopped at the iteration limit, 19 with the funnel. A stopped solve must end near
+    # its constraints, so `real_time` and `within` turn it off (capped at 4 iterations, the
+    # same replay left 7.2 % instead of 5.3 % of the steps off RTI_TOL_FEAS with it).
+    funnel: float | None = 1e-2
 
     @property
     def name(self) -> str:
@@ -568,7 +595,7 @@ class Sqp:
         iterate is used as it is: only a breakdown or an iterate off the
         constraints by more than RTI_TOL_FEAS fails.
         """
-        rti = replace(self, max_iter=iterations, tol_feas=RTI_TOL_FEAS)
+        rti = replace(self, max_iter=iterations, tol_feas=RTI_TOL_FEAS, funnel=None)
         rti._fun = self._fun
         return rti
 
@@ -582,7 +609,7 @@ class Sqp:
         budget counts, a key of CLOCKS.
         """
         _check_budget(budget, clock)
-        timed = replace(self, budget=float(budget), clock=clock, tol_feas=RTI_TOL_FEAS)
+        timed = replace(self, budget=float(budget), clock=clock, tol_feas=RTI_TOL_FEAS, funnel=None)
         timed._fun = self._fun
         return timed
 
@@ -603,6 +630,7 @@ class Sqp:
         # of full steps was seen).
         mu = 0.0
         damping = 0.0  # added to the reduced Hessian's eigenvalues after short steps
+        width = self.funnel
         for it in range(1, self.max_iter + 1):
             if self.budget is not None and it > 1:
                 now = clock()
@@ -645,6 +673,7 @@ class Sqp:
                     status, last = SolveStatus.SOLVED, (z, f, g)
                     break
             dz = dz_p + null @ res.y
+            model = _StepModel(dz_p, null, h, hess_null, a_in, res.lam, grad)
             # Equality multipliers from stationarity on the dependent coefficients.
             residual = -(grad + hess @ dz + fun.inequality_transposed @ res.lam)
             lam_eq = fun.elimination.solve_transposed(residual[fun.dependent])
@@ -655,8 +684,10 @@ class Sqp:
                 step, last = 1.0, None
             else:
                 mu = max(mu, 1.1 * float(np.max(np.abs(lam_qp), initial=1.0)))
-                step, dz, last = self._step_length(z, dz, f, g, mu, par, lbg, ubg)
+                step, dz, last = self._step_length(z, dz, f, g, mu, width, par, lbg, ubg, model)
             damping = _next_damping(damping, step, self.damping_decay, self.damping_off)
+            if width is not None and last is not None:  # the funnel narrows
+                width = max(self.tol_feas, 0.5 * (width + violation(last[2], lbg, ubg)))
             previous = step * size
             z, lam = z + step * dz, lam + step * (lam_qp - lam)
             if not np.all(np.isfinite(z)):
@@ -674,36 +705,58 @@ class Sqp:
             final, restored = _restored(fun, final, par, lbg, ubg, self.tol_feas, self.restore)
         return _finish(final, lam, lbg, ubg, status, it, qp_iter, self.tol_feas, restored)
 
-    def _step_length(self, z, dz, f0, g, mu, par, lbg, ubg):
+    def _corrected(self, model: _StepModel, dz, g_trial, lbg, ubg):
+        """The step with a second-order correction, or None when its QP fails: the QP of the
+        step solved again with every constraint's value at the step's end less its linear
+        part (c(z + dz) - J dz in place of c(z)), so the corrected step holds the equalities
+        and the inequalities, both to second order, where the step ended. Moving the
+        dependent coefficients alone (the equalities' correction, `NlpFunctions.correction`)
+        broke the active inequalities instead: on racing, a path row by 1e-2-0.15 on the
+        steps cut for 20 iterations of a solve; with this QP (hot-started on the step's
+        active set), 141 of 4626 recorded converged steps of circuit 8 stopped at the
+        iteration limit instead of 104, 16 failed instead of 2."""
+        m, ne = model, self._fun.n_eq
+        soc_p = m.dz_p + self._fun.correction(lbg, g_trial)
+        shift = g_trial[ne:] + m.a_in @ (soc_p - dz)
+        qp_grad = m.null.T @ m.grad + m.hess_null @ soc_p
+        lo, hi = lbg[ne:] - shift, ubg[ne:] - shift
+        res = self.qp.solve(m.h, qp_grad, m.a_in @ m.null, lo, hi, m.lam)
+        return soc_p + m.null @ res.y if res.ok else None
+
+    def _step_length(self, z, dz, f0, g, mu, width, par, lbg, ubg, model):
         """1 (the full step) unless it raises the l1 merit f + mu |violation|_1; then halve.
 
         A safeguard, not a line search, for the steps the SQP does not trust (those over
         `trusted_step`, scaled units, or that stopped contracting); a step that lands
-        feasible is taken as it is. A full step the merit rejects is tried once more with
-        a second-order correction: the dependent coefficients moved so the equalities,
-        linearized where the step started, hold at its end (the nonlinear dynamics'
-        error, which makes the l1 merit reject steps that converge: the Maratos effect;
-        seen on AVP as steps cut to 1/8 for 15 iterations). Returns the step length, the
-        step taken and (z, f, g) at the new point when it was evaluated.
+        feasible, or inside the funnel `width` with a lower cost, is taken as it is. A full
+        step the merit rejects is tried once more with a second-order correction
+        (`_corrected`, on the step's QP `model`): the constraints' nonlinear error makes the l1
+        merit reject steps that converge (the Maratos effect; seen on AVP as steps cut to
+        1/8 for 15 iterations). Returns the step length, the step taken and (z, f, g) at
+        the new point when it was evaluated.
         """
         merit0 = f0 + mu * _l1(g, lbg, ubg)
         step = 1.0
         for attempt in range(self.backtracks):
             trial = z + step * dz
             f, g_new = self._fun.objective(trial, par)
-            if self._accept(f, g_new, merit0, mu, lbg, ubg):
+            if self._accept(f, g_new, f0, merit0, mu, width, lbg, ubg):
                 return step, dz, (trial, f, g_new)
             if attempt == 0:
-                corrected = dz + self._fun.correction(lbg, g_new)
-                trial = z + corrected
-                f, g_new = self._fun.objective(trial, par)
-                if self._accept(f, g_new, merit0, mu, lbg, ubg):
-                    return step, corrected, (trial, f, g_new)
+                soc = self._corrected(model, dz, g_new, lbg, ubg)
+                if soc is not None:
+                    trial = z + soc
+                    f, g_new = self._fun.objective(trial, par)
+                    if self._accept(f, g_new, f0, merit0, mu, width, lbg, ubg):
+                        return step, soc, (trial, f, g_new)
             step *= 0.5
         return step, dz, None
 
-    def _accept(self, f, g, merit0, mu, lbg, ubg) -> bool:
-        return violation(g, lbg, ubg) <= self.tol_feas or f + mu * _l1(g, lbg, ubg) <= merit0
+    def _accept(self, f, g, f0, merit0, mu, width, lbg, ubg) -> bool:
+        v = violation(g, lbg, ubg)
+        if v <= self.tol_feas or (width is not None and v <= width and f < f0):
+            return True
+        return f + mu * _l1(g, lbg, ubg) <= merit0
 
 
 def _restored(fun, final, par, lbg, ubg, tol_feas, sweeps):
