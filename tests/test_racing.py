@@ -11,6 +11,7 @@ import pytest
 from click.testing import CliRunner
 from exampc.cli import main
 
+from exampc.closedloop import ClosedLoop
 from exampc.hull import dense_violation
 from exampc.logformat import METADATA_KEY, SolveStatus
 from exampc.scenarios import racing
@@ -24,7 +25,7 @@ from exampc.tracks import (
     load_track,
     qss_lap,
 )
-from exampc.vehicle import RACE_CAR, PlantState
+from exampc.vehicle import RACE_CAR, Plant, PlantState
 
 RADIUS = 150.0
 
@@ -412,3 +413,90 @@ def test_a_plan_whose_slack_jumps_goes_to_the_rescue(rescue):
         assert plan.rescued and plan.slack < 1e-3 and plan.cost < 0.0
     else:
         assert not plan.rescued and plan.slack > 5.0 and plan.cost > 100.0
+
+
+def rolled(track, s0: float):
+    """The same circuit, its start moved to arc length s0 (m)."""
+    e = track.edges(2.0)
+    n = len(e["s"]) - 1  # the last sample repeats the first
+    k = int(np.searchsorted(e["s"], s0))
+
+    def roll(a):
+        return np.roll(np.asarray(a)[:n], -k)
+
+    widths = roll(track.right(e["s"])), roll(track.left(e["s"]))
+    return from_points(f"{track.name} from {s0} m", roll(e["x"]), roll(e["y"]), *widths,
+                       smoothing=0.01)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_the_funnel_converges_racing_steps_the_merit_alone_cut_short():
+    """Converged steps recorded braking into the corners of generated circuit 8 (3 s from
+    s = 950 m), solved again with the SQP's funnel and without it: with the merit test
+    alone, steps along the tyres' curved dynamics are cut for tens of iterations."""
+    track = rolled(circuit_track(8), 950.0)
+    steps = []
+    original = racing.racing_nmpc
+
+    def recording(*args, **kwargs):
+        nmpc = original(*args, **kwargs)
+        solve = nmpc.solver.solve
+
+        def recorded(*instance):
+            steps.append(tuple(np.array(a, dtype=float) for a in instance))
+            return solve(*instance)
+
+        nmpc.solver.solve = recorded
+        return nmpc
+
+    racing.racing_nmpc = recording
+    try:
+        racing.race(track, seed=0, duration=3.0, start_speed=70.0)
+    finally:
+        racing.racing_nmpc = original
+    sqp = racing.racing_nmpc(track).solver
+    assert sqp.funnel is not None and len(steps) >= 100
+    runs = {}
+    for funnel in (None, sqp.funnel):
+        sqp.funnel = funnel
+        runs[funnel] = [sqp.solve(*step) for step in steps]
+    merit, funnel = runs[None], runs[sqp.funnel]
+
+    def count(results, status):
+        return sum(r.status == status for r in results)
+
+    limited = count(merit, SolveStatus.ITERATION_LIMIT)
+    assert limited >= 5  # what the funnel is for: here
+    assert count(funnel, SolveStatus.ITERATION_LIMIT) <= limited / 4
+    assert count(funnel, SolveStatus.SOLVED) > count(merit, SolveStatus.SOLVED)
+    assert sum(r.sqp_iter for r in funnel) <= 0.85 * sum(r.sqp_iter for r in merit)
+    # Where both converge, mostly to the same plan, and the funnel's is no dearer.
+    both = [(a.cost, b.cost) for a, b in zip(merit, funnel, strict=True)
+            if a.status == b.status == SolveStatus.SOLVED]  # fmt: skip
+    gaps = np.array([b - a for a, b in both])
+    assert np.median(np.abs(gaps)) < 1e-4 and np.sum(gaps > 1e-4) <= np.sum(gaps < -1e-4)
+
+
+def test_the_runner_leads_the_actuators_so_that_they_follow_the_plan(ring):
+    """The plant's steering and throttle lag their commands (first order); the runner
+    commands the plan ahead of those lags, so at the period's end the actuators are where
+    the plan has them; commanding the plan itself, they are still far from it."""
+    nmpc = racing.racing_nmpc(ring)
+    names = nmpc.variables
+    t = racing.FIT_TIMES
+    coefs = np.zeros((len(names), racing.LAYOUT.n_sections, racing.LAYOUT.order + 1))
+    coefs[names.index("vx")] = fit(racing.LAYOUT, t, np.full_like(t, 40.0)).coefs
+    ramps = {"delta": 0.5 * t, "t_r": 2.0 * t}  # rad/s and 1/s, within the rate limits
+    for name, ramp in ramps.items():
+        coefs[names.index(name)] = fit(racing.LAYOUT, t, ramp).coefs
+    period = racing.CONTROL_PERIOD
+    misses = {}
+    for lead in (False, True):
+        loop = ClosedLoop(Plant(RACE_CAR, mismatch=racing.RACE_MISMATCH), nmpc, lead=lead)
+        steer = loop._apply_steer @ coefs[names.index("delta")].ravel()
+        throttle = loop._apply_throttle @ coefs[names.index("t_r")].ravel()
+        end = loop.plant.advance(PlantState(0.0, 0.0, 0.0, 40.0), steer, throttle)
+        misses[lead] = np.array([end.delta - 0.5 * period, end.t_r - 2.0 * period])
+    planned = np.array([0.5 * period, 2.0 * period])  # the plan's change over the period
+    assert np.all(np.abs(misses[False]) > 0.5 * planned)  # most of it still to come
+    assert np.all(np.abs(misses[True]) < 0.05 * np.abs(misses[False]))
