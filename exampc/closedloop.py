@@ -3,7 +3,8 @@
 A task (valet parking, racing, ...) turns the plant state into what the NMPC
 sees (state estimate x0, parameters p, features) and says when a run is over.
 The runner applies the plan's steering angle and throttle trajectories to the
-plant over one control period, sampled at the plant's step, and emits one log
+plant over one control period, sampled at the plant's step and led by the
+actuators' lags (`ClosedLoop.lead`), and emits one log
 row per control step in the upload format (`exampc.logformat.ClosedLoopLog`).
 """
 
@@ -62,11 +63,20 @@ class ClosedLoop:
 
     predictor: optional features -> coefficients (variables, sections, order+1),
     e.g. an approximate NMPC, used as the solver's starting guess at every step.
+    lead: command the plan's steering angle and throttle ahead of the plant's actuator
+    lags (`VehicleParams.steer_lag`, `drive_lag`), so that the actuators follow the
+    plan; else the plan itself is commanded and the actuators lag it. The plans take the
+    angle and throttle as what the actuators do (the OCP has no lag): on racing, the
+    0.04 s steering lag made the plant weave under braking at 60-70 m/s (yaw rate
+    +-0.2 rad/s on a straight) and slide into the chicane after it; four laps of the
+    tests' noisy public-format file left 0.52-0.63 m of room at the edge with the lead,
+    -0.05-0.10 m without, at the same lap times (1.035-1.043x their QSS lap).
     """
 
     plant: Plant
     nmpc: Nmpc
     predictor: Callable[[np.ndarray], np.ndarray] | None = None
+    lead: bool = True
 
     def __post_init__(self) -> None:
         period, step = self.nmpc.control_period, self.plant.step
@@ -78,7 +88,12 @@ class ClosedLoop:
         names = self.nmpc.variables
         self._steer, self._throttle = names.index("delta"), names.index("t_r")
         times = np.arange(self.substeps) * step
-        self._apply = basis_matrix(self.nmpc.layout, times)  # plan -> commands per plant step
+        # plan -> commands per plant step: with the lead, x + lag dx/dt of the planned
+        # steering angle and throttle, so the plant's first-order actuators follow the plan
+        apply = basis_matrix(self.nmpc.layout, times)
+        rate = basis_matrix(self.nmpc.layout, times, derivative=1) if self.lead else 0.0
+        self._apply_steer = apply + self.plant.params.steer_lag * rate
+        self._apply_throttle = apply + self.plant.params.drive_lag * rate
         self._next = basis_matrix(self.nmpc.layout, np.array([period]))[0]
 
     def run(
@@ -119,8 +134,8 @@ class ClosedLoop:
             if stop is not None:
                 reason = stop
                 break
-            steer = self._apply @ plan.coefs[self._steer].ravel()
-            throttle = self._apply @ plan.coefs[self._throttle].ravel()
+            steer = self._apply_steer @ plan.coefs[self._steer].ravel()
+            throttle = self._apply_throttle @ plan.coefs[self._throttle].ravel()
             command = np.array(
                 [self._next @ plan.coefs[self._steer].ravel(),
                  self._next @ plan.coefs[self._throttle].ravel()]

@@ -20,8 +20,11 @@ from exampc.scenarios import avp
 
 pytestmark = pytest.mark.slow
 # runs of 10 s reach cruise, turns and the spot; 5 s runs are all start-up transient, where
-# input_refv_error explains everything and the tunings' rankings flip
-SCENARIOS, DURATION, SEED = 8, 10.0, 11
+# input_refv_error explains everything and the tunings' rankings flip. The speed tuning's
+# effect on the cost monitor's input_refv_error share is small (0.03-0.06): on 8 runs of
+# seed 11 it flipped when the runner began leading the actuators' lags (0.62 -> 0.56; seed
+# 12: 0.52 -> 0.59 with the lead), on 16 it holds (0.69 -> 0.72).
+SCENARIOS, DURATION, SEED = 16, 10.0, 11
 TUNINGS = ("baseline", "speed")
 
 
