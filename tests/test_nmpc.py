@@ -590,8 +590,11 @@ def test_the_funnel_takes_a_cheaper_step_the_merit_rejects_only_in_a_converging_
     assert not sqp._accept(1.1, g1, 1.0, merit0, 1e3, sqp.funnel, lbg, ubg)  # dearer
     assert not sqp._accept(0.9, 3 * g1, 1.0, merit0, 1e3, 1e-2, lbg, ubg)  # outside it
     assert not sqp._accept(0.9, g1, 1.0, merit0, 1e3, None, lbg, ubg)  # no funnel
-    # A solve that may stop short must end near its constraints: no funnel there.
+    # A solve that may stop short must end near its constraints: no funnel there; and
+    # one stopped by time spends none of it on the correction's QP.
     assert nmpc._warm.funnel is None and sqp.real_time(2).funnel is None
+    assert sqp.qp_correction and sqp.real_time(2).qp_correction
+    assert not nmpc._warm.qp_correction
     # The funnel changes the path to the solution, not the solution.
     plans = []
     for funnel in (None, 1e-2):

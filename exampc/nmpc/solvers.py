@@ -579,6 +579,13 @@ class Sqp:
     # its constraints, so `real_time` and `within` turn it off (capped at 4 iterations, the
     # same replay left 7.2 % instead of 5.3 % of the steps off RTI_TOL_FEAS with it).
     funnel: float | None = 1e-2
+    # The second-order correction of a rejected full step re-solves the step's QP
+    # (`_corrected`); off, it moves the dependent coefficients onto the equalities alone,
+    # without a QP. Per iteration the QP's is better (recorded racing steps of circuit 8
+    # capped at 4 / 6 iterations: 5.3 / 3.1 % left off RTI_TOL_FEAS against 5.8 / 3.4 %),
+    # but it costs a QP: within a 15 ms budget it left 2.5 % off against 2.1 % (circuit 3:
+    # 1.5 against 0.9 %), so `within` turns it off.
+    qp_correction: bool = True
 
     @property
     def name(self) -> str:
@@ -609,7 +616,10 @@ class Sqp:
         budget counts, a key of CLOCKS.
         """
         _check_budget(budget, clock)
-        timed = replace(self, budget=float(budget), clock=clock, tol_feas=RTI_TOL_FEAS, funnel=None)
+        timed = replace(
+            self, budget=float(budget), clock=clock, tol_feas=RTI_TOL_FEAS, funnel=None,
+            qp_correction=False,
+        )  # fmt: skip
         timed._fun = self._fun
         return timed
 
@@ -730,10 +740,10 @@ class Sqp:
         `trusted_step`, scaled units, or that stopped contracting); a step that lands
         feasible, or inside the funnel `width` with a lower cost, is taken as it is. A full
         step the merit rejects is tried once more with a second-order correction
-        (`_corrected`, on the step's QP `model`): the constraints' nonlinear error makes the l1
-        merit reject steps that converge (the Maratos effect; seen on AVP as steps cut to
-        1/8 for 15 iterations). Returns the step length, the step taken and (z, f, g) at
-        the new point when it was evaluated.
+        (`_corrected` on the step's QP `model`; see `qp_correction`): the constraints'
+        nonlinear error makes the l1 merit reject steps that converge (the Maratos effect;
+        seen on AVP as steps cut to 1/8 for 15 iterations). Returns the step length, the
+        step taken and (z, f, g) at the new point when it was evaluated.
         """
         merit0 = f0 + mu * _l1(g, lbg, ubg)
         step = 1.0
@@ -743,7 +753,10 @@ class Sqp:
             if self._accept(f, g_new, f0, merit0, mu, width, lbg, ubg):
                 return step, dz, (trial, f, g_new)
             if attempt == 0:
-                soc = self._corrected(model, dz, g_new, lbg, ubg)
+                if self.qp_correction:
+                    soc = self._corrected(model, dz, g_new, lbg, ubg)
+                else:  # the dependent coefficients alone, onto the equalities
+                    soc = dz + self._fun.correction(lbg, g_new)
                 if soc is not None:
                     trial = z + soc
                     f, g_new = self._fun.objective(trial, par)
