@@ -575,9 +575,11 @@ class Sqp:
     # grown on one iteration's spurious multipliers (1e7-1e10 on racing), the merit took
     # no step that raised the violation, so steps along the curved dynamics (the tyres'
     # rows) were cut for 20-30 iterations: on 4626 recorded converged steps of circuit 8,
-    # 104 stopped at the iteration limit, 19 with the funnel. A stopped solve must end near
-    # its constraints, so `real_time` and `within` turn it off (capped at 4 iterations, the
-    # same replay left 7.2 % instead of 5.3 % of the steps off RTI_TOL_FEAS with it).
+    # 104 stopped at the iteration limit, 19 with the funnel (the typical solve pays a
+    # little: interleaved on 2000 of them, a median of 9.2 against 8.7 ms, at the same
+    # median iterations). A stopped solve must end near its constraints, so `real_time`
+    # and `within` turn it off (capped at 4 iterations, the same replay left 7.2 % instead
+    # of 5.3 % of the steps off RTI_TOL_FEAS with it).
     funnel: float | None = 1e-2
     # The second-order correction of a rejected full step re-solves the step's QP
     # (`_corrected`); off, it moves the dependent coefficients onto the equalities alone,
