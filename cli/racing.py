@@ -15,7 +15,8 @@ from tqdm import tqdm
     default="builtin",
     show_default=True,
     help="A track CSV (x_m, y_m, w_tr_right_m, w_tr_left_m), 'builtin' or 'circuit' (with "
-    "chicanes, a hairpin and narrow stretches), both generated from --seed.",
+    "chicanes, a hairpin and narrow stretches), both generated from --seed, or "
+    "'builtin:<seed>' / 'circuit:<seed>' generated from that seed.",
 )
 @click.option("--laps", default=1.0, show_default=True, help="Laps to race.")
 @click.option("--seed", default=0, show_default=True, help="Generated track and start draw.")

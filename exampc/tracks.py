@@ -572,10 +572,13 @@ def qss_lap(
 
 
 def track_from_arg(arg: str, seed: int = 0) -> Track:
-    """`builtin` or `circuit` (generated from `seed`: `builtin_track`, `circuit_track`) or
-    the path of a track file."""
-    if arg == "builtin":
-        return builtin_track(seed)
-    if arg == "circuit":
-        return circuit_track(seed)
+    """`builtin` or `circuit` (generated from `seed`: `builtin_track`, `circuit_track`),
+    `builtin:<seed>` or `circuit:<seed>` (from that seed, as campaigns name them), or the
+    path of a track file."""
+    name, colon, value = arg.partition(":")
+    generators = {"builtin": builtin_track, "circuit": circuit_track}
+    if name in generators:
+        if colon and not value.strip().isdigit():
+            raise TrackError(f"track {arg!r}: use '{name}' or '{name}:<seed>' (a whole number)")
+        return generators[name](int(value) if colon else seed)
     return load_track(arg)

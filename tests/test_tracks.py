@@ -243,3 +243,8 @@ def test_digitizing_noise_and_the_averaged_curvature():
     # The average keeps what the corners turn.
     assert np.trapezoid(noisy.curvature(s), dx=1.0) == pytest.approx(2 * np.pi, abs=0.05)
     assert track_from_arg("circuit", seed=4).name == "circuit-4"
+    # as campaigns name them, the seed in the name (and it wins over the argument)
+    assert track_from_arg("circuit:4", seed=9).name == "circuit-4"
+    assert track_from_arg("builtin:5").length == builtin_track(5).length
+    with pytest.raises(TrackError, match=r"'circuit:<seed>'"):
+        track_from_arg("circuit:four")
