@@ -571,14 +571,26 @@ def qss_lap(
     return QssLap(s=s, speed=speed, time=time)
 
 
-def track_from_arg(arg: str, seed: int = 0) -> Track:
-    """`builtin` or `circuit` (generated from `seed`: `builtin_track`, `circuit_track`),
-    `builtin:<seed>` or `circuit:<seed>` (from that seed, as campaigns name them), or the
-    path of a track file."""
+GENERATED = {"builtin": builtin_track, "circuit": circuit_track}  # track kind -> generator
+
+
+def generated_track(arg: str) -> tuple[str, int | None] | None:
+    """The kind and seed that `arg` names as a generated track: "builtin" or "circuit"
+    (seed None: the caller's), "builtin:<seed>" or "circuit:<seed>"; None when it names
+    no kind of GENERATED. A seed that is no whole number is a TrackError."""
     name, colon, value = arg.partition(":")
-    generators = {"builtin": builtin_track, "circuit": circuit_track}
-    if name in generators:
-        if colon and not value.strip().isdigit():
-            raise TrackError(f"track {arg!r}: use '{name}' or '{name}:<seed>' (a whole number)")
-        return generators[name](int(value) if colon else seed)
-    return load_track(arg)
+    if name not in GENERATED:
+        return None
+    if colon and not value.strip().isdigit():
+        raise TrackError(f"track {arg!r}: use '{name}' or '{name}:<seed>' (a whole number)")
+    return name, int(value) if colon else None
+
+
+def track_from_arg(arg: str, seed: int = 0) -> Track:
+    """A generated track (`generated_track`; "builtin" and "circuit" from `seed`) or the
+    path of a track file."""
+    generated = generated_track(arg)
+    if generated is None:
+        return load_track(arg)
+    kind, own = generated
+    return GENERATED[kind](seed if own is None else own)

@@ -504,16 +504,17 @@ class ConicQp:
 class _StepModel(NamedTuple):
     """An SQP iteration's QP, for its second-order correction: the step's particular
     part, the null-space basis, the reduced Hessian as the QP had it, the Hessian's
-    product with the basis (transposed), the inequality Jacobian, the QP's multipliers
-    and the cost's gradient."""
+    product with the basis (transposed), the inequality Jacobian and its product with
+    the basis, the QP's gradient and its multipliers."""
 
     dz_p: np.ndarray
     null: np.ndarray
     h: np.ndarray
     hess_null: np.ndarray
     a_in: sp.csr_matrix
+    a_null: np.ndarray
+    qp_grad: np.ndarray
     lam: np.ndarray
-    grad: np.ndarray
 
 
 @dataclass
@@ -685,7 +686,7 @@ class Sqp:
                     status, last = SolveStatus.SOLVED, (z, f, g)
                     break
             dz = dz_p + null @ res.y
-            model = _StepModel(dz_p, null, h, hess_null, a_in, res.lam, grad)
+            model = _StepModel(dz_p, null, h, hess_null, a_in, a_null, qp_grad, res.lam)
             # Equality multipliers from stationarity on the dependent coefficients.
             residual = -(grad + hess @ dz + fun.inequality_transposed @ res.lam)
             lam_eq = fun.elimination.solve_transposed(residual[fun.dependent])
@@ -728,12 +729,12 @@ class Sqp:
         active set), 141 of 4626 recorded converged steps of circuit 8 stopped at the
         iteration limit instead of 104, 16 failed instead of 2."""
         m, ne = model, self._fun.n_eq
-        soc_p = m.dz_p + self._fun.correction(lbg, g_trial)
-        shift = g_trial[ne:] + m.a_in @ (soc_p - dz)
-        qp_grad = m.null.T @ m.grad + m.hess_null @ soc_p
+        moved = self._fun.correction(lbg, g_trial)  # of the particular part
+        shift = g_trial[ne:] + m.a_in @ (m.dz_p + moved - dz)
+        qp_grad = m.qp_grad + m.hess_null @ moved
         lo, hi = lbg[ne:] - shift, ubg[ne:] - shift
-        res = self.qp.solve(m.h, qp_grad, m.a_in @ m.null, lo, hi, m.lam)
-        return soc_p + m.null @ res.y if res.ok else None
+        res = self.qp.solve(m.h, qp_grad, m.a_null, lo, hi, m.lam)
+        return m.dz_p + moved + m.null @ res.y if res.ok else None
 
     def _step_length(self, z, dz, f0, g, mu, width, par, lbg, ubg, model):
         """1 (the full step) unless it raises the l1 merit f + mu |violation|_1; then halve.

@@ -41,11 +41,11 @@ from exampc.nmpc.problem import OcpDefinition, ProblemError
 from exampc.scenarios import DEFAULT_SOLVER
 from exampc.spline import SplineLayout, decode, fit
 from exampc.tracks import (
+    GENERATED,
     Track,
     TrackError,
-    builtin_track,
-    circuit_track,
     cornering_speed,
+    generated_track,
     parse_track,
     qss_lap,
 )
@@ -681,9 +681,6 @@ class RacingScenario:
         return cls(**data)
 
 
-GENERATED = {"builtin": builtin_track, "circuit": circuit_track}  # track kind -> generator
-
-
 def track_options(track: str | None, track_csv: str | None, seed: int) -> dict:
     """A campaign's track request as RacingScenario fields: `track` is "builtin" (the
     campaign seed's built-in track), "builtin:<seed>", "circuit" or "circuit:<seed>" (the
@@ -694,13 +691,14 @@ def track_options(track: str | None, track_csv: str | None, seed: int) -> dict:
             raise TrackError(f"give a track file or a built-in track, not both ({track!r})")
         parse_track("the track file", track_csv)  # refuse a bad file now, with its row
         return {"track_csv": track_csv, "track_name": "uploaded track"}
-    name, colon, value = (track or "builtin").partition(":")
-    if name not in GENERATED or (colon and not value.strip().isdigit()):
+    generated = generated_track(track or "builtin")
+    if generated is None:
         raise TrackError(
             f"track {track!r}: use 'builtin', 'builtin:<seed>', 'circuit', 'circuit:<seed>' "
             "or send the file as track_csv"
         )
-    return {"track_seed": int(value) if colon else seed, "track_kind": name}
+    kind, own = generated
+    return {"track_seed": seed if own is None else own, "track_kind": kind}
 
 
 def sample_scenarios(
