@@ -416,7 +416,7 @@ def _circuit_corners(rng: np.random.Generator, short: bool) -> list[_Corner] | N
 
 
 def circuit_track(
-    seed: int = 0, short: bool = False, noise: float = 0.0, attempts: int = 200
+    seed: int = 0, short: bool = False, noise: float = 0.0, attempts: int = 1000
 ) -> Track:
     """A closed circuit generated from `seed`, with the features of real ones.
 
@@ -430,6 +430,8 @@ def circuit_track(
     noise: digitizing noise (m): the centerline points, every 5 m as in a public
     track file, move by up to +-noise in x and y, and the track is read from
     them as a file would be (`parse_track`'s default smoothing).
+    attempts: random layouts tried before a TrackError; of seeds 0-59 of both kinds,
+    long seed 14 alone needed more than 200 (`--track circuit:14` was refused).
     """
     rng = np.random.default_rng(seed)
     length = (1400.0, 2400.0) if short else (3500.0, 5500.0)

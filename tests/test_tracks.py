@@ -192,7 +192,8 @@ def corners_of(track, threshold: float = 2e-3):
     ]
 
 
-@pytest.mark.parametrize("seed, short", [(0, False), (3, False), (1, True), (2, True)])
+# Long seed 14 takes over 200 random layouts (a TrackError at the old limit).
+@pytest.mark.parametrize("seed, short", [(0, False), (3, False), (14, False), (1, True), (2, True)])
 def test_generated_circuits_have_the_features_of_real_ones(seed, short):
     track = circuit_track(seed, short=short)
     assert (1400.0 <= track.length <= 2400.0) if short else (3500.0 <= track.length <= 5500.0)
