@@ -494,6 +494,43 @@ def test_a_stopped_solve_s_iterate_is_restored_onto_the_dynamics_with_its_contro
     np.testing.assert_array_equal(restored.z, left.z)
 
 
+def test_controls_of_a_lower_order_hold_their_top_coefficients_at_zero():
+    lowered = dataclasses.replace(pendulum(), control_orders={"u": LAYOUT.order - 1})
+    plain = Nmpc(pendulum(), solver="sqp-daqp", control_period=0.1)
+    low = Nmpc(lowered, solver="sqp-daqp", control_period=0.1)
+    rescue = Nmpc(lowered, solver="ipopt", control_period=0.1)
+    assert low.transcription.ng == plain.transcription.ng + LAYOUT.n_sections  # one control
+    u = lowered.variables.index("u")
+    for x0 in ([0.3, 0.5], [1.0, -1.0], [2.0, 0.0]):
+        wide, plan, ipopt = (n.solve(x0, [0.0]) for n in (plain, low, rescue))
+        assert wide.status == plan.status == ipopt.status == SolveStatus.SOLVED
+        assert np.max(np.abs(wide.coefs[u, :, -1])) > 1e-5  # the layout's order uses it
+        np.testing.assert_allclose(plan.coefs[u, :, -1], 0.0, atol=1e-12)
+        assert np.max(np.abs(plan.coefs[:u, :, -1])) > 1e-3  # the states keep theirs
+        np.testing.assert_allclose(plan.coefs, ipopt.coefs, atol=1e-4)
+        lbg, ubg = low.transcription.constraint_bounds(np.array(x0))
+        g = low.solver._fun.objective(low.transcription.from_coefs(plan.coefs), [*x0, 0.0])[1]
+        assert solvers.violation(g, lbg, ubg) <= low.solver.tol_feas  # the dynamics too
+    for orders in ({"u": -1}, {"u": LAYOUT.order}, {"th": 2}):
+        with pytest.raises(ProblemError, match="control_orders"):
+            dataclasses.replace(pendulum(), control_orders=orders)
+
+
+def test_a_rate_of_the_lower_order_drives_its_state_between_the_collocation_points_too():
+    # v' = a: at the layout's order the plan holds it at the collocation points alone, and
+    # the plan moved on by one control period starts off it; one order lower, everywhere.
+    t = np.linspace(0.0, LAYOUT.horizon, 401)
+    gaps = {}
+    for orders in ({}, {"a": LAYOUT.order - 1}):
+        nmpc = Nmpc(double_integrator(control_orders=orders), solver="sqp-daqp", control_period=0.1)
+        plan = nmpc.solve([0.0, 0.5], [1.0])
+        assert plan.status == SolveStatus.SOLVED
+        v, a = plan.coefs[1], plan.coefs[2]
+        rate = decode(LAYOUT, v, t, derivative=1)
+        gaps[len(orders)] = np.max(np.abs(rate - decode(LAYOUT, a, t)))
+    assert gaps[0] > 1e-3 and gaps[1] < 1e-9, gaps
+
+
 def test_an_accepted_restored_plan_goes_through_the_fallback_rule_and_no_other_does():
     ruled = []
 

@@ -47,6 +47,12 @@ class OcpDefinition:
     the bound's multiplier keeps the hard solution whenever there is one).
     path_penalty: the same for the path constraints (per unit of g, one slack
     per section shared by all of them, so g should be of order 1); 0 keeps them hard.
+    control_orders: control -> its Legendre order on each section, below the layout's
+    (a control left out has the layout's), its coefficients above it held at 0. The
+    dynamics see a control at the M collocation points alone, which fix M of its M + 1
+    coefficients; what the last does shows only between them (the quadrature, the path
+    points), where the plan is off its dynamics, and one control period on, where the
+    shifted plan starts (the README's "Racing" has what it did there).
     """
 
     states: tuple[str, ...]
@@ -62,6 +68,7 @@ class OcpDefinition:
     relative: tuple[str, ...] = ()
     soft_bounds: Mapping[str, float] = field(default_factory=dict)
     path_penalty: float = 0.0
+    control_orders: Mapping[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         known = set(self.variables)
@@ -80,6 +87,14 @@ class OcpDefinition:
             raise ProblemError(f"soft_bounds must name bounded variables, got {self.soft_bounds}")
         if any(v <= 0 for v in self.soft_bounds.values()) or self.path_penalty < 0:
             raise ProblemError("penalty weights must be positive")
+        if set(self.control_orders) - set(self.controls):
+            raise ProblemError(f"control_orders must name controls, got {self.control_orders}")
+        for name, order in self.control_orders.items():
+            if not 0 <= order < self.layout.order:
+                raise ProblemError(
+                    f"control_orders: {name}'s order must be in [0, {self.layout.order - 1}]"
+                    f" (below the layout's), got {order}"
+                )
 
     @property
     def variables(self) -> tuple[str, ...]:

@@ -12,7 +12,13 @@ Constraints g, with lbg <= g <= ubg, in this order:
    variable, section and region (continuous-time bounds, linear in z),
    without the copies that continuity makes redundant;
 5. path constraints >= 0 at the collocation points and the end of every section;
-6. slacks >= 0, when the OCP has soft constraints.
+6. slacks >= 0, when the OCP has soft constraints;
+7. fixed: the controls' coefficients above `OcpDefinition.control_orders`, held at 0
+   by rows whose bounds are both 0. Eliminated with the equalities (1-3) instead, the
+   SQP's reduced space loses those directions and its Hessian is made positive on the
+   rest: on a converged lap of racing circuit 8 with both rates one order lower, that
+   took 9.5 SQP iterations per step on average and 321 IPOPT rescues, against 4.1 and
+   31 with these rows (not understood further).
 
 Soft constraints (`OcpDefinition.soft_bounds`, `path_penalty`) add slack
 variables after the coefficients in z: a soft variable's hull rows become
@@ -60,6 +66,7 @@ class Rows:
     hull: slice
     path: slice
     slack: slice
+    fixed: slice
 
 
 @dataclass(frozen=True)
@@ -195,7 +202,9 @@ class Transcription:
         for term in cost_terms:  # added one by one, in this order: the same expression always
             cost += term
         groups = [self._initial(alpha, grid), self._continuity(alpha, grid)]
+        fixed = ca.vertcat(*[self.z[k] for k in self.fixed_coefficients()])
         groups += [ca.vertcat(*dynamics), ca.vertcat(*hull.points), ca.vertcat(*path), slack]
+        groups.append(fixed)
         self._assemble(groups, cost, hull)
         self.points = self._resolve_points()
 
@@ -246,6 +255,13 @@ class Transcription:
     def _time(self, grid: _Grid, i: int, tau: float) -> float:
         """The time (s) of the point tau in [-1, 1] of section i."""
         return grid.edges[i] + (tau + 1.0) * 0.5 * grid.h[i]
+
+    def fixed_coefficients(self) -> np.ndarray:
+        """Places in z of the controls' coefficients above their `OcpDefinition.control_orders`."""
+        coef = np.arange(self.ncoef).reshape(self.nv, self.ns, self.m1)
+        places = [coef[self.ocp.variables.index(name), :, order + 1 :].ravel()
+                  for name, order in self.ocp.control_orders.items()]  # fmt: skip
+        return np.concatenate([np.zeros(0, int), *places])
 
     def _initial(self, alpha, grid: _Grid) -> ca.SX:
         """x(0) - x0, scaled: every state starts at the measured one."""
