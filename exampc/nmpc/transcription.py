@@ -203,8 +203,7 @@ class Transcription:
             cost += term
         groups = [self._initial(alpha, grid), self._continuity(alpha, grid)]
         fixed = ca.vertcat(*[self.z[k] for k in self.fixed_coefficients()])
-        groups += [ca.vertcat(*dynamics), ca.vertcat(*hull.points), ca.vertcat(*path), slack]
-        groups.append(fixed)
+        groups += [ca.vertcat(*dynamics), ca.vertcat(*hull.points), ca.vertcat(*path), slack, fixed]
         self._assemble(groups, cost, hull)
         self.points = self._resolve_points()
 

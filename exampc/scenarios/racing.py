@@ -343,10 +343,7 @@ def racing_ocp(
         relative=("s",),
         soft_bounds={"w": tuning.width_penalty, "r": tuning.yaw_rate_penalty},
         path_penalty=tuning.path_penalty,
-        # The rates keep the layout's order (see `OcpDefinition.control_orders` and the
-        # README's "Racing" for what one order lower did: fewer iterations and
-        # fallbacks, but plants that left the track on circuit 1 and the public file).
-    )
+    )  # the rates keep the layout's order: README "Racing" has what one order lower did
 
 
 def curvature_parameters(track: Track, s: float, s_plan: np.ndarray) -> np.ndarray:
