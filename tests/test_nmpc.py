@@ -494,6 +494,40 @@ def test_a_stopped_solve_s_iterate_is_restored_onto_the_dynamics_with_its_contro
     np.testing.assert_array_equal(restored.z, left.z)
 
 
+def test_the_start_s_projection_is_the_shortest_move_onto_the_linearized_equalities():
+    # A start off the swing-up's dynamics (held, then moved by hand): the move holds the
+    # linearized equalities, is the least-norm one (any other differs by a null-space
+    # vector, orthogonal to it), and leaves the coefficients held at 0 where they are.
+    lowered = dataclasses.replace(pendulum(), control_orders={"u": LAYOUT.order - 1})
+    nmpc = Nmpc(lowered, solver="sqp-daqp", control_period=0.1)
+    tr, fun = nmpc.transcription, nmpc.solver._fun
+    x0 = np.array([1.5, 2.0])
+    z = tr.from_coefs(tr.hold(x0)) + 0.3 * np.random.default_rng(0).standard_normal(tr.nz)
+    z[tr.fixed_coefficients()] = 0.0
+    par = np.concatenate([x0, [0.0]])
+    lbg, _ = tr.constraint_bounds(x0)
+    move = fun.projection(z, par, lbg)[0]
+    ne = fun.n_eq
+    _, _, g, jac = fun._step(z, par)
+    jac_eq, rhs = jac[:ne].copy(), lbg[:ne] - g.ravel()[:ne]
+    assert np.max(np.abs(rhs)) > 0.1  # off the equalities to begin with
+    np.testing.assert_allclose(jac_eq @ move, rhs, atol=1e-9)
+    shortest = np.zeros(tr.nz)
+    shortest[fun.movable] = np.linalg.lstsq(jac_eq[:, fun.movable], rhs, rcond=None)[0]
+    np.testing.assert_allclose(move, shortest, atol=1e-9)
+    assert np.isin(tr.fixed_coefficients(), fun.movable).sum() == 0
+    np.testing.assert_array_equal(np.delete(move, fun.movable), 0.0)
+    # The SQP that projects its start converges to the same plan.
+    projecting = dataclasses.replace(nmpc.solver, project_start=1e-3)
+    projecting._fun = fun
+    ubg = tr.constraint_bounds(x0)[1]
+    plain, projected = (
+        s.solve(z, np.zeros(tr.ng), par, lbg, ubg) for s in (nmpc.solver, projecting)
+    )
+    assert plain.status == projected.status == SolveStatus.SOLVED
+    np.testing.assert_allclose(projected.z, plain.z, atol=1e-3)
+
+
 def test_controls_of_a_lower_order_hold_their_top_coefficients_at_zero():
     lowered = dataclasses.replace(pendulum(), control_orders={"u": LAYOUT.order - 1})
     plain = Nmpc(pendulum(), solver="sqp-daqp", control_period=0.1)

@@ -398,11 +398,13 @@ def recorded_slack_jump():
 
 @pytest.mark.parametrize("rescue", [False, True])
 def test_a_plan_whose_slack_jumps_goes_to_the_rescue(rescue):
-    """From the last plan and its multipliers the SQP converges to a point of its penalty 10
-    (scaled) off the soft width bound at the horizon's end, at a cost of 559; IPOPT finds
-    the plan of the steps around it, -0.59, without slack. The controller keeps that one."""
+    """From the last plan shifted, as it is, and its multipliers the SQP converges to a
+    point of its penalty 10 (scaled) off the soft width bound at the horizon's end, at a
+    cost of 559; IPOPT finds the plan of the steps around it, -0.59, without slack. The
+    controller keeps that one."""
     data, bounds = recorded_slack_jump()
     nmpc = racing.racing_nmpc(builtin_track(1))
+    nmpc.solver.project_start = None
     if not rescue:
         nmpc._rescue = None  # the SQP alone
     nmpc._lam = data["lam"].copy()  # what the last solve left
@@ -413,6 +415,18 @@ def test_a_plan_whose_slack_jumps_goes_to_the_rescue(rescue):
         assert plan.rescued and plan.slack < 1e-3 and plan.cost < 0.0
     else:
         assert not plan.rescued and plan.slack > 5.0 and plan.cost > 100.0
+
+
+def test_from_its_start_projected_onto_the_dynamics_the_sqp_alone_finds_the_plan_without_slack():
+    data, bounds = recorded_slack_jump()
+    nmpc = racing.racing_nmpc(builtin_track(1))
+    assert nmpc.solver.project_start is not None  # the racing default
+    nmpc._rescue = None
+    nmpc._lam = data["lam"].copy()
+    plan = nmpc.solve(data["x0"], data["params"], guess=nmpc.shifted(data["last"]),
+                      bounds=bounds)  # fmt: skip
+    assert plan.status == SolveStatus.SOLVED and not plan.rescued
+    assert plan.slack < 1e-3 and plan.cost < 0.0
 
 
 def rolled(track, s0: float):
@@ -429,11 +443,10 @@ def rolled(track, s0: float):
                        smoothing=0.01)  # fmt: skip
 
 
-@pytest.mark.slow
-def test_the_funnel_converges_racing_steps_the_merit_alone_cut_short():
+@pytest.fixture(scope="module")
+def corner_steps():
     """Converged steps recorded braking into the corners of generated circuit 8 (3 s from
-    s = 950 m), solved again with the SQP's funnel and without it: with the merit test
-    alone, steps along the tyres' curved dynamics are cut for tens of iterations."""
+    s = 950 m), as handed to the SQP: (track, [(z, lam, par, lbg, ubg), ...])."""
     track = rolled(circuit_track(8), 950.0)
     steps = []
     original = racing.racing_nmpc
@@ -454,8 +467,19 @@ def test_the_funnel_converges_racing_steps_the_merit_alone_cut_short():
         racing.race(track, seed=0, duration=3.0, start_speed=70.0)
     finally:
         racing.racing_nmpc = original
+    assert len(steps) >= 100
+    return track, steps
+
+
+@pytest.mark.slow
+def test_the_funnel_converges_racing_steps_the_merit_alone_cut_short(corner_steps):
+    """The recorded corner steps solved again with the SQP's funnel and without it: with
+    the merit test alone, steps along the tyres' curved dynamics are cut for tens of
+    iterations."""
+    track, steps = corner_steps
     sqp = racing.racing_nmpc(track).solver
-    assert sqp.funnel is not None and len(steps) >= 100
+    assert sqp.funnel is not None
+    sqp.project_start = None  # from the starts as shifted: the projection takes most cuts
     runs = {}
     for funnel in (None, sqp.funnel):
         sqp.funnel = funnel
@@ -474,6 +498,30 @@ def test_the_funnel_converges_racing_steps_the_merit_alone_cut_short():
     both = [(a.cost, b.cost) for a, b in zip(merit, funnel, strict=True)
             if a.status == b.status == SolveStatus.SOLVED]  # fmt: skip
     gaps = np.array([b - a for a, b in both])
+    assert np.median(np.abs(gaps)) < 1e-4 and np.sum(gaps > 1e-4) <= np.sum(gaps < -1e-4)
+
+
+@pytest.mark.slow
+def test_a_start_projected_onto_the_dynamics_converges_in_fewer_iterations(corner_steps):
+    """The recorded corner steps from their shifted starts, as they are and moved onto the
+    equalities first (`Sqp.project_start`): the shifted plan is off the dynamics between
+    its collocation points, where the next plan's lie."""
+    track, steps = corner_steps
+    sqp = racing.racing_nmpc(track).solver
+    default = sqp.project_start
+    assert default is not None
+    runs = {}
+    for project in (None, default):
+        sqp.project_start = project
+        runs[project] = [sqp.solve(*step) for step in steps]
+    plain, projected = runs[None], runs[default]
+    assert sum(r.sqp_iter for r in projected) <= 0.85 * sum(r.sqp_iter for r in plain)
+    for status in (SolveStatus.ITERATION_LIMIT, SolveStatus.FAILED, SolveStatus.INFEASIBLE):
+        assert sum(r.status == status for r in projected) <= sum(r.status == status for r in plain)
+    both = [(a.cost, b.cost) for a, b in zip(plain, projected, strict=True)
+            if a.status == b.status == SolveStatus.SOLVED]  # fmt: skip
+    gaps = np.array([b - a for a, b in both])
+    assert len(both) >= 0.9 * len(steps)
     assert np.median(np.abs(gaps)) < 1e-4 and np.sum(gaps > 1e-4) <= np.sum(gaps < -1e-4)
 
 

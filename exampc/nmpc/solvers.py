@@ -130,6 +130,10 @@ class NlpFunctions:
         pattern = np.zeros((tr.ng, tr.nz), bool)
         rows, cols = jac.sparsity().get_triplet()
         pattern[rows, cols] = True
+        # What `projection` moves: the coefficients in an equality, but those held at 0
+        movable = pattern[: self.n_eq].any(axis=0)
+        movable[tr.fixed_coefficients()] = False
+        self.movable = np.flatnonzero(movable)
         section = (np.arange(tr.nz) // tr.m1) % tr.ns  # of every coefficient
         self.elimination = Elimination(pattern[: self.n_eq], self.dependent, section)
         # Free variables in an equality (control coefficients) and the others (slacks),
@@ -178,6 +182,20 @@ class NlpFunctions:
         """Objective and constraints at z."""
         f, g = self._objective(z, par)
         return float(f[0, 0]), g.ravel().copy()
+
+    def projection(self, z, par, lbg: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+        """The shortest move of z (scaled units) onto the equalities as linearized at z,
+        J' (J J')^-1 (lbg - g) over `movable` (None when J J' is singular), and g at z."""
+        _, _, g, jac = self._step(z, par)
+        g = g.ravel().copy()
+        a = jac[: self.n_eq, self.movable]
+        chol, info = _POTRF(a @ a.T, lower=1, overwrite_a=1)
+        if info:
+            return None, g
+        y, info = _POTRS(chol, lbg[: self.n_eq] - g[: self.n_eq], lower=1)
+        out = np.zeros(self.nz)
+        out[self.movable] = a.T @ y
+        return (out if info == 0 and np.all(np.isfinite(out)) else None), g
 
     def correction(self, lbg: np.ndarray, g: np.ndarray) -> np.ndarray:
         """The move of the dependent coefficients that makes the equalities, as linearized
@@ -589,6 +607,9 @@ class Sqp:
     # but it costs a QP: within a 15 ms budget it left 2.5 % off against 2.1 % (circuit 3:
     # 1.5 against 0.9 %), so `within` turns it off.
     qp_correction: bool = True
+    # Move the start onto the equalities (`NlpFunctions.projection`) before the first
+    # iteration, when it is off the constraints by more than this (scaled); None: never.
+    project_start: float | None = None
 
     @property
     def name(self) -> str:
@@ -644,6 +665,8 @@ class Sqp:
         mu = 0.0
         damping = 0.0  # added to the reduced Hessian's eigenvalues after short steps
         width = self.funnel
+        if self.project_start is not None:
+            z = _projected(fun, z, par, lbg, ubg, self.project_start)
         for it in range(1, self.max_iter + 1):
             if self.budget is not None and it > 1:
                 now = clock()
@@ -775,6 +798,18 @@ class Sqp:
         return f + mu * _l1(g, lbg, ubg) <= merit0
 
 
+def _projected(fun: NlpFunctions, z, par, lbg, ubg, above: float) -> np.ndarray:
+    """z moved by `NlpFunctions.projection` where it is off the constraints by more than
+    `above` and the move brings it nearer them; else z. Far off, the linearization does
+    not hold: on racing's first warm steps a move took a start off by 0.1 to 7."""
+    move, g = fun.projection(z, par, lbg)
+    before = violation(g, lbg, ubg)
+    if move is None or before <= above:
+        return z
+    trial = z + move
+    return trial if violation(fun.objective(trial, par)[1], lbg, ubg) <= CONTRACTION * before else z
+
+
 def _restored(fun, final, par, lbg, ubg, tol_feas, sweeps):
     """A stopped solve's iterate (z, f, g) moved onto the equalities, linearized at the last
     factored Jacobian with the free coefficients (controls, slacks) held, while that lowers
@@ -832,7 +867,9 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
     return dz_p, null
 
 
-_POTRF, _TRTRI, _SYEVR = sla.get_lapack_funcs(("potrf", "trtri", "syevr"), (np.zeros((1, 1)),))
+_POTRF, _POTRS, _TRTRI, _SYEVR = sla.get_lapack_funcs(
+    ("potrf", "potrs", "trtri", "syevr"), (np.zeros((1, 1)),)
+)
 
 
 def _positive(h: np.ndarray, floor: float, damping: float, active=None) -> np.ndarray:

@@ -38,6 +38,7 @@ from exampc.hull import region_times
 from exampc.logformat import ClosedLoopLog
 from exampc.nmpc import DEFAULT_WARM_START, Nmpc
 from exampc.nmpc.problem import OcpDefinition, ProblemError
+from exampc.nmpc.solvers import RTI_TOL_FEAS
 from exampc.scenarios import DEFAULT_SOLVER
 from exampc.spline import SplineLayout, decode, fit
 from exampc.tracks import (
@@ -71,7 +72,13 @@ N_PATH = 8  # path constraints (see grip_constraints)
 # A race team identifies its car closely: half the AVP prototype's model mismatch.
 RACE_MISMATCH = Mismatch(mass=1.03, mu=0.975, stiffness=0.95, drag=1.05)
 # see racing_nmpc
-SQP_OPTIONS = {"tol_cost": 1e-4, "max_iter": 30, "damping_decay": 0.5, "damping_off": 1e-4}
+SQP_OPTIONS = {
+    "tol_cost": 1e-4,
+    "max_iter": 30,
+    "damping_decay": 0.5,
+    "damping_off": 1e-4,
+    "project_start": RTI_TOL_FEAS,
+}
 PAD_S = 5.0  # m of track either side of a hull region's guessed stretch for its width bound
 _NODES, _WEIGHTS = npleg.leggauss(LAYOUT.order)
 _START, _WIDTH = LAYOUT.section_times[:-1, None], np.diff(LAYOUT.section_times)[:, None]
