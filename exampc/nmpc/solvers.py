@@ -609,6 +609,14 @@ class Sqp:
     qp_correction: bool = True
     # Move the start onto the equalities (`NlpFunctions.projection`) before the first
     # iteration, when it is off the constraints by more than this (scaled); None: never.
+    # One Jacobian and a Cholesky of J J' (0.25 ms on racing). Racing's shifted plans
+    # start off their dynamics (the rates' top coefficients are unseen at the collocation
+    # points, and the next plan's points lie between them); moving the states alone onto
+    # them was worse than nothing (see README "Racing"). The shortest move, controls
+    # included: on 999 recorded converged steps of circuit 8,
+    # 4.81 -> 3.56 iterations on average, 50 -> 21 solves of 15 or more; budgeted
+    # (15 ms) on 1499 of circuit 0, 76 -> 10 left off RTI_TOL_FEAS. Not on AVP: a
+    # 10-scenario campaign's warm median went from 3.4 to 4.8 ms with it.
     project_start: float | None = None
 
     @property
