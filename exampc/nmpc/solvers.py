@@ -614,7 +614,7 @@ class Sqp:
     # points, and the next plan's points lie between them); moving the states alone onto
     # them was worse than nothing (see README "Racing"). The shortest move, controls
     # included: on 999 recorded converged steps of circuit 8,
-    # 4.81 -> 3.56 iterations on average, 50 -> 21 solves of 15 or more; budgeted
+    # 4.81 -> 3.58 iterations on average, 50 -> 21 solves of 15 or more; budgeted
     # (15 ms) on 1499 of circuit 0, 76 -> 10 left off RTI_TOL_FEAS. Not on AVP: a
     # 10-scenario campaign's warm median went from 3.4 to 4.8 ms with it.
     project_start: float | None = None
@@ -808,8 +808,9 @@ class Sqp:
 
 def _projected(fun: NlpFunctions, z, par, lbg, ubg, above: float) -> np.ndarray:
     """z moved by `NlpFunctions.projection` where it is off the constraints by more than
-    `above` and the move brings it nearer them; else z. Far off, the linearization does
-    not hold: on racing's first warm steps a move took a start off by 0.1 to 7."""
+    `above` and the move at least halves that (CONTRACTION); else z. Far off, the
+    linearization does not hold: on the first warm steps of a racing lap, 12 off, moves
+    that lowered it to 8-10 only led the SQP to an infeasible QP."""
     move, g = fun.projection(z, par, lbg)
     before = violation(g, lbg, ubg)
     if move is None or before <= above:

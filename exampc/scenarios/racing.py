@@ -600,6 +600,10 @@ def racing_nmpc(
     # The Hessian's damping after a cut step halves after each full step instead of
     # dropping to zero (`Sqp.damping_decay`): converged laps of circuits 0, 3, 5 and 11
     # side by side stop at the iteration limit 30-40 % less often (e.g. 243 -> 182).
+    # The start is moved onto the linearized equalities first (`Sqp.project_start`, past
+    # RTI_TOL_FEAS): converged laps of the ten generated circuits stop at the limit 5-12
+    # times instead of 14-48, IPOPT rescues 0-6 instead of 15-59; budgeted laps of
+    # circuits 0, 1 and 6, alone, fell back 61 / 191 / 113 times against 476 / 785 / 490.
     return Nmpc(
         ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True,
         real_time=real_time, budget=budget,
