@@ -811,9 +811,11 @@ def _projected(fun: NlpFunctions, z, par, lbg, ubg, above: float) -> np.ndarray:
     `above` and the move at least halves that (CONTRACTION); else z. Far off, the
     linearization does not hold: on the first warm steps of a racing lap, 12 off, moves
     that lowered it to 8-10 only led the SQP to an infeasible QP."""
-    move, g = fun.projection(z, par, lbg)
-    before = violation(g, lbg, ubg)
-    if move is None or before <= above:
+    before = violation(fun.objective(z, par)[1], lbg, ubg)  # 10 us: no Jacobian if near
+    if before <= above:
+        return z
+    move, _ = fun.projection(z, par, lbg)
+    if move is None:
         return z
     trial = z + move
     return trial if violation(fun.objective(trial, par)[1], lbg, ubg) <= CONTRACTION * before else z
