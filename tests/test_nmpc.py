@@ -506,7 +506,7 @@ def test_the_start_s_projection_is_the_shortest_move_onto_the_linearized_equalit
     z[tr.fixed_coefficients()] = 0.0
     par = np.concatenate([x0, [0.0]])
     lbg, _ = tr.constraint_bounds(x0)
-    move = fun.projection(z, par, lbg)[0]
+    move = fun.projection(z, par, lbg)
     ne = fun.n_eq
     _, _, g, jac = fun._step(z, par)
     jac_eq, rhs = jac[:ne].copy(), lbg[:ne] - g.ravel()[:ne]

@@ -396,20 +396,28 @@ def recorded_slack_jump():
     return data, bounds
 
 
+def solved_slack_jump(project: bool, rescue: bool):
+    """The recorded step solved by the racing NMPC from the last plan shifted and its
+    multipliers; project: with the racing default's `Sqp.project_start`, else without."""
+    data, bounds = recorded_slack_jump()
+    nmpc = racing.racing_nmpc(builtin_track(1))
+    assert nmpc.solver.project_start is not None  # the racing default
+    if not project:
+        nmpc.solver.project_start = None
+    if not rescue:
+        nmpc._rescue = None  # the SQP alone
+    nmpc._lam = data["lam"].copy()  # what the last solve left
+    return nmpc.solve(data["x0"], data["params"], guess=nmpc.shifted(data["last"]),
+                      bounds=bounds)  # fmt: skip
+
+
 @pytest.mark.parametrize("rescue", [False, True])
 def test_a_plan_whose_slack_jumps_goes_to_the_rescue(rescue):
     """From the last plan shifted, as it is, and its multipliers the SQP converges to a
     point of its penalty 10 (scaled) off the soft width bound at the horizon's end, at a
     cost of 559; IPOPT finds the plan of the steps around it, -0.59, without slack. The
     controller keeps that one."""
-    data, bounds = recorded_slack_jump()
-    nmpc = racing.racing_nmpc(builtin_track(1))
-    nmpc.solver.project_start = None
-    if not rescue:
-        nmpc._rescue = None  # the SQP alone
-    nmpc._lam = data["lam"].copy()  # what the last solve left
-    plan = nmpc.solve(data["x0"], data["params"], guess=nmpc.shifted(data["last"]),
-                      bounds=bounds)  # fmt: skip
+    plan = solved_slack_jump(project=False, rescue=rescue)
     assert not plan.fallback and plan.status == SolveStatus.SOLVED
     if rescue:
         assert plan.rescued and plan.slack < 1e-3 and plan.cost < 0.0
@@ -418,13 +426,7 @@ def test_a_plan_whose_slack_jumps_goes_to_the_rescue(rescue):
 
 
 def test_from_its_start_projected_onto_the_dynamics_the_sqp_alone_finds_the_plan_without_slack():
-    data, bounds = recorded_slack_jump()
-    nmpc = racing.racing_nmpc(builtin_track(1))
-    assert nmpc.solver.project_start is not None  # the racing default
-    nmpc._rescue = None
-    nmpc._lam = data["lam"].copy()
-    plan = nmpc.solve(data["x0"], data["params"], guess=nmpc.shifted(data["last"]),
-                      bounds=bounds)  # fmt: skip
+    plan = solved_slack_jump(project=True, rescue=False)
     assert plan.status == SolveStatus.SOLVED and not plan.rescued
     assert plan.slack < 1e-3 and plan.cost < 0.0
 

@@ -183,19 +183,18 @@ class NlpFunctions:
         f, g = self._objective(z, par)
         return float(f[0, 0]), g.ravel().copy()
 
-    def projection(self, z, par, lbg: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+    def projection(self, z, par, lbg: np.ndarray) -> np.ndarray | None:
         """The shortest move of z (scaled units) onto the equalities as linearized at z,
-        J' (J J')^-1 (lbg - g) over `movable` (None when J J' is singular), and g at z."""
+        J' (J J')^-1 (lbg - g) over `movable`; None when J J' is singular."""
         _, _, g, jac = self._step(z, par)
-        g = g.ravel().copy()
         a = jac[: self.n_eq, self.movable]
         chol, info = _POTRF(a @ a.T, lower=1, overwrite_a=1)
         if info:
-            return None, g
-        y, info = _POTRS(chol, lbg[: self.n_eq] - g[: self.n_eq], lower=1)
+            return None
+        y, info = _POTRS(chol, lbg[: self.n_eq] - g.ravel()[: self.n_eq], lower=1)
         out = np.zeros(self.nz)
         out[self.movable] = a.T @ y
-        return (out if info == 0 and np.all(np.isfinite(out)) else None), g
+        return out if info == 0 and np.all(np.isfinite(out)) else None
 
     def correction(self, lbg: np.ndarray, g: np.ndarray) -> np.ndarray:
         """The move of the dependent coefficients that makes the equalities, as linearized
@@ -814,7 +813,7 @@ def _projected(fun: NlpFunctions, z, par, lbg, ubg, above: float) -> np.ndarray:
     before = violation(fun.objective(z, par)[1], lbg, ubg)  # 10 us: no Jacobian if near
     if before <= above:
         return z
-    move, _ = fun.projection(z, par, lbg)
+    move = fun.projection(z, par, lbg)
     if move is None:
         return z
     trial = z + move
