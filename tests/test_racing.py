@@ -398,12 +398,15 @@ def recorded_slack_jump():
 
 def solved_slack_jump(project: bool, rescue: bool):
     """The recorded step solved by the racing NMPC from the last plan shifted and its
-    multipliers; project: with the racing default's `Sqp.project_start`, else without."""
+    multipliers; project: with the racing default's `Sqp.project_start`, else as it was
+    recorded, without it and with one merit penalty for all rows (from the start as
+    shifted, the penalty by row, `Sqp.row_penalties`, ends in an infeasible QP instead,
+    which goes to the rescue as any failed solve does)."""
     data, bounds = recorded_slack_jump()
     nmpc = racing.racing_nmpc(builtin_track(1))
     assert nmpc.solver.project_start is not None  # the racing default
     if not project:
-        nmpc.solver.project_start = None
+        nmpc.solver.project_start, nmpc.solver.row_penalties = None, False
     if not rescue:
         nmpc._rescue = None  # the SQP alone
     nmpc._lam = data["lam"].copy()  # what the last solve left
@@ -507,11 +510,14 @@ def test_the_funnel_converges_racing_steps_the_merit_alone_cut_short(corner_step
 def test_a_start_projected_onto_the_dynamics_converges_in_fewer_iterations(corner_steps):
     """The recorded corner steps from their shifted starts, as they are and moved onto the
     equalities first (`Sqp.project_start`): the shifted plan is off the dynamics between
-    its collocation points, where the next plan's lie."""
+    its collocation points, where the next plan's lie. With one merit penalty for all
+    rows, the projection's part alone (with the penalty by row as well, one of the 149
+    projected solves stops at the iteration limit where none of those as shifted does)."""
     track, steps = corner_steps
     sqp = racing.racing_nmpc(track).solver
     default = sqp.project_start
     assert default is not None
+    sqp.row_penalties = False
     runs = {}
     for project in (None, default):
         sqp.project_start = project
@@ -525,6 +531,36 @@ def test_a_start_projected_onto_the_dynamics_converges_in_fewer_iterations(corne
     gaps = np.array([b - a for a, b in both])
     assert len(both) >= 0.9 * len(steps)
     assert np.median(np.abs(gaps)) < 1e-4 and np.sum(gaps > 1e-4) <= np.sum(gaps < -1e-4)
+
+
+def test_a_merit_penalty_by_row_cuts_fewer_steps_along_the_curved_dynamics():
+    """Hard converged steps of generated circuit 8 solved with one merit penalty for every
+    constraint row (1.1 times the largest multiplier) and with one per row
+    (`Sqp.row_penalties`): a row of small multiplier no longer weighs as the largest, so
+    fewer steps are cut, in fewer iterations, to plans no dearer. The steps (data file):
+    those of 1249 recorded by `bench_racing_solver.record` (25 s, the code before) on
+    which the single penalty took 10 or more iterations."""
+    data = np.load(Path(__file__).parent / "data" / "racing_hard_steps.npz")
+    steps = list(zip(*(data[k] for k in ("z", "lam", "par", "lbg", "ubg")), strict=True))
+    sqp = racing.racing_nmpc(circuit_track(8)).solver
+    assert sqp.row_penalties
+    runs = {}
+    for by_row in (False, True):
+        sqp.row_penalties = by_row
+        runs[by_row] = [sqp.solve(*step) for step in steps]
+    single, by_row = runs[False], runs[True]
+    assert min(r.sqp_iter for r in single) >= 10  # what was recorded is what is solved
+    assert sum(r.sqp_iter for r in by_row) <= 0.8 * sum(r.sqp_iter for r in single)
+    long = [sum(r.sqp_iter >= 15 for r in results) for results in (single, by_row)]
+    assert long[1] <= 0.6 * long[0]
+    for status in (SolveStatus.ITERATION_LIMIT, SolveStatus.FAILED, SolveStatus.INFEASIBLE):
+        assert sum(r.status == status for r in by_row) <= sum(r.status == status for r in single)
+    gaps = np.array([b.cost - a.cost for a, b in zip(single, by_row, strict=True)
+                     if a.status == b.status == SolveStatus.SOLVED])  # fmt: skip
+    assert len(gaps) >= 0.8 * len(steps)
+    assert np.sum(gaps > 1e-3) <= np.sum(gaps < -1e-3)
+    # Within a budget the weights are off: a stopped solve must end near the constraints.
+    assert not sqp.within(0.015).row_penalties and not sqp.real_time(2).row_penalties
 
 
 def test_the_runner_leads_the_actuators_so_that_they_follow_the_plan(ring):

@@ -606,6 +606,19 @@ class Sqp:
     # but it costs a QP: within a 15 ms budget it left 2.5 % off against 2.1 % (circuit 3:
     # 1.5 against 0.9 %), so `within` turns it off.
     qp_correction: bool = True
+    # The merit's penalty by constraint row, each at least 1.1 times that row's largest
+    # multiplier so far in the solve (Powell's weights), instead of one penalty for every
+    # row at 1.1 times the largest multiplier of any. Exact either way; with one penalty a
+    # row of small multiplier costs as much as the row of the largest: on racing, with
+    # multipliers of ~400 on some rows, steps whose second-order correction left the others
+    # 1e-3-3e-3 off for a cost gain of 5e-3 were cut to 1/8, every fourth iteration of a
+    # walk along a curved valley. On 1249 recorded converged steps of circuit 8, solves of
+    # >= 15 iterations 19 -> 9, p99 22.9 -> 15.8 ms; on 1499 of circuits 0 and 3, 33 -> 27
+    # and 31 -> 26. A stopped solve must end near its constraints, and steps that the
+    # weights let leave the rows of small multipliers do not: `real_time` and `within` turn
+    # it off (budgeted laps of circuits 0-2, alone: 18 / 22 / 12 fallbacks with it, 11 / 7 /
+    # 5 without).
+    row_penalties: bool = False
     # Move the start onto the equalities (`NlpFunctions.projection`) before the first
     # iteration, when it is off the constraints by more than this (scaled); None: never.
     # One Jacobian and a Cholesky of J J' (0.25 ms on racing). Racing's shifted plans
@@ -633,7 +646,9 @@ class Sqp:
         iterate is used as it is: only a breakdown or an iterate off the
         constraints by more than RTI_TOL_FEAS fails.
         """
-        rti = replace(self, max_iter=iterations, tol_feas=RTI_TOL_FEAS, funnel=None)
+        rti = replace(
+            self, max_iter=iterations, tol_feas=RTI_TOL_FEAS, funnel=None, row_penalties=False
+        )
         rti._fun = self._fun
         return rti
 
@@ -649,7 +664,7 @@ class Sqp:
         _check_budget(budget, clock)
         timed = replace(
             self, budget=float(budget), clock=clock, tol_feas=RTI_TOL_FEAS, funnel=None,
-            qp_correction=False,
+            qp_correction=False, row_penalties=False,
         )  # fmt: skip
         timed._fun = self._fun
         return timed
@@ -669,7 +684,7 @@ class Sqp:
         # The merit function's penalty, which only grows within a solve: with each
         # iteration's own multipliers, two points can each have the lower merit (a 2-cycle
         # of full steps was seen).
-        mu = 0.0
+        mu = np.zeros(len(lbg)) if self.row_penalties else 0.0
         damping = 0.0  # added to the reduced Hessian's eigenvalues after short steps
         width = self.funnel
         if self.project_start is not None:
@@ -726,7 +741,10 @@ class Sqp:
             if trusted:
                 step, last = 1.0, None
             else:
-                mu = max(mu, 1.1 * float(np.max(np.abs(lam_qp), initial=1.0)))
+                if self.row_penalties:
+                    mu = np.maximum(mu, 1.1 * np.abs(lam_qp))
+                else:
+                    mu = max(mu, 1.1 * float(np.max(np.abs(lam_qp), initial=1.0)))
                 step, dz, last = self._step_length(z, dz, f, g, mu, width, par, lbg, ubg, model)
             damping = _next_damping(damping, step, self.damping_decay, self.damping_off)
             if width is not None and last is not None:  # the funnel narrows
@@ -778,7 +796,7 @@ class Sqp:
         seen on AVP as steps cut to 1/8 for 15 iterations). Returns the step length, the
         step taken and (z, f, g) at the new point when it was evaluated.
         """
-        merit0 = f0 + mu * _l1(g, lbg, ubg)
+        merit0 = f0 + _l1(g, lbg, ubg, mu)
         step = 1.0
         for attempt in range(self.backtracks):
             trial = z + step * dz
@@ -802,7 +820,7 @@ class Sqp:
         v = violation(g, lbg, ubg)
         if v <= self.tol_feas or (width is not None and v <= width and f < f0):
             return True
-        return f + mu * _l1(g, lbg, ubg) <= merit0
+        return f + _l1(g, lbg, ubg, mu) <= merit0
 
 
 def _projected(fun: NlpFunctions, z, par, lbg, ubg, above: float) -> np.ndarray:
@@ -974,8 +992,9 @@ def _check_budget(budget: float, clock: str) -> None:
         raise ValueError(f"a budget's clock must be one of {sorted(CLOCKS)}, got {clock!r}")
 
 
-def _l1(g, lbg, ubg) -> float:
-    return float(np.sum(np.maximum(lbg - g, 0.0)) + np.sum(np.maximum(g - ubg, 0.0)))
+def _l1(g, lbg, ubg, weights=1.0) -> float:
+    """The l1 norm of g's bound violations, each row's by its weight (a scalar or by row)."""
+    return float(np.sum(weights * (np.maximum(lbg - g, 0.0) + np.maximum(g - ubg, 0.0))))
 
 
 def _finish(

@@ -78,6 +78,7 @@ SQP_OPTIONS = {
     "damping_decay": 0.5,
     "damping_off": 1e-4,
     "project_start": RTI_TOL_FEAS,
+    "row_penalties": True,
 }
 PAD_S = 5.0  # m of track either side of a hull region's guessed stretch for its width bound
 _NODES, _WEIGHTS = npleg.leggauss(LAYOUT.order)
@@ -604,6 +605,9 @@ def racing_nmpc(
     # RTI_TOL_FEAS): converged laps of the ten generated circuits stop at the limit 5-12
     # times instead of 14-48, IPOPT rescues 0-6 instead of 15-59; budgeted laps of
     # circuits 0, 1 and 6, alone, fell back 61 / 191 / 113 times against 476 / 785 / 490.
+    # The merit's penalty is by constraint row (`Sqp.row_penalties`; not within a budget):
+    # converged laps of the ten generated circuits stop at the limit 1-7 times instead of
+    # 6-16, and 1.2-2.8 % of their solves take over 20 ms instead of 1.5-5.4 %.
     return Nmpc(
         ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True,
         real_time=real_time, budget=budget,
