@@ -9,7 +9,8 @@ Run: OMP_NUM_THREADS=1 python bench/bench_racing_solver.py [--track circuit|circ
    start, its multipliers, the parameters and the constraint bounds.
 2. Every configuration solves the first --steps of those instances from the same start,
    instance by instance in turn (machine load hits them alike), without rescue or
-   fallback: what is measured is the solver alone.
+   fallback: what is measured is the solver alone. The configurations take each instance
+   in an order drawn anew (seeded).
 Configurations: "sqp" is the racing NMPC's SQP as `racing_nmpc` sets it
 (`racing.SQP_OPTIONS`); "sqp:key=value;..." changes its fields (`Sqp`, or its QP's as
 "qp.key"); "ipopt" is warm-started IPOPT. Per configuration: solve time median / p90 /
@@ -86,11 +87,15 @@ def main() -> None:
     print(f"{track.name}: {len(instances)} instances recorded in {time.perf_counter() - tic:.0f} s")
     solvers = [configure(track, spec) for spec in args.configs]
     results = [[] for _ in solvers]
+    order = np.random.default_rng(0)
     for z, lam, par, lbg, ubg in instances:
-        for out, solver in zip(results, solvers, strict=True):
+        # In an order drawn anew for each instance, so that no configuration always runs
+        # just after another's (after IPOPT's, an SQP's median read 6.8 against 5.8 ms).
+        for j in order.permutation(len(solvers)):
             start = time.perf_counter()
-            res = solver.solve(z, lam, par, lbg, ubg)
-            out.append((time.perf_counter() - start, res.sqp_iter, res.qp_iter, int(res.status)))
+            res = solvers[j].solve(z, lam, par, lbg, ubg)
+            out = (time.perf_counter() - start, res.sqp_iter, res.qp_iter, int(res.status))
+            results[j].append(out)
     medians = {}
     for spec, out in zip(args.configs, results, strict=True):
         a = np.array(out)
