@@ -476,6 +476,28 @@ def corner_steps():
     return track, steps
 
 
+def solved_with(sqp, steps, field: str, values) -> list[list]:
+    """The recorded steps solved by sqp with its setting `field` at each of values."""
+    runs = []
+    for value in values:
+        setattr(sqp, field, value)
+        runs.append([sqp.solve(*step) for step in steps])
+    return runs
+
+
+def no_more_failures(new, old) -> bool:
+    """Whether the results `new` stop at the iteration limit, fail and find QPs infeasible
+    no more often than `old`, each."""
+    bad = (SolveStatus.ITERATION_LIMIT, SolveStatus.FAILED, SolveStatus.INFEASIBLE)
+    return all(sum(r.status == s for r in new) <= sum(r.status == s for r in old) for s in bad)
+
+
+def cost_gaps(old, new) -> np.ndarray:
+    """New cost less old, on the steps both solved."""
+    return np.array([b.cost - a.cost for a, b in zip(old, new, strict=True)
+                     if a.status == b.status == SolveStatus.SOLVED])  # fmt: skip
+
+
 @pytest.mark.slow
 def test_the_funnel_converges_racing_steps_the_merit_alone_cut_short(corner_steps):
     """The recorded corner steps solved again with the SQP's funnel and without it: with
@@ -485,11 +507,7 @@ def test_the_funnel_converges_racing_steps_the_merit_alone_cut_short(corner_step
     sqp = racing.racing_nmpc(track).solver
     assert sqp.funnel is not None
     sqp.project_start = None  # from the starts as shifted: the projection takes most cuts
-    runs = {}
-    for funnel in (None, sqp.funnel):
-        sqp.funnel = funnel
-        runs[funnel] = [sqp.solve(*step) for step in steps]
-    merit, funnel = runs[None], runs[sqp.funnel]
+    merit, funnel = solved_with(sqp, steps, "funnel", (None, sqp.funnel))
 
     def count(results, status):
         return sum(r.status == status for r in results)
@@ -500,9 +518,7 @@ def test_the_funnel_converges_racing_steps_the_merit_alone_cut_short(corner_step
     assert count(funnel, SolveStatus.SOLVED) > count(merit, SolveStatus.SOLVED)
     assert sum(r.sqp_iter for r in funnel) <= 0.85 * sum(r.sqp_iter for r in merit)
     # Where both converge, mostly to the same plan, and the funnel's is no dearer.
-    both = [(a.cost, b.cost) for a, b in zip(merit, funnel, strict=True)
-            if a.status == b.status == SolveStatus.SOLVED]  # fmt: skip
-    gaps = np.array([b - a for a, b in both])
+    gaps = cost_gaps(merit, funnel)
     assert np.median(np.abs(gaps)) < 1e-4 and np.sum(gaps > 1e-4) <= np.sum(gaps < -1e-4)
 
 
@@ -518,18 +534,11 @@ def test_a_start_projected_onto_the_dynamics_converges_in_fewer_iterations(corne
     default = sqp.project_start
     assert default is not None
     sqp.row_penalties = False
-    runs = {}
-    for project in (None, default):
-        sqp.project_start = project
-        runs[project] = [sqp.solve(*step) for step in steps]
-    plain, projected = runs[None], runs[default]
+    plain, projected = solved_with(sqp, steps, "project_start", (None, default))
     assert sum(r.sqp_iter for r in projected) <= 0.85 * sum(r.sqp_iter for r in plain)
-    for status in (SolveStatus.ITERATION_LIMIT, SolveStatus.FAILED, SolveStatus.INFEASIBLE):
-        assert sum(r.status == status for r in projected) <= sum(r.status == status for r in plain)
-    both = [(a.cost, b.cost) for a, b in zip(plain, projected, strict=True)
-            if a.status == b.status == SolveStatus.SOLVED]  # fmt: skip
-    gaps = np.array([b - a for a, b in both])
-    assert len(both) >= 0.9 * len(steps)
+    assert no_more_failures(projected, plain)
+    gaps = cost_gaps(plain, projected)
+    assert len(gaps) >= 0.9 * len(steps)
     assert np.median(np.abs(gaps)) < 1e-4 and np.sum(gaps > 1e-4) <= np.sum(gaps < -1e-4)
 
 
@@ -544,19 +553,13 @@ def test_a_merit_penalty_by_row_cuts_fewer_steps_along_the_curved_dynamics():
     steps = list(zip(*(data[k] for k in ("z", "lam", "par", "lbg", "ubg")), strict=True))
     sqp = racing.racing_nmpc(circuit_track(8)).solver
     assert sqp.row_penalties
-    runs = {}
-    for by_row in (False, True):
-        sqp.row_penalties = by_row
-        runs[by_row] = [sqp.solve(*step) for step in steps]
-    single, by_row = runs[False], runs[True]
+    single, by_row = solved_with(sqp, steps, "row_penalties", (False, True))
     assert min(r.sqp_iter for r in single) >= 10  # what was recorded is what is solved
     assert sum(r.sqp_iter for r in by_row) <= 0.8 * sum(r.sqp_iter for r in single)
     long = [sum(r.sqp_iter >= 15 for r in results) for results in (single, by_row)]
     assert long[1] <= 0.6 * long[0]
-    for status in (SolveStatus.ITERATION_LIMIT, SolveStatus.FAILED, SolveStatus.INFEASIBLE):
-        assert sum(r.status == status for r in by_row) <= sum(r.status == status for r in single)
-    gaps = np.array([b.cost - a.cost for a, b in zip(single, by_row, strict=True)
-                     if a.status == b.status == SolveStatus.SOLVED])  # fmt: skip
+    assert no_more_failures(by_row, single)
+    gaps = cost_gaps(single, by_row)
     assert len(gaps) >= 0.8 * len(steps)
     assert np.sum(gaps > 1e-3) <= np.sum(gaps < -1e-3)
     # Within a budget the weights are off: a stopped solve must end near the constraints.
