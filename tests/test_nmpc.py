@@ -601,11 +601,13 @@ def test_the_damping_grows_after_cut_steps_and_decays_after_full_ones():
 
 
 def test_solver_options_of_the_nmpc_reach_its_budgeted_and_real_time_solvers():
-    for convexify in (True, False):
-        options = {"convexify": convexify, "max_iter": 7}
+    for floor in (1e-3, 1e-5):
+        options = {"hessian_floor": floor, "max_iter": 7, "convexify": False}
         nmpc = Nmpc(double_integrator(), "sqp-daqp", 0.1, budget=0.01, solver_options=options)
-        assert nmpc.solver.convexify is convexify and nmpc._warm.convexify is convexify
+        assert nmpc.solver.hessian_floor == nmpc._warm.hessian_floor == floor
         assert nmpc.solver.max_iter == nmpc._warm.max_iter == 7
+        # A stopped solve must end near its constraints: the budgeted one convexifies.
+        assert not nmpc.solver.convexify and nmpc._warm.convexify
     rti = Nmpc(double_integrator(), "sqp-daqp", 0.1, real_time=2, solver_options={"tol_cost": 1e-4})
     assert rti._warm.max_iter == 2 and rti._warm.tol_cost == rti.solver.tol_cost == 1e-4
     assert Nmpc(double_integrator(), "sqp-daqp", 0.1).solver.convexify  # on by default

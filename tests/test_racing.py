@@ -14,6 +14,7 @@ from exampc.cli import main
 from exampc.closedloop import ClosedLoop
 from exampc.hull import dense_violation
 from exampc.logformat import METADATA_KEY, SolveStatus
+from exampc.nmpc.solvers import make_solver
 from exampc.scenarios import racing
 from exampc.spline import decode, fit
 from exampc.tracks import (
@@ -399,14 +400,17 @@ def recorded_slack_jump():
 def solved_slack_jump(project: bool, rescue: bool):
     """The recorded step solved by the racing NMPC from the last plan shifted and its
     multipliers; project: with the racing default's `Sqp.project_start`, else as it was
-    recorded, without it and with one merit penalty for all rows (from the start as
-    shifted, the penalty by row, `Sqp.row_penalties`, ends in an infeasible QP instead,
-    which goes to the rescue as any failed solve does)."""
+    recorded, without it, with one merit penalty for all rows and the reduced Hessian
+    convexified along the active constraints (from the start as shifted, the penalty by
+    row, `Sqp.row_penalties`, ends in an infeasible QP instead, which goes to the rescue
+    as any failed solve does; without `Sqp.convexify` the SQP converges 4.7 off the bound,
+    at a cost of 279)."""
     data, bounds = recorded_slack_jump()
     nmpc = racing.racing_nmpc(builtin_track(1))
     assert nmpc.solver.project_start is not None  # the racing default
     if not project:
         nmpc.solver.project_start, nmpc.solver.row_penalties = None, False
+        nmpc.solver.convexify = True
     if not rescue:
         nmpc._rescue = None  # the SQP alone
     nmpc._lam = data["lam"].copy()  # what the last solve left
@@ -502,11 +506,14 @@ def cost_gaps(old, new) -> np.ndarray:
 def test_the_funnel_converges_racing_steps_the_merit_alone_cut_short(corner_steps):
     """The recorded corner steps solved again with the SQP's funnel and without it: with
     the merit test alone, steps along the tyres' curved dynamics are cut for tens of
-    iterations."""
+    iterations. With the reduced Hessian convexified along the active constraints
+    (`Sqp.convexify`, as when the funnel came in): with it only mirrored, the racing
+    default, few steps are cut so (737 iterations without the funnel, 779 with it)."""
     track, steps = corner_steps
     sqp = racing.racing_nmpc(track).solver
     assert sqp.funnel is not None
     sqp.project_start = None  # from the starts as shifted: the projection takes most cuts
+    sqp.convexify = True
     merit, funnel = solved_with(sqp, steps, "funnel", (None, sqp.funnel))
 
     def count(results, status):
@@ -526,14 +533,11 @@ def test_the_funnel_converges_racing_steps_the_merit_alone_cut_short(corner_step
 def test_a_start_projected_onto_the_dynamics_converges_in_fewer_iterations(corner_steps):
     """The recorded corner steps from their shifted starts, as they are and moved onto the
     equalities first (`Sqp.project_start`): the shifted plan is off the dynamics between
-    its collocation points, where the next plan's lie. With one merit penalty for all
-    rows, the projection's part alone (with the penalty by row as well, one of the 149
-    projected solves stops at the iteration limit where none of those as shifted does)."""
+    its collocation points, where the next plan's lie."""
     track, steps = corner_steps
     sqp = racing.racing_nmpc(track).solver
     default = sqp.project_start
     assert default is not None
-    sqp.row_penalties = False
     plain, projected = solved_with(sqp, steps, "project_start", (None, default))
     assert sum(r.sqp_iter for r in projected) <= 0.85 * sum(r.sqp_iter for r in plain)
     assert no_more_failures(projected, plain)
@@ -542,19 +546,29 @@ def test_a_start_projected_onto_the_dynamics_converges_in_fewer_iterations(corne
     assert np.median(np.abs(gaps)) < 1e-4 and np.sum(gaps > 1e-4) <= np.sum(gaps < -1e-4)
 
 
-def test_a_merit_penalty_by_row_cuts_fewer_steps_along_the_curved_dynamics():
+@pytest.fixture(scope="module")
+def hard_steps():
+    """43 converged steps of generated circuit 8 (data file): those of 1249 recorded by
+    `bench_racing_solver.record` (25 s, with one merit penalty for all rows and the
+    reduced Hessian convexified along the active constraints) on which the SQP of those
+    settings took 10 or more iterations."""
+    data = np.load(Path(__file__).parent / "data" / "racing_hard_steps.npz")
+    return list(zip(*(data[k] for k in ("z", "lam", "par", "lbg", "ubg")), strict=True))
+
+
+def test_a_merit_penalty_by_row_cuts_fewer_steps_along_the_curved_dynamics(hard_steps):
     """Hard converged steps of generated circuit 8 solved with one merit penalty for every
     constraint row (1.1 times the largest multiplier) and with one per row
     (`Sqp.row_penalties`): a row of small multiplier no longer weighs as the largest, so
-    fewer steps are cut, in fewer iterations, to plans no dearer. The steps (data file):
-    those of 1249 recorded by `bench_racing_solver.record` (25 s, the code before) on
-    which the single penalty took 10 or more iterations."""
-    data = np.load(Path(__file__).parent / "data" / "racing_hard_steps.npz")
-    steps = list(zip(*(data[k] for k in ("z", "lam", "par", "lbg", "ubg")), strict=True))
+    fewer steps are cut, in fewer iterations, to plans no dearer."""
+    steps = hard_steps
     sqp = racing.racing_nmpc(circuit_track(8)).solver
-    assert sqp.row_penalties
+    assert sqp.row_penalties and not sqp.convexify
+    sqp.convexify = True  # as recorded: what was recorded is what is solved
+    (recorded,) = solved_with(sqp, steps, "row_penalties", (False,))
+    assert min(r.sqp_iter for r in recorded) >= 10
+    sqp.convexify = False
     single, by_row = solved_with(sqp, steps, "row_penalties", (False, True))
-    assert min(r.sqp_iter for r in single) >= 10  # what was recorded is what is solved
     assert sum(r.sqp_iter for r in by_row) <= 0.8 * sum(r.sqp_iter for r in single)
     long = [sum(r.sqp_iter >= 15 for r in results) for results in (single, by_row)]
     assert long[1] <= 0.6 * long[0]
@@ -564,6 +578,26 @@ def test_a_merit_penalty_by_row_cuts_fewer_steps_along_the_curved_dynamics():
     assert np.sum(gaps > 1e-3) <= np.sum(gaps < -1e-3)
     # Within a budget the weights are off: a stopped solve must end near the constraints.
     assert not sqp.within(0.015).row_penalties and not sqp.real_time(2).row_penalties
+
+
+def test_a_reduced_hessian_only_mirrored_converges_the_hard_racing_steps_sooner(hard_steps):
+    """The hard steps solved with the reduced Hessian convexified along the active
+    constraints (`Sqp.convexify`, h + rho A'A, the AVP default) and with its negative
+    eigenvalues only mirrored (the racing default): racing's negative curvature is not
+    along its active rows, so convexifying seldom makes h positive, and the rho A'A it
+    leaves in the mirrored Hessian holds back every step that frees an active row."""
+    sqp = racing.racing_nmpc(circuit_track(8)).solver
+    assert not sqp.convexify and make_solver(racing.DEFAULT_SOLVER).convexify  # AVP's
+    convexified, mirrored = solved_with(sqp, hard_steps, "convexify", (True, False))
+    assert sum(r.sqp_iter for r in mirrored) <= 0.8 * sum(r.sqp_iter for r in convexified)
+    long = [sum(r.sqp_iter >= 15 for r in results) for results in (convexified, mirrored)]
+    assert long[0] >= 5 and long[1] <= 0.3 * long[0]
+    assert no_more_failures(mirrored, convexified)
+    gaps = cost_gaps(convexified, mirrored)
+    assert len(gaps) >= 0.9 * len(hard_steps)
+    assert np.sum(gaps > 1e-3) <= np.sum(gaps < -1e-3)
+    # Within a budget it is on: its steps end nearer the active constraints when stopped.
+    assert sqp.within(0.015).convexify and sqp.real_time(2).convexify
 
 
 def test_the_runner_leads_the_actuators_so_that_they_follow_the_plan(ring):

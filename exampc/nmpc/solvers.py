@@ -557,7 +557,11 @@ class Sqp:
     codegen: bool = False  # evaluate the NLP functions as compiled C (`exampc.nmpc.codegen`)
     # Convexify the reduced Hessian along the active constraints (see `_positive`), where
     # the negative curvature is the active constraints' (AVP's barriers); off, it is only
-    # mirrored (see `exampc.scenarios.racing.racing_nmpc` for what that does on racing).
+    # mirrored, as on racing's converged solves, whose negative curvature is not along its
+    # active rows (see `exampc.scenarios.racing.racing_nmpc`). A stopped solve must end
+    # near its constraints, and the rho A'A keeps the steps near the active ones:
+    # `real_time` and `within` turn it on (budgeted laps of circuits 0-7 mirrored only,
+    # alone and interleaved with it: 352 fallbacks against 146).
     convexify: bool = True
     # Converged also when, from a point within tol_feas of the constraints, the QP's step
     # would gain less than tol_cost times max(1, |cost|) (None: by the step's size only):
@@ -647,8 +651,9 @@ class Sqp:
         constraints by more than RTI_TOL_FEAS fails.
         """
         rti = replace(
-            self, max_iter=iterations, tol_feas=RTI_TOL_FEAS, funnel=None, row_penalties=False
-        )
+            self, max_iter=iterations, tol_feas=RTI_TOL_FEAS, funnel=None, row_penalties=False,
+            convexify=True,
+        )  # fmt: skip
         rti._fun = self._fun
         return rti
 
@@ -664,7 +669,7 @@ class Sqp:
         _check_budget(budget, clock)
         timed = replace(
             self, budget=float(budget), clock=clock, tol_feas=RTI_TOL_FEAS, funnel=None,
-            qp_correction=False, row_penalties=False,
+            qp_correction=False, row_penalties=False, convexify=True,
         )  # fmt: skip
         timed._fun = self._fun
         return timed
@@ -935,8 +940,8 @@ def _mirrored(h: np.ndarray, floor: float, damping: float) -> np.ndarray:
     """V (max(|w|, floor) + damping) V' of h = V w V', from the eigenpairs under the floor
     alone: h + sum over them of (max(|w|, floor) - w) v v', plus damping I. Racing's
     reduced Hessian has about three (41 x 41): half the time of the whole decomposition,
-    which every racing iteration needed twice (convexifying almost never made it positive:
-    1 of 1316 on recorded steps of circuit 8)."""
+    which every racing iteration needs (convexifying almost never made it positive: 1 of
+    1316 on recorded steps of circuit 8)."""
     bound = float(np.max(np.sum(np.abs(h), axis=1))) + 1.0  # Gershgorin: below every w
     w, v, found, _, info = _SYEVR(h, compute_v=1, range="V", vl=-bound, vu=floor)
     if info != 0:

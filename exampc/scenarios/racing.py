@@ -79,6 +79,7 @@ SQP_OPTIONS = {
     "damping_off": 1e-4,
     "project_start": RTI_TOL_FEAS,
     "row_penalties": True,
+    "convexify": False,
 }
 PAD_S = 5.0  # m of track either side of a hull region's guessed stretch for its width bound
 _NODES, _WEIGHTS = npleg.leggauss(LAYOUT.order)
@@ -593,11 +594,12 @@ def racing_nmpc(
     # iterations (it converges slowly far from a solution), IPOPT rescues less: on 600
     # recorded steps of circuit 0 (`bench/bench_racing_solver.py`) the SQP accepts 93.7 %,
     # where with 15 iterations and neither the cost test nor the multiplier reset 74.7 %.
-    # Convexify=False (negative curvature only mirrored) halves the SQP's iterations here (1000
-    # recorded steps of circuit 0: median 15 -> 7, iteration limits 286 -> 131), but on the
-    # short circuit 0 lap it fell back 90 times instead of 26 and lapped in 1.07x the QSS
-    # lap instead of 1.03x (though inside the width, 0.35 m, where it left it by 0.85 m);
-    # with the cost tolerance it stopped after 2 s of failed solves on that lap.
+    # The reduced Hessian's negative curvature is only mirrored (`Sqp.convexify` off; not
+    # within a budget): it is not along racing's active rows, so convexifying along them
+    # seldom made the Hessian positive, and the rho A'A it left held back the steps that
+    # free an active row. On recorded converged steps of circuits 0, 3, 5, 8 and 17,
+    # solves of >= 15 iterations 27 / 31 / 31 / 7 / 23 -> 13 / 14 / 7 / 2 / 9; converged
+    # laps of the ten generated circuits stop at the limit 0-2 times instead of 1-7.
     # The Hessian's damping after a cut step halves after each full step instead of
     # dropping to zero (`Sqp.damping_decay`): converged laps of circuits 0, 3, 5 and 11
     # side by side stop at the iteration limit 30-40 % less often (e.g. 243 -> 182).
