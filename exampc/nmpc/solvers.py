@@ -21,7 +21,8 @@
   products with the null-space basis use the sparse Jacobian and Hessian.
   Converged when the last step was under tol_step or, after two contracting full
   steps, the error they leave is estimated under it (`_converged`), or, with
-  `tol_cost`, when the QP's step would gain less than that share of the cost.
+  `tol_cost`, when the QP's step would gain less than that share of the cost (from a
+  point that holds the constraints, or once `settle` has moved it onto them).
 - `Ipopt`: CasADi's IPOPT interior-point solver, warm-started.
 
 All work on the scaled decision vector of a `Transcription`; z and lam are the
@@ -634,6 +635,15 @@ class Sqp:
     # (15 ms) on 1499 of circuit 0, 76 -> 10 left off RTI_TOL_FEAS. Not on AVP: a
     # 10-scenario campaign's warm median went from 3.4 to 4.8 ms with it.
     project_start: float | None = None
+    # With tol_cost: where the QP's step would gain under tol_cost but the point is off its
+    # constraints by more than tol_feas (and less than RTI_TOL_FEAS), move it onto the
+    # equalities (`_restored`, up to `restore` times) and stop there if that brings it
+    # within tol_feas. Else the steps left wander along the directions the cost is flat
+    # in, each breaking the constraints by its own second-order error: recorded racing
+    # solves walked 10-20 full steps of 0.05-0.13 (scaled) so, each gaining 1e-6 of a cost
+    # of 0.8, 1e-3-2e-2 off. On recorded converged steps of circuits 0, 3, 5, 8 and 17,
+    # 12-16 % fewer iterations.
+    settle: bool = True
 
     @property
     def name(self) -> str:
@@ -727,14 +737,23 @@ class Sqp:
             if not res.ok:
                 status = SolveStatus.INFEASIBLE if res.infeasible else SolveStatus.FAILED
                 break
-            if self.tol_cost is not None and violation(g, lbg, ubg) <= self.tol_feas:
+            if self.tol_cost is not None:
                 # The cost the step would gain on the QP's model: under tol_cost (relative,
                 # from a point that holds the constraints), z is stationary to it, and
                 # what steps are left wander along directions the cost is flat in.
                 gain = -(grad @ dz_p + res.y @ (0.5 * (h @ res.y) + qp_grad))
                 if gain <= self.tol_cost * max(1.0, abs(f)):
-                    status, last = SolveStatus.SOLVED, (z, f, g)
-                    break
+                    v = violation(g, lbg, ubg)
+                    if v <= self.tol_feas:
+                        status, last = SolveStatus.SOLVED, (z, f, g)
+                        break
+                    if self.settle and v <= RTI_TOL_FEAS:
+                        point, moved = _restored(
+                            fun, (z, f, g), par, lbg, ubg, self.tol_feas, self.restore
+                        )
+                        if moved and violation(point[2], lbg, ubg) <= self.tol_feas:
+                            z, last, status = point[0], point, SolveStatus.SOLVED
+                            break
             dz = dz_p + null @ res.y
             model = _StepModel(dz_p, null, h, hess_null, a_in, a_null, qp_grad, res.lam)
             # Equality multipliers from stationarity on the dependent coefficients.
