@@ -85,9 +85,13 @@ class SolverResult:
 
 def violation(g: np.ndarray, lbg: np.ndarray, ubg: np.ndarray) -> float:
     """Largest bound violation of g (0 when feasible, inf when g is not finite)."""
-    if not np.all(np.isfinite(g)):
+    if not np.isfinite(g).all():
         return np.inf
-    return float(max(np.max(lbg - g, initial=0.0), np.max(g - ubg, initial=0.0)))
+    if not len(g):
+        return 0.0
+    # Both sides in one array (half the time of two reductions, for the SQP's several calls
+    # an iteration); a row without a bound gives -inf on that side.
+    return max(float(np.maximum(lbg - g, g - ubg).max()), 0.0)
 
 
 class NlpFunctions:
