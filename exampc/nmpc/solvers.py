@@ -64,6 +64,10 @@ DAMPING = 1e-2
 # An inequality is active (for the convexification of the reduced Hessian) when its
 # multiplier is over this share of the largest (at least 1).
 ACTIVE = 1e-6
+# What a stopped solve (`Sqp.real_time`, `Sqp.within`) sets, whatever the SQP's own
+# settings: it is accepted within RTI_TOL_FEAS, and its steps must end near the constraints
+# (see each field of `Sqp` for what its converged setting did to stopped solves).
+STOPPED = {"tol_feas": RTI_TOL_FEAS, "funnel": None, "row_penalties": False, "convexify": True}
 
 
 @dataclass(frozen=True)
@@ -664,10 +668,7 @@ class Sqp:
         iterate is used as it is: only a breakdown or an iterate off the
         constraints by more than RTI_TOL_FEAS fails.
         """
-        rti = replace(
-            self, max_iter=iterations, tol_feas=RTI_TOL_FEAS, funnel=None, row_penalties=False,
-            convexify=True,
-        )  # fmt: skip
+        rti = replace(self, max_iter=iterations, **STOPPED)
         rti._fun = self._fun
         return rti
 
@@ -681,10 +682,7 @@ class Sqp:
         budget counts, a key of CLOCKS.
         """
         _check_budget(budget, clock)
-        timed = replace(
-            self, budget=float(budget), clock=clock, tol_feas=RTI_TOL_FEAS, funnel=None,
-            qp_correction=False, row_penalties=False, convexify=True,
-        )  # fmt: skip
+        timed = replace(self, budget=float(budget), clock=clock, qp_correction=False, **STOPPED)
         timed._fun = self._fun
         return timed
 
