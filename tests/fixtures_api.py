@@ -8,6 +8,7 @@ real worker.
 
 from __future__ import annotations
 
+import fcntl
 import os
 import socket
 import subprocess
@@ -48,10 +49,19 @@ def free_port() -> int:
 
 
 @pytest.fixture(scope="session", name="log_file")
-def log_file_fixture(tmp_path_factory) -> Path:
-    """A 4-run AVP closed-loop log in the upload format (Parquet with its metadata)."""
-    path = tmp_path_factory.mktemp("logs") / "avp.parquet"
-    run_campaign(4, 3.0, seed=0).write_parquet(path)
+def log_file_fixture(tmp_path_factory, worker_id) -> Path:
+    """A 4-run AVP closed-loop log in the upload format (Parquet with its metadata),
+    simulated once a test run: under pytest-xdist the first process to ask writes it,
+    under a lock, into the folder all processes share, and the others read it."""
+    base = tmp_path_factory.getbasetemp()
+    shared = base if worker_id == "master" else base.parent
+    path = shared / "avp-log.parquet"
+    with (shared / "avp-log.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not path.exists():
+            partial = path.with_suffix(".partial")
+            run_campaign(4, 3.0, seed=0).write_parquet(partial)
+            os.replace(partial, path)
     return path
 
 

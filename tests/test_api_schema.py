@@ -38,6 +38,8 @@ from schemathesis.checks import (
 
 from exampc.ingest import read_log
 
+pytestmark = pytest.mark.slow  # about a minute of generated requests
+
 EXAMPLES = 50  # generated cases per operation and phase
 CHECKS = [
     not_a_server_error,

@@ -12,10 +12,13 @@ import threading
 from pathlib import Path
 
 import httpx
+import pytest
 from fixtures_api import TOKEN, free_port, served_api
 from test_live import DECLARATION, pendulum_row
 
 from exampc.client import LiveRun
+
+pytestmark = pytest.mark.slow  # API processes started, killed and started again
 
 ROOT = Path(__file__).resolve().parents[1]
 READY_S = 120.0  # s an API process may take to start on a loaded machine
