@@ -6,8 +6,9 @@ Run: python bench/bench_racing.py [--track circuit|circuit-short|builtin|FILE]
      [--solvers sqp-daqp] [--modes budget15,shift,rti1,rti2,cold] [--cold-duration 10]
 "circuit" is `exampc.tracks.circuit_track` of each seed (chicanes, a hairpin, narrow
 stretches; --noise m of digitizing noise), "circuit-short" its short kind.
-At the end, one table row per run (markdown): lap and QSS centerline lap
-(`exampc.tracks.qss_lap`) and their ratio (goal <= 1.05), the least room from the
+At the end, one table row per run (markdown): lap, the QSS centerline lap
+(`exampc.tracks.qss_lap`), flying and from the run's rolling start (its speed at s = 0),
+and the lap's ratios to them (goal <= 1.05), the least room from the
 car's centre to an edge (m, < 0: off track), solve time median and p99 (ms), the
 share of steps over the 20 ms period (goal <= 0.5 %), failed solves (fallback plans),
 the longest stretch at the minimum speed (s, goal <= 1) and wall against driven time.
@@ -72,7 +73,8 @@ def longest_crawl(log, slack: float = 0.5) -> float:
 
 
 TABLE_HEADER = (
-    "| circuit | mode | lap (s) | QSS (s) | ratio | least room (m) | solve median / p99 (ms)"
+    "| circuit | mode | lap (s) | QSS flying / from the start (s) | ratios | least room (m)"
+    " | solve median / p99 (ms)"
     " | over 20 ms | failed solves | longest crawl (s) | wall / driven (s) |\n"
     "|---|---|---|---|---|---|---|---|---|---|---|"
 )
@@ -142,9 +144,11 @@ def run(args: argparse.Namespace, seed: int) -> list[str]:
                 f" end: {log.meta['end_reasons'][str(seed)]}"
             )
             lap = log.meta["lap_times"][0] if log.meta["lap_times"] else np.nan
+            started = qss_lap(track, RACE_CAR, start_speed=log.extra["plant_vx"][0]).time
             failed = int(np.sum(~np.isin(log.kpis["status"], [int(s) for s in ACCEPTED])))
             rows.append(
-                f"| {track.name} | {mode} | {lap:.1f} | {qss:.1f} | {lap / qss:.2f}"
+                f"| {track.name} | {mode} | {lap:.1f} | {qss:.1f} / {started:.1f}"
+                f" | {lap / qss:.2f} / {lap / started:.2f}"
                 f" | {centre_room(track, log):.2f} | {p50:.1f} / {p99:.1f}"
                 f" | {np.mean(solve > 20.0):.1%} | {failed} | {longest_crawl(log):.2f}"
                 f" | {wall:.0f} / {driven:.0f} |"

@@ -543,7 +543,11 @@ def _accelerate(car: VehicleParams, kappa: np.ndarray, v_cap: np.ndarray, step: 
 
 
 def qss_lap(
-    track: Track, car: VehicleParams, step: float = QSS_STEP, keep: float | None = None
+    track: Track,
+    car: VehicleParams,
+    step: float = QSS_STEP,
+    keep: float | None = None,
+    start_speed: float | None = None,
 ) -> QssLap:
     """The quasi-steady-state lap of a point mass `car` on the centerline of `track`.
 
@@ -554,6 +558,9 @@ def qss_lap(
     keep: if given (m), the centerline's radius is widened by the room the track
     leaves beside the car, its narrower side's width minus keep: a bound on what
     a car that uses the width can drive (`exampc.scenarios.racing.speed_caps`).
+    start_speed: if given (m/s), the lap is the first one from s = 0 at that speed (a
+    rolling start, as `exampc.scenarios.racing.race` drives it): the forward pass starts
+    there, and nothing past the line slows the car before it.
     """
     n = max(int(np.ceil(track.length / step)), MIN_POINTS)
     s = np.linspace(0.0, track.length, n + 1)
@@ -562,6 +569,16 @@ def qss_lap(
         room = np.maximum(np.minimum(track.left(s), track.right(s)) - keep, 0.0)
         kappa = np.abs(kappa) / (1.0 + np.abs(kappa) * room)
     cap = cornering_speed(car, kappa)
+    if start_speed is not None:
+        if not start_speed >= 0.0:
+            raise ValueError(f"a start speed must be >= 0 m/s, got {start_speed}")
+        start = cap.copy()
+        start[0] = min(start_speed, cap[0])
+        forward = _accelerate(car, kappa, start, track.length / n, brake=False)
+        backward = _accelerate(car, kappa[::-1], cap[::-1], track.length / n, brake=True)
+        speed = np.minimum(forward, backward[::-1])
+        time = float(np.sum(2.0 * np.diff(s) / (speed[:-1] + speed[1:])))
+        return QssLap(s=s, speed=speed, time=time)
     first = int(np.argmin(cap[:-1]))
     order = np.append(np.arange(first, first + n) % n, first)  # from the slowest corner round
     forward = _accelerate(car, kappa[order], cap[order], track.length / n, brake=False)

@@ -82,3 +82,26 @@ def test_the_passes_respect_the_limits():
     apex = np.interp(800.0 + np.pi * 40.0 / 2, lap.s, v)
     assert apex == pytest.approx(float(cornering_speed(car, 1 / 40.0)), rel=1e-2)
     assert v.max() > 75.0
+
+
+def test_a_lap_from_a_rolling_start_pays_for_the_speed_it_lacks():
+    car = RACE_CAR
+    track = stadium(straight=800.0, radius=40.0)  # s = 0 on a straight
+    flying = qss_lap(track, car)
+    v0 = flying.speed[0]
+    same = qss_lap(track, car, start_speed=v0)
+    assert same.speed[0] == pytest.approx(v0)
+    assert same.time <= flying.time + 1e-9  # and nothing past the line slows it down
+    rolling = qss_lap(track, car, start_speed=0.5 * v0)
+    standing = qss_lap(track, car, start_speed=0.0)
+    assert standing.time > rolling.time > same.time + 0.5
+    # From standstill the first step takes what the motor gives less the rolling resistance.
+    ds = standing.s[1] - standing.s[0]
+    gain = (drive(car, 0.0) - resistance(car, 0.0)) / car.mass
+    assert standing.speed[0] == 0.0
+    assert standing.speed[1] == pytest.approx(np.sqrt(2.0 * gain * ds))
+    # A start faster than the car can take the line's bend, or than its top speed: capped.
+    fast = qss_lap(track, car, start_speed=500.0)
+    assert fast.speed[0] == pytest.approx(cornering_speed(car, track.curvature(0.0)))
+    with pytest.raises(ValueError, match=r"start speed must be >= 0 m/s, got -1\.0"):
+        qss_lap(track, car, start_speed=-1.0)
