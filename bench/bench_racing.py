@@ -144,7 +144,7 @@ def run(args: argparse.Namespace, seed: int) -> list[str]:
                 f" end: {log.meta['end_reasons'][str(seed)]}"
             )
             lap = log.meta["lap_times"][0] if log.meta["lap_times"] else np.nan
-            started = qss_lap(track, RACE_CAR, start_speed=log.extra["plant_vx"][0]).time
+            started = log.meta["qss_start_lap_time"]
             failed = int(np.sum(~np.isin(log.kpis["status"], [int(s) for s in ACCEPTED])))
             rows.append(
                 f"| {track.name} | {mode} | {lap:.1f} | {qss:.1f} / {started:.1f}"

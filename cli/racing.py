@@ -35,7 +35,7 @@ def racing(track_arg, laps, seed, solver, budget, out) -> None:
     """Autonomous racing: a lap-time NMPC on a track file or the built-in track."""
     from exampc.nmpc import ACCEPTED, SOLVERS
     from exampc.scenarios import racing as scenario
-    from exampc.tracks import TrackError, track_from_arg
+    from exampc.tracks import TrackError, lap_lines, track_from_arg
 
     solver = solver or scenario.DEFAULT_SOLVER
     if solver not in SOLVERS:
@@ -70,7 +70,7 @@ def racing(track_arg, laps, seed, solver, budget, out) -> None:
         f" {scenario.CONTROL_PERIOD * 1e3:g} ms period); failed solves (fallback plan) {fallbacks}"
     )
     qss = log.meta["qss_lap_time"]
-    for i, lap in enumerate(log.meta["lap_times"], start=1):
-        click.echo(f"lap {i}: {lap:.2f} s (QSS centerline {qss:.2f} s, {lap / qss:.2f}x)")
+    for line in lap_lines(log.meta["lap_times"], qss, log.meta["qss_start_lap_time"]):
+        click.echo(line)
     if not log.meta["lap_times"]:
         click.echo(f"no lap completed (QSS centerline lap {qss:.2f} s)")

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from exampc.path import Path
+from exampc.tracks import lap_lines
 
 
 @dataclass(frozen=True)
@@ -70,7 +71,4 @@ def lap_summary(dataset: dict) -> str | None:
     laps = meta.get("lap_times") or [] if dataset.get("n_runs", 1) == 1 else []
     if not laps:
         return f"QSS centerline lap {qss:.2f} s"
-    return "; ".join(
-        f"lap {i}: {lap:.2f} s (QSS centerline {qss:.2f} s, {lap / qss:.2f}x)"
-        for i, lap in enumerate(laps, start=1)
-    )
+    return "; ".join(lap_lines(laps, qss, meta.get("qss_start_lap_time")))

@@ -590,6 +590,19 @@ def qss_lap(
     return QssLap(s=s, speed=speed, time=time)
 
 
+def lap_lines(lap_times, qss: float, qss_start: float | None = None) -> list[str]:
+    """One line a lap against the QSS centerline lap (`qss_lap`, s), as `exampc simulate
+    racing` prints them and the dashboard shows them; the first lap, driven from a rolling
+    start, also against the QSS lap from that start (`qss_lap(start_speed=...)`) if given."""
+    lines = []
+    for i, lap in enumerate(lap_times, start=1):
+        line = f"lap {i}: {lap:.2f} s (QSS centerline {qss:.2f} s, {lap / qss:.2f}x"
+        if i == 1 and qss_start:
+            line += f"; from the start {qss_start:.2f} s, {lap / qss_start:.2f}x"
+        lines.append(line + ")")
+    return lines
+
+
 GENERATED = {"builtin": builtin_track, "circuit": circuit_track}  # track kind -> generator
 
 

@@ -113,6 +113,12 @@ def test_a_racing_dataset_shows_its_lap_against_the_qss_lap():
     # A campaign's metadata has the laps of its first run only: the yardstick alone.
     assert lap_summary({**one_run, "n_runs": 3}) == "QSS centerline lap 96.50 s"
     assert lap_summary({"n_runs": 1, "meta": {"kind": "avp"}}) is None
+    # The first lap, from the run's rolling start, also against the QSS lap from there.
+    started = {"n_runs": 1, "meta": {**one_run["meta"], "qss_start_lap_time": 98.0}}
+    assert lap_summary(started) == (
+        "lap 1: 95.20 s (QSS centerline 96.50 s, 0.99x; from the start 98.00 s, 0.97x); "
+        "lap 2: 94.00 s (QSS centerline 96.50 s, 0.97x)"
+    )
 
 
 def test_campaign_form_asks_for_the_track_a_racing_campaign_runs_on():

@@ -278,6 +278,8 @@ def assert_near_the_limit(track, log, seed: int):
     assert np.all((w <= track.left(s)) & (w >= -track.right(s)))
     lap, qss = log.meta["lap_times"][0], log.meta["qss_lap_time"]
     assert qss == pytest.approx(qss_lap(track, RACE_CAR).time, abs=1e-3)
+    start = qss_lap(track, RACE_CAR, start_speed=log.extra["plant_vx"][0]).time
+    assert log.meta["qss_start_lap_time"] == pytest.approx(start, abs=1e-3)
     assert lap <= 1.05 * qss, (lap, qss)
     floor = log.extra["plant_vx"] <= racing.RacingTuning().min_speed + 0.5
     edges = np.flatnonzero(np.diff(np.concatenate([[0], floor.astype(int), [0]])))

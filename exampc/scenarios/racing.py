@@ -646,7 +646,8 @@ def race(
     The log has the racing features,
     plant_* pose columns, progress (m), and in its metadata kind "racing", the
     track drawing, the lap times (s), the QSS centerline lap time of the car
-    (qss_lap_time, s: `exampc.tracks.qss_lap`) and the end reason.
+    (qss_lap_time, s: `exampc.tracks.qss_lap`, flying; qss_start_lap_time from the run's
+    rolling start, what its first lap compares with) and the end reason.
     """
     nmpc = racing_nmpc(track, car, tuning, solver, warm_start, real_time, budget)
     task = RacingTask(track, nmpc, car, tuning, laps, progress)
@@ -666,6 +667,7 @@ def race(
         laps=laps,
         lap_times=lap_times(log, track.length).tolist(),
         qss_lap_time=round(qss_lap(track, car).time, 3),
+        qss_start_lap_time=round(qss_lap(track, car, start_speed=speed).time, 3),
         seed=seed,
         tuning=asdict(tuning),
     )
