@@ -49,12 +49,12 @@ def free_port() -> int:
 
 
 @pytest.fixture(scope="session", name="log_file")
-def log_file_fixture(tmp_path_factory, worker_id) -> Path:
+def log_file_fixture(tmp_path_factory) -> Path:
     """A 4-run AVP closed-loop log in the upload format (Parquet with its metadata),
     simulated once a test run: under pytest-xdist the first process to ask writes it,
     under a lock, into the folder all processes share, and the others read it."""
     base = tmp_path_factory.getbasetemp()
-    shared = base if worker_id == "master" else base.parent
+    shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base  # xdist's own
     path = shared / "avp-log.parquet"
     with (shared / "avp-log.lock").open("w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
