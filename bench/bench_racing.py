@@ -39,7 +39,7 @@ import numpy as np
 from exampc.logformat import SolveStatus
 from exampc.nmpc import ACCEPTED
 from exampc.scenarios import racing
-from exampc.tracks import builtin_track, circuit_track, load_track, qss_lap
+from exampc.tracks import builtin_track, circuit_track, load_track
 from exampc.vehicle import RACE_CAR
 
 
@@ -107,7 +107,6 @@ def run(args: argparse.Namespace, seed: int) -> list[str]:
         track = circuit_track(seed, short=args.track == "circuit-short", noise=args.noise)
     else:
         track = load_track(args.track)
-    qss = qss_lap(track, RACE_CAR).time
     rows = []
     period = racing.CONTROL_PERIOD * 1e3
     print(f"track {track.name}, {track.length:.0f} m; budget {period:g} ms per step")
@@ -144,7 +143,7 @@ def run(args: argparse.Namespace, seed: int) -> list[str]:
                 f" end: {log.meta['end_reasons'][str(seed)]}"
             )
             lap = log.meta["lap_times"][0] if log.meta["lap_times"] else np.nan
-            started = log.meta["qss_start_lap_time"]
+            qss, started = log.meta["qss_lap_time"], log.meta["qss_start_lap_time"]
             failed = int(np.sum(~np.isin(log.kpis["status"], [int(s) for s in ACCEPTED])))
             rows.append(
                 f"| {track.name} | {mode} | {lap:.1f} | {qss:.1f} / {started:.1f}"

@@ -569,23 +569,22 @@ def qss_lap(
         room = np.maximum(np.minimum(track.left(s), track.right(s)) - keep, 0.0)
         kappa = np.abs(kappa) / (1.0 + np.abs(kappa) * room)
     cap = cornering_speed(car, kappa)
-    if start_speed is not None:
+    reach = cap.copy()  # what the forward pass may reach at each point
+    if start_speed is None:  # flying: from the slowest corner round, back to it
+        first = int(np.argmin(cap[:-1]))
+        order = np.append(np.arange(first, first + n) % n, first)
+    else:  # from the line, at the start's speed
         if not start_speed >= 0.0:
             raise ValueError(f"a start speed must be >= 0 m/s, got {start_speed}")
-        start = cap.copy()
-        start[0] = min(start_speed, cap[0])
-        forward = _accelerate(car, kappa, start, track.length / n, brake=False)
-        backward = _accelerate(car, kappa[::-1], cap[::-1], track.length / n, brake=True)
-        speed = np.minimum(forward, backward[::-1])
-        time = float(np.sum(2.0 * np.diff(s) / (speed[:-1] + speed[1:])))
-        return QssLap(s=s, speed=speed, time=time)
-    first = int(np.argmin(cap[:-1]))
-    order = np.append(np.arange(first, first + n) % n, first)  # from the slowest corner round
-    forward = _accelerate(car, kappa[order], cap[order], track.length / n, brake=False)
-    backward = _accelerate(car, kappa[order][::-1], cap[order][::-1], track.length / n, brake=True)
+        order = np.arange(n + 1)
+        reach[0] = min(start_speed, cap[0])
+    step = track.length / n
+    forward = _accelerate(car, kappa[order], reach[order], step, brake=False)
+    backward = _accelerate(car, kappa[order][::-1], cap[order][::-1], step, brake=True)
     speed = np.empty(n + 1)
     speed[order] = np.minimum(forward, backward[::-1])
-    speed[-1] = speed[0]
+    if start_speed is None:
+        speed[-1] = speed[0]
     time = float(np.sum(2.0 * np.diff(s) / (speed[:-1] + speed[1:])))
     return QssLap(s=s, speed=speed, time=time)
 
