@@ -553,6 +553,33 @@ def test_a_start_projected_onto_the_dynamics_converges_in_fewer_iterations(corne
     assert np.median(np.abs(gaps)) < 1e-4 and np.mean(np.abs(gaps) > 1e-3) <= 0.02
 
 
+@pytest.mark.slow
+def test_a_full_step_from_a_point_stationary_in_its_cost_ends_the_solve_where_it_lands(
+    corner_steps,
+):
+    """The recorded corner steps solved with and without `Sqp.flat_step`: a full step
+    from a point where the QP's step changes the cost by under tol_cost is a step onto
+    the constraints, and the QP of the point it lands on found that point stationary
+    too. So the solve ends there, when it holds the constraints, without that QP: fewer
+    QPs, the same plans to the bit but for rare ones (none dearer by over tol_cost)."""
+    track, steps = corner_steps
+    sqp = racing.racing_nmpc(track).solver
+    assert sqp.flat_step and sqp.tol_cost is not None
+    judged, landed = solved_with(sqp, steps, "flat_step", (False, True))
+    iterations = [sum(r.sqp_iter for r in results) for results in (judged, landed)]
+    assert iterations[1] <= 0.95 * iterations[0]  # measured: 505 against 571
+    assert all(b.sqp_iter <= a.sqp_iter for a, b in zip(judged, landed, strict=True))
+    assert no_more_failures(landed, judged)
+    same = [np.array_equal(a.z, b.z) for a, b in zip(judged, landed, strict=True)]
+    assert np.mean(same) >= 0.95
+    pairs = [(a, b) for a, b in zip(judged, landed, strict=True)
+             if a.status == b.status == SolveStatus.SOLVED]  # fmt: skip
+    assert len(pairs) >= 0.9 * len(steps)
+    assert all(b.cost - a.cost <= sqp.tol_cost * max(1.0, abs(a.cost)) for a, b in pairs)
+    solved = [r for r in landed if r.status == SolveStatus.SOLVED]
+    assert max(r.violation for r in solved) <= sqp.tol_feas
+
+
 @pytest.fixture(scope="module")
 def hard_steps():
     """43 converged steps of generated circuit 8 (data file): those of 1249 recorded by
@@ -571,10 +598,11 @@ def test_a_merit_penalty_by_row_cuts_fewer_steps_along_the_curved_dynamics(hard_
     steps = hard_steps
     sqp = racing.racing_nmpc(circuit_track(8)).solver
     assert sqp.row_penalties and not sqp.convexify
-    sqp.convexify, sqp.settle = True, False  # as recorded: what was recorded is what is solved
+    # As recorded: what was recorded is what is solved.
+    sqp.convexify, sqp.settle, sqp.flat_step = True, False, False
     (recorded,) = solved_with(sqp, steps, "row_penalties", (False,))
     assert min(r.sqp_iter for r in recorded) >= 10
-    sqp.convexify, sqp.settle = False, True
+    sqp.convexify, sqp.settle, sqp.flat_step = False, True, True
     single, by_row = solved_with(sqp, steps, "row_penalties", (False, True))
     assert sum(r.sqp_iter for r in by_row) <= 0.8 * sum(r.sqp_iter for r in single)
     long = [sum(r.sqp_iter >= 15 for r in results) for results in (single, by_row)]
@@ -595,6 +623,7 @@ def test_a_reduced_hessian_only_mirrored_converges_the_hard_racing_steps_sooner(
     leaves in the mirrored Hessian holds back every step that frees an active row."""
     sqp = racing.racing_nmpc(circuit_track(8)).solver
     assert not sqp.convexify and make_solver(racing.DEFAULT_SOLVER).convexify  # AVP's
+    sqp.flat_step = False  # as measured: it also ends many convexified walks (9 -> 2 long)
     convexified, mirrored = solved_with(sqp, hard_steps, "convexify", (True, False))
     assert sum(r.sqp_iter for r in mirrored) <= 0.8 * sum(r.sqp_iter for r in convexified)
     long = [sum(r.sqp_iter >= 15 for r in results) for results in (convexified, mirrored)]
@@ -615,6 +644,7 @@ def test_a_solve_stationary_in_its_cost_settles_onto_its_constraints_and_stops(h
     the cost) more than the plan the walk ends at."""
     sqp = racing.racing_nmpc(circuit_track(8)).solver
     assert sqp.settle and sqp.tol_cost is not None
+    sqp.flat_step = False  # which ends many of the same walks (15 -> 5 of 43 sooner)
     walked, settled = solved_with(sqp, hard_steps, "settle", (False, True))
     sooner = [b.sqp_iter - a.sqp_iter for a, b in zip(walked, settled, strict=True)]
     assert max(sooner) <= 0 and sum(d < 0 for d in sooner) >= len(hard_steps) / 4

@@ -652,6 +652,15 @@ class Sqp:
     # of 0.8, 1e-3-2e-2 off. On recorded converged steps of circuits 0, 3, 5, 8 and 17,
     # 12-16 % fewer iterations.
     settle: bool = True
+    # With tol_cost: a full step from a point where the QP's step changes the cost by
+    # under tol_cost either way (a step onto the constraints along directions the cost is
+    # flat in) ends the solve where it lands when that holds the constraints to tol_feas,
+    # without the QP of the new point, which would find it stationary too: on 1500
+    # recorded converged steps of circuit 8, the same plans to the bit, 2.38 instead of
+    # 2.75 QPs a solve, the median 15 % shorter. (Settling such a point onto the
+    # constraints as well saved 0.1 QP a solve more but stopped some solves that the
+    # QP would have gone on with, 9e-4 dearer.) Off: every point's own QP judges it.
+    flat_step: bool = True
 
     @property
     def name(self) -> str:
@@ -739,23 +748,19 @@ class Sqp:
             if not res.ok:
                 status = SolveStatus.INFEASIBLE if res.infeasible else SolveStatus.FAILED
                 break
+            flat = False  # this step is one from a point stationary in its cost
             if self.tol_cost is not None:
                 # The cost the step would gain on the QP's model: under tol_cost (relative,
                 # from a point that holds the constraints), z is stationary to it, and
                 # what steps are left wander along directions the cost is flat in.
                 gain = -(grad @ dz_p + res.y @ (0.5 * (h @ res.y) + qp_grad))
-                if gain <= self.tol_cost * max(1.0, abs(f)):
-                    v = violation(g, lbg, ubg)
-                    if v <= self.tol_feas:
-                        status, last = SolveStatus.SOLVED, (z, f, g)
+                tol_gain = self.tol_cost * max(1.0, abs(f))
+                if gain <= tol_gain:
+                    point = self._stationary((z, f, g), par, lbg, ubg)
+                    if point is not None:
+                        z, last, status = point[0], point, SolveStatus.SOLVED
                         break
-                    if self.settle and v <= RTI_TOL_FEAS:
-                        point, moved = _restored(
-                            fun, (z, f, g), par, lbg, ubg, self.tol_feas, self.restore
-                        )
-                        if moved and violation(point[2], lbg, ubg) <= self.tol_feas:
-                            z, last, status = point[0], point, SolveStatus.SOLVED
-                            break
+                flat = self.flat_step and abs(gain) <= tol_gain
             dz = dz_p + null @ res.y
             model = _StepModel(dz_p, null, h, hess_null, a_in, a_null, qp_grad, res.lam)
             # Equality multipliers from stationarity on the dependent coefficients.
@@ -786,11 +791,35 @@ class Sqp:
                 if violation(last[2], lbg, ubg) <= self.tol_feas:
                     status = SolveStatus.SOLVED
                     break
+            if flat and step == 1.0:
+                # A full step from a point stationary in its cost, where the step changes
+                # it by under tol_cost: the new point's own QP would find it stationary
+                # too, so it is judged by its constraints alone, without that QP.
+                last = _at(z, last, fun, par)
+                if violation(last[2], lbg, ubg) <= self.tol_feas:
+                    status = SolveStatus.SOLVED
+                    break
             previous_full = size if step == 1.0 else np.inf
         final, restored = _at(z, last, fun, par), False
         if status == SolveStatus.ITERATION_LIMIT and self.restore:
             final, restored = _restored(fun, final, par, lbg, ubg, self.tol_feas, self.restore)
         return _finish(final, lam, lbg, ubg, status, it, qp_iter, self.tol_feas, restored)
+
+    def _stationary(self, point, par, lbg, ubg):
+        """The solution at a point (z, f, g) stationary in its cost: the point when it
+        holds the constraints to tol_feas, else (with `settle`, within RTI_TOL_FEAS) the
+        point moved onto them by `_restored` when that brings it within tol_feas; None
+        when it is neither."""
+        v = violation(point[2], lbg, ubg)
+        if v <= self.tol_feas:
+            return point
+        if self.settle and v <= RTI_TOL_FEAS:
+            moved_point, moved = _restored(
+                self._fun, point, par, lbg, ubg, self.tol_feas, self.restore
+            )
+            if moved and violation(moved_point[2], lbg, ubg) <= self.tol_feas:
+                return moved_point
+        return None
 
     def _corrected(self, model: _StepModel, dz, g_trial, lbg, ubg):
         """The step with a second-order correction, or None when its QP fails: the QP of the
