@@ -429,19 +429,28 @@ def test_the_reduced_hessian_is_made_positive_as_its_eigenvalues_say():
         np.testing.assert_allclose(got, want, atol=1e-9)
 
 
-def test_mirroring_from_the_eigenpairs_under_the_floor_is_the_whole_decomposition():
+def test_mirroring_decomposes_the_curved_rows_alone_and_floors_the_zero_ones():
     # A racing-sized reduced Hessian: negative eigenvalues, a pair within the floor, one at
-    # it, and a cluster of equal ones (the partial decomposition must not split it wrongly).
+    # it, a cluster of equal ones, and 15 slacks' rows and columns exactly zero, scattered.
     rng = np.random.default_rng(7)
-    q, _ = np.linalg.qr(rng.normal(size=(41, 41)))
+    n, curved = 41, np.sort(rng.choice(41, 26, replace=False))
+    q = np.zeros((n, n))
+    q[np.ix_(curved, np.arange(26))], _ = np.linalg.qr(rng.normal(size=(26, 26)))
+    q[np.setdiff1d(np.arange(n), curved), np.arange(26, n)] = 1.0  # the zero rows' vectors
     floor, damping = 1e-4, 3e-3
-    w = np.concatenate([[-40.0, -2.0, -2.0, -1e-3, 1e-6, 1e-4], rng.uniform(1e-3, 50.0, 35)])
+    w = np.concatenate([[-40.0, -2.0, -2.0, -1e-3, 1e-6, 1e-4], rng.uniform(1e-3, 50.0, 20),
+                        np.zeros(15)])  # fmt: skip
     h = (q * w) @ q.T
+    assert np.count_nonzero(h.any(axis=0)) == 26
     want = (q * (np.maximum(np.abs(w), floor) + damping)) @ q.T
     np.testing.assert_allclose(solvers._mirrored(h, floor, damping), want, atol=1e-11)
-    got = solvers._positive(h, floor, damping, active=np.zeros((0, 41)))
+    got = solvers._positive(h, floor, damping, active=np.zeros((0, n)))
     np.testing.assert_allclose(got, want, atol=1e-11)
     assert np.linalg.eigvalsh(got).min() >= floor + damping - 1e-12
+    # No zero row: the whole matrix decomposed.
+    full = h + np.diag(np.where(h.any(axis=0), 0.0, 5.0))
+    want = (q * (np.maximum(np.abs(np.where(w == 0.0, 5.0, w)), floor) + damping)) @ q.T
+    np.testing.assert_allclose(solvers._mirrored(full, floor, damping), want, atol=1e-11)
 
 
 def test_negative_curvature_the_active_constraints_explain_is_convexified_along_them():

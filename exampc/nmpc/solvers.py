@@ -197,7 +197,7 @@ class NlpFunctions:
         J' (J J')^-1 (lbg - g) over `movable`; None when J J' is singular."""
         _, _, g, jac = self._step(z, par)
         a = jac[: self.n_eq, self.movable]
-        chol, info = _POTRF(a @ a.T, lower=1, overwrite_a=1)
+        chol, info = _POTRF(_SYRK(1.0, a, lower=1), lower=1, overwrite_a=1)  # J J', lower
         if info:
             return None
         y, info = _POTRS(chol, lbg[: self.n_eq] - g.ravel()[: self.n_eq], lower=1)
@@ -937,22 +937,25 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
     # I + S'S is >= I, so its Cholesky factor L gives one as Z L^-T at half the cost of a
     # QR of Z (0.08 against 0.2 ms on the AVP problem). LAPACK is called directly: numpy's
     # and scipy's wrappers took as long as the arithmetic on matrices this small.
-    gram = s.T @ s
+    # S'S by its lower triangle alone (syrk): the upper stays zero through the Cholesky
+    # factor and its inverse, so L^-1 needs no masking.
+    gram = _SYRK(1.0, s, trans=1, lower=1)
     gram.flat[:: len(gram) + 1] += 1.0
     chol, info = _POTRF(gram, lower=1, overwrite_a=1)
     inverse, info_inverse = _TRTRI(chol, lower=1, overwrite_c=1)
     if info or info_inverse:
         return None
-    inverse_t = np.tril(inverse).T  # L^-T (the strict upper part of the buffer is garbage)
+    inverse_t = inverse.T  # L^-T
     null = fun.null_template.copy()  # the uncoupled columns: unit vectors
     null.put(fun.null_places[0], -(s @ inverse_t))  # flat places: faster than np.ix_
     null.put(fun.null_places[1], inverse_t)
     return dz_p, null
 
 
-_POTRF, _POTRS, _TRTRI, _SYEVR = sla.get_lapack_funcs(
-    ("potrf", "potrs", "trtri", "syevr"), (np.zeros((1, 1)),)
+_POTRF, _POTRS, _TRTRI, _SYEVR, _SYEV = sla.get_lapack_funcs(
+    ("potrf", "potrs", "trtri", "syevr", "syev"), (np.zeros((1, 1)),)
 )
+(_SYRK,) = sla.get_blas_funcs(("syrk",), (np.zeros((1, 1)),))
 
 
 def _positive(h: np.ndarray, floor: float, damping: float, active=None) -> np.ndarray:
@@ -987,18 +990,24 @@ def _positive(h: np.ndarray, floor: float, damping: float, active=None) -> np.nd
 
 
 def _mirrored(h: np.ndarray, floor: float, damping: float) -> np.ndarray:
-    """V (max(|w|, floor) + damping) V' of h = V w V', from the eigenpairs under the floor
-    alone: h + sum over them of (max(|w|, floor) - w) v v', plus damping I. Racing's
-    reduced Hessian has about three (41 x 41): half the time of the whole decomposition,
-    which every racing iteration needs (convexifying almost never made it positive: 1 of
-    1316 on recorded steps of circuit 8)."""
-    bound = float(np.max(np.sum(np.abs(h), axis=1))) + 1.0  # Gershgorin: below every w
-    w, v, found, _, info = _SYEVR(h, compute_v=1, range="V", vl=-bound, vu=floor)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"the eigenvalues of the reduced Hessian failed ({info})")
-    w, v = w[:found], v[:, :found]
-    out = h + (v * (np.maximum(np.abs(w), floor) - w)) @ v.T
-    out.flat[:: len(out) + 1] += damping
+    """V (max(|w|, floor) + damping) V' of h = V w V'. Rows of h that are exactly zero
+    (the slacks') are eigenvectors of eigenvalue 0: they get the floor on the diagonal,
+    and the rest (26 of racing's 41) is decomposed alone, a quarter of the work. Racing's
+    reduced Hessian has 9-13 eigenvalues of those 26 under the floor (recorded steps of
+    circuit 8), so the whole decomposition (QL, `syev`) is cheaper than the eigenpairs
+    under the floor alone (107 against 152 us), and every racing iteration needs it
+    (convexifying almost never made it positive: 1 of 1316 on those steps)."""
+    index = np.flatnonzero(h.any(axis=0))
+    out = np.zeros_like(h)
+    out.flat[:: len(out) + 1] = floor + damping  # the zero rows': max(|0|, floor)
+    if len(index):
+        grid = np.ix_(index, index)
+        w, v, info = _SYEV(h[grid], compute_v=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"the eigenvalues of the reduced Hessian failed ({info})")
+        block = (v * np.maximum(np.abs(w), floor)) @ v.T
+        block.flat[:: len(block) + 1] += damping
+        out[grid] = block
     return out
 
 
