@@ -366,20 +366,24 @@ def test_the_qp_hot_started_from_the_multipliers_finds_the_same_steps_in_fewer_c
 
 
 @pytest.mark.parametrize("task", ["racing", "double integrator"])
-def test_the_sparse_inequality_rows_are_the_dense_jacobian_s_of_each_evaluation(task):
+def test_the_jacobian_s_equality_and_sparse_inequality_rows_are_casadi_s_of_each_evaluation(task):
     if task == "racing":
         tr, par = Transcription(racing.racing_ocp()), None
     else:
         tr, par = Transcription(double_integrator()), [0.3, 0.1, 1.0]
     fun = solvers.NlpFunctions(tr)
+    dense = ca.Function("jacobian", [tr.z, tr.parameters], [ca.jacobian(tr.g, tr.z)])
     rng = np.random.default_rng(1)
     for _ in range(2):  # the second evaluation overwrites what the first gave
         z, lam = rng.normal(size=tr.nz), rng.normal(size=tr.ng)
         p = rng.normal(size=tr.parameters.numel()) if par is None else par
-        _, _, _, jac, _ = fun.evaluate(z, p, lam)
+        _, _, _, jac_eq, _ = fun.evaluate(z, p, lam)
+        jac = np.array(dense(z, p))
         assert np.count_nonzero(jac[fun.n_eq :]) > 0
-        np.testing.assert_array_equal(fun.inequality_jacobian().toarray(), jac[fun.n_eq :])
-        np.testing.assert_array_equal(fun.inequality_transposed.toarray(), jac[fun.n_eq :].T)
+        np.testing.assert_allclose(jac_eq, jac[: fun.n_eq], rtol=1e-12, atol=1e-12)
+        ineq = fun.inequality_jacobian().toarray()
+        np.testing.assert_allclose(ineq, jac[fun.n_eq :], rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(fun.inequality_transposed.toarray(), ineq.T)
 
 
 @pytest.mark.parametrize("task", ["avp", "racing", "double integrator"])
@@ -431,7 +435,8 @@ def test_the_reduced_hessian_is_made_positive_as_its_eigenvalues_say():
 
 def test_mirroring_decomposes_the_curved_rows_alone_and_floors_the_zero_ones():
     # A racing-sized reduced Hessian: negative eigenvalues, a pair within the floor, one at
-    # it, a cluster of equal ones, and 15 slacks' rows and columns exactly zero, scattered.
+    # it, a cluster of equal ones (the partial decomposition must not split it wrongly),
+    # and 15 slacks' rows and columns exactly zero, scattered.
     rng = np.random.default_rng(7)
     n, curved = 41, np.sort(rng.choice(41, 26, replace=False))
     q = np.zeros((n, n))
@@ -443,7 +448,8 @@ def test_mirroring_decomposes_the_curved_rows_alone_and_floors_the_zero_ones():
     h = (q * w) @ q.T
     assert np.count_nonzero(h.any(axis=0)) == 26
     want = (q * (np.maximum(np.abs(w), floor) + damping)) @ q.T
-    np.testing.assert_allclose(solvers._mirrored(h, floor, damping), want, atol=1e-11)
+    for few in (False, True):  # the whole decomposition, or the eigenpairs under the floor
+        np.testing.assert_allclose(solvers._mirrored(h, floor, damping, few), want, atol=1e-11)
     got = solvers._positive(h, floor, damping, active=np.zeros((0, n)))
     np.testing.assert_allclose(got, want, atol=1e-11)
     assert np.linalg.eigvalsh(got).min() >= floor + damping - 1e-12
@@ -517,8 +523,8 @@ def test_the_start_s_projection_is_the_shortest_move_onto_the_linearized_equalit
     lbg, _ = tr.constraint_bounds(x0)
     move = fun.projection(z, par, lbg)
     ne = fun.n_eq
-    _, _, g, jac = fun._step(z, par)
-    jac_eq, rhs = jac[:ne].copy(), lbg[:ne] - g.ravel()[:ne]
+    _, _, g, jac_eq, _ = fun.evaluate(z, par, np.zeros(tr.ng))
+    jac_eq, rhs = jac_eq.copy(), lbg[:ne] - g[:ne]
     assert np.max(np.abs(rhs)) > 0.1  # off the equalities to begin with
     np.testing.assert_allclose(jac_eq @ move, rhs, atol=1e-9)
     shortest = np.zeros(tr.nz)

@@ -121,7 +121,9 @@ class NlpFunctions:
         objective = ca.Function("objective", [z, par], [tr.f, tr.g], cse)
         if codegen:
             step, hessians, objective = compiled(step, hessians, objective)
-        self._step, self._objective = DenseCall(step), DenseCall(objective)
+        # The Jacobian as nonzeros: dense, only its equality rows are needed (a quarter of
+        # it on racing; its whole dense matrix, 650 kB there, was most of the step's memory).
+        self._step, self._objective = DenseCall(step, nonzeros=(3,)), DenseCall(objective)
         self._hessians = DenseCall(hessians)
         self.nz, self.ng = tr.nz, tr.ng
         self._hessian = _SectionHessian(tr)
@@ -166,18 +168,30 @@ class NlpFunctions:
             shape=(tr.ng - self.n_eq, tr.nz),
         )
         self._inequality_places = places
+        # The equality rows' nonzeros and their flat places in a dense (n_eq, nz) buffer.
+        self._equality_places = np.flatnonzero(row < self.n_eq)
+        self._equality_flat = row[self._equality_places] * tr.nz + col[self._equality_places]
+        self._jac_eq = np.zeros((self.n_eq, tr.nz))
         # Its transpose on the same arrays (built once: building it takes ten times its product).
         self.inequality_transposed = self._inequality.T
         if not np.shares_memory(self.inequality_transposed.data, self._inequality.data):
             raise RuntimeError("the transposed inequality rows do not share their values")
 
     def evaluate(self, z, par, lam):
-        """Objective, gradient, constraints, dense Jacobian, and the Lagrangian Hessian (a
+        """Objective, gradient, constraints, the Jacobian's equality rows (dense; the
+        inequality rows: `inequality_jacobian`), and the Lagrangian Hessian (a
         `_SectionHessian`, holding this evaluation's blocks)."""
-        f, grad, g, jac = self._step(z, par)
+        f, grad, g, _ = self._step(z, par)
         self._hessian.update(self._hessians(self._hessian.point_values(z), par, lam)[0])
         # jac and the Hessian are overwritten by the next evaluation (the SQP uses them once)
-        return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy(), jac, self._hessian
+        jac_eq = self._equality_jacobian()
+        return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy(), jac_eq, self._hessian
+
+    def _equality_jacobian(self) -> np.ndarray:
+        """The last evaluation's Jacobian rows of the equalities, dense (a buffer)."""
+        nonzeros = self._step.nonzeros(3)
+        self._jac_eq.ravel()[self._equality_flat] = nonzeros.take(self._equality_places)
+        return self._jac_eq
 
     def inequality_jacobian(self) -> sp.csr_matrix:
         """The last evaluation's Jacobian rows of the inequalities as a sparse matrix, for
@@ -195,8 +209,8 @@ class NlpFunctions:
     def projection(self, z, par, lbg: np.ndarray) -> np.ndarray | None:
         """The shortest move of z (scaled units) onto the equalities as linearized at z,
         J' (J J')^-1 (lbg - g) over `movable`; None when J J' is singular."""
-        _, _, g, jac = self._step(z, par)
-        a = jac[: self.n_eq, self.movable]
+        _, _, g, _ = self._step(z, par)
+        a = self._equality_jacobian()[:, self.movable]
         chol, info = _POTRF(_SYRK(1.0, a, lower=1), lower=1, overwrite_a=1)  # J J', lower
         if info:
             return None
@@ -231,18 +245,21 @@ class _SectionHessian:
         self.blocks_index = tr.section_blocks()  # z indices of block i, in (v, c) order
         self.blocks = np.zeros((ns, nv * m1, nv * m1))
         self._nv, self._ns, self._m1, self._np = nv, ns, m1, len(points)
-        # Y = values @ z, by points then variables: y_v at point k is scale_v times the
-        # basis row dotted with v's coefficients on the point's section.
-        self._values = np.zeros((len(points), nv, tr.nz))
+        # y_v at point k is scale_v times the basis row dotted with v's coefficients on
+        # the point's section.
+        # A gather of each one's m1 coefficients and their weights (a dense matrix of
+        # the points' rows, 2 % nonzero, was 400 kB on racing).
+        self._places = np.zeros((len(points), nv, m1), int)
+        self._weights = np.zeros((len(points), nv, m1))
         for k, p in enumerate(points):
             for v in range(nv):
                 first = (v * ns + p.section) * m1
-                self._values[k, v, first : first + m1] = tr.scale[v] * p.basis
-        self._values = self._values.reshape(len(points) * nv, tr.nz)
+                self._places[k, v] = np.arange(first, first + m1)
+                self._weights[k, v] = tr.scale[v] * p.basis
 
     def point_values(self, z: np.ndarray) -> np.ndarray:
         """Y, the variables' unscaled values at every point (nv x points)."""
-        return (self._values @ z).reshape(self._np, self._nv).T
+        return (z.take(self._places) * self._weights).sum(axis=2).T
 
     def update(self, point_hessians: np.ndarray) -> None:
         """Assemble the blocks from the points' Hessians (nv x nv * points)."""
@@ -347,7 +364,9 @@ class DenseCall:
     165 x 165 racing Hessian); the buffer writes the nonzeros into numpy memory.
     """
 
-    def __init__(self, function: ca.Function):
+    def __init__(self, function: ca.Function, nonzeros: tuple[int, ...] = ()):
+        """nonzeros: outputs returned as their nonzeros (CCS order) instead of dense:
+        for a large sparse one whose dense matrix the caller does not need."""
         self._function = function
         self._buffer, self._trigger = function.buffer()
         self._names = function.name_in()
@@ -365,6 +384,9 @@ class DenseCall:
             cols = np.repeat(np.arange(sp.size2()), np.diff(colind))
             self._places.append((sp.shape, np.asarray(row, dtype=int) * sp.size2() + cols))
         self._dense = [np.zeros(shape) for shape, _ in self._places]  # reused by every call
+        self._scatter = [i not in nonzeros for i in range(len(self._outputs))]
+        for i in nonzeros:
+            self._dense[i] = self._outputs[i]
 
     def nonzeros(self, i: int) -> np.ndarray:
         """Output i's nonzeros of the last call (its buffer, column-major)."""
@@ -387,8 +409,11 @@ class DenseCall:
         for a, value in zip(self._inputs, args, strict=True):
             a[:] = np.asarray(value, dtype=float).ravel(order="F")  # CasADi is column-major
         self._trigger()
-        for a, dense, (_, place) in zip(self._outputs, self._dense, self._places, strict=True):
-            dense.ravel()[place] = a  # the structural zeros stay zero
+        for a, dense, (_, place), scatter in zip(
+            self._outputs, self._dense, self._places, self._scatter, strict=True
+        ):
+            if scatter:
+                dense.ravel()[place] = a  # the structural zeros stay zero
         return self._dense
 
 
@@ -986,26 +1011,36 @@ def _positive(h: np.ndarray, floor: float, damping: float, active=None) -> np.nd
             h = h + 10.0 * abs(lowest) * (rows.T @ rows)
             if _floor_diagonal(h, floor, damping):
                 return h
+            return _mirrored(h, floor, damping, few=True)
     return _mirrored(h, floor, damping)
 
 
-def _mirrored(h: np.ndarray, floor: float, damping: float) -> np.ndarray:
+def _mirrored(h: np.ndarray, floor: float, damping: float, few: bool = False) -> np.ndarray:
     """V (max(|w|, floor) + damping) V' of h = V w V'. Rows of h that are exactly zero
     (the slacks') are eigenvectors of eigenvalue 0: they get the floor on the diagonal,
-    and the rest (26 of racing's 41) is decomposed alone, a quarter of the work. Racing's
-    reduced Hessian has 9-13 eigenvalues of those 26 under the floor (recorded steps of
-    circuit 8), so the whole decomposition (QL, `syev`) is cheaper than the eigenpairs
-    under the floor alone (107 against 152 us), and every racing iteration needs it
-    (convexifying almost never made it positive: 1 of 1316 on those steps)."""
+    and the rest (26 of racing's 41) is decomposed alone, a quarter of the work.
+    few: few eigenvalues are expected under the floor, and only their eigenpairs are
+    computed (h + sum over them of (max(|w|, floor) - w) v v'); else the whole
+    decomposition (QL, `syev`). Racing's reduced Hessian has 9-13 of those 26 under the
+    floor (recorded steps of circuit 8), where the whole one is the cheaper (107 against
+    152 us), and every converged racing iteration needs it (convexifying almost never
+    made it positive: 1 of 1316 on those steps); convexified, 3-5 are left."""
     index = np.flatnonzero(h.any(axis=0))
     out = np.zeros_like(h)
     out.flat[:: len(out) + 1] = floor + damping  # the zero rows': max(|0|, floor)
     if len(index):
         grid = np.ix_(index, index)
-        w, v, info = _SYEV(h[grid], compute_v=1)
+        block = h[grid]
+        if few:
+            bound = float(np.max(np.sum(np.abs(block), axis=1))) + 1.0  # Gershgorin: below every w
+            w, v, found, _, info = _SYEVR(block, compute_v=1, range="V", vl=-bound, vu=floor)
+            w, v = w[:found], v[:, :found]
+            block = block + (v * (np.maximum(np.abs(w), floor) - w)) @ v.T
+        else:
+            w, v, info = _SYEV(block, compute_v=1)
+            block = (v * np.maximum(np.abs(w), floor)) @ v.T
         if info != 0:
             raise np.linalg.LinAlgError(f"the eigenvalues of the reduced Hessian failed ({info})")
-        block = (v * np.maximum(np.abs(w), floor)) @ v.T
         block.flat[:: len(block) + 1] += damping
         out[grid] = block
     return out
