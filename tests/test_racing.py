@@ -567,7 +567,7 @@ def test_a_full_step_from_a_point_stationary_in_its_cost_ends_the_solve_where_it
     assert sqp.flat_step and sqp.tol_cost is not None
     judged, landed = solved_with(sqp, steps, "flat_step", (False, True))
     iterations = [sum(r.sqp_iter for r in results) for results in (judged, landed)]
-    assert iterations[1] <= 0.95 * iterations[0]  # measured: 505 against 571
+    assert iterations[1] <= 0.95 * iterations[0]  # measured: 507 against 573
     assert all(b.sqp_iter <= a.sqp_iter for a, b in zip(judged, landed, strict=True))
     assert no_more_failures(landed, judged)
     same = [np.array_equal(a.z, b.z) for a, b in zip(judged, landed, strict=True)]
