@@ -578,9 +578,9 @@ def qss_lap(
             raise ValueError(f"a start speed must be >= 0 m/s, got {start_speed}")
         order = np.arange(n + 1)
         reach[0] = min(start_speed, cap[0])
-    step = track.length / n
-    forward = _accelerate(car, kappa[order], reach[order], step, brake=False)
-    backward = _accelerate(car, kappa[order][::-1], cap[order][::-1], step, brake=True)
+    ds = track.length / n  # the points' spacing (`step` rounded to n per lap)
+    forward = _accelerate(car, kappa[order], reach[order], ds, brake=False)
+    backward = _accelerate(car, kappa[order][::-1], cap[order][::-1], ds, brake=True)
     speed = np.empty(n + 1)
     speed[order] = np.minimum(forward, backward[::-1])
     if start_speed is None:

@@ -245,10 +245,9 @@ class _SectionHessian:
         self.blocks_index = tr.section_blocks()  # z indices of block i, in (v, c) order
         self.blocks = np.zeros((ns, nv * m1, nv * m1))
         self._nv, self._ns, self._m1, self._np = nv, ns, m1, len(points)
-        # y_v at point k is scale_v times the basis row dotted with v's coefficients on
-        # the point's section.
-        # A gather of each one's m1 coefficients and their weights (a dense matrix of
-        # the points' rows, 2 % nonzero, was 400 kB on racing).
+        # y_v at point k is scale_v times the basis row dotted with v's m1 coefficients on
+        # the point's section: their places and weights, gathered (a dense matrix of the
+        # points' rows, 2 % nonzero, was 400 kB on racing).
         self._places = np.zeros((len(points), nv, m1), int)
         self._weights = np.zeros((len(points), nv, m1))
         for k, p in enumerate(points):
