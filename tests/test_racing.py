@@ -1,5 +1,6 @@
 """The racing NMPC and its closed loop: parameters, bounds, one solve, full laps, the CLI."""
 
+import dataclasses
 import io
 import json
 from pathlib import Path
@@ -14,6 +15,7 @@ from exampc.cli import main
 from exampc.closedloop import ClosedLoop
 from exampc.hull import dense_violation
 from exampc.logformat import METADATA_KEY, SolveStatus
+from exampc.nmpc import ACCEPTED, solvers
 from exampc.nmpc.solvers import make_solver
 from exampc.scenarios import racing
 from exampc.spline import decode, fit
@@ -551,6 +553,75 @@ def test_a_start_projected_onto_the_dynamics_converges_in_fewer_iterations(corne
     # The same plans but for a rare other local solution, from another start, either way
     # (here one of 148, 1.2e-3 dearer; the others within 6e-5).
     assert np.median(np.abs(gaps)) < 1e-4 and np.mean(np.abs(gaps) > 1e-3) <= 0.02
+
+
+def far_starts(sqp, steps) -> list[int]:
+    """The steps whose start's projection would move it further than PROJECTION_REACH."""
+    fun, out = sqp._fun, []
+    for i, (z, _, par, lbg, _) in enumerate(steps):
+        off = solvers.violation(fun.objective(z, par)[1], lbg, steps[i][4])
+        move = fun.projection(z, par, lbg) if off > sqp.project_start else None
+        if move is not None and np.max(np.abs(move)) > solvers.PROJECTION_REACH:
+            out.append(i)
+    return out
+
+
+@pytest.mark.slow
+def test_a_start_far_off_is_not_projected_beyond_the_linearization_s_reach(
+    corner_steps, monkeypatch
+):
+    """The corner steps' first warm starts are far off their dynamics (the lap's start):
+    their projection's move is longer than PROJECTION_REACH, and they are solved from the
+    start as it was; moved regardless, the SQP is led astray and solves them only again
+    from there, in more iterations."""
+    track, steps = corner_steps
+    sqp = racing.racing_nmpc(track).solver
+    far = far_starts(sqp, steps)
+    assert far and max(far) < 10  # the lap's first warm steps, and only those
+    for i in far:
+        z, _, par, lbg, ubg = steps[i]
+        assert solvers._projected(sqp._fun, z, par, lbg, ubg, sqp.project_start) is z
+    within = [sqp.solve(*steps[i]) for i in far]
+    monkeypatch.setattr(solvers, "PROJECTION_REACH", np.inf)
+    beyond = [sqp.solve(*steps[i]) for i in far]
+    assert no_more_failures(within, beyond)
+    assert sum(r.sqp_iter for r in within) < sum(r.sqp_iter for r in beyond)
+
+
+@pytest.mark.slow
+def test_a_solve_the_projected_start_leads_astray_is_solved_again_from_the_start(
+    corner_steps, monkeypatch
+):
+    """A fault injected: the SQP from a projected start fails (as the lap's far starts did
+    moved beyond the reach). `Sqp.solve` then solves the step again from its start as it
+    was, returns that solve and counts both attempts' iterations; within a time budget,
+    where there is no time for a second attempt, it returns the failure."""
+    track, steps = corner_steps
+    sqp = racing.racing_nmpc(track).solver
+    fun = sqp._fun
+    moved = [i for i, (z, _, par, lbg, ubg) in enumerate(steps)
+             if solvers._projected(fun, z, par, lbg, ubg, sqp.project_start) is not z]  # fmt: skip
+    assert len(moved) >= len(steps) / 2
+    step = steps[moved[len(moved) // 2]]
+    plain = sqp._iterate(*step)
+    assert plain.status in ACCEPTED
+    iterate, starts = sqp._iterate, []
+
+    def failing_when_moved(solver, z, *rest):
+        starts.append(z)
+        result = iterate.__func__(solver, z, *rest)
+        if z is not step[0]:  # the projected start: led astray
+            return dataclasses.replace(result, status=SolveStatus.FAILED, sqp_iter=30)
+        return result
+
+    monkeypatch.setattr(solvers.Sqp, "_iterate", failing_when_moved)
+    result = sqp.solve(*step)
+    assert len(starts) == 2 and starts[0] is not step[0] and starts[1] is step[0]
+    assert result.status == plain.status and np.array_equal(result.z, plain.z)
+    assert result.sqp_iter == 30 + plain.sqp_iter
+    starts.clear()
+    budgeted = sqp.within(10.0).solve(*step)
+    assert len(starts) == 1 and budgeted.status == SolveStatus.FAILED
 
 
 @pytest.mark.slow

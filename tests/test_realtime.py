@@ -6,6 +6,7 @@ whole control step, with its CPU time beside it."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import os
 import subprocess
@@ -173,3 +174,76 @@ def test_a_budget_counts_wall_or_cpu_time():
         assert nmpc.solve([0.05, 0.3], [1.0]).sqp_iter == 1
     with pytest.raises(ValueError, match="clock"):
         Nmpc(double_integrator(), "sqp-daqp", 0.1, budget=0.01, budget_clock="sundial")
+
+
+@pytest.fixture(scope="module")
+def avp_steps():
+    """Warm-started solves of an AVP closed loop (8 s of a seeded scenario), as handed to
+    its SQP (without frozen iterations): (the NMPC, [(z, lam, par, lbg, ubg), ...])."""
+    from exampc.closedloop import ClosedLoop
+    from exampc.vehicle import AVP_PROTOTYPE, Plant
+
+    nmpc = Nmpc(
+        avp.avp_ocp(), "sqp-daqp", avp.CONTROL_PERIOD, warm_start="shift", bootstrap=True,
+        rescue=False, solver_options={"frozen": False},
+    )  # fmt: skip
+    steps, solve = [], nmpc.solver.solve
+
+    def recorded(*instance):
+        steps.append(tuple(np.array(a, dtype=float) for a in instance))
+        return solve(*instance)
+
+    nmpc.solver.solve = recorded
+    scenario = avp.sample_scenarios(1, 5)[0]
+    task = avp.AvpTask(scenario, avp.TUNINGS["baseline"])
+    ClosedLoop(Plant(AVP_PROTOTYPE), nmpc).run(task, avp.start_state(scenario), 8.0)
+    del nmpc.solver.solve
+    assert len(steps) >= 150
+    return nmpc, steps
+
+
+def test_a_frozen_iteration_reuses_the_last_model_and_converges_to_the_same_plans(
+    avp_steps, monkeypatch
+):
+    """The recorded AVP steps solved with fresh iterations only, with frozen ones
+    (`Sqp.frozen`: after a trusted step, the next reuses the Jacobian factors, null space
+    and reduced Hessian, its gradient corrected by (J - J_frozen)' lam), and with frozen
+    ones whose gradient is left uncorrected. Frozen iterations are a good share, never two
+    in a row, and converge to the fresh plans; uncorrected, their fixed points are not the
+    NLP's KKT points."""
+    nmpc, steps = avp_steps
+    sqp, fun = nmpc.solver, nmpc.solver._fun
+    kinds: list[list[str]] = []  # per solve, each iteration's linearization
+    evaluate, first_order = fun.evaluate, fun.first_order
+    monkeypatch.setattr(fun, "evaluate", lambda *a: (kinds[-1].append("fresh"), evaluate(*a))[1])
+    monkeypatch.setattr(
+        fun, "first_order", lambda *a: (kinds[-1].append("frozen"), first_order(*a))[1]
+    )
+
+    def solved(frozen: bool) -> list:
+        sqp.frozen, out = frozen, []
+        for step in steps:
+            kinds.append([])
+            out.append(sqp.solve(*step))
+        return out
+
+    fresh = solved(False)
+    assert all(k == "fresh" for solve in kinds for k in solve)
+    kinds.clear()
+    frozen = solved(True)
+    counts = {k: sum(kind == k for solve in kinds for kind in solve) for k in ("fresh", "frozen")}
+    assert counts["frozen"] >= 0.25 * (counts["fresh"] + counts["frozen"])
+    assert not any(a == b == "frozen" for solve in kinds for a, b in itertools.pairwise(solve))
+    assert [r.status for r in frozen] == [r.status for r in fresh]
+    assert all(r.status in ACCEPTED for r in fresh)
+    gap = np.array([np.max(np.abs(a.z - b.z)) for a, b in zip(fresh, frozen, strict=True)])
+    assert np.max(gap) <= sqp.tol_step and np.median(gap) <= 1e-4
+    assert sum(r.sqp_iter for r in frozen) <= 1.1 * sum(r.sqp_iter for r in fresh)
+    monkeypatch.setattr(fun, "transposed_product", lambda nonzeros, lam: np.zeros(fun.nz))
+    uncorrected = solved(True)
+    off = np.array([np.max(np.abs(a.z - b.z)) for a, b in zip(fresh, uncorrected, strict=True)])
+    # Uncorrected, a frozen step misses the KKT point by what the Jacobian moved times the
+    # multipliers: it takes fresh iterations more to converge, and where it is the last
+    # step, its plan ends farther off than the tolerance.
+    assert sum(r.sqp_iter for r in uncorrected) >= 1.2 * sum(r.sqp_iter for r in frozen)
+    assert np.max(off) > sqp.tol_step

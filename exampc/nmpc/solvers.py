@@ -64,6 +64,17 @@ DAMPING = 1e-2
 # An inequality is active (for the convexification of the reduced Hessian) when its
 # multiplier is over this share of the largest (at least 1).
 ACTIVE = 1e-6
+# The longest move (largest entry, scaled) of the start's projection (`Sqp.project_start`):
+# on the recorded laps of circuits 3 and 8 (4000 steps) the moves that helped were at most
+# 0.36 long; at a lap's start, 12 off, one of 1.06 led the solve astray.
+PROJECTION_REACH = 0.5
+# A frozen iteration (`Sqp.frozen`) follows a trusted step only when that moved the
+# multipliers by at most this share of the largest (at least 1): the Lagrangian Hessian moves
+# with them. Under 1 %, the frozen QP's step was 5-8 % (median) from the fresh one's at the
+# same point (recorded AVP and racing steps); over it, on racing, 50-400 %.
+FROZEN_MULTIPLIERS = 0.01
+# What `_finish` accepts: a solve that ended within tol_feas of the constraints.
+_ENDED_ON_CONSTRAINTS = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
 # What a stopped solve (`Sqp.real_time`, `Sqp.within`) sets, whatever the SQP's own
 # settings: it is accepted within RTI_TOL_FEAS, and its steps must end near the constraints
 # (see each field of `Sqp` for what its converged setting did to stopped solves).
@@ -172,6 +183,7 @@ class NlpFunctions:
         self._equality_places = np.flatnonzero(row < self.n_eq)
         self._equality_flat = row[self._equality_places] * tr.nz + col[self._equality_places]
         self._jac_eq = np.zeros((self.n_eq, tr.nz))
+        self._jac_rows, self._jac_cols = row, col  # of every nonzero
         # Its transpose on the same arrays (built once: building it takes ten times its product).
         self.inequality_transposed = self._inequality.T
         if not np.shares_memory(self.inequality_transposed.data, self._inequality.data):
@@ -186,6 +198,27 @@ class NlpFunctions:
         # jac and the Hessian are overwritten by the next evaluation (the SQP uses them once)
         jac_eq = self._equality_jacobian()
         return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy(), jac_eq, self._hessian
+
+    @property
+    def hessian(self) -> _SectionHessian:
+        """The last evaluation's Lagrangian Hessian (`evaluate`)."""
+        return self._hessian
+
+    def first_order(self, z, par):
+        """Objective, gradient and constraints at z (copies), with the Jacobian's nonzeros
+        (`jacobian_nonzeros`), but neither the Hessian nor the Jacobian's matrices: the
+        last evaluation's factors, Hessian and inequality rows are left as they were."""
+        f, grad, g, _ = self._step(z, par)
+        return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy()
+
+    def jacobian_nonzeros(self) -> np.ndarray:
+        """The last evaluation's Jacobian nonzeros (CCS order; a buffer)."""
+        return self._step.nonzeros(3)
+
+    def transposed_product(self, nonzeros: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """J' lam for the Jacobian of these nonzeros."""
+        weights = nonzeros * lam.take(self._jac_rows)
+        return np.bincount(self._jac_cols, weights=weights, minlength=self.nz)
 
     def _equality_jacobian(self) -> np.ndarray:
         """The last evaluation's Jacobian rows of the equalities, dense (a buffer)."""
@@ -665,7 +698,9 @@ class Sqp:
     # included: on 999 recorded converged steps of circuit 8,
     # 4.81 -> 3.58 iterations on average, 50 -> 21 solves of 15 or more; budgeted
     # (15 ms) on 1499 of circuit 0, 76 -> 10 left off RTI_TOL_FEAS. Not on AVP: a
-    # 10-scenario campaign's warm median went from 3.4 to 4.8 ms with it.
+    # 10-scenario campaign's warm median went from 3.4 to 4.8 ms with it. No move longer
+    # than PROJECTION_REACH is taken, and a solve without a budget that fails from the
+    # moved start is solved again from the start as it was.
     project_start: float | None = None
     # With tol_cost: where the QP's step would gain under tol_cost but the point is off its
     # constraints by more than tol_feas (and less than RTI_TOL_FEAS), move it onto the
@@ -685,6 +720,17 @@ class Sqp:
     # constraints as well saved 0.1 QP a solve more but stopped some solves that the
     # QP would have gone on with, 9e-4 dearer.) Off: every point's own QP judges it.
     flat_step: bool = True
+    # After a trusted full step (at most trusted_step, contracting) that moved the
+    # multipliers by at most FROZEN_MULTIPLIERS, the next iteration reuses that one's
+    # Jacobian factors, null space, Hessian and reduced Hessian, and evaluates the cost's
+    # gradient and the constraints alone, the gradient corrected by (J - J_frozen)' lam:
+    # an SQP with an inexact Jacobian and the Lagrangian's exact gradient (adjoint-based),
+    # whose fixed points are the NLP's own KKT points. Never two in a row. On the AVP
+    # replay of `bench_nmpc_avp.py` (3 runs of 20 s), 37 % of the iterations, the median
+    # step 0.65-0.73x, the plans 6e-6 (median, scaled) from those of fresh iterations.
+    # Its QP failing, the iteration is done again fresh. Racing keeps it off (see
+    # `exampc.scenarios.racing.racing_nmpc`).
+    frozen: bool = True
 
     @property
     def name(self) -> str:
@@ -723,7 +769,22 @@ class Sqp:
         self.qp.reset()
 
     def solve(self, z, lam, par, lbg, ubg) -> SolverResult:
-        fun, ne = self._fun, self._fun.n_eq
+        if self.project_start is None:
+            return self._iterate(z, lam, par, lbg, ubg)
+        moved = _projected(self._fun, z, par, lbg, ubg, self.project_start)
+        result = self._iterate(moved, lam, par, lbg, ubg)
+        if moved is z or self.budget is not None or result.status in _ENDED_ON_CONSTRAINTS:
+            return result
+        # A move that halves the violation can still lead the SQP away where the start as it
+        # was converges (recorded laps of circuits 8 and 3, one step of 2000 each: INFEASIBLE
+        # after 28 iterations, against SOLVED in 12 and ITERATION_LIMIT): solved again.
+        again = self._iterate(z, lam, par, lbg, ubg)
+        return replace(
+            again, sqp_iter=result.sqp_iter + again.sqp_iter, qp_iter=result.qp_iter + again.qp_iter
+        )
+
+    def _iterate(self, z, lam, par, lbg, ubg) -> SolverResult:
+        fun = self._fun
         qp_iter, it, last = 0, 0, None
         status = SolveStatus.ITERATION_LIMIT
         clock = CLOCKS[self.clock]
@@ -737,8 +798,7 @@ class Sqp:
         mu = np.zeros(len(lbg)) if self.row_penalties else 0.0
         damping = 0.0  # added to the reduced Hessian's eigenvalues after short steps
         width = self.funnel
-        if self.project_start is not None:
-            z = _projected(fun, z, par, lbg, ubg, self.project_start)
+        frozen = model = None  # the Jacobian nonzeros of the model the next iteration reuses
         for it in range(1, self.max_iter + 1):
             if self.budget is not None and it > 1:
                 now = clock()
@@ -748,36 +808,30 @@ class Sqp:
                     break
             if self.max_multiplier is not None and np.max(np.abs(lam)) > self.max_multiplier:
                 lam = np.zeros_like(lam)  # this Hessian is the cost's alone
-            f, grad, g, jac, hess = fun.evaluate(z, par, lam)
-            if not (np.all(np.isfinite(g)) and hess.finite()):
+            lin = self._linearized(z, par, lam, lbg, ubg, damping, frozen, model)
+            res = self._qp(lin, lam, lbg, ubg)
+            if frozen is not None and not (res is not None and res.ok):
+                # The frozen linearization's QP failed: a fresh one's may not.
+                qp_iter += 0 if res is None else res.iterations
+                lin = self._linearized(z, par, lam, lbg, ubg, damping, None, None)
+                res = self._qp(lin, lam, lbg, ubg)
+            if res is None:
                 status = SolveStatus.FAILED
                 break
-            basis = _null_space(fun, jac[:ne], lbg[:ne] - g[:ne])
-            if basis is None:
-                status = SolveStatus.FAILED
-                break
-            dz_p, null = basis
-            hess_null = (hess @ null).T
-            a_in = fun.inequality_jacobian()
-            a_null = a_in @ null
-            active = None
-            if self.convexify:
-                largest = max(1.0, float(np.max(np.abs(lam[ne:]), initial=0.0)))
-                active = a_null[np.abs(lam[ne:]) > ACTIVE * largest]
-            h = _positive(hess_null @ null, self.hessian_floor, damping, active)
-            shift = g[ne:] + a_in @ dz_p
-            qp_grad = null.T @ grad + hess_null @ dz_p
-            res = self.qp.solve(h, qp_grad, a_null, lbg[ne:] - shift, ubg[ne:] - shift, lam[ne:])
             qp_iter += res.iterations
             if not res.ok:
                 status = SolveStatus.INFEASIBLE if res.infeasible else SolveStatus.FAILED
                 break
+            f, grad, g, hess, dz_p, null, h, hess_null, a_in, a_null, qp_grad, moved = lin
+            dz = dz_p + null @ res.y
             flat = False  # this step is one from a point stationary in its cost
             if self.tol_cost is not None:
                 # The cost the step would gain on the QP's model: under tol_cost (relative,
                 # from a point that holds the constraints), z is stationary to it, and
                 # what steps are left wander along directions the cost is flat in.
                 gain = -(grad @ dz_p + res.y @ (0.5 * (h @ res.y) + qp_grad))
+                if moved is not None:  # the cost's own gradient, not the corrected one
+                    gain += moved @ dz
                 tol_gain = self.tol_cost * max(1.0, abs(f))
                 if gain <= tol_gain:
                     point = self._stationary((z, f, g), par, lbg, ubg)
@@ -785,7 +839,6 @@ class Sqp:
                         z, last, status = point[0], point, SolveStatus.SOLVED
                         break
                 flat = self.flat_step and abs(gain) <= tol_gain
-            dz = dz_p + null @ res.y
             model = _StepModel(dz_p, null, h, hess_null, a_in, a_null, qp_grad, res.lam)
             # Equality multipliers from stationarity on the dependent coefficients.
             residual = -(grad + hess @ dz + fun.inequality_transposed @ res.lam)
@@ -805,6 +858,9 @@ class Sqp:
             if width is not None and last is not None:  # the funnel narrows
                 width = max(self.tol_feas, 0.5 * (width + violation(last[2], lbg, ubg)))
             previous = step * size
+            lam_step = (
+                step * float(np.max(np.abs(lam_qp - lam))) / max(1.0, float(np.max(np.abs(lam))))
+            )
             z, lam = z + step * dz, lam + step * (lam_qp - lam)
             if not np.all(np.isfinite(z)):
                 status = SolveStatus.FAILED
@@ -824,10 +880,60 @@ class Sqp:
                     status = SolveStatus.SOLVED
                     break
             previous_full = size if step == 1.0 else np.inf
+            if self.frozen and frozen is None and trusted and lam_step <= FROZEN_MULTIPLIERS:
+                frozen = fun.jacobian_nonzeros().copy()  # the model's, kept one iteration
+            else:
+                frozen = None
         final, restored = _at(z, last, fun, par), False
         if status == SolveStatus.ITERATION_LIMIT and self.restore:
             final, restored = _restored(fun, final, par, lbg, ubg, self.tol_feas, self.restore)
         return _finish(final, lam, lbg, ubg, status, it, qp_iter, self.tol_feas, restored)
+
+    def _linearized(self, z, par, lam, lbg, ubg, damping, frozen, model):
+        """The QP of an iteration at z, (f, grad, g, hess, dz_p, null, h, hess_null, a_in,
+        a_null, qp_grad), or None when the functions or the elimination break down.
+        frozen: None, or the Jacobian nonzeros of the last iteration's `model` (a
+        `_StepModel`), whose factors, null space and reduced Hessian are then reused
+        with the gradient corrected by (J - J_frozen)' lam (see `Sqp.frozen`)."""
+        fun, ne = self._fun, self._fun.n_eq
+        if frozen is not None:
+            f, grad, g = fun.first_order(z, par)
+            if not np.all(np.isfinite(g)):
+                return None
+            moved = fun.transposed_product(fun.jacobian_nonzeros() - frozen, lam)
+            grad = grad + moved
+            dz_p = np.zeros(fun.nz)
+            dz_p[fun.dependent] = fun.elimination.solve(lbg[:ne] - g[:ne])
+            null, h, hess_null, a_in, a_null = model[1:6]
+            hess = fun.hessian
+        else:
+            f, grad, g, jac, hess = fun.evaluate(z, par, lam)
+            moved = None
+            if not (np.all(np.isfinite(g)) and hess.finite()):
+                return None
+            basis = _null_space(fun, jac[:ne], lbg[:ne] - g[:ne])
+            if basis is None:
+                return None
+            dz_p, null = basis
+            hess_null = (hess @ null).T
+            a_in = fun.inequality_jacobian()
+            a_null = a_in @ null
+            active = None
+            if self.convexify:
+                largest = max(1.0, float(np.max(np.abs(lam[ne:]), initial=0.0)))
+                active = a_null[np.abs(lam[ne:]) > ACTIVE * largest]
+            h = _positive(hess_null @ null, self.hessian_floor, damping, active)
+        qp_grad = null.T @ grad + hess_null @ dz_p
+        return f, grad, g, hess, dz_p, null, h, hess_null, a_in, a_null, qp_grad, moved
+
+    def _qp(self, lin, lam, lbg, ubg) -> QpResult | None:
+        """The QP of a linearization (`_linearized`) solved, None without one."""
+        if lin is None:
+            return None
+        ne = self._fun.n_eq
+        g, dz_p, h, a_in, a_null, qp_grad = lin[2], lin[4], lin[6], lin[8], lin[9], lin[10]
+        shift = g[ne:] + a_in @ dz_p
+        return self.qp.solve(h, qp_grad, a_null, lbg[ne:] - shift, ubg[ne:] - shift, lam[ne:])
 
     def _stationary(self, point, par, lbg, ubg):
         """The solution at a point (z, f, g) stationary in its cost: the point when it
@@ -904,14 +1010,16 @@ class Sqp:
 
 def _projected(fun: NlpFunctions, z, par, lbg, ubg, above: float) -> np.ndarray:
     """z moved by `NlpFunctions.projection` where it is off the constraints by more than
-    `above` and the move at least halves that (CONTRACTION); else z. Far off, the
-    linearization does not hold: on the first warm steps of a racing lap, 12 off, moves
-    that lowered it to 8-10 only led the SQP to an infeasible QP."""
+    `above`, the move is at most PROJECTION_REACH long and it at least halves that
+    (CONTRACTION); else z. Far off, the linearization does not hold: on the first warm
+    steps of a racing lap, 12 off, moves that lowered it to 8-10 only led the SQP to an
+    infeasible QP, and one of 1.06 that lowered it to 4.8 to a failed solve (30 iterations,
+    against 6 from the start as it was)."""
     before = violation(fun.objective(z, par)[1], lbg, ubg)  # 10 us: no Jacobian if near
     if before <= above:
         return z
     move = fun.projection(z, par, lbg)
-    if move is None:
+    if move is None or not np.max(np.abs(move)) <= PROJECTION_REACH:
         return z
     trial = z + move
     return trial if violation(fun.objective(trial, par)[1], lbg, ubg) <= CONTRACTION * before else z

@@ -80,6 +80,7 @@ SQP_OPTIONS = {
     "project_start": RTI_TOL_FEAS,
     "row_penalties": True,
     "convexify": False,
+    "frozen": False,
 }
 PAD_S = 5.0  # m of track either side of a hull region's guessed stretch for its width bound
 _NODES, _WEIGHTS = npleg.leggauss(LAYOUT.order)
@@ -612,6 +613,11 @@ def racing_nmpc(
     # The merit's penalty is by constraint row (`Sqp.row_penalties`; not within a budget):
     # converged laps of the ten generated circuits stop at the limit 1-7 times instead of
     # 6-16, and 1.2-2.8 % of their solves take over 20 ms instead of 1.5-5.4 %.
+    # No frozen iterations (`Sqp.frozen`, AVP's default): racing's multipliers move by
+    # over 1 % on a fifth of its trusted steps, and most of its solves end on the cost
+    # test, which a frozen iteration's model misjudges where a long walk along the flat
+    # directions ends lower; on 1500 recorded steps of circuit 8 the median was 4.2
+    # against 4.5 ms with them, p99 18.2 against 15.7 ms.
     return Nmpc(
         ocp, solver, CONTROL_PERIOD, warm_start, bootstrap=True, rescue=True,
         real_time=real_time, budget=budget,
