@@ -14,9 +14,12 @@ Run: OMP_NUM_THREADS=1 python bench/bench_nmpc_avp.py [--scenarios 3] [--duratio
    every step. No rescue (what is measured is the solver alone), except in the
    "+rescue" configurations, where IPOPT re-solves the steps the SQP fails, as the
    AVP simulations do. The configurations are interleaved instance by instance, so
-   machine load hits them alike.
+   machine load hits them alike, in an order drawn anew for each instance (seeded): a
+   solve right after another SQP's finds its code in the caches (in a fixed order, the
+   second of two SQP configurations ran 5-12 % faster than when it ran first).
    "+codegen": the SQP's functions as compiled C (`exampc.nmpc.codegen`, built once
-   and cached), else interpreted by CasADi.
+   and cached), else interpreted by CasADi. "+fresh": every SQP iteration evaluated and
+   factored anew (`Sqp.frozen` off), to compare with the default's frozen iterations.
 Per configuration: step time (the whole control step, `Plan.solve_time`) median /
 p99 / max (ms), its CPU time median (ms), mean SQP and QP iterations, the share of
 steps with an accepted plan (SOLVED or ITERATION_LIMIT within the feasibility
@@ -49,6 +52,7 @@ from exampc.scenarios import avp
 CONFIGS = ("sqp-osqp", "sqp-qpoases", "sqp-daqp", "sqp-daqp+codegen", "ipopt", "sqp-daqp+rescue")
 RESCUE = "+rescue"  # suffix: failed solves re-solved by IPOPT (the AVP default setting)
 CODEGEN = "+codegen"  # suffix: the SQP's functions as compiled C
+FRESH = "+fresh"  # suffix: every SQP iteration fresh (`Sqp.frozen` off)
 
 
 class Recorder:
@@ -84,21 +88,24 @@ def replay(runs, configs, starts=("shift", "cold")) -> dict[tuple[str, str], dic
     ocp = avp.avp_ocp()
     nmpcs = {}
     for c in configs:
-        rescue, codegen = RESCUE in c, CODEGEN in c
-        solver = c.replace(RESCUE, "").replace(CODEGEN, "")
+        rescue, codegen, fresh = RESCUE in c, CODEGEN in c, FRESH in c
+        solver = c.replace(RESCUE, "").replace(CODEGEN, "").replace(FRESH, "")
         for w in [w for w in starts if w == "shift" or not rescue]:
             nmpcs[c, w] = Nmpc(
                 ocp, solver, avp.CONTROL_PERIOD, warm_start=w, bootstrap=w == "shift",
                 rescue=rescue, codegen=codegen,
+                solver_options={"frozen": False} if fresh else None,
             )  # fmt: skip
     scale = next(iter(nmpcs.values())).transcription.scale[:, None, None]
     fields = ("time", "cpu", "sqp", "qp", "ok", "rescued", "coefs")
     out = {k: {f: [] for f in fields} for k in nmpcs}
+    keys, order = list(nmpcs), np.random.default_rng(0)
     for instances in runs:
         for nmpc in nmpcs.values():
             nmpc.reset()
         for k, (x0, params) in enumerate(instances):
-            for key, nmpc in nmpcs.items():
+            for j in order.permutation(len(keys)):  # the one after another runs warmer
+                key, nmpc = keys[j], nmpcs[keys[j]]
                 plan = nmpc.solve(x0, params)
                 if k == 0 and key[1] == "shift":
                     continue  # the bootstrap
@@ -155,7 +162,8 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--seed", type=int, default=0)
     sqps = [s for s in sorted(SOLVERS) if s.startswith("sqp")]
-    choices = sorted(SOLVERS) + [s + x for s in sqps for x in (RESCUE, CODEGEN, CODEGEN + RESCUE)]
+    suffixes = (RESCUE, CODEGEN, CODEGEN + RESCUE, FRESH, CODEGEN + FRESH)
+    choices = sorted(SOLVERS) + [s + x for s in sqps for x in suffixes]
     ap.add_argument("--solvers", nargs="+", default=list(CONFIGS), choices=choices)
     ap.add_argument("--starts", nargs="+", default=["shift", "cold"], choices=["shift", "cold"])
     ap.add_argument("--campaign", action="store_true", help="the production closed loop")
@@ -194,6 +202,9 @@ def main() -> None:
         twin = medians.get((config.replace(CODEGEN, ""), warm))
         if CODEGEN in config and twin:
             print(f"{config} {warm}: {twin / m:.2f}x faster than interpreted at the median")
+        fresh = medians.get((config + FRESH, warm))
+        if fresh:
+            print(f"{config} {warm}: {fresh / m:.2f}x faster than fresh iterations only")
     print(f"load average {os.getloadavg()[0]:.2f} at the end")
 
 
