@@ -690,3 +690,65 @@ def test_the_funnel_takes_a_cheaper_step_the_merit_rejects_only_in_a_converging_
         plans.append(n.solve([2.5, 0.0], [0.0]))
     assert all(p.status == SolveStatus.SOLVED for p in plans)
     np.testing.assert_allclose(plans[0].coefs, plans[1].coefs, atol=1e-3)
+
+
+def test_a_qp_of_the_same_matrices_keeps_daqp_s_setup_and_finds_the_same_steps(monkeypatch):
+    """The QPs of a solve with a curved path constraint (every step through the merit test,
+    so second-order corrections re-solve each step's QP with its h and A) solved again in
+    turn by one `DaqpQp`, which keeps DAQP's setup for a QP of the same arrays, and each by
+    a new one: the same outcomes, infeasible ones included, and the same steps in the same
+    active-set changes."""
+
+    def path(x, u, p, t):
+        return ca.vertcat(0.8 - x[1] ** 2 - 0.5 * x[0] ** 2)
+
+    options = {"trusted_step": -1.0, "frozen": False}
+    nmpc = Nmpc(double_integrator(path), "sqp-daqp", 0.1, solver_options=options)
+    qps, solve = [], solvers.DaqpQp.solve
+
+    def recorded(self, *qp):
+        qps.append(qp)
+        return solve(self, *qp)
+
+    monkeypatch.setattr(solvers.DaqpQp, "solve", recorded)
+    assert nmpc.solve([0.0, 0.0], [1.0]).status == SolveStatus.SOLVED
+    monkeypatch.undo()
+    n, m = qps[0][2].shape[1], qps[0][2].shape[0]
+    kept = solvers.DaqpQp()
+    kept.prepare(n, m)
+    updates: list = []
+    kept._model = _Counted(kept._model, updates)
+    again = [kept.solve(*qp) for qp in qps]
+    fresh = []
+    for qp in qps:
+        one = solvers.DaqpQp()
+        one.prepare(n, m)
+        fresh.append(one.solve(*qp))
+    assert len(updates) >= 2
+    assert any(r.infeasible for r in fresh)
+    for a, b in zip(again, fresh, strict=True):
+        assert (a.ok, a.infeasible) == (b.ok, b.infeasible)
+        if b.ok:  # (an infeasible one is found so in the setup, or after changes)
+            assert a.iterations == b.iterations
+            np.testing.assert_allclose(a.y, b.y, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(a.lam, b.lam, rtol=0, atol=1e-9)
+
+
+class _Counted:
+    """A DAQP model whose updates are counted (calls pass through)."""
+
+    def __init__(self, model, updates: list):
+        self._inner, self._updates = model, updates
+
+    def update(self, **data):
+        self._updates.append(data)
+        return self._inner.update(**data)
+
+    def __getattr__(self, name):
+        return getattr(self._inner, name)
+
+    def __setattr__(self, name, value):
+        if name in ("_inner", "_updates"):
+            object.__setattr__(self, name, value)
+        else:
+            setattr(self._inner, name, value)

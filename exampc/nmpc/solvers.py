@@ -508,13 +508,20 @@ class OsqpQp:
 class DaqpQp:
     """DAQP (a dual active-set QP) on the dense reduced QP, through its own Python package:
     half the time of the same solver behind CasADi's conic interface (0.28 against 0.57 ms
-    on the AVP problem, the same solutions), most of it DAQP's own setup.
+    on the AVP problem, the same solutions), most of it DAQP's own setup (the Cholesky
+    factor of h and the constraints in its terms).
 
     hot_start: start from the active set of the multipliers handed in (the SQP's last
     iterate's): on the AVP replay of `bench_nmpc_avp.py` 2.7 instead of 38 active-set
     changes per solve. iter_limit: a QP that takes more changes is a failed one (at
     DAQP's own limit, 10 000, a QP of the racing problem broken by huge multipliers took
-    100-250 ms)."""
+    100-250 ms).
+    A QP of the same h and a (the same arrays) as the last one solved keeps DAQP's setup
+    and changes only the gradient and the bounds, hot-started as above
+    (a frozen SQP iteration's, a second-order correction's): 63 against 202 us on the
+    AVP problem's recorded QPs, 77 against 283 on racing's, the same solutions to the bit
+    and the same active-set changes. The SQP never changes an array it handed in.
+    """
 
     hot_start: bool = True
     iter_limit: int = 1000
@@ -523,23 +530,47 @@ class DaqpQp:
     def prepare(self, n: int, m: int) -> None:
         import daqp
 
-        self._solve = daqp.solve
+        self._model = daqp.Model()
         self._sense = np.zeros(m, dtype=np.int32)  # every row an inequality, none active
+        self.reset()
 
     def reset(self) -> None:
-        """DAQP keeps nothing between solves."""
+        """Forget the last QP's setup."""
+        self._set_up = None  # (h, a) of the model's setup, after a successful solve
+        self._held = ()  # the arrays DAQP's workspace points into
 
     def solve(self, h, g, a, lo, hi, lam0) -> QpResult:
-        self._sense[:] = 0  # DAQP writes the active set into it
-        start = {"dual_start": np.asarray(lam0, dtype=float)} if self.hot_start else {}
-        x, _, flag, info = self._solve(
-            h, g, np.ascontiguousarray(a), hi, lo, self._sense, iter_limit=self.iter_limit,
-            **start,
-        )  # fmt: skip
+        model = self._model
+        # DAQP's workspace points into the arrays handed to it: they are kept alive here.
+        g, lo, hi = (np.ascontiguousarray(v, dtype=float) for v in (g, lo, hi))
+        if self._set_up is not None and self._set_up[0] is h and self._set_up[1] is a:
+            # The start's active set given as the multipliers' signs (upper 1, lower 1 | 2),
+            # as dual_start gives it: left to the last solve's state, DAQP called a QP
+            # optimal whose solution broke its constraints by 2.2 (one DAQP found
+            # infeasible from a new setup).
+            self._sense[:] = 0
+            if self.hot_start:
+                lam0 = np.asarray(lam0)
+                self._sense[lam0 > 0.0], self._sense[lam0 < 0.0] = 1, 3
+            model.update(f=g, bupper=hi, blower=lo, sense=self._sense)
+            self._held = (*self._held[:2], g, lo, hi)
+        else:
+            self._sense[:] = 0  # DAQP writes the active set into it
+            start = {"dual_start": np.asarray(lam0, dtype=float)} if self.hot_start else {}
+            dense = np.ascontiguousarray(a)
+            model.settings = {"iter_limit": self.iter_limit}
+            flag, _ = model.setup(h, g, dense, hi, lo, self._sense, **start)
+            self._held = (h, dense, g, lo, hi)
+            if flag < 0:  # found infeasible (-1) or broken in the setup: nothing to solve
+                self._set_up = None
+                return QpResult(np.zeros(len(g)), np.zeros(len(lo)), False, flag == -1, 0)
+        x, _, flag, info = model.solve()
         # exit flags: 1 optimal, 2 optimal with soft constraints, -1 primal infeasible
+        ok = flag in (1, 2)
+        self._set_up = (h, a) if ok else None
         return QpResult(
-            np.asarray(x, dtype=float), np.asarray(info["lam"], dtype=float), flag in (1, 2),
-            flag == -1, int(info["iterations"]),
+            np.asarray(x, dtype=float), np.asarray(info["lam"], dtype=float), ok, flag == -1,
+            int(info["iterations"]),
         )  # fmt: skip
 
 
