@@ -615,6 +615,27 @@ class ConicQp:
         )
 
 
+class _Linearization(NamedTuple):
+    """An SQP iteration's QP at its point: the cost, its gradient (corrected when frozen,
+    see `Sqp.frozen`), the constraints, the Lagrangian Hessian, the step's particular part,
+    the null-space basis, the reduced Hessian made positive, the Hessian's product with
+    the basis (transposed), the inequality Jacobian and its product with the basis, the
+    QP's gradient, and the gradient's correction (None when fresh)."""
+
+    f: float
+    grad: np.ndarray
+    g: np.ndarray
+    hess: _SectionHessian
+    dz_p: np.ndarray
+    null: np.ndarray
+    h: np.ndarray
+    hess_null: np.ndarray
+    a_in: sp.csr_matrix
+    a_null: np.ndarray
+    qp_grad: np.ndarray
+    correction: np.ndarray | None
+
+
 class _StepModel(NamedTuple):
     """An SQP iteration's QP, for its second-order correction: the step's particular
     part, the null-space basis, the reduced Hessian as the QP had it, the Hessian's
@@ -853,7 +874,7 @@ class Sqp:
             if not res.ok:
                 status = SolveStatus.INFEASIBLE if res.infeasible else SolveStatus.FAILED
                 break
-            f, grad, g, hess, dz_p, null, h, hess_null, a_in, a_null, qp_grad, moved = lin
+            f, grad, g, hess, dz_p, null, h, hess_null, a_in, a_null, qp_grad, correction = lin
             dz = dz_p + null @ res.y
             flat = False  # this step is one from a point stationary in its cost
             if self.tol_cost is not None:
@@ -861,8 +882,8 @@ class Sqp:
                 # from a point that holds the constraints), z is stationary to it, and
                 # what steps are left wander along directions the cost is flat in.
                 gain = -(grad @ dz_p + res.y @ (0.5 * (h @ res.y) + qp_grad))
-                if moved is not None:  # the cost's own gradient, not the corrected one
-                    gain += moved @ dz
+                if correction is not None:  # the cost's own gradient, not the corrected one
+                    gain += correction @ dz
                 tol_gain = self.tol_cost * max(1.0, abs(f))
                 if gain <= tol_gain:
                     point = self._stationary((z, f, g), par, lbg, ubg)
@@ -921,25 +942,26 @@ class Sqp:
         return _finish(final, lam, lbg, ubg, status, it, qp_iter, self.tol_feas, restored)
 
     def _linearized(self, z, par, lam, lbg, ubg, damping, frozen, model):
-        """The QP of an iteration at z, (f, grad, g, hess, dz_p, null, h, hess_null, a_in,
-        a_null, qp_grad), or None when the functions or the elimination break down.
-        frozen: None, or the Jacobian nonzeros of the last iteration's `model` (a
-        `_StepModel`), whose factors, null space and reduced Hessian are then reused
-        with the gradient corrected by (J - J_frozen)' lam (see `Sqp.frozen`)."""
+        """The QP of an iteration at z (a `_Linearization`), or None when the functions or
+        the elimination break down. frozen: None, or the Jacobian nonzeros of the last
+        iteration's `model` (a `_StepModel`), whose factors, null space and reduced Hessian
+        are then reused with the gradient corrected by (J - J_frozen)' lam (see
+        `Sqp.frozen`)."""
         fun, ne = self._fun, self._fun.n_eq
         if frozen is not None:
             f, grad, g = fun.first_order(z, par)
             if not np.all(np.isfinite(g)):
                 return None
-            moved = fun.transposed_product(fun.jacobian_nonzeros() - frozen, lam)
-            grad = grad + moved
+            correction = fun.transposed_product(fun.jacobian_nonzeros() - frozen, lam)
+            grad = grad + correction
             dz_p = np.zeros(fun.nz)
             dz_p[fun.dependent] = fun.elimination.solve(lbg[:ne] - g[:ne])
-            null, h, hess_null, a_in, a_null = model[1:6]
+            null, h, hess_null = model.null, model.h, model.hess_null
+            a_in, a_null = model.a_in, model.a_null
             hess = fun.hessian
         else:
             f, grad, g, jac, hess = fun.evaluate(z, par, lam)
-            moved = None
+            correction = None
             if not (np.all(np.isfinite(g)) and hess.finite()):
                 return None
             basis = _null_space(fun, jac[:ne], lbg[:ne] - g[:ne])
@@ -955,16 +977,18 @@ class Sqp:
                 active = a_null[np.abs(lam[ne:]) > ACTIVE * largest]
             h = _positive(hess_null @ null, self.hessian_floor, damping, active)
         qp_grad = null.T @ grad + hess_null @ dz_p
-        return f, grad, g, hess, dz_p, null, h, hess_null, a_in, a_null, qp_grad, moved
+        return _Linearization(
+            f, grad, g, hess, dz_p, null, h, hess_null, a_in, a_null, qp_grad, correction
+        )
 
     def _qp(self, lin, lam, lbg, ubg) -> QpResult | None:
         """The QP of a linearization (`_linearized`) solved, None without one."""
         if lin is None:
             return None
         ne = self._fun.n_eq
-        g, dz_p, h, a_in, a_null, qp_grad = lin[2], lin[4], lin[6], lin[8], lin[9], lin[10]
-        shift = g[ne:] + a_in @ dz_p
-        return self.qp.solve(h, qp_grad, a_null, lbg[ne:] - shift, ubg[ne:] - shift, lam[ne:])
+        shift = lin.g[ne:] + lin.a_in @ lin.dz_p
+        lo, hi = lbg[ne:] - shift, ubg[ne:] - shift
+        return self.qp.solve(lin.h, lin.qp_grad, lin.a_null, lo, hi, lam[ne:])
 
     def _stationary(self, point, par, lbg, ubg):
         """The solution at a point (z, f, g) stationary in its cost: the point when it
