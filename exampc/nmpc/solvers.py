@@ -778,8 +778,9 @@ class Sqp:
     # gradient and the constraints alone, the gradient corrected by (J - J_frozen)' lam:
     # an SQP with an inexact Jacobian and the Lagrangian's exact gradient (adjoint-based),
     # whose fixed points are the NLP's own KKT points. Never two in a row. On the AVP
-    # replay of `bench_nmpc_avp.py` (3 runs of 20 s), 37 % of the iterations, the median
-    # step 0.82-0.85x, the plans 6e-6 (median, scaled) from those of fresh iterations.
+    # replay of `bench_nmpc_avp.py` (3 runs of 20 s), 37 % of the iterations; the median
+    # step 1.27-1.33x faster than with fresh iterations only (seeds 0 and 13, with
+    # `DaqpQp` keeping its setup), the plans 6e-6 (median, scaled) from theirs.
     # Its QP failing, the iteration is done again fresh. Racing keeps it off (see
     # `exampc.scenarios.racing.racing_nmpc`).
     frozen: bool = True
