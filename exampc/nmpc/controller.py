@@ -12,11 +12,10 @@ from threadpoolctl import ThreadpoolController
 
 from exampc.logformat import SolveStatus
 from exampc.nmpc.problem import OcpDefinition
-from exampc.nmpc.solvers import make_solver
+from exampc.nmpc.solvers import ACCEPTED, make_solver
 from exampc.nmpc.transcription import RegionBounds, Transcription
 from exampc.spline import decode
 
-ACCEPTED = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
 CARRY_VIOLATION = 1.0  # scaled units: a failed budgeted iterate closer than this is kept
 SLACK_ACTIVE = 1e-4  # scaled units: a slack above this breaks its soft constraint
 RESTART = 5  # solves in a row that fell back before one also tries a cold start

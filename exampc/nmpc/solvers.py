@@ -73,8 +73,9 @@ PROJECTION_REACH = 0.5
 # with them. Under 1 %, the frozen QP's step was 5-8 % (median) from the fresh one's at the
 # same point (recorded AVP and racing steps); over it, on racing, 50-400 %.
 FROZEN_MULTIPLIERS = 0.01
-# What `_finish` accepts: a solve that ended within tol_feas of the constraints.
-_ENDED_ON_CONSTRAINTS = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
+# The outcomes of an accepted solve: what `_finish` leaves so ended within tol_feas of the
+# constraints.
+ACCEPTED = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
 # What a stopped solve (`Sqp.real_time`, `Sqp.within`) sets, whatever the SQP's own
 # settings: it is accepted within RTI_TOL_FEAS, and its steps must end near the constraints
 # (see each field of `Sqp` for what its converged setting did to stopped solves).
@@ -193,11 +194,10 @@ class NlpFunctions:
         """Objective, gradient, constraints, the Jacobian's equality rows (dense; the
         inequality rows: `inequality_jacobian`), and the Lagrangian Hessian (a
         `_SectionHessian`, holding this evaluation's blocks)."""
-        f, grad, g, _ = self._step(z, par)
+        f, grad, g = self._first_order(z, par)
         self._hessian.update(self._hessians(self._hessian.point_values(z), par, lam)[0])
         # jac and the Hessian are overwritten by the next evaluation (the SQP uses them once)
-        jac_eq = self._equality_jacobian()
-        return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy(), jac_eq, self._hessian
+        return f, grad, g, self._equality_jacobian(), self._hessian
 
     @property
     def hessian(self) -> _SectionHessian:
@@ -208,6 +208,9 @@ class NlpFunctions:
         """Objective, gradient and constraints at z (copies), with the Jacobian's nonzeros
         (`jacobian_nonzeros`), but neither the Hessian nor the Jacobian's matrices: the
         last evaluation's factors, Hessian and inequality rows are left as they were."""
+        return self._first_order(z, par)
+
+    def _first_order(self, z, par):
         f, grad, g, _ = self._step(z, par)
         return float(f[0, 0]), grad.ravel().copy(), g.ravel().copy()
 
@@ -222,7 +225,7 @@ class NlpFunctions:
 
     def _equality_jacobian(self) -> np.ndarray:
         """The last evaluation's Jacobian rows of the equalities, dense (a buffer)."""
-        nonzeros = self._step.nonzeros(3)
+        nonzeros = self.jacobian_nonzeros()
         self._jac_eq.ravel()[self._equality_flat] = nonzeros.take(self._equality_places)
         return self._jac_eq
 
@@ -231,7 +234,7 @@ class NlpFunctions:
         its products with the null-space basis (7 % of the AVP Jacobian's entries are
         nonzero): of those rows alone and by rows, half the time of the whole Jacobian's
         product by columns on racing. `inequality_transposed` holds its transpose."""
-        self._inequality.data[:] = self._step.nonzeros(3).take(self._inequality_places)
+        self._inequality.data[:] = self.jacobian_nonzeros().take(self._inequality_places)
         return self._inequality
 
     def objective(self, z, par) -> tuple[float, np.ndarray]:
@@ -620,7 +623,8 @@ class _Linearization(NamedTuple):
     see `Sqp.frozen`), the constraints, the Lagrangian Hessian, the step's particular part,
     the null-space basis, the reduced Hessian made positive, the Hessian's product with
     the basis (transposed), the inequality Jacobian and its product with the basis, the
-    QP's gradient, and the gradient's correction (None when fresh)."""
+    QP's gradient, the gradient's correction (None when fresh), and once the QP is solved
+    its multipliers (for the step's second-order correction, `Sqp._corrected`)."""
 
     f: float
     grad: np.ndarray
@@ -634,22 +638,7 @@ class _Linearization(NamedTuple):
     a_null: np.ndarray
     qp_grad: np.ndarray
     correction: np.ndarray | None
-
-
-class _StepModel(NamedTuple):
-    """An SQP iteration's QP, for its second-order correction: the step's particular
-    part, the null-space basis, the reduced Hessian as the QP had it, the Hessian's
-    product with the basis (transposed), the inequality Jacobian and its product with
-    the basis, the QP's gradient and its multipliers."""
-
-    dz_p: np.ndarray
-    null: np.ndarray
-    h: np.ndarray
-    hess_null: np.ndarray
-    a_in: sp.csr_matrix
-    a_null: np.ndarray
-    qp_grad: np.ndarray
-    lam: np.ndarray
+    lam: np.ndarray | None = None
 
 
 @dataclass
@@ -826,7 +815,7 @@ class Sqp:
             return self._iterate(z, lam, par, lbg, ubg)
         moved = _projected(self._fun, z, par, lbg, ubg, self.project_start)
         result = self._iterate(moved, lam, par, lbg, ubg)
-        if moved is z or self.budget is not None or result.status in _ENDED_ON_CONSTRAINTS:
+        if moved is z or self.budget is not None or result.status in ACCEPTED:
             return result
         # A move that halves the violation can still lead the SQP away where the start as it
         # was converges (recorded laps of circuits 8 and 3, one step of 2000 each: INFEASIBLE
@@ -875,16 +864,16 @@ class Sqp:
             if not res.ok:
                 status = SolveStatus.INFEASIBLE if res.infeasible else SolveStatus.FAILED
                 break
-            f, grad, g, hess, dz_p, null, h, hess_null, a_in, a_null, qp_grad, correction = lin
+            f, grad, g, hess, dz_p, null = lin.f, lin.grad, lin.g, lin.hess, lin.dz_p, lin.null
             dz = dz_p + null @ res.y
             flat = False  # this step is one from a point stationary in its cost
             if self.tol_cost is not None:
                 # The cost the step would gain on the QP's model: under tol_cost (relative,
                 # from a point that holds the constraints), z is stationary to it, and
                 # what steps are left wander along directions the cost is flat in.
-                gain = -(grad @ dz_p + res.y @ (0.5 * (h @ res.y) + qp_grad))
-                if correction is not None:  # the cost's own gradient, not the corrected one
-                    gain += correction @ dz
+                gain = -(grad @ dz_p + res.y @ (0.5 * (lin.h @ res.y) + lin.qp_grad))
+                if lin.correction is not None:  # the cost's own gradient, not the corrected one
+                    gain += lin.correction @ dz
                 tol_gain = self.tol_cost * max(1.0, abs(f))
                 if gain <= tol_gain:
                     point = self._stationary((z, f, g), par, lbg, ubg)
@@ -892,7 +881,7 @@ class Sqp:
                         z, last, status = point[0], point, SolveStatus.SOLVED
                         break
                 flat = self.flat_step and abs(gain) <= tol_gain
-            model = _StepModel(dz_p, null, h, hess_null, a_in, a_null, qp_grad, res.lam)
+            model = lin._replace(lam=res.lam)
             # Equality multipliers from stationarity on the dependent coefficients.
             residual = -(grad + hess @ dz + fun.inequality_transposed @ res.lam)
             lam_eq = fun.elimination.solve_transposed(residual[fun.dependent])
@@ -911,10 +900,13 @@ class Sqp:
             if width is not None and last is not None:  # the funnel narrows
                 width = max(self.tol_feas, 0.5 * (width + violation(last[2], lbg, ubg)))
             previous = step * size
-            lam_step = (
-                step * float(np.max(np.abs(lam_qp - lam))) / max(1.0, float(np.max(np.abs(lam))))
-            )
-            z, lam = z + step * dz, lam + step * (lam_qp - lam)
+            lam_move = step * (lam_qp - lam)
+            largest = max(1.0, np.max(np.abs(lam)))
+            reuse = (  # the next iteration frozen (see `frozen`)
+                self.frozen and frozen is None and trusted
+                and np.max(np.abs(lam_move)) <= FROZEN_MULTIPLIERS * largest
+            )  # fmt: skip
+            z, lam = z + step * dz, lam + lam_move
             if not np.all(np.isfinite(z)):
                 status = SolveStatus.FAILED
                 break
@@ -933,10 +925,7 @@ class Sqp:
                     status = SolveStatus.SOLVED
                     break
             previous_full = size if step == 1.0 else np.inf
-            if self.frozen and frozen is None and trusted and lam_step <= FROZEN_MULTIPLIERS:
-                frozen = fun.jacobian_nonzeros().copy()  # the model's, kept one iteration
-            else:
-                frozen = None
+            frozen = fun.jacobian_nonzeros().copy() if reuse else None  # the model's
         final, restored = _at(z, last, fun, par), False
         if status == SolveStatus.ITERATION_LIMIT and self.restore:
             final, restored = _restored(fun, final, par, lbg, ubg, self.tol_feas, self.restore)
@@ -945,8 +934,8 @@ class Sqp:
     def _linearized(self, z, par, lam, lbg, ubg, damping, frozen, model):
         """The QP of an iteration at z (a `_Linearization`), or None when the functions or
         the elimination break down. frozen: None, or the Jacobian nonzeros of the last
-        iteration's `model` (a `_StepModel`), whose factors, null space and reduced Hessian
-        are then reused with the gradient corrected by (J - J_frozen)' lam (see
+        iteration's `model` (its `_Linearization`), whose factors, null space and reduced
+        Hessian are then reused with the gradient corrected by (J - J_frozen)' lam (see
         `Sqp.frozen`)."""
         fun, ne = self._fun, self._fun.n_eq
         if frozen is not None:
@@ -1007,7 +996,7 @@ class Sqp:
                 return moved_point
         return None
 
-    def _corrected(self, model: _StepModel, dz, g_trial, lbg, ubg):
+    def _corrected(self, model: _Linearization, dz, g_trial, lbg, ubg):
         """The step with a second-order correction, or None when its QP fails: the QP of the
         step solved again with every constraint's value at the step's end less its linear
         part (c(z + dz) - J dz in place of c(z)), so the corrected step holds the equalities
