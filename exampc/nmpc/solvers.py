@@ -533,6 +533,7 @@ class DaqpQp:
     def prepare(self, n: int, m: int) -> None:
         import daqp
 
+        self._daqp = daqp
         self._model = daqp.Model()
         self._sense = np.zeros(m, dtype=np.int32)  # every row an inequality, none active
         self.reset()
@@ -561,6 +562,9 @@ class DaqpQp:
             self._sense[:] = 0  # DAQP writes the active set into it
             start = {"dual_start": np.asarray(lam0, dtype=float)} if self.hot_start else {}
             dense = np.ascontiguousarray(a)
+            # A new workspace: one set up again keeps state of its last solve, so a QP's
+            # outcome would depend on the QPs before it (a resumed run then differs).
+            self._model = model = self._daqp.Model()
             model.settings = {"iter_limit": self.iter_limit}
             flag, _ = model.setup(h, g, dense, hi, lo, self._sense, **start)
             self._held = (h, dense, g, lo, hi)
