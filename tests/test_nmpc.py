@@ -717,7 +717,8 @@ def test_a_qp_of_the_same_matrices_keeps_daqp_s_setup_and_finds_the_same_steps(m
     kept = solvers.DaqpQp()
     kept.prepare(n, m)
     updates: list = []
-    kept._model = _Counted(kept._model, updates)
+    daqp = kept._daqp  # each new setup's workspace counted
+    kept._daqp = type("CountedDaqp", (), {"Model": lambda: _Counted(daqp.Model(), updates)})
     again = [kept.solve(*qp) for qp in qps]
     fresh = []
     for qp in qps:
