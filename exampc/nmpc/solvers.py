@@ -541,11 +541,10 @@ class DaqpQp:
     def reset(self) -> None:
         """Forget the last QP's setup."""
         self._set_up = None  # (h, a) of the model's setup, after a successful solve
-        self._held = ()  # the arrays DAQP's workspace points into
 
     def solve(self, h, g, a, lo, hi, lam0) -> QpResult:
         model = self._model
-        # DAQP's workspace points into the arrays handed to it: they are kept alive here.
+        # DAQP copies what it is handed (its workspace holds no reference to these).
         g, lo, hi = (np.ascontiguousarray(v, dtype=float) for v in (g, lo, hi))
         if self._set_up is not None and self._set_up[0] is h and self._set_up[1] is a:
             # The start's active set given as the multipliers' signs (upper 1, lower 1 | 2),
@@ -557,7 +556,6 @@ class DaqpQp:
                 lam0 = np.asarray(lam0)
                 self._sense[lam0 > 0.0], self._sense[lam0 < 0.0] = 1, 3
             model.update(f=g, bupper=hi, blower=lo, sense=self._sense)
-            self._held = (*self._held[:2], g, lo, hi)
         else:
             self._sense[:] = 0  # DAQP writes the active set into it
             start = {"dual_start": np.asarray(lam0, dtype=float)} if self.hot_start else {}
@@ -567,7 +565,6 @@ class DaqpQp:
             self._model = model = self._daqp.Model()
             model.settings = {"iter_limit": self.iter_limit}
             flag, _ = model.setup(h, g, dense, hi, lo, self._sense, **start)
-            self._held = (h, dense, g, lo, hi)
             if flag < 0:  # found infeasible (-1) or broken in the setup: nothing to solve
                 self._set_up = None
                 return QpResult(np.zeros(len(g)), np.zeros(len(lo)), False, flag == -1, 0)
