@@ -167,7 +167,7 @@ class Nmpc:
         self._shift = self.transcription.shift_operator(self.control_period)
         self._relative = [ocp.states.index(n) for n in ocp.relative]
         # After the solvers are built: the math libraries they load are then in the process.
-        self._threads = ThreadpoolController()
+        self._threads = OneThread()
         self.reset()
 
     @property
@@ -209,7 +209,7 @@ class Nmpc:
         Relative states' entries of x0 are ignored (they start at 0).
         """
         tic, cpu = time.perf_counter(), time.thread_time()
-        with self._threads.limit(limits=1):  # small matrices: threads only fight
+        with self._threads:  # small matrices: threads only fight
             plan = self._solve(x0, params, guess, bounds)
         return replace(
             plan, solve_time=time.perf_counter() - tic, solve_cpu=time.thread_time() - cpu
@@ -298,6 +298,30 @@ class Nmpc:
     def trajectory(self, plan: Plan, name: str, t) -> np.ndarray:
         """Samples of one planned variable at prediction times t (s)."""
         return decode(self.layout, plan.coefs[self.variables.index(name)], np.asarray(t))
+
+
+class OneThread:
+    """A context that limits the math libraries loaded when it was made (threadpoolctl's
+    controllers: OpenBLAS of numpy and scipy) to one thread, and gives back what they had.
+    Their counts are read and set directly: threadpoolctl's `limit` context took 40 us a
+    solve (1 % of an AVP step), this 3-12 us."""
+
+    def __init__(self):
+        self._libraries = ThreadpoolController().lib_controllers
+        self._changed: list = []
+
+    def __enter__(self) -> OneThread:
+        self._changed = []
+        for library in self._libraries:
+            count = library.get_num_threads()
+            if count != 1:
+                library.set_num_threads(1)
+                self._changed.append((library, count))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for library, count in self._changed:
+            library.set_num_threads(count)
 
 
 def _slack(tr: Transcription, res) -> float:
