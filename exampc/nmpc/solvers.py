@@ -320,7 +320,7 @@ class _SectionHessian:
         return out
 
     def finite(self) -> bool:
-        return bool(np.all(np.isfinite(self.blocks)))
+        return bool(np.isfinite(self.blocks).all())
 
 
 class Elimination:
@@ -849,7 +849,7 @@ class Sqp:
                 if now - start + slowest > self.budget:  # one more might end past the budget
                     it -= 1
                     break
-            if self.max_multiplier is not None and np.max(np.abs(lam)) > self.max_multiplier:
+            if self.max_multiplier is not None and np.abs(lam).max() > self.max_multiplier:
                 lam = np.zeros_like(lam)  # this Hessian is the cost's alone
             lin = self._linearized(z, par, lam, lbg, ubg, damping, frozen, model)
             res = self._qp(lin, lam, lbg, ubg)
@@ -887,7 +887,7 @@ class Sqp:
             residual = -(grad + hess @ dz + fun.inequality_transposed @ res.lam)
             lam_eq = fun.elimination.solve_transposed(residual[fun.dependent])
             lam_qp = np.concatenate([lam_eq, res.lam])
-            size = float(np.max(np.abs(dz)))
+            size = float(np.abs(dz).max())
             trusted = size <= self.trusted_step and size <= CONTRACTION * previous
             if trusted:
                 step, last = 1.0, None
@@ -902,13 +902,13 @@ class Sqp:
                 width = max(self.tol_feas, 0.5 * (width + violation(last[2], lbg, ubg)))
             previous = step * size
             lam_move = step * (lam_qp - lam)
-            largest = max(1.0, np.max(np.abs(lam)))
+            largest = max(1.0, float(np.abs(lam).max()))
             reuse = (  # the next iteration frozen (see `frozen`)
                 self.frozen and frozen is None and trusted
-                and np.max(np.abs(lam_move)) <= FROZEN_MULTIPLIERS * largest
+                and np.abs(lam_move).max() <= FROZEN_MULTIPLIERS * largest
             )  # fmt: skip
             z, lam = z + step * dz, lam + lam_move
-            if not np.all(np.isfinite(z)):
+            if not np.isfinite(z).all():
                 status = SolveStatus.FAILED
                 break
             if _converged(size, step, previous_full, self.tol_step):
@@ -941,7 +941,7 @@ class Sqp:
         fun, ne = self._fun, self._fun.n_eq
         if frozen is not None:
             f, grad, g = fun.first_order(z, par)
-            if not np.all(np.isfinite(g)):
+            if not np.isfinite(g).all():
                 return None
             correction = fun.transposed_product(fun.jacobian_nonzeros() - frozen, lam)
             grad = grad + correction
@@ -953,7 +953,7 @@ class Sqp:
         else:
             f, grad, g, jac, hess = fun.evaluate(z, par, lam)
             correction = None
-            if not (np.all(np.isfinite(g)) and hess.finite()):
+            if not (np.isfinite(g).all() and hess.finite()):
                 return None
             basis = _null_space(fun, jac[:ne], lbg[:ne] - g[:ne])
             if basis is None:
