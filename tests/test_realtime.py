@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from exampc.logformat import SolveStatus
-from exampc.nmpc import ACCEPTED, Nmpc, codegen
+from exampc.nmpc import ACCEPTED, Nmpc, codegen, solvers
 from exampc.scenarios import avp
 from exampc.vehicle import PlantState
 from tests.test_nmpc import double_integrator
@@ -247,3 +247,40 @@ def test_a_frozen_iteration_reuses_the_last_model_and_converges_to_the_same_plan
     # step, its plan ends farther off than the tolerance.
     assert sum(r.sqp_iter for r in uncorrected) >= 1.2 * sum(r.sqp_iter for r in frozen)
     assert np.max(off) > sqp.tol_step
+
+
+def test_the_qp_of_the_rows_near_their_bounds_takes_the_whole_qp_s_steps(avp_steps, monkeypatch):
+    """The recorded AVP steps solved with every inequality row in the QP, with the rows near
+    their bounds (`Sqp.screen`, the default) and with almost none (rows left out that the
+    QP's solution breaks join and it is solved again): the same statuses and plans to
+    round-off. Without the check of the rows left out, the plans are not the same."""
+    nmpc, steps = avp_steps
+    sqp = nmpc.solver
+    given: list[int] = []  # rows handed to each QP
+    qp_solve = sqp.qp.solve
+    monkeypatch.setattr(sqp.qp, "solve", lambda *qp: (given.append(len(qp[3])), qp_solve(*qp))[1])
+    total = nmpc.transcription.ng - sqp._fun.n_eq
+
+    def solved(screen) -> tuple[list, list[int]]:
+        monkeypatch.setattr(sqp, "screen", screen)
+        given.clear()
+        return [sqp.solve(*step) for step in steps], list(given)
+
+    whole, whole_rows = solved(None)
+    assert set(whole_rows) == {total} and all(r.status in ACCEPTED for r in whole)
+    near, near_rows = solved(0.5)
+    few, few_rows = solved(1e-9)
+    assert np.median(near_rows) <= 0.5 * total
+    assert len(few_rows) > len(near_rows)  # rows broken joined, and the QPs were solved again
+    for screened in (near, few):
+        assert [r.status for r in screened] == [r.status for r in whole]
+        gap = max(np.max(np.abs(a.z - b.z)) for a, b in zip(whole, screened, strict=True))
+        assert gap <= 1e-8
+    monkeypatch.setattr(solvers, "SCREEN_TOL", np.inf)  # the rows left out never checked
+    unchecked, _ = solved(1e-9)
+    # The SQP's next iteration sees the rows broken (their distance negative) and takes
+    # them, so it recovers, but with steps that are not the QP's: more iterations, and
+    # plans off by more than the SQP's tolerance.
+    assert sum(r.sqp_iter for r in unchecked) > sum(r.sqp_iter for r in whole)
+    gap = max(np.max(np.abs(a.z - b.z)) for a, b in zip(whole, unchecked, strict=True))
+    assert gap > sqp.tol_step

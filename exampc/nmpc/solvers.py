@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import casadi as ca
 import numpy as np
@@ -76,6 +76,9 @@ FROZEN_MULTIPLIERS = 0.01
 # The outcomes of an accepted solve: what `_finish` leaves so ended within tol_feas of the
 # constraints.
 ACCEPTED = (SolveStatus.SOLVED, SolveStatus.ITERATION_LIMIT)
+# A row the QP was not given (`Sqp.screen`) that its solution breaks by more than this
+# joins it: DAQP's own primal tolerance.
+SCREEN_TOL = 1e-6
 # What a stopped solve (`Sqp.real_time`, `Sqp.within`) sets, whatever the SQP's own
 # settings: it is accepted within RTI_TOL_FEAS, and its steps must end near the constraints
 # (see each field of `Sqp` for what its converged setting did to stopped solves).
@@ -529,13 +532,13 @@ class DaqpQp:
     hot_start: bool = True
     iter_limit: int = 1000
     name: str = "daqp"
+    any_rows: ClassVar[bool] = True  # each QP may have a count of rows of its own
 
     def prepare(self, n: int, m: int) -> None:
         import daqp
 
         self._daqp = daqp
         self._model = daqp.Model()
-        self._sense = np.zeros(m, dtype=np.int32)  # every row an inequality, none active
         self.reset()
 
     def reset(self) -> None:
@@ -551,20 +554,20 @@ class DaqpQp:
             # as dual_start gives it: left to the last solve's state, DAQP called a QP
             # optimal whose solution broke its constraints by 2.2 (one DAQP found
             # infeasible from a new setup).
-            self._sense[:] = 0
+            sense = np.zeros(len(lo), dtype=np.int32)
             if self.hot_start:
                 lam0 = np.asarray(lam0)
-                self._sense[lam0 > 0.0], self._sense[lam0 < 0.0] = 1, 3
-            model.update(f=g, bupper=hi, blower=lo, sense=self._sense)
+                sense[lam0 > 0.0], sense[lam0 < 0.0] = 1, 3
+            model.update(f=g, bupper=hi, blower=lo, sense=sense)
         else:
-            self._sense[:] = 0  # DAQP writes the active set into it
+            sense = np.zeros(len(lo), dtype=np.int32)  # every row an inequality, none active
             start = {"dual_start": np.asarray(lam0, dtype=float)} if self.hot_start else {}
             dense = np.ascontiguousarray(a)
             # A new workspace: one set up again keeps state of its last solve, so a QP's
             # outcome would depend on the QPs before it (a resumed run then differs).
             self._model = model = self._daqp.Model()
             model.settings = {"iter_limit": self.iter_limit}
-            flag, _ = model.setup(h, g, dense, hi, lo, self._sense, **start)
+            flag, _ = model.setup(h, g, dense, hi, lo, sense, **start)
             if flag < 0:  # found infeasible (-1) or broken in the setup: nothing to solve
                 self._set_up = None
                 return QpResult(np.zeros(len(g)), np.zeros(len(lo)), False, flag == -1, 0)
@@ -623,9 +626,11 @@ class _Linearization(NamedTuple):
     """An SQP iteration's QP at its point: the cost, its gradient (corrected when frozen,
     see `Sqp.frozen`), the constraints, the Lagrangian Hessian, the step's particular part,
     the null-space basis, the reduced Hessian made positive, the Hessian's product with
-    the basis (transposed), the inequality Jacobian and its product with the basis, the
-    QP's gradient, the gradient's correction (None when fresh), and once the QP is solved
-    its multipliers (for the step's second-order correction, `Sqp._corrected`)."""
+    the basis (transposed), the inequality Jacobian and the product with the basis of the
+    rows the QP is given, the QP's gradient, the gradient's correction (None when fresh),
+    the inequalities at the particular part, every row's product with the basis, the rows
+    the QP is given, and once the QP is solved its multipliers (every row's; for the step's
+    second-order correction, `Sqp._corrected`)."""
 
     f: float
     grad: np.ndarray
@@ -639,6 +644,9 @@ class _Linearization(NamedTuple):
     a_null: np.ndarray
     qp_grad: np.ndarray
     correction: np.ndarray | None
+    shift: np.ndarray  # the inequalities at dz_p, linearized
+    a_full: np.ndarray  # every inequality row's product with the basis
+    rows: np.ndarray | None  # the rows of a_full in a_null, the QP's (`Sqp.screen`); None: all
     lam: np.ndarray | None = None
 
 
@@ -774,6 +782,17 @@ class Sqp:
     # Its QP failing, the iteration is done again fresh. Racing keeps it off (see
     # `exampc.scenarios.racing.racing_nmpc`).
     frozen: bool = True
+    # The QP is given only the inequality rows within this much (scaled units) of their
+    # bounds at the step's particular part and those active in the start. Every other row
+    # is checked at the QP's solution, and those it breaks by more than SCREEN_TOL join and
+    # the QP is solved again from the solution's active set. The QP being convex, a
+    # solution of its rows that holds the others is the whole QP's (their multipliers 0):
+    # the same steps to round-off. DAQP's setup costs about 1 us a row: on recorded racing
+    # QPs of circuit 8, 85 of 368 rows (median), a setup and solve of 124 against 410 us,
+    # 2.7 % of them solved again. (Distances scaled by the rows' norms kept 61 rows for 4 %
+    # solved again, but the norms cost what the rows saved.) None, or a QP that takes only
+    # one count of rows (`any_rows` false): every row.
+    screen: float | None = 0.5
 
     @property
     def name(self) -> str:
@@ -852,12 +871,12 @@ class Sqp:
             if self.max_multiplier is not None and np.abs(lam).max() > self.max_multiplier:
                 lam = np.zeros_like(lam)  # this Hessian is the cost's alone
             lin = self._linearized(z, par, lam, lbg, ubg, damping, frozen, model)
-            res = self._qp(lin, lam, lbg, ubg)
+            res, lin = self._qp(lin, lam, lbg, ubg)
             if frozen is not None and not (res is not None and res.ok):
                 # The frozen linearization's QP failed: a fresh one's may not.
                 qp_iter += 0 if res is None else res.iterations
                 lin = self._linearized(z, par, lam, lbg, ubg, damping, None, None)
-                res = self._qp(lin, lam, lbg, ubg)
+                res, lin = self._qp(lin, lam, lbg, ubg)
             if res is None:
                 status = SolveStatus.FAILED
                 break
@@ -948,8 +967,9 @@ class Sqp:
             dz_p = np.zeros(fun.nz)
             dz_p[fun.dependent] = fun.elimination.solve(lbg[:ne] - g[:ne])
             null, h, hess_null = model.null, model.h, model.hess_null
-            a_in, a_null = model.a_in, model.a_null
+            a_in, a_null, a_full, rows = model.a_in, model.a_null, model.a_full, model.rows
             hess = fun.hessian
+            shift = g[ne:] + a_in @ dz_p
         else:
             f, grad, g, jac, hess = fun.evaluate(z, par, lam)
             correction = None
@@ -961,25 +981,70 @@ class Sqp:
             dz_p, null = basis
             hess_null = (hess @ null).T
             a_in = fun.inequality_jacobian()
-            a_null = a_in @ null
+            a_full = a_in @ null
+            shift = g[ne:] + a_in @ dz_p
+            rows = self._screened(shift, lam[ne:], lbg[ne:], ubg[ne:])
+            a_null = a_full if rows is None else a_full.take(rows, axis=0)
             active = None
             if self.convexify:
                 largest = max(1.0, float(np.max(np.abs(lam[ne:]), initial=0.0)))
-                active = a_null[np.abs(lam[ne:]) > ACTIVE * largest]
+                active = a_full[np.abs(lam[ne:]) > ACTIVE * largest]
             h = _positive(hess_null @ null, self.hessian_floor, damping, active)
         qp_grad = null.T @ grad + hess_null @ dz_p
         return _Linearization(
-            f, grad, g, hess, dz_p, null, h, hess_null, a_in, a_null, qp_grad, correction
-        )
+            f, grad, g, hess, dz_p, null, h, hess_null, a_in, a_null, qp_grad, correction,
+            shift, a_full, rows,
+        )  # fmt: skip
 
-    def _qp(self, lin, lam, lbg, ubg) -> QpResult | None:
-        """The QP of a linearization (`_linearized`) solved, None without one."""
-        if lin is None:
+    def _screened(self, shift, lam_in, lo_g, hi_g) -> np.ndarray | None:
+        """The inequality rows the QP is given (see `screen`): those within it of a bound
+        or active in lam_in, at least the nearest; None: every row."""
+        if self.screen is None or not getattr(self.qp, "any_rows", False):
             return None
+        distance = np.minimum(hi_g - shift, shift - lo_g)  # (negative: broken at y = 0)
+        near = (distance < self.screen) | (lam_in != 0.0)
+        if near.all():
+            return None
+        if not near.any():
+            near[distance.argmin()] = True
+        return near.nonzero()[0]
+
+    def _qp(self, lin, lam, lbg, ubg):
+        """The QP of a linearization (`_linearized`) solved, and the linearization of the
+        rows it was last solved on (`_rows_qp`); (None, None) without one."""
+        if lin is None:
+            return None, None
         ne = self._fun.n_eq
-        shift = lin.g[ne:] + lin.a_in @ lin.dz_p
-        lo, hi = lbg[ne:] - shift, ubg[ne:] - shift
-        return self.qp.solve(lin.h, lin.qp_grad, lin.a_null, lo, hi, lam[ne:])
+        lo, hi = lbg[ne:] - lin.shift, ubg[ne:] - lin.shift
+        return self._rows_qp(lin, lin.qp_grad, lo, hi, lam[ne:])
+
+    def _rows_qp(self, lin, qp_grad, lo, hi, lam_in):
+        """The QP of the rows lin gives it (`screen`) solved; while its solution breaks a
+        row left out by more than SCREEN_TOL, those rows join and it is solved again from
+        the solution's active set. Returns the result, with every row's multipliers, and
+        the linearization of the rows it was last solved on."""
+        iterations = 0
+        while True:
+            rows = lin.rows
+            if rows is None:
+                res = self.qp.solve(lin.h, qp_grad, lin.a_null, lo, hi, lam_in)
+                iterations += res.iterations
+                return QpResult(res.y, res.lam, res.ok, res.infeasible, iterations), lin
+            res = self.qp.solve(lin.h, qp_grad, lin.a_null, lo[rows], hi[rows], lam_in[rows])
+            iterations += res.iterations
+            lam = np.zeros(len(lo))
+            lam[rows] = res.lam
+            if not res.ok:  # (infeasible on some of the rows: on them all)
+                return QpResult(res.y, lam, False, res.infeasible, iterations), lin
+            value = lin.a_full @ res.y
+            broken = (value < lo - SCREEN_TOL) | (value > hi + SCREEN_TOL)
+            broken[rows] = False
+            if not broken.any():
+                return QpResult(res.y, lam, True, False, iterations), lin
+            broken[rows] = True
+            rows = None if broken.all() else broken.nonzero()[0]
+            a_null = lin.a_full if rows is None else lin.a_full.take(rows, axis=0)
+            lin, lam_in = lin._replace(a_null=a_null, rows=rows), lam
 
     def _stationary(self, point, par, lbg, ubg):
         """The solution at a point (z, f, g) stationary in its cost: the point when it
@@ -1012,7 +1077,7 @@ class Sqp:
         shift = g_trial[ne:] + m.a_in @ (m.dz_p + moved - dz)
         qp_grad = m.qp_grad + m.hess_null @ moved
         lo, hi = lbg[ne:] - shift, ubg[ne:] - shift
-        res = self.qp.solve(m.h, qp_grad, m.a_null, lo, hi, m.lam)
+        res = self._rows_qp(m, qp_grad, lo, hi, m.lam)[0]
         return m.dz_p + moved + m.null @ res.y if res.ok else None
 
     def _step_length(self, z, dz, f0, g, mu, width, par, lbg, ubg, model):
