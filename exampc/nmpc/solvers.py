@@ -250,7 +250,9 @@ class NlpFunctions:
         J' (J J')^-1 (lbg - g) over `movable`; None when J J' is singular."""
         _, _, g, _ = self._step(z, par)
         a = self._equality_jacobian()[:, self.movable]
-        chol, info = _POTRF(_SYRK(1.0, a, lower=1), lower=1, overwrite_a=1)  # J J', lower
+        # J J' by a product (78 us on racing, syrk's wrapper 110) and its transpose handed
+        # over, the same matrix in LAPACK's column order (no copy)
+        chol, info = _POTRF((a @ a.T).T, lower=1, overwrite_a=1)
         if info:
             return None
         y, info = _POTRS(chol, lbg[: self.n_eq] - g.ravel()[: self.n_eq], lower=1)
@@ -1195,8 +1197,8 @@ def _null_space(fun: NlpFunctions, jac_eq: np.ndarray, rhs: np.ndarray):
     return dz_p, null
 
 
-_POTRF, _POTRS, _TRTRI, _SYEVR, _SYEV = sla.get_lapack_funcs(
-    ("potrf", "potrs", "trtri", "syevr", "syev"), (np.zeros((1, 1)),)
+_POTRF, _POTRS, _TRTRI, _SYEVR, _SYEVD = sla.get_lapack_funcs(
+    ("potrf", "potrs", "trtri", "syevr", "syevd"), (np.zeros((1, 1)),)
 )
 (_SYRK,) = sla.get_blas_funcs(("syrk",), (np.zeros((1, 1)),))
 
@@ -1239,28 +1241,28 @@ def _mirrored(h: np.ndarray, floor: float, damping: float, few: bool = False) ->
     and the rest (26 of racing's 41) is decomposed alone, a quarter of the work.
     few: few eigenvalues are expected under the floor, and only their eigenpairs are
     computed (h + sum over them of (max(|w|, floor) - w) v v'); else the whole
-    decomposition (QL, `syev`). Racing's reduced Hessian has 9-13 of those 26 under the
-    floor (recorded steps of circuit 8), where the whole one is the cheaper (107 against
-    152 us), and every converged racing iteration needs it (convexifying almost never
-    made it positive: 1 of 1316 on those steps); convexified, 3-5 are left."""
+    decomposition (divide and conquer, `syevd`: 91 against 110 us for QL's `syev` on 26 x
+    26). Racing's reduced Hessian has 9-13 of those 26 under the floor (recorded steps of
+    circuit 8), where the whole one is the cheaper (107 against 152 us), and every
+    converged racing iteration needs it (convexifying almost never made it positive: 1 of
+    1316 on those steps); convexified, 3-5 are left."""
     index = np.flatnonzero(h.any(axis=0))
     out = np.zeros_like(h)
     out.flat[:: len(out) + 1] = floor + damping  # the zero rows': max(|0|, floor)
     if len(index):
-        grid = np.ix_(index, index)
-        block = h[grid]
+        block = h.take(index, axis=0).take(index, axis=1)
         if few:
             bound = float(np.max(np.sum(np.abs(block), axis=1))) + 1.0  # Gershgorin: below every w
             w, v, found, _, info = _SYEVR(block, compute_v=1, range="V", vl=-bound, vu=floor)
             w, v = w[:found], v[:, :found]
             block = block + (v * (np.maximum(np.abs(w), floor) - w)) @ v.T
         else:
-            w, v, info = _SYEV(block, compute_v=1)
+            w, v, info = _SYEVD(block, compute_v=1)
             block = (v * np.maximum(np.abs(w), floor)) @ v.T
         if info != 0:
             raise np.linalg.LinAlgError(f"the eigenvalues of the reduced Hessian failed ({info})")
         block.flat[:: len(block) + 1] += damping
-        out[grid] = block
+        out.put((index[:, None] * len(out) + index).ravel(), block)  # (faster than np.ix_)
     return out
 
 
