@@ -180,6 +180,32 @@ def test_soft_constraints_keep_a_plan_where_hard_ones_have_none():
         double_integrator(soft_bounds={"p": 1.0})
 
 
+def test_a_state_past_its_soft_bound_is_let_off_in_the_first_region_alone():
+    """From v = 1.2, past its bound of 0.8: a soft bound holds v0 in the first hull region
+    alone, and the plan comes back under the bound after it (its slack's penalty), where
+    one widened over the whole horizon would keep v at the reference (1 m/s) all along,
+    without penalty (a racing car past its width bound kept that w into a narrow stretch
+    and left the track). A hard bound is widened over the horizon: a plan exists."""
+    x0 = np.array([0.0, 1.2])
+    soft = Nmpc(double_integrator(soft_bounds={"v": 10.0}), solver="sqp-daqp")
+    tr = soft.transcription
+    lbg, ubg = tr.constraint_bounds(x0)
+    upper = tr._hull_side == 1  # the soft bound's upper rows (points - slack <= hi)
+    first = tr._hull_region == 0
+    hull_ubg = ubg[tr.rows.hull] * tr.scale[1]
+    assert np.all(hull_ubg[upper & first] == pytest.approx(1.2))
+    assert np.all(hull_ubg[upper & ~first] == pytest.approx(V_MAX))
+    plan = soft.solve(x0, [1.0])
+    assert plan.status == SolveStatus.SOLVED
+    later = np.linspace(LAYOUT.section_times[1], LAYOUT.section_times[-1], 20)
+    assert np.all(decode(LAYOUT, plan.coefs[1], later) <= V_MAX + 1e-3)
+    hard = Nmpc(double_integrator(), solver="sqp-daqp")
+    lbg, ubg = hard.transcription.constraint_bounds(x0)
+    rows = hard.transcription._hull_var == 1
+    assert np.all(ubg[hard.transcription.rows.hull][rows] * hard.transcription.scale[1] >= 1.2)
+    assert not hard.solve(x0, [1.0]).fallback
+
+
 def test_real_time_iteration_takes_one_step_from_the_shifted_plan():
     rti = Nmpc(double_integrator(), solver="sqp-daqp", control_period=0.1, real_time=True)
     full = Nmpc(double_integrator(), solver="sqp-daqp", control_period=0.1)

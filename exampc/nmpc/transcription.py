@@ -408,7 +408,11 @@ class Transcription:
         (for example a track width that changes along the horizon). A region's
         first hull point is its predecessor's last, bounded by the predecessor's bounds.
         State bounds are widened to hold x0 itself: a measured state slightly
-        outside its bound (plant noise, mismatch) would make every plan infeasible.
+        outside its bound (plant noise, mismatch) would make every plan infeasible. A soft
+        bound is widened in the first region alone, where the plan starts from x0; beyond
+        it the slack keeps the plan feasible and its penalty brings it back. (Widened over
+        the whole horizon, a racing car 1 m past its width bound in a wide stretch was let
+        keep that w into a narrow one ahead, and drove its centre off the track.)
         """
         lbg, ubg = self._lbg.copy(), self._ubg.copy()
         hull = self.rows.hull
@@ -421,7 +425,7 @@ class Transcription:
             region = self._hull_region[rows]
             lbg[hull.start + rows] = np.asarray(lo, dtype=float).ravel()[region] / self.scale[v]
             ubg[hull.start + rows] = np.asarray(hi, dtype=float).ravel()[region] / self.scale[v]
-        is_state = var < self.nx
+        is_state = (var < self.nx) & ((self._hull_side == 0) | (self._hull_region == 0))
         x0s = np.zeros(len(var))
         x0s[is_state] = np.asarray(x0)[var[is_state]] / self.scale[var[is_state]]
         lbg[hull] = np.where(is_state, np.minimum(lbg[hull], x0s), lbg[hull])
