@@ -200,7 +200,7 @@ def test_a_state_past_its_soft_bound_is_let_off_in_the_first_region_alone():
     later = np.linspace(LAYOUT.section_times[1], LAYOUT.section_times[-1], 20)
     assert np.all(decode(LAYOUT, plan.coefs[1], later) <= V_MAX + 1e-3)
     hard = Nmpc(double_integrator(), solver="sqp-daqp")
-    lbg, ubg = hard.transcription.constraint_bounds(x0)
+    _, ubg = hard.transcription.constraint_bounds(x0)
     rows = hard.transcription._hull_var == 1
     assert np.all(ubg[hard.transcription.rows.hull][rows] * hard.transcription.scale[1] >= 1.2)
     assert not hard.solve(x0, [1.0]).fallback
