@@ -189,7 +189,7 @@ def test_a_state_past_its_soft_bound_is_let_off_in_the_first_region_alone():
     x0 = np.array([0.0, 1.2])
     soft = Nmpc(double_integrator(soft_bounds={"v": 10.0}), solver="sqp-daqp")
     tr = soft.transcription
-    lbg, ubg = tr.constraint_bounds(x0)
+    _, ubg = tr.constraint_bounds(x0)
     upper = tr._hull_side == 1  # the soft bound's upper rows (points - slack <= hi)
     first = tr._hull_region == 0
     hull_ubg = ubg[tr.rows.hull] * tr.scale[1]
