@@ -551,18 +551,17 @@ class DaqpQp:
         model = self._model
         # DAQP copies what it is handed (its workspace holds no reference to these).
         g, lo, hi = (np.ascontiguousarray(v, dtype=float) for v in (g, lo, hi))
+        sense = np.zeros(len(lo), dtype=np.int32)  # every row an inequality, none active
         if self._set_up is not None and self._set_up[0] is h and self._set_up[1] is a:
             # The start's active set given as the multipliers' signs (upper 1, lower 1 | 2),
             # as dual_start gives it: left to the last solve's state, DAQP called a QP
             # optimal whose solution broke its constraints by 2.2 (one DAQP found
             # infeasible from a new setup).
-            sense = np.zeros(len(lo), dtype=np.int32)
             if self.hot_start:
                 lam0 = np.asarray(lam0)
                 sense[lam0 > 0.0], sense[lam0 < 0.0] = 1, 3
             model.update(f=g, bupper=hi, blower=lo, sense=sense)
         else:
-            sense = np.zeros(len(lo), dtype=np.int32)  # every row an inequality, none active
             start = {"dual_start": np.asarray(lam0, dtype=float)} if self.hot_start else {}
             dense = np.ascontiguousarray(a)
             # A new workspace: one set up again keeps state of its last solve, so a QP's

@@ -391,6 +391,11 @@ class Transcription:
         self._hull_region = np.concatenate(hull.region or [np.zeros(0)]).astype(int)
         # -1: the lower row of a soft bound, +1: its upper row, 0: a hard (two-sided) row
         self._hull_side = np.concatenate(hull.side or [np.zeros(0)]).astype(int)
+        # The rows widened to hold x0 (`constraint_bounds`): a hard state bound's, and a soft
+        # one's in the first region
+        self._hull_widened = (self._hull_var < self.nx) & (
+            (self._hull_side == 0) | (self._hull_region == 0)
+        )
 
     # -- numeric pieces --------------------------------------------------------
     @property
@@ -425,11 +430,11 @@ class Transcription:
             region = self._hull_region[rows]
             lbg[hull.start + rows] = np.asarray(lo, dtype=float).ravel()[region] / self.scale[v]
             ubg[hull.start + rows] = np.asarray(hi, dtype=float).ravel()[region] / self.scale[v]
-        is_state = (var < self.nx) & ((self._hull_side == 0) | (self._hull_region == 0))
+        widened = self._hull_widened
         x0s = np.zeros(len(var))
-        x0s[is_state] = np.asarray(x0)[var[is_state]] / self.scale[var[is_state]]
-        lbg[hull] = np.where(is_state, np.minimum(lbg[hull], x0s), lbg[hull])
-        ubg[hull] = np.where(is_state, np.maximum(ubg[hull], x0s), ubg[hull])
+        x0s[widened] = np.asarray(x0)[var[widened]] / self.scale[var[widened]]
+        lbg[hull] = np.where(widened, np.minimum(lbg[hull], x0s), lbg[hull])
+        ubg[hull] = np.where(widened, np.maximum(ubg[hull], x0s), ubg[hull])
         lbg[hull] = np.where(self._hull_side > 0, -np.inf, lbg[hull])
         ubg[hull] = np.where(self._hull_side < 0, np.inf, ubg[hull])
         return lbg, ubg
