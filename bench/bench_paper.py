@@ -19,7 +19,10 @@ log space, with and without the previous step's KPIs; the forest on raw KPIs;
 symbolic regression per KPI, chosen on the validation runs), and the chance
 of missing the solve budget (the control period). Printed: the paper's figure
 beside ours, skill (1 - MSE / MSE of the training runs' mean) everywhere,
-and the wall time of every stage.
+and the wall time of every stage. Violations are counted on every test instance and on
+those whose measured start lies inside the bounds: a plan starts at the measured state, so
+no model can keep the bounds on an instance that starts outside them (on racing, where
+the log's bound on w is the narrowest stretch's and the car is wider on the wide ones).
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from exampc.learning.monitor import MonitorForest, previous_kpi_features
 from exampc.learning.symbolic import SymbolicRegressor
 from exampc.learning.train import make_model, over_budget_metrics
 from exampc.logformat import ClosedLoopLog
+from exampc.spline import decode
 
 # The paper's figures (exampc-paper.tex, AVP): coefficient MSE, violating test instances
 # of 57 632, violation magnitude reduction, monitor MSE of K1 and K2 pooled.
@@ -148,7 +152,8 @@ def approximations(log: ClosedLoopLog, args, stages: dict) -> dict:
     }
     # the NMPC's own plans: where its soft constraints let them leave the bounds
     out = {"instances": len(te), "mean": mean,
-           "NMPC itself": _scored(trajectory_metrics(te, te.Y, y_norm), mean)}  # fmt: skip
+           "NMPC itself": _scored(te, te.Y, y_norm, mean),
+           "starting outside": int(_starts_outside(te).sum())}  # fmt: skip
     # ablations of the forest's features: the paper's named features only; and the previous
     # plan (the NMPC's warm start) added
     module = importlib.import_module(f"exampc.scenarios.{args.label.lower()}")
@@ -162,7 +167,7 @@ def approximations(log: ClosedLoopLog, args, stages: dict) -> dict:
         model = make_model("forest", a_tr, seed=args.seed, trees=args.trees)
         _, fit_s = timed(lambda m=model, a=a_tr: m.fit(a.X, a.Y))
         stages[f"{args.label} train {name}"] = fit_s
-        out[name] = _scored(trajectory_metrics(a_te, model.predict(a_te.X), y_norm), mean)
+        out[name] = _scored(a_te, model.predict(a_te.X), y_norm, mean)
     # the nets warm-started too: the correction to the previous plan moved on
     warm_variants = {f"{n} +previous plan": v for n, v in variants.items() if n != "forest"}
     for name, (algo, params) in {**variants, **warm_variants}.items():
@@ -175,15 +180,31 @@ def approximations(log: ClosedLoopLog, args, stages: dict) -> dict:
         else:
             _, fit_s = timed(lambda m=model, d=p_tr, v=p_va: m.fit(d.X, d.Y, v.X, v.Y))
         stages[f"{args.label} train {name}"] = fit_s
-        out[name] = _scored(trajectory_metrics(p_te, model.predict(p_te.X), y_norm), mean)
+        out[name] = _scored(p_te, model.predict(p_te.X), y_norm, mean)
     return out
 
 
-def _scored(metrics, mean) -> dict:
+def _starts_outside(data) -> np.ndarray:
+    """(n,) the instances whose plan (the NMPC's) starts outside a bound: the measured state."""
+    lo, hi = data.bound_arrays()
+    start = decode(data.layout, data.coefs(), np.array([0.0]))[..., 0]  # (n, variables)
+    return ((start < lo - 1e-9) | (start > hi + 1e-9)).any(axis=1)
+
+
+def _scored(data, predicted, y_norm, mean) -> dict:
+    """Metrics of predicted plans, and the violating count of the instances starting inside."""
+    metrics = trajectory_metrics(data, predicted, y_norm)
+    inside = ~_starts_outside(data)
+    count, total = 0, 0.0
+    if inside.any():
+        within = trajectory_metrics(data.subset(inside), predicted[inside], y_norm)
+        count, total = within.violating, within.violating * within.violation_mean
     return {
         "metrics": metrics,
         "skill": float(skill(metrics.coef_mse, mean.coef_mse)),
         "total_violation": metrics.violating * metrics.violation_mean,
+        "violating_inside": count,
+        "total_violation_inside": total,
     }
 
 
@@ -250,14 +271,17 @@ def report_approx(name: str, a: dict) -> None:
         label = model.replace("forest ", "  ")  # the ablations indented under the forest
         viol = PAPER.get(f"violating {algo}") if name == "AVP" else None
         rows.append([label, m.coef_mse, paper, a[model]["skill"], m.violating, viol,
-                     m.violation_max, a[model]["total_violation"]])  # fmt: skip
+                     m.violation_max, a[model]["total_violation"], a[model]["violating_inside"],
+                     a[model]["total_violation_inside"]])  # fmt: skip
     nmpc = a["NMPC itself"]
     rows.append(["NMPC itself", 0.0, None, 1.0, nmpc["metrics"].violating, None,
-                 nmpc["metrics"].violation_max, nmpc["total_violation"]])  # fmt: skip
+                 nmpc["metrics"].violation_max, nmpc["total_violation"],
+                 nmpc["violating_inside"], nmpc["total_violation_inside"]])  # fmt: skip
     rows.append(["mean", a["mean"].coef_mse, None, 0.0, a["mean"].violating, None,
-                 a["mean"].violation_max, None])  # fmt: skip
+                 a["mean"].violation_max, None, None, None])  # fmt: skip
     table(["model", "coef MSE", "paper", "skill", "violating", "paper", "max exceed",
-           "total exceed"], rows)  # fmt: skip
+           "total exceed", "inside: viol", "exceed"], rows)  # fmt: skip
+    print(f"  {a['starting outside']} test instances start outside a bound (inside: the others)")
     for variant in ("net-resafe paper", "net-resafe default", "net-resafe paper +previous plan",
                     "net-resafe default +previous plan"):  # fmt: skip
         mse = a["net-mse +previous plan" if variant.endswith("+previous plan") else "net-mse"]
@@ -266,6 +290,11 @@ def report_approx(name: str, a: dict) -> None:
         smaller = 100 * (1 - r["total_violation"] / mse["total_violation"]) if mse[
             "total_violation"] else None  # fmt: skip
         ratio = r["metrics"].coef_mse / mse["metrics"].coef_mse
+        fewer_in = 100 * (1 - r["violating_inside"] / max(mse["violating_inside"], 1))
+        total_in = mse["total_violation_inside"]
+        smaller_in = (
+            f"{100 * (1 - r['total_violation_inside'] / total_in):.2f}" if total_in else "-"
+        )
         paper = ("", "")
         if name == "AVP":
             keys = ("violation reduction %", "magnitude reduction %")
@@ -273,7 +302,8 @@ def report_approx(name: str, a: dict) -> None:
         against = "net-mse" + (" +previous plan" if variant.endswith("plan") else "")
         print(f"  {variant} vs {against}: {fewer:.1f} % fewer violating{paper[0]}, magnitude "
               f"{'-' if smaller is None else f'{smaller:.2f}'} % smaller{paper[1]}, "
-              f"coef MSE x{ratio:.2f}")  # fmt: skip
+              f"coef MSE x{ratio:.2f}; starting inside: {fewer_in:.1f} % fewer, magnitude "
+              f"{smaller_in} % smaller")  # fmt: skip
 
 
 def report_monitors(name: str, m: dict) -> None:
