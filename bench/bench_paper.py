@@ -21,8 +21,8 @@ of missing the solve budget (the control period). Printed: the paper's figure
 beside ours, skill (1 - MSE / MSE of the training runs' mean) everywhere,
 and the wall time of every stage. Violations are counted on every test instance and on
 those whose measured start lies inside the bounds: a plan starts at the measured state, so
-no model can keep the bounds on an instance that starts outside them (on racing, where
-the log's bound on w is the narrowest stretch's and the car is wider on the wide ones).
+no model can keep the bounds on an instance that starts outside them (on racing, a car
+past its soft bound on w, in the track's margin).
 """
 
 from __future__ import annotations
