@@ -106,6 +106,29 @@ def test_over_budget_chance_is_a_probability_that_ranks_a_known_boundary():
     assert (never.predict_proba(X_new)[:, 1] == 0.0).all()
 
 
+def _rare_slow_solves(n: int, seed: int):
+    """Solve times with a rare slow class (about 0.4 %) whose chance rises with feature a
+    alone (at most 2 %), among 29 noise features; and that true chance."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(0.0, 1.0, (n, 30))
+    chance = 0.02 / (1.0 + np.exp(-15.0 * (X[:, 0] - 0.8)))
+    slow = rng.uniform(size=n) < chance
+    return X, np.where(slow, 0.08, 0.01), chance
+
+
+def test_the_over_budget_chance_of_a_rare_slow_class_ranks_near_the_true_chance():
+    X, solve_time, _ = _rare_slow_solves(20_000, seed=2)
+    X_new, solve_new, truth = _rare_slow_solves(20_000, seed=102)
+    over = solve_new > 0.05
+    best = roc_auc_score(over, truth)  # no ranking of the features does better (0.86)
+    classifier = OverBudget(budget=0.05).fit(X, solve_time)
+    assert 50 < (solve_time > 0.05).sum() < 120  # few solves over, as on racing laps
+    assert roc_auc_score(over, classifier.predict_proba(X_new)[:, 1]) > best - 0.06  # 0.83
+    # leaves of 5 samples alone: one solve over, weighed as hundreds, is a leaf of its own
+    small_leaves = OverBudget(budget=0.05, min_weight_fraction_leaf=0.0).fit(X, solve_time)
+    assert roc_auc_score(over, small_leaves.predict_proba(X_new)[:, 1]) < best - 0.1  # 0.73
+
+
 def test_monitor_carries_the_over_budget_classifier_when_it_forecasts_solve_time():
     X, Y = _heavy_tailed_solves(1000, seed=5)
     monitor = MonitorForest(output_names=NAMES, n_estimators=5, budget=0.05).fit(X, Y)

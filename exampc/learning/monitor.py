@@ -110,7 +110,12 @@ class OverBudget(Flattened, ClassifierMixin, BaseEstimator):
     groups). A random forest of balanced classes on normalized features, its
     trees bounded by max_leaf_nodes as `Forest`'s (the artifact stays a few MB
     whatever the dataset size); predict_proba(X)[:, 1] is the chance of going
-    over. When every training solve is on one side of the budget the chance is
+    over. Each leaf holds at least min_weight_fraction_leaf of the balanced weight:
+    with few solves over (50 of 17 000 on racing laps), a leaf of a few samples is
+    one solve over, weighed as hundreds, and the chance ranks like a nearest
+    neighbour (racing test laps: AUC 0.84 / 0.88 with leaves of 5 samples, 0.94 / 0.93
+    with 1 % of the weight; 40 AVP runs at a budget of 5 / 10 ms: 0.83-0.98 against
+    0.88-0.99). When every training solve is on one side of the budget the chance is
     that side's, 0 or 1.
     """
 
@@ -120,12 +125,14 @@ class OverBudget(Flattened, ClassifierMixin, BaseEstimator):
         n_estimators: int = 50,
         max_leaf_nodes: int | None = 1000,
         min_samples_leaf: int = 5,
+        min_weight_fraction_leaf: float = 0.01,
         random_state: int = 0,
     ):
         self.budget = budget
         self.n_estimators = n_estimators
         self.max_leaf_nodes = max_leaf_nodes
         self.min_samples_leaf = min_samples_leaf
+        self.min_weight_fraction_leaf = min_weight_fraction_leaf
         self.random_state = random_state
 
     def fit(self, X, solve_time, t=None, groups=None) -> OverBudget:
@@ -145,6 +152,7 @@ class OverBudget(Flattened, ClassifierMixin, BaseEstimator):
                 n_estimators=self.n_estimators,
                 max_leaf_nodes=self.max_leaf_nodes,
                 min_samples_leaf=self.min_samples_leaf,
+                min_weight_fraction_leaf=self.min_weight_fraction_leaf,
                 class_weight="balanced",
                 random_state=self.random_state,
                 n_jobs=1,
