@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from exampc.hull import dense_violation
 from exampc.learning.dataset import Normalizer, from_log, split_by_run
 from exampc.learning.metrics import kpi_metrics, skill, trajectory_metrics
 from exampc.learning.monitor import MonitorForest, previous_kpi_features
@@ -60,6 +61,7 @@ PAPER = {
 }
 # The paper's RESAFE loss: L_MSE + gamma max(0, g - eps_tol), on the training batches only.
 PAPER_RESAFE = {"margin": 0.0, "augment": 0.0, "eps_tol": 0.0, "gamma": 1.0}
+SAMPLES = 50  # per section, where the bounds are checked
 
 
 @dataclass(frozen=True)
@@ -193,12 +195,14 @@ def _starts_outside(data) -> np.ndarray:
 
 def _scored(data, predicted, y_norm, mean) -> dict:
     """Metrics of predicted plans, and the violating count of the instances starting inside."""
-    metrics = trajectory_metrics(data, predicted, y_norm)
+    metrics = trajectory_metrics(data, predicted, y_norm, samples_per_section=SAMPLES)
     inside = ~_starts_outside(data)
     count, total = 0, 0.0
     if inside.any():
-        within = trajectory_metrics(data.subset(inside), predicted[inside], y_norm)
-        count, total = within.violating, within.violating * within.violation_mean
+        lo, hi = data.bound_arrays()
+        viol = dense_violation(data.layout, data.coefs(predicted)[inside], lo, hi, SAMPLES)
+        mags = viol.magnitude[viol.violated]
+        count, total = viol.count, viol.count * (float(mags.mean()) if mags.size else 0.0)
     return {
         "metrics": metrics,
         "skill": float(skill(metrics.coef_mse, mean.coef_mse)),
