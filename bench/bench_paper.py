@@ -16,7 +16,8 @@ Trained on each dataset, split 64/16/20 by run: the approximate NMPC (forest,
 MSE net, RESAFE net with the paper's exact loss: margin 0 and no label-free
 augmentation, and with the service's defaults), the KPI monitors (forest in
 log space, with and without the previous step's KPIs; the forest on raw KPIs;
-symbolic regression per KPI, chosen on the validation runs), and the chance
+symbolic regression per KPI, chosen on the validation runs; the forest without
+the start's residuals, `START_FEATURES`, with and without the previous KPIs), and the chance
 of missing the solve budget (the control period). Printed: the paper's figure
 beside ours, skill (1 - MSE / MSE of the training runs' mean) everywhere,
 and the wall time of every stage. Violations are counted on every test instance and on
@@ -44,6 +45,7 @@ from exampc.learning.monitor import MonitorForest, previous_kpi_features
 from exampc.learning.symbolic import SymbolicRegressor
 from exampc.learning.train import make_model, over_budget_metrics
 from exampc.logformat import ClosedLoopLog
+from exampc.nmpc.controller import START_FEATURES
 from exampc.spline import decode
 
 # The paper's figures (exampc-paper.tex, AVP): coefficient MSE, violating test instances
@@ -216,10 +218,14 @@ def monitors(log: ClosedLoopLog, args, stages: dict) -> dict:
     """KPI monitors: forest (log space, +previous KPIs, raw) and symbolic regression per KPI."""
     base = from_log(log, target="kpi")
     out = {"kpis": base.output_names}
+    # the ablation of the start's residuals (known before the solve, `START_FEATURES`)
+    unstarted = base.select_features([f for f in base.feature_names if f not in START_FEATURES])
     variants = {
         "forest": (base, {}),
         "forest +prev": (previous_kpi_features(base, log.kpis), {}),
         "forest raw": (base, {"log_outputs": ()}),
+        "forest -start": (unstarted, {}),
+        "forest +prev -start": (previous_kpi_features(unstarted, log.kpis), {}),
     }
     for name, (data, params) in variants.items():
         split = split_by_run(data, seed=args.seed)
@@ -325,6 +331,11 @@ def report_monitors(name: str, m: dict) -> None:
         rows.append(row)
     table(["kpi", "forest nMSE", "skill", "+prev nMSE", "skill", "raw nMSE", "skill",
            "SR nMSE", "skill", "SR"], rows, width=12)  # fmt: skip
+    print("  without the start's residuals (START_FEATURES), skill:")
+    for kpi in m["kpis"]:
+        alone, prev = (m[v]["metrics"].skill_by_output[kpi] for v in ("forest -start",
+                       "forest +prev -start"))  # fmt: skip
+        print(f"    {kpi}: {alone:.3f}, +prev {prev:.3f}")
     if name == "AVP":  # the paper's monitor figures are of its AVP dataset
         print(
             f"  paper (K1 cost and K2 solve time pooled): forest MSE "

@@ -5,19 +5,22 @@ sees (state estimate x0, parameters p, features) and says when a run is over.
 The runner applies the plan's steering angle and throttle trajectories to the
 plant over one control period, sampled at the plant's step and led by the
 actuators' lags (`ClosedLoop.lead`), and emits one log
-row per control step in the upload format (`exampc.logformat.ClosedLoopLog`).
+row per control step in the upload format (`exampc.logformat.ClosedLoopLog`). Its
+features are the task's, then how far the solve's default start is from the step's
+problem (`exampc.nmpc.controller.START_FEATURES`), known before the solve.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
 
 from exampc.logformat import ClosedLoopLog
 from exampc.nmpc import ACCEPTED, Nmpc
+from exampc.nmpc.controller import START_FEATURES
 from exampc.nmpc.transcription import RegionBounds
 from exampc.spline import basis_matrix
 from exampc.vehicle.plant import Plant, PlantState
@@ -114,6 +117,8 @@ class ClosedLoop:
         for k in range(round(duration / period)):
             t = k * period
             obs = task.observe(t, self.plant.measure(state), command)
+            start = nmpc.start_residuals(obs.x0, obs.params, obs.bounds)
+            obs = replace(obs, features=np.concatenate([obs.features, start]))
             guess = None if self.predictor is None else self.predictor(obs.features)
             plan = nmpc.solve(obs.x0, obs.params, guess=guess, bounds=obs.bounds)
             extra = {f"plant_{f}": v for f, v in zip(PLANT_FIELDS, state.as_array(), strict=True)}
@@ -156,7 +161,7 @@ class ClosedLoop:
             run=np.full(n, run_id),
             t=np.array(rows["t"]),
             features=np.array(rows["features"], dtype=float).reshape(n, -1),
-            feature_names=tuple(task.feature_names),
+            feature_names=(*task.feature_names, *START_FEATURES),
             kpis=kpis,
             layout=nmpc.layout,
             variables=nmpc.variables,

@@ -15,7 +15,10 @@ import pytest
 from exampc.ingest import read_log
 from exampc.learning import Forest, Normalizer, from_log, split_by_run, trajectory_metrics
 from exampc.learning.explain import explain
+from exampc.learning.metrics import kpi_metrics
+from exampc.learning.monitor import MonitorForest
 from exampc.learning.train import plan_space
+from exampc.nmpc.controller import START_FEATURES
 from exampc.scenarios import avp
 
 pytestmark = pytest.mark.slow
@@ -113,3 +116,23 @@ def test_a_learner_that_sees_the_warm_start_beats_one_that_does_not(avp_logs):
         metrics = trajectory_metrics(te, forest.predict(te.X), Normalizer().fit(tr.Y), tr.Y.mean(0))
         skills[previous] = metrics.skill
     assert skills[True] > skills[False] > 0, skills
+
+
+def test_a_monitor_that_sees_how_far_the_start_is_beats_one_that_does_not(avp_logs):
+    """The SQP's iterations, and the cost it ends at, follow how far its start (the last plan
+    moved on) is from the step's problem: `START_FEATURES`, known before the solve. A KPI
+    monitor given them has more skill on the test runs (this campaign: log iterations
+    0.60 -> 0.79, cost 0.951 -> 0.988; splits 1 and 2 alike)."""
+    data = from_log(avp_logs["baseline"], target="kpi", kpis=["cost", "sqp_iter"])
+    assert set(START_FEATURES) <= set(data.feature_names)
+    split = split_by_run(data, seed=0)
+    seen = [f for f in data.feature_names if f not in START_FEATURES]
+    skills = {}
+    for name, features in (("without", seen), ("with", data.feature_names)):
+        tr, te = split.train.select_features(features), split.test.select_features(features)
+        monitor = MonitorForest(output_names=data.output_names, random_state=0)
+        monitor.fit(tr.X, tr.Y, tr.t, tr.run)
+        metrics = kpi_metrics(te, monitor.predict(te.X), Normalizer().fit(tr.Y), tr.Y)
+        skills[name] = metrics.skill_by_output
+    assert skills["with"]["kpi_sqp_iter"] > skills["without"]["kpi_sqp_iter"] + 0.05, skills
+    assert skills["with"]["kpi_cost"] > skills["without"]["kpi_cost"] > 0.5, skills

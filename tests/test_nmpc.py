@@ -16,7 +16,7 @@ from numpy.polynomial import legendre as npleg
 from exampc.hull import dense_violation
 from exampc.logformat import SolveStatus
 from exampc.nmpc import ACCEPTED, SOLVERS, Nmpc, OcpDefinition, ProblemError, Transcription, solvers
-from exampc.nmpc.controller import PATIENCE, RESTART
+from exampc.nmpc.controller import PATIENCE, RESTART, START_FEATURES
 from exampc.scenarios import avp, racing
 from exampc.spline import SplineLayout, decode, fit
 
@@ -94,6 +94,34 @@ def test_a_shifted_warm_start_converges_in_few_iterations():
     again = nmpc.solve(moved, [1.0])
     assert again.status == SolveStatus.SOLVED and again.sqp_iter <= 3
     assert again.cost < first.cost  # the car is further along and faster
+
+
+def test_the_start_residuals_measure_the_default_start_against_the_step_s_problem():
+    """START_FEATURES: the held state's cost after a reset; after a solve, the plan moved on
+    against the next step; a state off the plan's prediction shows in the initial rows'
+    defect alone; the interpreted objective (IPOPT's NMPC) gives what the compiled SQP's
+    does; warm_start "cold" starts from the held state whatever was solved."""
+    residuals = {}
+    for solver in ("sqp-daqp", "ipopt"):
+        nmpc = Nmpc(double_integrator(), solver=solver, control_period=0.1)
+        cold = nmpc.start_residuals([0.0, 0.0], [1.0])
+        # held at rest: (v - v_ref)^2 = 1 over the 2 s horizon, the start on every constraint
+        np.testing.assert_allclose(cold, [2.0, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
+        first = nmpc.solve([0.0, 0.0], [1.0])
+        moved = decode(LAYOUT, first.coefs[:2], np.array([0.1]))[:, 0]
+        on_plan = nmpc.start_residuals(moved, [1.0])
+        off_plan = nmpc.start_residuals(moved + np.array([0.0, 0.05]), [1.0])
+        assert len(on_plan) == len(START_FEATURES) and np.isfinite(on_plan).all()
+        assert 0 < on_plan[0] < first.cost  # the car is further along and faster
+        # 0.05 m/s off (scale 1): the initial row of v, one row, and nothing else moves
+        np.testing.assert_allclose(off_plan - on_plan, [0.0, 0.0, 0.05, 0.0, 0.0], atol=1e-9)
+        residuals[solver] = on_plan
+    np.testing.assert_allclose(residuals["ipopt"], residuals["sqp-daqp"], atol=2e-3)
+    cold_nmpc = Nmpc(double_integrator(), solver="sqp-daqp", control_period=0.1, warm_start="cold")
+    cold_nmpc.solve([0.0, 0.0], [1.0])  # its next solve starts from the held state again
+    np.testing.assert_allclose(cold_nmpc.start_residuals([0.0, 0.0], [1.0]), cold, atol=1e-12)
+    nmpc.reset()
+    np.testing.assert_allclose(nmpc.start_residuals([0.0, 0.0], [1.0]), cold, atol=1e-12)
 
 
 def test_a_guess_is_used_and_checked():

@@ -9,7 +9,7 @@ comparison isolates the primal guess.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -73,8 +73,11 @@ def recorded_cases(loop, task, initial, duration: float, disturbance: tuple[str,
     """
     recorder = RecordingTask(task)
     log = loop.run(recorder, initial, duration)
+    # the features as logged: the task's, then the start's (`ClosedLoop.run` adds them)
+    rows = zip(recorder.observations, log.features, strict=True)
+    observations = [replace(o, features=f) for o, f in rows]
     columns = [task.feature_names.index(f) for f in disturbance]
-    return cases_from_run(recorder.observations, log.coefs, columns)
+    return cases_from_run(observations, log.coefs, columns)
 
 
 @dataclass(frozen=True)

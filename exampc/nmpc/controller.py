@@ -24,6 +24,19 @@ PATIENCE = 12  # budgeted solves in a row that may fall back before one runs ove
 # checked by the next solver of the chain (the rescue), and the cheaper of the two kept.
 SLACK_JUMP = 1.0
 WARM_STARTS = ("shift", "cold")
+# How far the start the next solve takes by default (the last plan moved on, or the state
+# held) is from this step's problem, known before the solve: its cost, and its largest and
+# summed violations (scaled units) of the equalities (the initial state, continuity and
+# dynamics) and of the inequalities. Features of the step (`Nmpc.start_residuals`): the
+# SQP's iterations follow them (recorded racing steps, held-out circuits: log-iteration
+# skill 0.42 -> 0.59 and 0.66 -> 0.75 beside the parameters and the previous iterations).
+START_FEATURES = (
+    "input_start_cost",
+    "input_start_defect_max",
+    "input_start_defect_l1",
+    "input_start_excess_max",
+    "input_start_excess_l1",
+)
 DEFAULT_WARM_START = "shift"  # the previous plan moved on by one control period
 
 
@@ -165,6 +178,8 @@ class Nmpc:
         self._bootstrap = self._ipopt if bootstrap else None
         self._rescue = self._ipopt if rescue else None
         self._shift = self.transcription.shift_operator(self.control_period)
+        objective = getattr(getattr(self.solver, "_fun", None), "objective", None)
+        self._objective = objective or self.transcription.objective_function()
         self._relative = [ocp.states.index(n) for n in ocp.relative]
         # After the solvers are built: the math libraries they load are then in the process.
         self._threads = OneThread()
@@ -197,6 +212,25 @@ class Nmpc:
         """The coefficients (variables, sections, order + 1) the next solve starts from,
         shifted: the last plan, or a budgeted solve's unfinished iterate; None after reset."""
         return self._last
+
+    def start_residuals(self, x0, params, bounds: RegionBounds | None = None) -> np.ndarray:
+        """(len(START_FEATURES),) values of the default start of the next solve from x0 and
+        params: the last plan shifted (or a budgeted solve's iterate), the state held
+        after a reset or with warm_start "cold". A guess the solve is then handed does not
+        enter them: an approximate NMPC that takes them as features predicts the guess
+        from them."""
+        tr = self.transcription
+        x0 = np.array(x0, dtype=float)
+        x0[self._relative] = 0.0
+        shift = self.warm_start == "shift" and self._last is not None
+        start = self.shifted(self._last) if shift else tr.hold(x0)
+        par = np.concatenate([x0, np.asarray(params, dtype=float)])
+        lbg, ubg = tr.constraint_bounds(x0, bounds)
+        cost, g = self._objective(tr.from_coefs(start), par)
+        excess = np.maximum(np.maximum(lbg - g, g - ubg), 0.0)
+        eq, ineq = excess[: tr.rows.dynamics.stop], excess[tr.rows.dynamics.stop :]
+        values = [cost, eq.max(initial=0.0), eq.sum(), ineq.max(initial=0.0), ineq.sum()]
+        return np.array(values, dtype=float)
 
     def solve(
         self, x0, params, guess: np.ndarray | None = None, bounds: RegionBounds | None = None
