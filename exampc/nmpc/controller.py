@@ -28,8 +28,8 @@ WARM_STARTS = ("shift", "cold")
 # held) is from this step's problem, known before the solve: its cost, and its largest and
 # summed violations (scaled units) of the equalities (the initial state, continuity and
 # dynamics) and of the inequalities. Features of the step (`Nmpc.start_residuals`): the
-# SQP's iterations follow them (recorded racing steps, held-out circuits: log-iteration
-# skill 0.42 -> 0.59 and 0.66 -> 0.75 beside the parameters and the previous iterations).
+# solve's effort follows them (the paper-size AVP campaign's KPI monitor: cost skill 0.84 ->
+# 0.99, log iterations 0.82 -> 0.88; see the README's "The start's residuals").
 START_FEATURES = (
     "input_start_cost",
     "input_start_defect_max",
@@ -178,7 +178,8 @@ class Nmpc:
         self._bootstrap = self._ipopt if bootstrap else None
         self._rescue = self._ipopt if rescue else None
         self._shift = self.transcription.shift_operator(self.control_period)
-        objective = getattr(getattr(self.solver, "_fun", None), "objective", None)
+        # the SQP's own (compiled) evaluation; IPOPT's NMPC an interpreted one
+        objective = getattr(self.solver, "objective", None)
         self._objective = objective or self.transcription.objective_function()
         self._relative = [ocp.states.index(n) for n in ocp.relative]
         # After the solvers are built: the math libraries they load are then in the process.

@@ -803,6 +803,10 @@ class Sqp:
         self._fun = NlpFunctions(tr, self.codegen)
         self.qp.prepare(tr.nz - self._fun.n_eq, tr.ng - self._fun.n_eq)
 
+    def objective(self, z, par) -> tuple[float, np.ndarray]:
+        """Objective and constraints at z, by the prepared (compiled, with codegen) functions."""
+        return self._fun.objective(z, par)
+
     def real_time(self, iterations: int = 1) -> Sqp:
         """This prepared SQP at `iterations` per solve (real-time iteration, RTI).
 
