@@ -180,7 +180,7 @@ class Nmpc:
         self._shift = self.transcription.shift_operator(self.control_period)
         # the SQP's own (compiled) evaluation; IPOPT's NMPC an interpreted one
         objective = getattr(self.solver, "objective", None)
-        self._objective = objective or self.transcription.objective_function()
+        self._objective = objective or _interpreted(self.transcription.objective_function())
         self._relative = [ocp.states.index(n) for n in ocp.relative]
         # After the solvers are built: the math libraries they load are then in the process.
         self._threads = OneThread()
@@ -221,10 +221,8 @@ class Nmpc:
         enter them: an approximate NMPC that takes them as features predicts the guess
         from them."""
         tr = self.transcription
-        x0 = np.array(x0, dtype=float)
-        x0[self._relative] = 0.0
-        shift = self.warm_start == "shift" and self._last is not None
-        start = self.shifted(self._last) if shift else tr.hold(x0)
+        x0 = self._estimate(x0)
+        start, _ = self._default_start(x0)
         par = np.concatenate([x0, np.asarray(params, dtype=float)])
         lbg, ubg = tr.constraint_bounds(x0, bounds)
         cost, g = self._objective(tr.from_coefs(start), par)
@@ -232,6 +230,19 @@ class Nmpc:
         eq, ineq = excess[: tr.rows.dynamics.stop], excess[tr.rows.dynamics.stop :]
         values = [cost, eq.max(initial=0.0), eq.sum(), ineq.max(initial=0.0), ineq.sum()]
         return np.array(values, dtype=float)
+
+    def _estimate(self, x0) -> np.ndarray:
+        """x0 as the solve takes it: a copy, its relative states at 0."""
+        x0 = np.array(x0, dtype=float)
+        x0[self._relative] = 0.0
+        return x0
+
+    def _default_start(self, x0: np.ndarray) -> tuple[np.ndarray, bool]:
+        """The coefficients a solve without a guess starts from, and whether they are the
+        last plan shifted (else the state held: warm_start "cold", or after a reset)."""
+        if self.warm_start == "shift" and self._last is not None:
+            return self.shifted(self._last), True
+        return self.transcription.hold(x0), False
 
     def solve(
         self, x0, params, guess: np.ndarray | None = None, bounds: RegionBounds | None = None
@@ -253,8 +264,7 @@ class Nmpc:
     def _solve(self, x0, params, guess, bounds) -> Plan:
         """`solve` without its clock and thread limit; the plan's times are left 0."""
         tr = self.transcription
-        x0 = np.array(x0, dtype=float)
-        x0[self._relative] = 0.0
+        x0 = self._estimate(x0)
         params = np.asarray(params, dtype=float)
         if params.shape != (tr.np,):
             raise ValueError(
@@ -263,12 +273,11 @@ class Nmpc:
         solver = self._warm
         if guess is not None:
             start = guess
-        elif self.warm_start == "shift" and self._last is not None:
-            start = self.shifted(self._last)
         else:
-            start = tr.hold(x0)
-            self._lam = np.zeros(tr.ng)
-            solver = self._bootstrap or self.solver
+            start, shifted = self._default_start(x0)
+            if not shifted:
+                self._lam = np.zeros(tr.ng)
+                solver = self._bootstrap or self.solver
         lbg, ubg = tr.constraint_bounds(x0, bounds)
         par = np.concatenate([x0, params])
         chain = [solver]
@@ -357,6 +366,16 @@ class OneThread:
     def __exit__(self, *exc) -> None:
         for library, count in self._changed:
             library.set_num_threads(count)
+
+
+def _interpreted(function) -> Callable[[np.ndarray, np.ndarray], tuple[float, np.ndarray]]:
+    """(z, P) -> (objective, g) of a CasADi objective function, evaluated as it is."""
+
+    def evaluate(z: np.ndarray, par: np.ndarray) -> tuple[float, np.ndarray]:
+        f, g = function(z, par)
+        return float(f), np.asarray(g).ravel()
+
+    return evaluate
 
 
 def _slack(tr: Transcription, res) -> float:

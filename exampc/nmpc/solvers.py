@@ -133,7 +133,7 @@ class NlpFunctions:
         cse = {"cse": True}
         step = ca.Function("sqp_step", [z, par], [tr.f, ca.gradient(tr.f, z), tr.g, jac], cse)
         hessians = ca.Function("point_hessians", [y, par, lam], [point_hess], cse)
-        objective = ca.Function("objective", [z, par], [tr.f, tr.g], cse)
+        objective = tr.objective_function()
         if codegen:
             step, hessians, objective = compiled(step, hessians, objective)
         # The Jacobian as nonzeros: dense, only its equality rows are needed (a quarter of

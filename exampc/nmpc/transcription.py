@@ -41,7 +41,7 @@ instead of differentiating the whole NLP twice.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -403,15 +403,9 @@ class Transcription:
         """The NLP parameter vector P = [x0, p]."""
         return ca.vertcat(self.x0, self.p)
 
-    def objective_function(self) -> Callable[[np.ndarray, np.ndarray], tuple[float, np.ndarray]]:
-        """(z, P) -> (objective, constraints g), interpreted (an SQP has it compiled)."""
-        function = ca.Function("objective", [self.z, self.parameters], [self.f, self.g])
-
-        def evaluate(z: np.ndarray, par: np.ndarray) -> tuple[float, np.ndarray]:
-            f, g = function(z, par)
-            return float(f), np.asarray(g).ravel()
-
-        return evaluate
+    def objective_function(self) -> ca.Function:
+        """(z, P) -> (objective, constraints g); common subexpressions merged."""
+        return ca.Function("objective", [self.z, self.parameters], [self.f, self.g], {"cse": True})
 
     def constraint_bounds(
         self, x0: np.ndarray, region_bounds: RegionBounds | None = None
