@@ -124,6 +124,14 @@ def test_the_start_residuals_measure_the_default_start_against_the_step_s_proble
     np.testing.assert_allclose(nmpc.start_residuals([0.0, 0.0], [1.0]), cold, atol=1e-12)
 
 
+def test_a_parameter_vector_of_the_wrong_size_is_refused_by_name():
+    """The solve and the start's residuals (which the closed loop asks for first) alike."""
+    nmpc = Nmpc(double_integrator(), solver="sqp-daqp", control_period=0.1)
+    for call in (nmpc.start_residuals, nmpc.solve):
+        with pytest.raises(ValueError, match=r"expected 1 parameters \('v_ref',\), got \(2,\)"):
+            call([0.0, 0.0], [1.0, 2.0])
+
+
 def test_a_guess_is_used_and_checked():
     nmpc = Nmpc(double_integrator(), solver="sqp-daqp", control_period=0.1, warm_start="cold")
     plan = nmpc.solve([0.0, 0.2], [1.0])

@@ -223,7 +223,7 @@ class Nmpc:
         tr = self.transcription
         x0 = self._estimate(x0)
         start, _ = self._default_start(x0)
-        par = np.concatenate([x0, np.asarray(params, dtype=float)])
+        par = np.concatenate([x0, self._parameters(params)])
         lbg, ubg = tr.constraint_bounds(x0, bounds)
         cost, g = self._objective(tr.from_coefs(start), par)
         excess = np.maximum(np.maximum(lbg - g, g - ubg), 0.0)
@@ -236,6 +236,14 @@ class Nmpc:
         x0 = np.array(x0, dtype=float)
         x0[self._relative] = 0.0
         return x0
+
+    def _parameters(self, params) -> np.ndarray:
+        """params as an array, refused by name when it is not the OCP's parameter vector."""
+        params = np.asarray(params, dtype=float)
+        if params.shape != (self.transcription.np,):
+            raise ValueError(f"expected {self.transcription.np} parameters "
+                             f"{self.ocp.parameters}, got {params.shape}")  # fmt: skip
+        return params
 
     def _default_start(self, x0: np.ndarray) -> tuple[np.ndarray, bool]:
         """The coefficients a solve without a guess starts from, and whether they are the
@@ -265,11 +273,7 @@ class Nmpc:
         """`solve` without its clock and thread limit; the plan's times are left 0."""
         tr = self.transcription
         x0 = self._estimate(x0)
-        params = np.asarray(params, dtype=float)
-        if params.shape != (tr.np,):
-            raise ValueError(
-                f"expected {tr.np} parameters {self.ocp.parameters}, got {params.shape}"
-            )
+        params = self._parameters(params)
         solver = self._warm
         if guess is not None:
             start = guess
