@@ -99,29 +99,50 @@ def test_a_shifted_warm_start_converges_in_few_iterations():
 def test_the_start_residuals_measure_the_default_start_against_the_step_s_problem():
     """START_FEATURES: the held state's cost after a reset; after a solve, the plan moved on
     against the next step; a state off the plan's prediction shows in the initial rows'
-    defect alone; the interpreted objective (IPOPT's NMPC) gives what the compiled SQP's
-    does; warm_start "cold" starts from the held state whatever was solved."""
+    defect alone; the Lagrangian's gradient with the last solve's multipliers (none after a
+    reset: the cost's alone); the interpreted functions (IPOPT's NMPC) give what the
+    compiled SQP's do; warm_start "cold" starts from the held state whatever was solved."""
     residuals = {}
     for solver in ("sqp-daqp", "ipopt"):
         nmpc = Nmpc(double_integrator(), solver=solver, control_period=0.1)
         cold = nmpc.start_residuals([0.0, 0.0], [1.0])
-        # held at rest: (v - v_ref)^2 = 1 over the 2 s horizon, the start on every constraint
-        np.testing.assert_allclose(cold, [2.0, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
+        # held at rest: (v - v_ref)^2 = 1 over the 2 s horizon, the start on every constraint;
+        # the cost's gradient in v's offsets is -2 x each section's length (3 x 2/3 s), in its
+        # higher coefficients 0 (Legendre's are orthogonal to a constant); no multipliers yet
+        np.testing.assert_allclose(cold, [2.0, 0.0, 0.0, 0.0, 0.0, 4 / 3, 4.0, 0.0], atol=1e-12)
         first = nmpc.solve([0.0, 0.0], [1.0])
         moved = decode(LAYOUT, first.coefs[:2], np.array([0.1]))[:, 0]
         on_plan = nmpc.start_residuals(moved, [1.0])
         off_plan = nmpc.start_residuals(moved + np.array([0.0, 0.05]), [1.0])
         assert len(on_plan) == len(START_FEATURES) and np.isfinite(on_plan).all()
         assert 0 < on_plan[0] < first.cost  # the car is further along and faster
-        # 0.05 m/s off (scale 1): the initial row of v, one row, and nothing else moves
-        np.testing.assert_allclose(off_plan - on_plan, [0.0, 0.0, 0.05, 0.0, 0.0], atol=1e-9)
+        assert on_plan[7] > 0  # the first solve's multipliers: its start is on a bound
+        # 0.05 m/s off (scale 1): the initial row of v, one row, and nothing else moves (x0
+        # enters the constraints' bounds alone, not their gradients)
+        np.testing.assert_allclose(off_plan - on_plan, [0, 0, 0.05, 0, 0, 0, 0, 0], atol=1e-9)
         residuals[solver] = on_plan
-    np.testing.assert_allclose(residuals["ipopt"], residuals["sqp-daqp"], atol=2e-3)
+    np.testing.assert_allclose(residuals["ipopt"], residuals["sqp-daqp"], atol=2e-3, rtol=1e-3)
     cold_nmpc = Nmpc(double_integrator(), solver="sqp-daqp", control_period=0.1, warm_start="cold")
     cold_nmpc.solve([0.0, 0.0], [1.0])  # its next solve starts from the held state again
     np.testing.assert_allclose(cold_nmpc.start_residuals([0.0, 0.0], [1.0]), cold, atol=1e-12)
     nmpc.reset()
     np.testing.assert_allclose(nmpc.start_residuals([0.0, 0.0], [1.0]), cold, atol=1e-12)
+
+
+@pytest.mark.parametrize("solver", ["sqp-daqp", "ipopt"])
+def test_the_lagrangian_gradient_vanishes_at_a_solution_with_its_multipliers(solver):
+    """The sign and the multipliers of the stationarity feature: grad f + J' lam is 0 at a
+    converged solve's point with its multipliers, and not with them left out."""
+    nmpc = Nmpc(double_integrator(), solver=solver, control_period=0.1)
+    tr, x0 = nmpc.transcription, np.zeros(2)
+    par = np.concatenate([x0, [1.0]])
+    res = nmpc.solver.solve(tr.from_coefs(tr.hold(x0)), np.zeros(tr.ng), par,
+                            *tr.constraint_bounds(x0))  # fmt: skip
+    assert res.status == SolveStatus.SOLVED
+    cost, _, gradient = nmpc._lagrangian(res.z, par, res.lam)
+    assert cost == pytest.approx(res.cost, abs=1e-9)
+    assert np.abs(gradient).max() < 1e-6
+    assert np.abs(nmpc._lagrangian(res.z, par, 0 * res.lam)[2]).max() > 0.5
 
 
 def test_a_parameter_vector_of_the_wrong_size_is_refused_by_name():

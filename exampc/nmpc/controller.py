@@ -25,17 +25,24 @@ PATIENCE = 12  # budgeted solves in a row that may fall back before one runs ove
 SLACK_JUMP = 1.0
 WARM_STARTS = ("shift", "cold")
 # How far the start the next solve takes by default (the last plan moved on, or the state
-# held) is from this step's problem, known before the solve: its cost, and its largest and
+# held) is from this step's problem, known before the solve: its cost; its largest and
 # summed violations (scaled units) of the equalities (the initial state, continuity and
-# dynamics) and of the inequalities. Features of the step (`Nmpc.start_residuals`): the
-# solve's effort follows them (the paper-size AVP campaign's KPI monitor: cost skill 0.84 ->
-# 0.99, log iterations 0.82 -> 0.88; see the README's "The start's residuals").
+# dynamics) and of the inequalities; the largest and summed entries of its Lagrangian's
+# gradient with the multipliers the solve starts from (the last solve's; 0 after a reset),
+# 0 at a solution; and those multipliers' sum. Features of the step
+# (`Nmpc.start_residuals`): the solve's effort follows them (the paper-size AVP campaign's
+# KPI monitor: cost skill 0.84 -> 0.99, log iterations 0.82 -> 0.88 from the first five;
+# the last three on 24 racing laps: log iterations 0.651 -> 0.663, CPU time 0.722 -> 0.733;
+# see the README's "The start's residuals").
 START_FEATURES = (
     "input_start_cost",
     "input_start_defect_max",
     "input_start_defect_l1",
     "input_start_excess_max",
     "input_start_excess_l1",
+    "input_start_stationarity_max",
+    "input_start_stationarity_l1",
+    "input_start_multiplier_l1",
 )
 DEFAULT_WARM_START = "shift"  # the previous plan moved on by one control period
 
@@ -179,8 +186,8 @@ class Nmpc:
         self._rescue = self._ipopt if rescue else None
         self._shift = self.transcription.shift_operator(self.control_period)
         # the SQP's own (compiled) evaluation; IPOPT's NMPC an interpreted one
-        objective = getattr(self.solver, "objective", None)
-        self._objective = objective or _interpreted(self.transcription.objective_function())
+        lagrangian = getattr(self.solver, "lagrangian", None)
+        self._lagrangian = lagrangian or _interpreted(self.transcription.lagrangian_function())
         self._relative = [ocp.states.index(n) for n in ocp.relative]
         # After the solvers are built: the math libraries they load are then in the process.
         self._threads = OneThread()
@@ -222,13 +229,16 @@ class Nmpc:
         from them."""
         tr = self.transcription
         x0 = self._estimate(x0)
-        start, _ = self._default_start(x0)
+        start, shifted = self._default_start(x0)
         par = np.concatenate([x0, self._parameters(params)])
         lbg, ubg = tr.constraint_bounds(x0, bounds)
-        cost, g = self._objective(tr.from_coefs(start), par)
+        lam = self._lam if shifted else np.zeros(tr.ng)  # as `_solve` starts
+        cost, g, gradient = self._lagrangian(tr.from_coefs(start), par, lam)
         excess = np.maximum(np.maximum(lbg - g, g - ubg), 0.0)
         eq, ineq = excess[: tr.rows.dynamics.stop], excess[tr.rows.dynamics.stop :]
-        values = [cost, eq.max(initial=0.0), eq.sum(), ineq.max(initial=0.0), ineq.sum()]
+        stationarity = np.abs(gradient)
+        values = [cost, eq.max(initial=0.0), eq.sum(), ineq.max(initial=0.0), ineq.sum(),
+                  stationarity.max(initial=0.0), stationarity.sum(), np.abs(lam).sum()]  # fmt: skip
         return np.array(values, dtype=float)
 
     def _estimate(self, x0) -> np.ndarray:
@@ -372,12 +382,13 @@ class OneThread:
             library.set_num_threads(count)
 
 
-def _interpreted(function) -> Callable[[np.ndarray, np.ndarray], tuple[float, np.ndarray]]:
-    """(z, P) -> (objective, g) of a CasADi objective function, evaluated as it is."""
+def _interpreted(function) -> Callable[..., tuple]:
+    """(z, P, lam) -> (objective, g, gradient) of `Transcription.lagrangian_function`, as
+    it is."""
 
-    def evaluate(z: np.ndarray, par: np.ndarray) -> tuple[float, np.ndarray]:
-        f, g = function(z, par)
-        return float(f), np.asarray(g).ravel()
+    def evaluate(*args: np.ndarray) -> tuple:
+        f, *arrays = function(*args)
+        return float(f), *(np.asarray(a).ravel() for a in arrays)
 
     return evaluate
 

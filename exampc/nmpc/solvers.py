@@ -803,9 +803,12 @@ class Sqp:
         self._fun = NlpFunctions(tr, self.codegen)
         self.qp.prepare(tr.nz - self._fun.n_eq, tr.ng - self._fun.n_eq)
 
-    def objective(self, z, par) -> tuple[float, np.ndarray]:
-        """Objective and constraints at z, by the prepared (compiled, with codegen) functions."""
-        return self._fun.objective(z, par)
+    def lagrangian(self, z, par, lam) -> tuple[float, np.ndarray, np.ndarray]:
+        """Objective, constraints and the Lagrangian's gradient grad f + J' lam at z, by
+        the prepared functions (`Transcription.lagrangian_function`); between solves (the
+        Jacobian's buffer is the next iteration's to overwrite)."""
+        f, grad, g = self._fun.first_order(z, par)
+        return f, g, grad + self._fun.transposed_product(self._fun.jacobian_nonzeros(), lam)
 
     def real_time(self, iterations: int = 1) -> Sqp:
         """This prepared SQP at `iterations` per solve (real-time iteration, RTI).

@@ -407,6 +407,15 @@ class Transcription:
         """(z, P) -> (objective, constraints g); common subexpressions merged."""
         return ca.Function("objective", [self.z, self.parameters], [self.f, self.g], {"cse": True})
 
+    def lagrangian_function(self) -> ca.Function:
+        """(z, P, lam) -> (objective, constraints g, the Lagrangian's gradient in z,
+        grad f + J' lam: 0 at a solution with its multipliers); common subexpressions merged."""
+        lam = ca.SX.sym("lam", self.ng)
+        gradient = ca.gradient(self.f + ca.dot(lam, self.g), self.z)
+        return ca.Function(
+            "lagrangian", [self.z, self.parameters, lam], [self.f, self.g, gradient], {"cse": True}
+        )
+
     def constraint_bounds(
         self, x0: np.ndarray, region_bounds: RegionBounds | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
