@@ -2,7 +2,7 @@
 
 Run: OMP_NUM_THREADS=1 python bench/bench_monitor_curve.py [--circuits 48] [--test 8]
      [--sizes 5,10,20,40] [--workers 2] [--jobs 2] [--cache out/paper] [--trees 20]
-     [--seed 0]
+     [--seed 0] [--drop FEATURE,...]
 
 One lap on each of --circuits built-in circuits (simulated, or read from the cache
 `bench_paper.py` writes: the same files). A fixed --test of them, drawn at random,
@@ -11,7 +11,8 @@ previous step's KPIs) are trained on the first k of a random order of the others
 for every k of --sizes, so each training set holds the one before it. Printed:
 skill (1 - MSE / MSE of the training laps' mean) per KPI on the test laps, the
 over-budget AUC, and the gain per doubling of the training laps between the two
-largest sizes: what more circuits would still buy.
+largest sizes: what more circuits would still buy. --drop leaves those features out of
+every monitor (an ablation on the same laps).
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=Path("out/paper"))
     parser.add_argument("--trees", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--drop", default="", help="features left out, comma-separated")
     args = parser.parse_args()
     sizes = sorted(int(s) for s in args.sizes.split(","))
     if args.test < 1 or sizes[0] < 1 or sizes[-1] > args.circuits - args.test:
@@ -69,6 +71,10 @@ def main() -> None:
     log, sim_s, simulated = campaign(runs, args.cache, args.workers)
     print(f"{len(log)} instances of {len(runs)} laps ({simulated} simulated in {sim_s:.0f} s)")
     base = from_log(log, target="kpi")
+    drop = set(filter(None, args.drop.split(",")))
+    if drop - set(base.feature_names):
+        parser.error(f"--drop: no feature {sorted(drop - set(base.feature_names))} in the laps")
+    base = base.select_features([f for f in base.feature_names if f not in drop])
     order = np.random.default_rng(args.seed).permutation(np.unique(base.run))
     test_runs, pool = order[: args.test], order[args.test :]
     n_test = int(np.isin(base.run, test_runs).sum())
