@@ -32,8 +32,8 @@ WARM_STARTS = ("shift", "cold")
 # 0 at a solution; and those multipliers' sum. Features of the step
 # (`Nmpc.start_residuals`): the solve's effort follows them (the paper-size AVP campaign's
 # KPI monitor: cost skill 0.84 -> 0.99, log iterations 0.82 -> 0.88 from the first five;
-# the last three on 24 racing laps: log iterations 0.651 -> 0.663, CPU time 0.722 -> 0.733;
-# see the README's "The start's residuals").
+# the last three, racing monitors of 24 laps: log iterations 0.585 -> 0.617, AUC 0.874 ->
+# 0.887; see the README's "The start's residuals" and "The start's Lagrangian").
 START_FEATURES = (
     "input_start_cost",
     "input_start_defect_max",
