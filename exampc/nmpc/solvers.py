@@ -805,8 +805,8 @@ class Sqp:
 
     def lagrangian(self, z, par, lam) -> tuple[float, np.ndarray, np.ndarray]:
         """Objective, constraints and the Lagrangian's gradient grad f + J' lam at z, by
-        the prepared functions (`Transcription.lagrangian_function`); between solves (the
-        Jacobian's buffer is the next iteration's to overwrite)."""
+        the prepared functions (`Transcription.lagrangian_function`'s outputs). For use
+        between solves: it overwrites the Jacobian's buffer, a solve's last evaluation."""
         f, grad, g = self._fun.first_order(z, par)
         return f, g, grad + self._fun.transposed_product(self._fun.jacobian_nonzeros(), lam)
 
