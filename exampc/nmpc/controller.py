@@ -229,10 +229,9 @@ class Nmpc:
         from them."""
         tr = self.transcription
         x0 = self._estimate(x0)
-        start, shifted = self._default_start(x0)
+        start, lam, _ = self._default_start(x0)
         par = np.concatenate([x0, self._parameters(params)])
         lbg, ubg = tr.constraint_bounds(x0, bounds)
-        lam = self._lam if shifted else np.zeros(tr.ng)  # as `_solve` starts
         cost, g, gradient = self._lagrangian(tr.from_coefs(start), par, lam)
         excess = np.maximum(np.maximum(lbg - g, g - ubg), 0.0)
         eq, ineq = excess[: tr.rows.dynamics.stop], excess[tr.rows.dynamics.stop :]
@@ -255,12 +254,13 @@ class Nmpc:
                              f"{self.ocp.parameters}, got {params.shape}")  # fmt: skip
         return params
 
-    def _default_start(self, x0: np.ndarray) -> tuple[np.ndarray, bool]:
-        """The coefficients a solve without a guess starts from, and whether they are the
-        last plan shifted (else the state held: warm_start "cold", or after a reset)."""
+    def _default_start(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The coefficients and multipliers a solve without a guess starts from, and whether
+        they are the last plan shifted with its multipliers (else the state held, without
+        multipliers: warm_start "cold", or after a reset)."""
         if self.warm_start == "shift" and self._last is not None:
-            return self.shifted(self._last), True
-        return self.transcription.hold(x0), False
+            return self.shifted(self._last), self._lam, True
+        return self.transcription.hold(x0), np.zeros(self.transcription.ng), False
 
     def solve(
         self, x0, params, guess: np.ndarray | None = None, bounds: RegionBounds | None = None
@@ -288,9 +288,8 @@ class Nmpc:
         if guess is not None:
             start = guess
         else:
-            start, shifted = self._default_start(x0)
+            start, self._lam, shifted = self._default_start(x0)
             if not shifted:
-                self._lam = np.zeros(tr.ng)
                 solver = self._bootstrap or self.solver
         lbg, ubg = tr.constraint_bounds(x0, bounds)
         par = np.concatenate([x0, params])
